@@ -1,0 +1,86 @@
+"""The `stimnav` command line.
+
+Each subcommand lives in its own module with `add_parser(subparsers)`; the module sets
+`func` on its parser.  Errors in the user's input surface as one line on stderr and exit
+code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import sys
+from typing import Any, Sequence
+
+# Modules under app.cli that contribute subcommands, in the order `--help` lists them.
+SUBCOMMAND_MODULES = [
+    "subject",
+]
+
+EXIT_USAGE = 2
+
+
+class CliError(Exception):
+    """A problem with what the user asked for; printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, like every other input error
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="stimnav", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name in SUBCOMMAND_MODULES:
+        importlib.import_module(f"app.cli.{name}").add_parser(sub)
+    return parser
+
+
+def print_json(obj: Any) -> None:
+    """One JSON object on stdout (numpy arrays and scalars become lists and numbers)."""
+    sys.stdout.write(json.dumps(obj, default=_json_default) + "\n")
+
+
+def _json_default(o: Any) -> Any:
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if hasattr(o, "model_dump"):
+        return o.model_dump(mode="json")
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+    except (CliError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as e:
+        sys.stderr.write(f"stimnav {args.command}: error: {_one_line(e)}\n")
+        return EXIT_USAGE
+    except Exception as e:  # a bug in stimnav, not the user's input
+        if os.environ.get("STIMNAV_DEBUG"):
+            raise
+        sys.stderr.write(
+            f"stimnav {args.command}: internal error: {type(e).__name__}: {_one_line(e)} "
+            "(set STIMNAV_DEBUG=1 for the traceback and report it)\n"
+        )
+        return 1
+
+
+def _one_line(e: BaseException) -> str:
+    text = str(e) or type(e).__name__
+    if isinstance(e, FileNotFoundError) and e.filename and str(e.filename) not in text:
+        text = f"{text}: {e.filename}"
+    return " ".join(text.split())

@@ -1,0 +1,55 @@
+"""Shared test fixtures: run the CLI as a user would, in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = Path(__file__).resolve().parent / "data"
+
+
+@dataclass
+class CliResult:
+    returncode: int
+    stdout: str
+    stderr: str
+
+    def json(self):
+        return json.loads(self.stdout)
+
+
+def run_cli(*args: str, cwd: Path | None = None, timeout: float = 300) -> CliResult:
+    """`stimnav ARGS...` from this checkout (not whatever copy is installed)."""
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env.pop("STIMNAV_DEBUG", None)
+    p = subprocess.run(
+        [sys.executable, "-m", "app", *map(str, args)],
+        cwd=cwd or REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    return CliResult(p.returncode, p.stdout, p.stderr)
+
+
+def assert_one_line_error(r: CliResult, *words: str) -> None:
+    """Bad input: exit 2, a single line on stderr naming the problem, no traceback."""
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    for w in words:
+        assert w.lower() in lines[0].lower(), (w, lines[0])
+
+
+@pytest.fixture
+def cli():
+    return run_cli
