@@ -1,0 +1,111 @@
+"""`stimnav subject info|build`: inspect a subject, or make one from a user's MRI."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from app.cli import CliError, print_json
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("subject", help="inspect or build a subject (MRI, surfaces, landmarks)")
+    ss = p.add_subparsers(dest="subject_command", metavar="ACTION", parser_class=type(p))
+    ss.required = True
+
+    info = ss.add_parser("info", help="describe a subject: volume, meshes by role, landmarks")
+    info.add_argument("subject", help="a built-in subject name (e.g. colin27) or a subject folder")
+    info.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    info.set_defaults(func=cmd_info)
+
+    build = ss.add_parser("build", help="make a subject folder from a whole-head T1 NIfTI")
+    build.add_argument("t1", help="whole-head T1 (.nii or .nii.gz)")
+    build.add_argument("--out", required=True, help="folder to create")
+    build.add_argument("--name", help="subject name (default: the folder name)")
+    build.add_argument("--cortex", help="cortex/brain surface (GIFTI, FreeSurfer, STL/PLY/OBJ)")
+    build.add_argument(
+        "--mesh", action="append", default=[], metavar="ROLE=FILE", help="another surface, e.g. outer_skull=oskull.gii"
+    )
+    build.add_argument("--landmarks", help="landmarks: CSV name,x,y,z (mm), JSON, or Slicer .mrk.json")
+    build.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    build.set_defaults(func=cmd_build)
+
+
+def describe(subject) -> dict:
+    vol = subject.volume
+    out: dict = {"name": subject.name, "folder": str(subject.folder), "description": subject.manifest.description}
+    if vol is not None:
+        out["volume"] = {
+            "file": str(vol.path),
+            "shape": list(vol.shape),
+            "voxel_size_mm": [round(float(v), 6) for v in vol.voxel_size_mm],
+            "affine": vol.image_from_voxel.tolist(),
+        }
+    else:
+        out["volume"] = None
+    meshes = {}
+    for role in subject.manifest.meshes:
+        m = subject.mesh(role)
+        meshes[role] = {
+            "file": str(subject.mesh_path(role)),
+            "vertices": int(len(m.vertices)),
+            "faces": int(len(m.faces)),
+            "watertight": bool(m.is_watertight),
+        }
+    out["meshes"] = meshes
+    out["landmarks"] = {k: [float(x) for x in v] for k, v in subject.landmarks.items()}
+    out["landmark_method"] = subject.manifest.landmark_method
+    return out
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from planning.subject import load_subject
+
+    d = describe(load_subject(args.subject))
+    if args.json:
+        print_json(d)
+        return 0
+    print(f"subject {d['name']}  ({d['folder']})")
+    if d["description"]:
+        print(f"  {d['description']}")
+    v = d["volume"]
+    if v:
+        print(f"volume  {v['file']}")
+        print(f"  shape {v['shape']}, voxel {v['voxel_size_mm']} mm")
+    print("meshes")
+    for role, m in d["meshes"].items():
+        wt = "watertight" if m["watertight"] else "open"
+        print(f"  {role:<12} {m['vertices']:>7} vertices {m['faces']:>7} faces  {wt}  {m['file']}")
+    print("landmarks (mm)")
+    for k, p in d["landmarks"].items():
+        print(f"  {k:<10} {p[0]:8.2f} {p[1]:8.2f} {p[2]:8.2f}")
+    if not d["landmarks"]:
+        print("  none (give --landmarks to `stimnav subject build`)")
+    return 0
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from planning.subject_build import build_subject
+
+    meshes: dict[str, str] = {}
+    if args.cortex:
+        meshes["cortex"] = args.cortex
+    for item in args.mesh:
+        role, sep, file = item.partition("=")
+        if not sep or not role or not file:
+            raise CliError(f"--mesh {item!r}: write ROLE=FILE, e.g. --mesh outer_skull=oskull.gii")
+        if role == "skin":
+            raise CliError("--mesh skin=...: the skin is extracted from the T1; give other roles")
+        meshes[role] = file
+    report = build_subject(args.t1, Path(args.out), name=args.name, meshes=meshes, landmarks=args.landmarks)
+    d = describe(report.subject)
+    d["made"] = report.made
+    d["seconds"] = {k: round(v, 3) for k, v in report.seconds.items()}
+    if args.json:
+        print_json(d)
+        return 0
+    skin = d["meshes"]["skin"]
+    print(f"made subject {d['name']} in {d['folder']}: {', '.join(report.made)}")
+    print(f"  skin {skin['faces']} faces, {'watertight' if skin['watertight'] else 'OPEN'}, {d['seconds']['skin']} s")
+    print(f"  landmarks: {', '.join(d['landmarks']) or 'none'}")
+    return 0
