@@ -33,6 +33,8 @@ def load_mesh(path: str | Path) -> trimesh.Trimesh:
             loaded = trimesh.load(str(path), force="mesh", process=False)
             if not isinstance(loaded, trimesh.Trimesh):
                 raise MeshError(f"{path.name} holds no triangle mesh")
+            if name.endswith(".stl"):  # STL stores every triangle's corners separately
+                loaded.merge_vertices()
             v, f = loaded.vertices, loaded.faces
     except MeshError:
         raise

@@ -47,6 +47,16 @@ def head_mask(volume: Volume, options: SkinOptions | None = None) -> np.ndarray:
             f"the largest bright object fills only {100 * frac:.2f} % of the volume: no head found "
             "(is this a whole-head T1? skull-stripped images have no scalp)"
         )
+    border = np.ones(mask.shape, bool)
+    border[1:-1, 1:-1, 1:-1] = False
+    on_border = float(mask[border].mean())
+    if on_border > 0.5:
+        # A head is an object in air: most of the field of view's edge is background. Noise
+        # or a cropped brain-only volume fills the edge instead.
+        raise VolumeError(
+            f"the bright region covers {100 * on_border:.0f} % of the volume's edge: no head in air found "
+            "(is this a whole-head T1 with background around the head?)"
+        )
     mask = ndimage.binary_closing(mask, structure=ndimage.generate_binary_structure(3, 1), iterations=2)
     mask = fill_holes(mask)
     # The head is open where the field of view cuts it (neck, face); fill slice by slice along

@@ -57,7 +57,11 @@ def load_volume(path: str | Path) -> Volume:
     if path.is_dir():
         raise VolumeError(f"{path} is a folder, not an MRI file (give a .nii or .nii.gz file)")
     try:
-        img = nib.load(str(path))
+        _check_raw_pixdim(path)
+        with _quiet_nibabel():
+            img = nib.load(str(path))
+    except VolumeError:
+        raise
     except Exception as e:  # nibabel raises many types for a file it cannot parse
         raise VolumeError(
             f"{path.name} is not a readable NIfTI image ({type(e).__name__}: {e}); "
@@ -87,6 +91,46 @@ def load_volume(path: str | Path) -> Volume:
         if bad > 0.5 * data.size:
             raise VolumeError(f"{path.name}: {bad} of {data.size} voxels are NaN or inf; the image is unusable")
     return Volume(data=data, image_from_voxel=affine, path=path.resolve())
+
+
+def _check_raw_pixdim(path: Path) -> None:
+    """nibabel silently turns a zero voxel size into 1 mm on load; a header that says 0 is
+    broken and must be fixed, not guessed, so read the raw header first."""
+    import nibabel as nib
+    from nibabel.openers import ImageOpener
+
+    with ImageOpener(str(path)) as f:
+        head = f.read(352)
+    if len(head) < 348:
+        return  # too short to be NIfTI-1: nib.load will say so
+    for klass in (nib.Nifti1Header, nib.Nifti2Header):
+        try:
+            hdr = klass.from_fileobj(__import__("io").BytesIO(head + b"\0" * 1024), check=False)
+        except Exception:
+            continue
+        if hdr.sizeof_hdr != klass.sizeof_hdr:
+            continue
+        ndim = int(hdr["dim"][0])
+        zooms = np.asarray(hdr["pixdim"][1 : 1 + min(3, max(ndim, 0))], float)
+        if zooms.size and (not np.all(np.isfinite(zooms)) or np.any(zooms == 0)) and hdr["sform_code"] == 0:
+            raise VolumeError(
+                f"{path.name}: voxel size {zooms.tolist()} mm has a zero; fix the NIfTI header (pixdim/sform)"
+            )
+        return
+
+
+class _quiet_nibabel:
+    """nibabel logs header fixes to stderr; our errors say what matters in one line."""
+
+    def __enter__(self):
+        import logging
+
+        self._log = logging.getLogger("nibabel.global")
+        self._level = self._log.level
+        self._log.setLevel(logging.CRITICAL)
+
+    def __exit__(self, *exc):
+        self._log.setLevel(self._level)
 
 
 def check_affine(affine: np.ndarray, label: str = "volume") -> None:
