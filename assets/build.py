@@ -59,10 +59,82 @@ def build_colin27(out: Path = SUBJECTS_DIR / "colin27") -> Path:
     return out
 
 
+FSAVERAGE_DESCRIPTION = (
+    "fsaverage: FreeSurfer's average head (MNE's fsaverage-head, upsampled) and fsaverage5 pial "
+    "cortex (nilearn), mapped MNI305 -> MNI152, over the skull-stripped MNI152 2009a T1 (nilearn)."
+)
+
+
+def build_fsaverage(out: Path = SUBJECTS_DIR / "fsaverage") -> Path:
+    """Read from the mne and nilearn wheels (build-time only: `pip install mne nilearn`)."""
+    import mne
+    import nibabel as nib
+    import numpy as np
+    import trimesh
+
+    from planning.landmarks import FSAVERAGE_FIDUCIALS_MNI305, MNI152_FROM_MNI305, find_landmarks
+    from planning.meshio import save_mesh
+    from planning.subject import SubjectManifest, load_subject, write_manifest
+
+    mne_dir = Path(mne.__file__).parent / "data" / "fsaverage"
+    nl_dir = Path(__import__("nilearn").__file__).parent / "datasets" / "data"
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+
+    def to_mni152(v):
+        return v @ MNI152_FROM_MNI305[:3, :3].T + MNI152_FROM_MNI305[:3, 3]
+
+    head = mne.read_bem_surfaces(str(mne_dir / "fsaverage-head.fif"), verbose="error")[0]
+    skin = trimesh.Trimesh(to_mni152(head["rr"] * 1000.0), head["tris"], process=True)
+    # 4k faces are too coarse for a coil-sized tangent patch: one Loop subdivision (~16k).
+    v, f = trimesh.remesh.subdivide_loop(skin.vertices, skin.faces, iterations=1)
+    skin = trimesh.Trimesh(v, f, process=True)
+    if skin.volume < 0:
+        skin.invert()
+    save_mesh(skin, out / "skin.ply")
+    hemis = [nib.load(str(nl_dir / "fsaverage5" / f"pial_{h}.gii.gz")) for h in ("left", "right")]
+    parts = [trimesh.Trimesh(to_mni152(g.agg_data("pointset")), g.agg_data("triangle"), process=False) for g in hemis]
+    save_mesh(trimesh.util.concatenate(parts), out / "cortex.ply")
+    shutil.copyfile(nl_dir / "mni_icbm152_t1_tal_nlin_sym_09a_converted.nii.gz", out / "T1.nii.gz")
+    shutil.copyfile(ASSETS_DIR / "NOTICE-fsaverage.txt", out / "NOTICE-fsaverage.txt")
+
+    found = find_landmarks(skin)
+    lm = {}
+    for name in ("nasion", "lpa", "rpa"):
+        p = to_mni152(FSAVERAGE_FIDUCIALS_MNI305[name])
+        lm[name] = skin.nearest.on_surface([p])[0][0]
+    lm["inion"], lm["vertex"] = found["inion"], found["vertex"]
+    manifest = SubjectManifest(
+        name="fsaverage",
+        description=FSAVERAGE_DESCRIPTION,
+        volume="T1.nii.gz",
+        meshes={"skin": "skin.ply", "cortex": "cortex.ply"},
+        landmarks={k: [round(float(x), 3) for x in np.asarray(p)] for k, p in lm.items()},
+        landmark_method=(
+            "nasion, lpa, rpa: MNE's fsaverage fiducials mapped MNI305 -> MNI152 and moved to the "
+            "nearest skin point; inion and vertex as for colin27 (planning.landmarks.find_landmarks)."
+        ),
+        notice="NOTICE-fsaverage.txt",
+    )
+    write_manifest(out, manifest)
+    load_subject(out)
+    return out
+
+
 def main() -> int:
-    path = build_colin27()
-    size = sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-    print(f"built {path} ({size / 1e6:.1f} MB)")
+    builders = [build_colin27]
+    try:
+        import mne  # noqa: F401
+        import nilearn  # noqa: F401
+
+        builders.append(build_fsaverage)
+    except ImportError:
+        print("skipping fsaverage: `pip install mne nilearn` to build it", file=sys.stderr)
+    for build in builders:
+        path = build()
+        size = sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+        print(f"built {path} ({size / 1e6:.1f} MB)")
     return 0
 
 

@@ -104,3 +104,15 @@ def test_unknown_subject_and_bad_manifest(tmp_path):
         load_subject(tmp_path)
     r = run_cli("subject", "info", str(tmp_path), "--json")
     assert_one_line_error(r, "missing")
+
+
+def test_fsaverage_second_subject():
+    s = load_subject("fsaverage")
+    assert s.skin.is_watertight and s.skin.volume > 0
+    lm = s.landmarks
+    _, d, _ = trimesh.proximity.closest_point(s.skin, np.array(list(lm.values())))
+    assert np.all(d < 2.0)
+    # The cortex sits inside the head, and the T1 (MNI152 2009a) overlaps it.
+    inside = s.skin.contains(s.cortex.vertices[::50])
+    assert inside.mean() > 0.99
+    assert s.volume.sample(s.cortex.vertices[::50]).mean() > 0.1 * s.volume.data.max()
