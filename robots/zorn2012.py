@@ -75,6 +75,8 @@ _R_WRIST0 = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 _TWO_PI = 2.0 * math.pi
 _NONE = np.empty((0, 7))
+_MARGIN_JOINTS = [0, 1, 2, 4, 5]  # J1, J2, J3, J5, J6
+_COST_WEIGHTS = np.array([1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0])
 
 
 def _wrap(a: float) -> float:
@@ -272,8 +274,11 @@ class Zorn2012(Robot):
 
     # --- inverse kinematics ---------------------------------------------------------------
     def _margins(self, S: np.ndarray) -> np.ndarray:
-        """Worst normalised distance to a joint limit, per row of S (negative: outside)."""
-        return np.min(np.minimum(S - self._lo, self._hi - S) / (self._hi - self._lo), axis=-1)
+        """Worst normalised distance to a joint limit, per row of S (negative: outside), over
+        the joints the redundancy can move away from their limits: not J4 (set by the coil's
+        distance from the arm centre) nor J7 (a full turn: its limit is the cable wrap)."""
+        m = np.minimum(S - self._lo, self._hi - S) / (self._hi - self._lo)
+        return np.min(m[..., _MARGIN_JOINTS], axis=-1)
 
     def _margin(self, q: np.ndarray) -> float:
         return float(self._margins(np.asarray(q, float)))
@@ -372,10 +377,17 @@ class Zorn2012(Robot):
 
     # --- redundancy: continuous J3 through the null space ---------------------------------
     def _limit_cost_grad(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gradient and diagonal Hessian of H = sum(((q - mid) / half_range)^2) (Liegeois)."""
+        """Gradient and diagonal Hessian of H = sum(w ((q - mid) / half_range)^2) (Liegeois),
+        w = 0 for J4 and J7 (see `_margins`)."""
         mid = 0.5 * (self._lo + self._hi)
         half = 0.5 * (self._hi - self._lo)
-        return 2.0 * (q - mid) / half**2, 2.0 / half**2
+        return 2.0 * _COST_WEIGHTS * (q - mid) / half**2, 2.0 * _COST_WEIGHTS / half**2
+
+    def limit_cost(self, q: np.ndarray) -> float:
+        """H(q), the joint-limit cost the null-space resolution lowers."""
+        mid = 0.5 * (self._lo + self._hi)
+        half = 0.5 * (self._hi - self._lo)
+        return float(np.sum(_COST_WEIGHTS * ((np.asarray(q, float) - mid) / half) ** 2))
 
     def _best_fixed(self, T, q3, ref: np.ndarray | None):
         """The usable closed-form solution with J3 = q3: nearest `ref`, else the one
@@ -390,19 +402,24 @@ class Zorn2012(Robot):
 
     def _ik_null_space(self, T: np.ndarray, near: np.ndarray | None, iters: int = 12) -> IKResult:
         lo3, hi3 = self._lo[2], self._hi[2]
-        # start: the seed's J3 (continuity along a path), else the best of a coarse J3 sweep
+        # start: the seed's J3 (continuity along a path), else the lowest-cost solution of a
+        # coarse J3 sweep that includes the plan's fixed J3 (so H never ends above it)
         q = None
         if near is not None:
             q = self._best_fixed(T, float(np.clip(near[2], lo3, hi3)), near)
         if q is None:
-            cands = [self._best_fixed(T, float(t), near) for t in np.linspace(lo3, hi3, 11)]
-            cands = [c for c in cands if c is not None]
+            sweep = np.r_[np.linspace(lo3, hi3, 16), self.j3_fixed]
+            cands = []
+            for t in sweep:
+                S, _ = self._solve_fixed(T, float(t))
+                if len(S):
+                    cands.extend(self._usable(S))
             if not cands:
                 sols, reason = self._solve_fixed(T, 0.0)
                 if len(sols) == 0 and "stroke" in reason:
                     return IKResult(IKStatus.OUT_OF_REACH, message=reason)
                 return IKResult(IKStatus.JOINT_LIMIT, message="no J3 within its limits gives a solution inside the joint limits")
-            q = max(cands, key=self._margin)
+            q = min(cands, key=self.limit_cost).copy()
         # follow the self-motion: n spans the Jacobian's null space; a Newton step on the
         # limit cost along n sets the new J3; the closed form re-projects onto the task.
         for _ in range(iters):
@@ -411,15 +428,21 @@ class Zorn2012(Robot):
             if abs(n[2]) < 1e-9:  # the self-motion does not move J3 (arm degenerate): stop
                 break
             g, hdiag = self._limit_cost_grad(q)
-            step = -float(n @ g) / float(n @ (hdiag * n))
-            dq3 = step * n[2]
-            q3 = float(np.clip(q[2] + dq3, lo3, hi3))
-            q_new = self._best_fixed(T, q3, q)
+            dq3 = -float(n @ g) / float(n @ (hdiag * n)) * n[2]
+            H = self.limit_cost(q)
+            q_new = None
+            for _ in range(8):  # backtrack: stay feasible and make H fall
+                q3 = float(np.clip(q[2] + dq3, lo3, hi3))
+                cand = self._best_fixed(T, q3, q)
+                if cand is not None and self.limit_cost(cand) < H:
+                    q_new = cand
+                    break
+                dq3 *= 0.5
             if q_new is None:
                 break
             moved = abs(q_new[2] - q[2])
             q = q_new
-            if moved < 1e-9:
+            if moved < 1e-7:
                 break
         err = pin.log6(pin.SE3(self.fk(q)).actInv(pin.SE3(T))).vector
         if np.linalg.norm(err[:3]) > 1e-6 or np.linalg.norm(err[3:]) > 1e-9:
@@ -427,7 +450,7 @@ class Zorn2012(Robot):
         return IKResult(IKStatus.OK, q=q, solutions=[q])
 
     # --- the plan's J3 ---------------------------------------------------------------------
-    def choose_j3(self, poses, step_deg: float = 1.0) -> J3Choice:
+    def choose_j3(self, poses, step_deg: float = 2.0) -> J3Choice:
         """The J3 value (fixed_j3 mode) that reaches the most of `poses` (robot_from_tool
         4x4s) and, among those, keeps the joints farthest from their limits (Sec. V-B2)."""
         poses = [check_pose(T) for T in poses]
