@@ -110,6 +110,15 @@ def _rot(u: np.ndarray, t: float) -> np.ndarray:
     ])
 
 
+def _cross(a, b) -> np.ndarray:
+    """3-vector cross product (np.cross costs ~10x more for single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _det3(R) -> float:
+    return float(R[0] @ _cross(R[1], R[2]))
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -342,12 +351,12 @@ class Najafi2009(Robot):
         ca = math.cos(self.alpha)
         b1 = math.atan2(ca * math.sin(th1), math.cos(th1))  # Eq. 2.2
         n1, n2 = self.plane_normals(th1, th2)
-        z = np.cross(n1, n2)
-        z /= np.linalg.norm(z)
+        z = _cross(n1, n2)
+        z /= math.sqrt(float(z @ z))
         if z[2] < 0:
             z = -z
         Z1 = np.array([0.0, -math.sin(b1), math.cos(b1)])  # Eq. 2.1 applied to Z0
-        b2 = math.atan2(float(z @ np.cross(n1, Z1)), float(z @ Z1))  # z = Rot(S, b2) Z1, S = n1
+        b2 = math.atan2(float(z @ _cross(n1, Z1)), float(z @ Z1))  # z = Rot(S, b2) Z1, S = n1
         c1, c2 = self._ujoint_angles(z[2])
         t3 = math.atan2(math.sin(th3m) * c1, math.cos(th3m) * c2)  # Eq. 2.9
         th4 = _ujoint(th4m, c1, c2)  # Eq. 2.14
@@ -362,11 +371,12 @@ class Najafi2009(Robot):
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError("the tool pose must be a finite 4x4 matrix")
         R, p = T[:3, :3], T[:3, 3]
-        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or _det3(R) < 0:
             raise ValueError("the tool pose's 3x3 block is not a rotation; orthonormalise it")
         z = R[:, 2]
         r = float(p @ z)
-        miss = float(np.linalg.norm(p - r * z))
+        e = p - r * z
+        miss = math.sqrt(float(e @ e))
         if miss > self.rcm_tol:
             return IKResult(IKStatus.OUT_OF_REACH, message=(
                 f"the probe axis passes {miss:.3g} mm from the remote centre; it must pass through "
@@ -378,7 +388,7 @@ class Najafi2009(Robot):
         b1 = math.atan2(-ca * z[1], sa * z[0] + ca * z[2])  # z in pantograph 1's plane (z . S = 0)
         S = self.S_axis(b1)
         Z1 = np.array([0.0, -math.sin(b1), math.cos(b1)])
-        b2 = math.atan2(float(z @ np.cross(S, Z1)), float(z @ Z1))
+        b2 = math.atan2(float(z @ _cross(S, Z1)), float(z @ Z1))
         M = (_rot(S, b2) @ _rx(b1)).T @ R
         t3 = math.atan2(M[1, 0], M[0, 0])
         q = np.array([b1, b2, t3, r])

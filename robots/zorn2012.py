@@ -408,7 +408,7 @@ class Zorn2012(Robot):
         if near is not None:
             q = self._best_fixed(T, float(np.clip(near[2], lo3, hi3)), near)
         if q is None:
-            sweep = np.r_[np.linspace(lo3, hi3, 16), self.j3_fixed]
+            sweep = np.r_[np.linspace(lo3, hi3, 11), self.j3_fixed]
             cands = []
             for t in sweep:
                 S, _ = self._solve_fixed(T, float(t))
@@ -428,7 +428,10 @@ class Zorn2012(Robot):
             if abs(n[2]) < 1e-9:  # the self-motion does not move J3 (arm degenerate): stop
                 break
             g, hdiag = self._limit_cost_grad(q)
-            dq3 = -float(n @ g) / float(n @ (hdiag * n)) * n[2]
+            slope, curv = float(n @ g), float(n @ (hdiag * n))
+            dq3 = -slope / curv * n[2]
+            if 0.5 * slope * slope / curv < 1e-12 or abs(dq3) < 1e-8:
+                break  # at the optimum along the self-motion (to ~1e-12 in H)
             H = self.limit_cost(q)
             q_new = None
             for _ in range(8):  # backtrack: stay feasible and make H fall
