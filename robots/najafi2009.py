@@ -60,7 +60,7 @@ import numpy as np
 import pinocchio as pin
 
 from robots import urdf_draw as ud
-from robots.base import IKResult, IKStatus, Joint, Robot
+from robots.base import IKResult, IKStatus, Joint, Robot, pose_from_point_axis
 
 # alpha: the +-25 deg yaw/pitch box fits the +-35 deg motor range of Fig. 2-9 (module notes)
 ALPHA_DEG_DEFAULT = 20.0
@@ -235,7 +235,7 @@ class Najafi2009(Robot):
         lo, hi = self._lo, self._hi
         gmax = abs(self.closure(math.radians(25.0))) + 0.05
         base = (
-            ud.cylinder((0, 0, -hb), 100, 10, material="dark")  # circular frame
+            ud.arc(100, x, y, 0.0, 2 * math.pi, 10, 12, 16, "dark", centre=(0, 0, -hb))  # circular frame
             + ud.box((90, 90, -(hb + self.OQ) / 2), (12, 12, self.OQ - hb), material="dark")
             + ud.box((-90, -90, -(hb + self.OQ) / 2), (12, 12, self.OQ - hb), material="dark")
             + ud.box((0, 0, -self.OQ - 30), (192, 192, 60), material="dark")  # actuator housing
@@ -364,6 +364,21 @@ class Najafi2009(Robot):
         return np.array([b1, b2, t3, r])
 
     # --- inverse kinematics -----------------------------------------------------------------
+    def ik_focus(self, focus_mm, direction, near: np.ndarray | None = None) -> IKResult:
+        """Tip at `focus_mm`, probe axis along `direction` (robot frame); the rotation about
+        the axis is free here, so it is kept at `near`'s roll (0 without a seed)."""
+        T = pose_from_point_axis(np.asarray(focus_mm, float), direction)
+        z = T[:3, 2]
+        if z[2] > 1e-9:  # give the pose the roll asked for; ik() reports any other problem
+            ca, sa = math.cos(self.alpha), math.sin(self.alpha)
+            b1 = math.atan2(-ca * z[1], sa * z[0] + ca * z[2])
+            S = self.S_axis(b1)
+            Z1 = np.array([0.0, -math.sin(b1), math.cos(b1)])
+            b2 = math.atan2(float(z @ _cross(S, Z1)), float(z @ Z1))
+            roll = 0.0 if near is None else float(self._q(near)[2])
+            T[:3, :3] = self.fk_thesis(np.array([b1, b2, roll, 0.0]))[:3, :3]
+        return self.ik(T, near)
+
     def ik(self, robot_from_tool: np.ndarray, near: np.ndarray | None = None) -> IKResult:
         """Joints for a probe-tip pose (robot frame, origin O). The probe axis must pass
         through O; the solution is unique on the reachable hemisphere, so `near` is unused."""

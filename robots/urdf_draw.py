@@ -63,10 +63,11 @@ def rod(a, b, radius: float, material: str = "grey") -> str:
 
 
 def arc(radius: float, u, v, angle0: float, angle1: float, width: float, thickness: float,
-        n: int = 8, material: str = "grey") -> str:
-    """An arc of boxes, centre at the link origin, in the plane spanned by unit vectors u, v,
-    from angle0 to angle1 (radians, measured from u toward v)."""
+        n: int = 8, material: str = "grey", centre=(0.0, 0.0, 0.0)) -> str:
+    """An arc of boxes around `centre` (default the link origin), in the plane spanned by
+    unit vectors u, v, from angle0 to angle1 (radians, measured from u toward v)."""
     u, v = np.asarray(u, float), np.asarray(v, float)
+    c = np.asarray(centre, float)
     w = np.cross(u, v)
     out = []
     step = (angle1 - angle0) / n
@@ -76,7 +77,7 @@ def arc(radius: float, u, v, angle0: float, angle1: float, width: float, thickne
         radial = math.cos(t) * u + math.sin(t) * v
         tangent = -math.sin(t) * u + math.cos(t) * v
         R = np.column_stack([tangent, radial, w])
-        out.append(box(radius * radial, (seg, thickness, width), R, material))
+        out.append(box(c + radius * radial, (seg, thickness, width), R, material))
     return "".join(out)
 
 

@@ -209,8 +209,8 @@ class Zorn2012(Robot):
         h = math.pi / 2
         body = []
         # base: the J1 circular guide behind the head (a ring in a coronal plane) and its post
-        body.append(ud.link("base", ud.cylinder((0, -R1 - 30, 0), 0.45 * R1, 20, ud.frame_with_z(y), "dark")
-                            + ud.box((0, -R1 - 30, -0.5 * R1 - 300), (80, 40, 600), material="dark")))
+        body.append(ud.link("base", ud.arc(0.45 * R1, x, z, 0.0, 2 * math.pi, 20, 30, 16, "dark", centre=(0, -R1 - 30, 0))
+                            + ud.box((0, -R1 - 30, -0.45 * R1 - 300), (80, 40, 600), material="dark")))
         # link 1: carriage at -y on the guide, 90 deg arc from the J1 axis (-y) to the J2 axis (z)
         body.append(ud.link("link1", ud.arc(R1, -y, z, 0.0, h, 60, 20, 8)
                             + ud.box((0, -R1 - 15, 0), (70, 30, 70), material="dark")))

@@ -259,3 +259,15 @@ def test_urdf_loads_in_yourdfpy_and_moves_with_the_joints(robot):
         for name, M in robot.fk_links(q).items():
             np.testing.assert_allclose(u.get_transform(name, "base"), M, atol=1e-9)
         np.testing.assert_allclose(u.get_transform("probe", "base"), robot.fk(q), atol=1e-9)
+
+
+def test_ik_focus_keeps_the_free_roll_at_the_seed(robot):
+    q = np.array([math.radians(14.0), math.radians(-9.0), math.radians(70.0), 6.0])
+    T = robot.fk(q)
+    res = robot.ik_focus(T[:3, 3], T[:3, 2], near=q)
+    assert res.ok and np.allclose(res.q, q, atol=1e-10)
+    res = robot.ik_focus(T[:3, 3], T[:3, 2])  # no seed: roll 0
+    assert res.ok and abs(res.q[2]) < 1e-12 and np.allclose(res.q[[0, 1, 3]], q[[0, 1, 3]], atol=1e-10)
+    assert robot.ik_focus([5.0, 0.0, 10.0], [0.0, 0.0, 1.0]).status is IKStatus.OUT_OF_REACH
+    with pytest.raises(ValueError):
+        robot.ik_focus([0.0, 0.0, 1.0], [0.0, 0.0, 0.0])
