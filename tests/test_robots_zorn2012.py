@@ -334,3 +334,40 @@ def test_default_placement_is_colin27_head_centre(robot):
     np.testing.assert_allclose(robot.head_from_robot[:3, 3], [0, -18, 18])
     np.testing.assert_allclose(robot.head_from_robot[:3, :3], np.eye(3))
     assert robot.params["arc1_deg"] == robot.params["arc2_deg"] == robot.params["arc3_deg"] == 90.0
+
+
+def test_j4_stroke_covers_the_colin27_scalp_from_the_default_arm_centre(robot):
+    """Colin27's scalp above the horizontal through the default centre lies within the coil
+    centre's reach [rho0 - 80, rho0] mm, with room to retract."""
+    from pathlib import Path
+
+    import nibabel as nib
+
+    path = Path(__file__).resolve().parents[1] / "assets/source/colin27/scalp_2562.surf.gii"
+    g = nib.load(str(path))
+    v = next(a.data for a in g.darrays if a.data.dtype.kind == "f").astype(float)
+    d = v - robot.head_from_robot[:3, 3]
+    r = np.linalg.norm(d, axis=1)[d[:, 2] > 0]
+    assert robot.rho0 - robot.stroke < r.min() and r.max() < robot.rho0 - 30.0
+    # and the centre is central: the scalp radius varies by less than +-15 mm around it
+    assert r.max() - r.min() < 30.0
+
+
+def test_null_space_follows_a_path_continuously(robot):
+    """Seeded with the previous solution, the continuous resolution moves every joint a
+    little per step along a coil path over the vertex (C3 -> Cz -> C4), J3 included."""
+    prev = None
+    path = []
+    for t in np.linspace(-1.0, 1.0, 81):  # 120 deg of arc in 1.5 deg steps
+        a = t * math.radians(60)
+        v = np.array([math.sin(a), -0.1, math.cos(a)])
+        v /= np.linalg.norm(v)
+        res = robot.ik(pose_from_point_axis(92 * v, -v), near=prev, redundancy="null_space")
+        assert res.ok, res.message
+        if prev is not None:
+            step = np.abs(res.q - prev)
+            assert step[[0, 1, 2, 4, 5]].max() < math.radians(3), np.degrees(step)
+        prev = res.q
+        path.append(res.q)
+    j3 = np.array(path)[:, 2]
+    assert np.ptp(j3) > math.radians(10)  # J3 does vary along the path
