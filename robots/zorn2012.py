@@ -453,9 +453,10 @@ class Zorn2012(Robot):
         return IKResult(IKStatus.OK, q=q, solutions=[q])
 
     # --- the plan's J3 ---------------------------------------------------------------------
-    def choose_j3(self, poses, step_deg: float = 2.0) -> J3Choice:
+    def choose_j3(self, poses, step_deg: float = 2.0, apply: bool = False) -> J3Choice:
         """The J3 value (fixed_j3 mode) that reaches the most of `poses` (robot_from_tool
-        4x4s) and, among those, keeps the joints farthest from their limits (Sec. V-B2)."""
+        4x4s) and, among those, keeps the joints farthest from their limits (Sec. V-B2).
+        With `apply`, the robot then holds J3 there."""
         poses = [check_pose(T) for T in poses]
         if not poses:
             raise ValueError("choose_j3 needs at least one pose")
@@ -472,4 +473,6 @@ class Zorn2012(Robot):
             if best is None or key > best[0]:
                 best = (key, float(q3), ok)
         (_, margin), q3, ok = best
+        if apply:
+            self.set_j3(q3)
         return J3Choice(j3=q3, margin=float(margin) if ok.any() else 0.0, reachable=ok)

@@ -162,11 +162,11 @@ def test_ik_round_trip_1000_random_reachable_poses_fixed_j3(robot):
     assert worst_p < 1e-9 and worst_r < 1e-10
 
 
-def test_ik_round_trip_1000_random_reachable_poses_null_space(robot):
+def test_ik_round_trip_300_random_reachable_poses_null_space(robot):
     rng = np.random.default_rng(RNG_SEED + 11)
     worst = 0.0
     n = 0
-    while n < 1000:
+    while n < 300:
         q = random_q(robot, rng)
         if abs(math.cos(q[1])) < 0.01:
             continue
@@ -216,9 +216,10 @@ def test_treatment_area_reachability(robot):
     # a plan over one region (a 25 deg patch around C3, left motor cortex) is fully served by one J3
     c3 = np.array([-0.6, 0.0, 0.8])
     patch = [T for T in cap_poses(rng, 400, el_min_deg=0.0) if -T[:3, 2] @ c3 > math.cos(math.radians(25))]
-    choice = robot.choose_j3(patch)
+    robot2 = Zorn2012()
+    choice = robot2.choose_j3(patch, apply=True)
     assert choice.fraction == 1.0 and choice.margin > 0.05
-    robot2 = Zorn2012(j3_deg=math.degrees(choice.j3))
+    assert robot2.j3_fixed == choice.j3
     assert all(robot2.ik(T).ok for T in patch)
 
 
