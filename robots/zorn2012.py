@@ -75,6 +75,7 @@ _R_WRIST0 = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 _TWO_PI = 2.0 * math.pi
 _NONE = np.empty((0, 7))
+_EYE3 = np.eye(3)
 _MARGIN_JOINTS = [0, 1, 2, 4, 5]  # J1, J2, J3, J5, J6
 _COST_WEIGHTS = np.array([1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0])
 
@@ -113,7 +114,9 @@ def check_pose(T: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(T)):
         raise ValueError("the tool pose contains NaN or inf; give finite numbers")
     R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if det < 0 or np.abs(R.T @ R - _EYE3).max() > 1e-6:
         raise ValueError("the tool pose's 3x3 block is not a rotation; orthonormalise it")
     return T
 
@@ -163,6 +166,8 @@ class Zorn2012(Robot):
         ]
         self._lo = self.lower
         self._hi = self.upper
+        self._span = self._hi - self._lo
+        self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
         self.set_j3(math.radians(j3_deg))
         self._urdf = self._build_urdf()
         self.model = pin.buildModelFromXML(self._urdf)
@@ -309,16 +314,27 @@ class Zorn2012(Robot):
                 f"{math.degrees(math.asin(min(1.0, abs(py)))):.1f} deg"
             )
         a = math.asin(max(-1.0, min(1.0, s2)))
-        R = T[:3, :3]
+        R = T[:3, :3].tolist()
         out = np.empty((4, 7))
         for k, q2 in enumerate((a, _wrap(math.pi - a))):
-            ux, uz = -c3 * math.cos(q2), s3
+            c2, s2_ = math.cos(q2), math.sin(q2)
+            ux, uz = -c3 * c2, s3
             q1 = _wrap(math.atan2(px, pz) - math.atan2(ux, uz))
-            # W = (Ry(q1) Rz(q2) Ry(q3) R_WRIST0)^T R, written out to keep the call cheap
-            W = _R_WRIST0.T @ (_ry(q3).T @ (_rz(q2).T @ (_ry(q1).T @ R)))
-            q6 = math.asin(max(-1.0, min(1.0, W[0, 2])))
-            q5 = math.atan2(-W[1, 2], W[2, 2])
-            q7 = math.atan2(-W[0, 1], W[0, 0])
+            c1, s1 = math.cos(q1), math.sin(q1)
+            # F3 = Ry(q1) Rz(q2) Ry(q3), written out; the wrist rotation is
+            # W = (F3 R_WRIST0)^T R, whose rows are rows 1, 2, 0 of A = F3^T R.
+            F = (
+                (c1 * c2 * c3 - s1 * s3, -c1 * s2_, c1 * c2 * s3 + s1 * c3),
+                (s2_ * c3, c2, s2_ * s3),
+                (-s1 * c2 * c3 - c1 * s3, s1 * s2_, -s1 * c2 * s3 + c1 * c3),
+            )
+
+            def A(i, j):
+                return F[0][i] * R[0][j] + F[1][i] * R[1][j] + F[2][i] * R[2][j]
+
+            q6 = math.asin(max(-1.0, min(1.0, A(1, 2))))  # W[0, 2]
+            q5 = math.atan2(-A(2, 2), A(0, 2))  # -W[1, 2], W[2, 2]
+            q7 = math.atan2(-A(1, 1), A(1, 0))  # -W[0, 1], W[0, 0]
             out[2 * k] = (q1, q2, q3, d, q5, q6, q7)
             # the other wrist branch (|J6| > 90 deg): outside the limits, kept for the reason
             out[2 * k + 1] = (q1, q2, q3, d, _wrap(q5 + math.pi), _wrap(math.pi - q6), _wrap(q7 + math.pi))
@@ -337,27 +353,31 @@ class Zorn2012(Robot):
     def _pick(self, sols: np.ndarray, near: np.ndarray | None, reason: str) -> IKResult:
         if len(sols) == 0:
             return IKResult(IKStatus.JOINT_LIMIT if "J3 at" in reason else IKStatus.OUT_OF_REACH, message=reason)
-        inside = sols[np.all((sols >= self._lo - 1e-9) & (sols <= self._hi + 1e-9), axis=1)]
-        if len(inside) == 0:
+        lo, hi = self._lo_list, self._hi_list
+        rows = sols.tolist()
+        inside = [r for r in rows if all(l - 1e-9 <= v <= u + 1e-9 for v, l, u in zip(r, lo, hi))]
+        if not inside:
             # name the joints the least-bad solution breaks
             excess = np.sum(np.maximum(self._lo - sols, 0) + np.maximum(sols - self._hi, 0), axis=1)
             best = sols[int(np.argmin(excess))]
             bad = [
                 f"{j.name}={v / j.scale:.1f} {j.unit} (limits {j.lower:g}..{j.upper:g})"
-                for j, v, lo, hi in zip(self.joints, best, self._lo, self._hi)
-                if v < lo - 1e-9 or v > hi + 1e-9
+                for j, v, lo_, hi_ in zip(self.joints, best, self._lo, self._hi)
+                if v < lo_ - 1e-9 or v > hi_ + 1e-9
             ]
             return IKResult(IKStatus.JOINT_LIMIT, message="every solution breaks a joint limit: " + ", ".join(bad))
-        regular = inside[self._sigmas(inside) > 1e-3]
-        if len(regular) == 0:
-            return IKResult(IKStatus.SINGULAR, q=inside[0].copy(), message=(
+        regular = [r for r in inside if abs(math.cos(r[1]) * math.cos(r[2])) > 1e-3]
+        if not regular:
+            return IKResult(IKStatus.SINGULAR, q=np.array(inside[0]), message=(
                 "the J4 line lies in the plane of the J1 and J2 axes (J2 = +-90 deg): singular"))
-        if near is not None:
-            key = np.sum(((regular - near) / (self._hi - self._lo)) ** 2, axis=1)
+        S = np.array(regular)
+        if len(regular) == 1:
+            order = [0]
+        elif near is not None:
+            order = np.argsort(np.sum(((S - near) / self._span) ** 2, axis=1), kind="stable")
         else:
-            key = -self._margins(regular)
-        order = np.argsort(key, kind="stable")
-        sols_sorted = [regular[i].copy() for i in order]
+            order = np.argsort(-self._margins(S), kind="stable")
+        sols_sorted = [S[i] for i in order]
         return IKResult(IKStatus.OK, q=sols_sorted[0], solutions=sols_sorted)
 
     def ik(self, robot_from_tool: np.ndarray, near: np.ndarray | None = None,
