@@ -38,9 +38,10 @@ Chosen dimensions (the paper gives none; all are constructor parameters):
   horizontal plane through that centre.
 - rho0 = 150 mm: the retracted coil clears a 103 mm scalp by ~47 mm, and the 80 mm stroke
   reaches 70 mm, inside any adult scalp, so contact is always reachable (force control).
-- arc radii 320/290/260 mm: each link smaller than the one carrying it (Sec. IV-B1b), all
-  outside rho0 + wrist height + 50 mm head motion, so the arm can never touch the head;
-  only the coil reaches the head, along J4, which the force control governs.
+- arc radii 320/290/260 mm: each link smaller than the one carrying it (Sec. IV-B1b); the
+  innermost clears the retracted wrist (rho0 + 95 = 245 mm) and stays > 100 mm off a
+  103 mm scalp even with the head 50 mm off-centre, so the arm never touches the head;
+  only the coil reaches it, along J4, which the force control governs.
 - wrist guides of radius 95 mm (J5) and 80 mm (J6) around the coil centre: beyond the
   60 mm zone where the coil's field disturbs ferromagnetic parts (Sec. III-B).
 
@@ -49,7 +50,12 @@ the horizontal (above the shoulders); J2 +-150 deg (the links may swing over the
 radius of 290 mm, far from the face); J3 +-75 deg keeps 15 deg from the folded/extended RR
 singularities; J4 0..80 mm at <= 6 mm/s (Sec. IV-C1); J5, J6 +-40 deg (coil tangency on a
 non-spherical head with the head centre up to 50 mm off the arm centre, Sec. IV-B3);
-J7 +-180 deg ("any value should be reachable", Sec. III-A).
+J7 +-180 deg ("any value should be reachable", Sec. III-A). Speeds: J4 6 mm/s (paper);
+J1-J3 10 deg/s, J5-J6 15 deg/s, J7 30 deg/s (chosen: "limited for safety", Sec. V-C2).
+
+With J3 held, the arm reaches J4 directions p with |p_y| <= cos(J3) (only J2 and J3 move
+p out of the coronal plane), and J2 = +-90 deg is singular (p in the plane of the J1 and
+J2 axes); `ik` reports both.
 """
 
 from __future__ import annotations
