@@ -41,9 +41,9 @@ all motors, i.e. from [-35, -35, -90, -90] to [35, 35, 90, 90] deg" (Fig. 2-9) f
 +-25 deg yaw/pitch of Table 2-1. With the two-plane closure, the +-25 deg box needs motor
 angles up to 35.05 deg at alpha = 20 deg (exactly 35 deg at alpha = 19.92 deg); the corners
 (+-25, +-25) set the bound, the single axes need only 26.4 deg. The other reading, Eq. 2.2
-alone mapping 25 deg to 35 deg (alpha = 48.2 deg), would need 77 deg at the corners, with
-the probe line within 0.2 deg of an input axis (the pantographs' singularity, Sec. 2.3):
-not a usable design. alpha = 20 deg puts the input shafts (192 mm footprint) 35 mm above O,
+alone mapping 25 deg to 35 deg (alpha = 48.2 deg), would need 77 deg at the corners, the
+probe line coming within 22 deg of an input axis, where that pantograph folds flat (the
+singularity of Sec. 2.3); at alpha = 20 deg the closest approach is 47 deg. alpha = 20 deg puts the input shafts (192 mm footprint) 35 mm above O,
 the remote centre "outside the wrist mechanism" (Sec. 2.1).
 
 The positioning stage (the thesis's 3-DOF SCARA) is modelled as an XYZ carriage that is
