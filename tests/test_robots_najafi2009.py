@@ -167,6 +167,12 @@ def test_motor_range_matches_the_thesis_simulation(robot):
         for v in robot.motors_from_joints(np.radians([25 * s1, 25 * s2, 0, 0]))[:2]
     )
     assert 34.0 < worst < 36.0
+    # and the probe line stays far from both input axes (where a pantograph folds flat)
+    closest = min(
+        math.degrees(math.acos(abs(robot.fk(np.radians([25 * s1, 25 * s2, 0, 0]))[:3, 2] @ axis)))
+        for s1 in (-1, 1) for s2 in (-1, 1) for axis in (robot.X_t, robot.Y_t)
+    )
+    assert closest > 45.0
 
 
 def test_ik_round_trip_1000_random_reachable_poses(robot):
