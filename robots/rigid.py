@@ -1,0 +1,87 @@
+"""Small rigid-motion helpers on 4x4 `a_from_b` matrices (mm, rad) for the simulated room.
+
+Plain numpy: these run inside 1 kHz loops on 3x3/4x4 matrices, where numpy's per-call cost
+matters more than generality.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector `w` (axis * angle, rad), Rodrigues' formula."""
+    w = np.asarray(w, float)
+    th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    K = skew(w)
+    if th < 1e-9:
+        return np.eye(3) + K
+    return np.eye(3) + (math.sin(th) / th) * K + ((1.0 - math.cos(th)) / (th * th)) * (K @ K)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (rad) of a rotation matrix; the inverse of `exp_so3` for angles < pi."""
+    R = np.asarray(R, float)
+    c = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    th = math.acos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-7:
+        return 0.5 * v
+    if math.pi - th < 1e-5:
+        # Near pi the antisymmetric part vanishes: take the axis from the symmetric part.
+        B = 0.5 * (R + np.eye(3))
+        i = int(np.argmax(np.diag(B)))
+        axis = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
+        if np.dot(axis, v) < 0:
+            axis = -axis
+        return th * axis / np.linalg.norm(axis)
+    return (th / (2.0 * math.sin(th))) * v
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """Angle (rad) of a rotation matrix."""
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+def make_pose(R: np.ndarray | None = None, p: np.ndarray | None = None) -> np.ndarray:
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    if p is not None:
+        T[:3, 3] = p
+    return T
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 (transpose of the rotation, no general inverse)."""
+    Ti = np.eye(4)
+    R = T[:3, :3]
+    Ti[:3, :3] = R.T
+    Ti[:3, 3] = -R.T @ T[:3, 3]
+    return Ti
+
+
+def pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(translation distance in mm, rotation angle in rad) between two poses of one frame
+    expressed in the same parent frame."""
+    dp = a[:3, 3] - b[:3, 3]
+    return float(math.sqrt(float(dp @ dp))), rotation_angle(a[:3, :3].T @ b[:3, :3])
+
+
+def is_rigid(T: np.ndarray, tol: float = 1e-6) -> bool:
+    T = np.asarray(T)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        return False
+    R = T[:3, :3]
+    return (
+        np.allclose(R.T @ R, np.eye(3), atol=tol)
+        and abs(np.linalg.det(R) - 1.0) < tol
+        and np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=tol)
+    )

@@ -1,0 +1,275 @@
+"""A simulated optical tracker (Polaris-like): noise, frame rate, latency, occlusion, drift.
+
+Error model (defaults), after the seeds:
+- position noise 0.25 mm RMS (3-D), white, per marker and frame: "The Polaris accuracy is
+  in the order of 0.25 mm, with a measurement rate of 30 Hz and a time drift estimated to
+  be equal to 0.3 mm in 30 min" (Zorn 2012, Sec. VI, seed 001); Kim & Lee 2016 quote the
+  same ~0.25 mm (Sec. III-E, seed 000).
+- rotation noise from the marker's size: fiducial noise of the same size as the position
+  noise acting over a lever arm of the marker's size L gives an angle of about
+  position_rms / L (3-D RMS, rad): 0.25 mm / 50 mm = 0.29 deg.
+- drift: a common-mode offset of every reported position growing linearly at
+  0.3 mm per 30 min (Zorn 2012, Sec. VI) in a seeded random direction (a camera that
+  warms up moves every marker alike, so relative poses are nearly unaffected).
+- frames at `rate_hz` (default 60 Hz; Zorn's Polaris ran at 30 Hz), each delivered
+  `latency_s` after it was sampled, in order (a latency spike delays the frames behind
+  it too).
+- occlusion: per marker, a rule of its true pose (default: the tool marker is hidden when
+  its normal turns more than 60 deg away from the camera), plus scheduled dropouts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Mapping
+
+import numpy as np
+
+from robots.rigid import exp_so3
+from robots.tracking import TOOL, Measurement
+
+OcclusionRule = Callable[[np.ndarray], bool]  # True: the marker is hidden at this true pose
+
+
+class FacingAway:
+    """Hidden when the marker's normal points more than `max_angle_deg` away from the camera
+    (a passive marker's spheres merge or vanish when seen edge-on), or when the marker is
+    nearer/further than the working volume allows.
+
+    The camera sits at the tracker frame's origin. `normal` is the marker face's normal in
+    the marker frame.
+    """
+
+    def __init__(
+        self,
+        max_angle_deg: float = 60.0,
+        normal: Iterable[float] = (0.0, 0.0, 1.0),
+        min_distance_mm: float | None = None,
+        max_distance_mm: float | None = None,
+    ) -> None:
+        if not 0.0 < max_angle_deg <= 180.0:
+            raise ValueError(f"max_angle_deg must be in (0, 180], got {max_angle_deg}")
+        n = np.asarray(normal, float)
+        if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-12:
+            raise ValueError("normal must be a non-zero 3-vector in the marker frame")
+        self.normal = n / np.linalg.norm(n)
+        self.max_angle_deg = float(max_angle_deg)
+        self._cos_max = math.cos(math.radians(max_angle_deg))
+        self.min_distance_mm = min_distance_mm
+        self.max_distance_mm = max_distance_mm
+
+    def angle_deg(self, tracker_from_marker: np.ndarray) -> float:
+        """Angle between the marker's normal and the direction from the marker to the camera."""
+        p = tracker_from_marker[:3, 3]
+        d = float(np.linalg.norm(p))
+        if d < 1e-9:
+            return 180.0
+        n = tracker_from_marker[:3, :3] @ self.normal
+        return math.degrees(math.acos(max(-1.0, min(1.0, float(-(n @ p)) / d))))
+
+    def __call__(self, tracker_from_marker: np.ndarray) -> bool:
+        p = tracker_from_marker[:3, 3]
+        d = math.sqrt(float(p @ p))
+        if self.min_distance_mm is not None and d < self.min_distance_mm:
+            return True
+        if self.max_distance_mm is not None and d > self.max_distance_mm:
+            return True
+        if d < 1e-9:
+            return True
+        n = tracker_from_marker[:3, :3] @ self.normal
+        return float(-(n @ p)) / d < self._cos_max
+
+
+@dataclass(frozen=True)
+class Dropout:
+    """The listed markers (all if None) are not reported for frames sampled in [start, end)."""
+
+    start_s: float
+    end_s: float
+    markers: tuple[str, ...] | None = None
+
+    def covers(self, t: float, name: str) -> bool:
+        return self.start_s <= t < self.end_s and (self.markers is None or name in self.markers)
+
+
+@dataclass(frozen=True)
+class LatencySpike:
+    """Frames sampled in [start, end) arrive `extra_s` later than usual."""
+
+    start_s: float
+    end_s: float
+    extra_s: float
+
+
+def _default_occlusion() -> dict[str, OcclusionRule]:
+    return {TOOL: FacingAway(60.0)}
+
+
+@dataclass
+class TrackerConfig:
+    rate_hz: float = 60.0
+    latency_s: float = 0.020
+    position_rms_mm: float = 0.25  # 3-D RMS (Zorn 2012 Sec. VI; Kim & Lee 2016 Sec. III-E)
+    marker_size_mm: float = 50.0
+    rotation_rms_deg: float | None = None  # 3-D RMS; None: position_rms / marker_size (rad)
+    drift_mm_per_30min: float = 0.3  # Zorn 2012, Sec. VI
+    occlusion: dict[str, OcclusionRule] = field(default_factory=_default_occlusion)
+    dropouts: tuple[Dropout, ...] = ()
+    latency_spikes: tuple[LatencySpike, ...] = ()
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("rate_hz", self.rate_hz, lambda v: 0 < v <= 1000, "a rate in (0, 1000] Hz"),
+            ("latency_s", self.latency_s, lambda v: 0 <= v < 10, "a latency in [0, 10) s"),
+            ("position_rms_mm", self.position_rms_mm, lambda v: v >= 0, ">= 0"),
+            ("marker_size_mm", self.marker_size_mm, lambda v: v > 0, "> 0"),
+            ("drift_mm_per_30min", self.drift_mm_per_30min, lambda v: v >= 0, ">= 0"),
+        ]
+        if self.rotation_rms_deg is not None:
+            checks.append(("rotation_rms_deg", self.rotation_rms_deg, lambda v: v >= 0, ">= 0"))
+        for name, value, ok, want in checks:
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok(value)):
+                raise ValueError(f"tracker {name} = {value!r} is not valid: use {want}")
+        for d in self.dropouts:
+            if not d.end_s >= d.start_s:
+                raise ValueError(f"dropout ends ({d.end_s}) before it starts ({d.start_s}): swap them")
+        for s in self.latency_spikes:
+            if not (s.end_s >= s.start_s and s.extra_s >= 0):
+                raise ValueError("latency spike needs end_s >= start_s and extra_s >= 0")
+
+    @property
+    def position_sigma_mm(self) -> float:
+        """Per-axis standard deviation of the position noise."""
+        return self.position_rms_mm / math.sqrt(3.0)
+
+    @property
+    def rotation_sigma_rad(self) -> float:
+        """Per-axis standard deviation of the rotation noise (rotation vector)."""
+        rms = (
+            self.position_rms_mm / self.marker_size_mm
+            if self.rotation_rms_deg is None
+            else math.radians(self.rotation_rms_deg)
+        )
+        return rms / math.sqrt(3.0)
+
+
+class SimulatedTracker:
+    """Turns true marker poses into what a Polaris would report.
+
+    `measure(t, truth)` is one frame sampled at t (noise, drift, occlusion, dropouts);
+    `step(now, truth)` runs the camera: it samples a frame whenever one is due at the
+    configured rate and returns the frames whose latency has elapsed by `now`. Call `step`
+    at least at the tracker's rate (e.g. every control cycle).
+    """
+
+    def __init__(self, config: TrackerConfig | None = None, seed: int | np.random.Generator = 0) -> None:
+        self.config = TrackerConfig() if config is None else config
+        self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        u = self.rng.standard_normal(3)
+        self.drift_direction = u / np.linalg.norm(u)
+        self._period = 1.0 / self.config.rate_hz
+        self._next_sample: float | None = None
+        self._pending: deque[tuple[float, list[Measurement]]] = deque()
+        self._last_delivery = -math.inf
+        self._latest: dict[str, Measurement] = {}
+
+    # --- the error model --------------------------------------------------------------
+    def drift_mm(self, t: float) -> np.ndarray:
+        """Common-mode position offset at time t (s since the session's t = 0)."""
+        return self.drift_direction * (self.config.drift_mm_per_30min / 1800.0) * max(t, 0.0)
+
+    def latency_at(self, t: float) -> float:
+        extra = sum(s.extra_s for s in self.config.latency_spikes if s.start_s <= t < s.end_s)
+        return self.config.latency_s + extra
+
+    def visible(self, t: float, name: str, tracker_from_marker: np.ndarray) -> bool:
+        if any(d.covers(t, name) for d in self.config.dropouts):
+            return False
+        rule = self.config.occlusion.get(name)
+        return rule is None or not rule(tracker_from_marker)
+
+    def measure(self, t: float, truth: Mapping[str, np.ndarray]) -> list[Measurement]:
+        """One frame sampled at time t from the true poses `truth` (name -> tracker_from_marker)."""
+        cfg = self.config
+        names = list(truth)
+        noise = self.rng.standard_normal((len(names), 6))
+        drift = self.drift_mm(t)
+        sp, sr = cfg.position_sigma_mm, cfg.rotation_sigma_rad
+        out = []
+        for i, name in enumerate(names):
+            T = np.asarray(truth[name], float)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError(f"true pose of {name!r} must be a finite 4x4 matrix")
+            if not self.visible(t, name, T):
+                out.append(Measurement(t, name, None, False))
+                continue
+            M = np.empty((4, 4))
+            M[:3, :3] = exp_so3(sr * noise[i, 3:]) @ T[:3, :3]
+            M[:3, 3] = T[:3, 3] + sp * noise[i, :3] + drift
+            M[3] = (0.0, 0.0, 0.0, 1.0)
+            out.append(Measurement(t, name, M, True))
+        return out
+
+    # --- the camera running in time ---------------------------------------------------
+    def step(
+        self,
+        now: float,
+        truth: Mapping[str, np.ndarray] | Callable[[], Mapping[str, np.ndarray]],
+    ) -> list[Measurement]:
+        """Advance the camera to `now`. `truth` holds the true poses at `now` (or is a
+        callable returning them, called only when a frame is sampled). Returns the frames
+        delivered by `now`, oldest first, each stamped with its sample time and `received`."""
+        if self._next_sample is None:
+            self._next_sample = now
+        if now >= self._next_sample - 1e-12:
+            poses = truth() if callable(truth) else truth
+            frame = self.measure(now, poses)
+            due = max(now + self.latency_at(now), self._last_delivery)
+            self._last_delivery = due
+            self._pending.append((due, frame))
+            # stay on the frame grid; if the caller stepped past several frames, skip them
+            k = max(1, math.floor((now - self._next_sample) / self._period + 1e-9) + 1)
+            self._next_sample += k * self._period
+        delivered: list[Measurement] = []
+        while self._pending and self._pending[0][0] <= now + 1e-12:
+            _, frame = self._pending.popleft()
+            for m in frame:
+                m = Measurement(m.timestamp, m.name, m.pose, m.valid, received=now)
+                self._latest[m.name] = m
+                delivered.append(m)
+        return delivered
+
+    def latest(self, name: str) -> Measurement | None:
+        """The most recent delivered measurement of `name` (valid or not)."""
+        return self._latest.get(name)
+
+
+def random_faults(
+    rng: np.random.Generator,
+    duration_s: float,
+    *,
+    dropouts_per_min: float = 2.0,
+    mean_dropout_s: float = 0.3,
+    spikes_per_min: float = 2.0,
+    mean_spike_s: float = 0.5,
+    mean_extra_latency_s: float = 0.15,
+    markers: tuple[str, ...] | None = None,
+) -> tuple[tuple[Dropout, ...], tuple[LatencySpike, ...]]:
+    """Seeded random dropouts and latency spikes over [0, duration) for fault injection."""
+
+    def events(rate_per_min: float) -> np.ndarray:
+        n = rng.poisson(rate_per_min * duration_s / 60.0)
+        return np.sort(rng.uniform(0.0, duration_s, n))
+
+    drops = tuple(
+        Dropout(float(t), float(t + rng.exponential(mean_dropout_s)),
+                None if markers is None else (markers[int(rng.integers(len(markers)))],))
+        for t in events(dropouts_per_min)
+    )
+    spikes = tuple(
+        LatencySpike(float(t), float(t + rng.exponential(mean_spike_s)), float(rng.exponential(mean_extra_latency_s)))
+        for t in events(spikes_per_min)
+    )
+    return drops, spikes
