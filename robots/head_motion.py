@@ -1,0 +1,216 @@
+"""How the subject's head moves during a session: `tracker_from_head(t)`.
+
+A `HeadMotion` starts from the head's pose at t = 0 and applies the sum of its components,
+each a translation and a rotation (about a pivot, by default the head frame's origin)
+expressed in the tracker frame:
+
+- `SeatedDrift`: the slow wander of a seated subject, "the position of the subject can
+  slowly vary of a few centimeters during a session" (Zorn 2012, Sec. III, seed 001):
+  a smooth Gaussian-like random process (random-phase sum of slow sinusoids with a
+  random-walk spectrum), order 1-2 cm over 30 min, with rotations of about a degree.
+- `Shift`: a slow deliberate displacement, e.g. Zorn's 15 mm (Sec. VI-A) at a few mm/s,
+  with a minimum-jerk profile.
+- `Jump`: a sudden motion, e.g. 12 mm within 50 ms (what the supervisor must stop on).
+- `Oscillation`: a periodic displacement, e.g. the vertical seat motion of Zorn's
+  compensation experiment (Fig. 18).
+
+Every model is deterministic given its seed and can be evaluated at any t.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import Iterable
+
+import numpy as np
+
+from robots.rigid import exp_so3, is_rigid
+
+
+def _unit(v: Iterable[float], what: str) -> np.ndarray:
+    v = np.asarray(v, float)
+    n = float(np.linalg.norm(v)) if v.shape == (3,) else 0.0
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError(f"{what} must be a non-zero 3-vector")
+    return v / n
+
+
+def minimum_jerk(s: float) -> float:
+    """Minimum-jerk profile 0 -> 1 for s in [0, 1] (clamped outside); peak rate 1.875."""
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+class Component(ABC):
+    @abstractmethod
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(translation in mm, rotation vector in rad), both in the tracker frame."""
+
+
+class Still(Component):
+    def at(self, t):
+        return np.zeros(3), np.zeros(3)
+
+
+class SeatedDrift(Component):
+    """Slow smooth wander. Per axis, x(t) = sum_k a_k (cos(w_k t + phi_k) - cos(phi_k)), with
+    periods log-spaced in [shortest, longest] and a_k ~ f_k^-1/2 (a random walk's 1/f^2
+    power spectrum sampled on a log grid), scaled so that each axis has standard deviation
+    `position_sd_mm` about its mean. The displacement from t = 0 then has an RMS of about
+    sqrt(6) * sd in 3-D once t exceeds half the longest period (12 mm for the default 5 mm).
+    """
+
+    def __init__(
+        self,
+        seed: int | np.random.Generator = 0,
+        position_sd_mm: float = 5.0,
+        rotation_sd_deg: float = 0.7,
+        shortest_period_s: float = 60.0,
+        longest_period_s: float = 3600.0,
+        n_components: int = 16,
+    ) -> None:
+        if not (position_sd_mm >= 0 and rotation_sd_deg >= 0):
+            raise ValueError("drift standard deviations must be >= 0")
+        if not (0 < shortest_period_s < longest_period_s and n_components >= 1):
+            raise ValueError("drift needs 0 < shortest_period_s < longest_period_s and n_components >= 1")
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        f = np.geomspace(1.0 / longest_period_s, 1.0 / shortest_period_s, n_components)
+        a = f**-0.5
+        a *= math.sqrt(2.0) / math.sqrt(np.sum(a**2))  # sum a^2 / 2 = 1: unit variance per axis
+        self.omega = 2.0 * math.pi * f
+        self.amp_p = position_sd_mm * a[:, None] * np.ones((1, 3))
+        self.amp_r = math.radians(rotation_sd_deg) * a[:, None] * np.ones((1, 3))
+        self.phase_p = rng.uniform(0.0, 2.0 * math.pi, (n_components, 3))
+        self.phase_r = rng.uniform(0.0, 2.0 * math.pi, (n_components, 3))
+
+    def at(self, t):
+        wt = (self.omega * t)[:, None]
+        d = np.sum(self.amp_p * (np.cos(wt + self.phase_p) - np.cos(self.phase_p)), axis=0)
+        r = np.sum(self.amp_r * (np.cos(wt + self.phase_r) - np.cos(self.phase_r)), axis=0)
+        return d, r
+
+
+class _Ramp(Component):
+    """A displacement (and rotation) reached from `start_s` over `duration_s` by minimum jerk."""
+
+    def __init__(self, start_s: float, displacement_mm, rotation_deg: float, rotation_axis, duration_s: float):
+        if not (duration_s > 0 and math.isfinite(start_s)):
+            raise ValueError("a head motion needs a finite start and a positive duration")
+        self.start_s = float(start_s)
+        self.duration_s = float(duration_s)
+        self.displacement = np.asarray(displacement_mm, float)
+        if self.displacement.shape != (3,) or not np.all(np.isfinite(self.displacement)):
+            raise ValueError("displacement_mm must be a finite 3-vector (tracker frame, mm)")
+        self.rotation = math.radians(rotation_deg) * _unit(rotation_axis, "rotation_axis")
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + self.duration_s
+
+    def at(self, t):
+        s = minimum_jerk((t - self.start_s) / self.duration_s)
+        return s * self.displacement, s * self.rotation
+
+
+class Shift(_Ramp):
+    """A slow deliberate displacement: `distance_mm` along `direction` at an average
+    `speed_mm_s` (minimum jerk: the peak speed is 1.875 x the average)."""
+
+    def __init__(self, start_s: float = 5.0, distance_mm: float = 15.0, direction=(1.0, 0.0, 0.0),
+                 speed_mm_s: float = 3.0, rotation_deg: float = 0.0, rotation_axis=(0.0, 0.0, 1.0)):
+        if not speed_mm_s > 0:
+            raise ValueError("shift speed_mm_s must be > 0")
+        super().__init__(start_s, distance_mm * _unit(direction, "direction"), rotation_deg, rotation_axis,
+                         max(abs(distance_mm), 1e-9) / speed_mm_s)
+
+
+class Jump(_Ramp):
+    """A sudden motion: `distance_mm` along `direction` (and `rotation_deg`) within `duration_s`."""
+
+    def __init__(self, start_s: float = 5.0, distance_mm: float = 12.0, direction=(1.0, 0.0, 0.0),
+                 duration_s: float = 0.05, rotation_deg: float = 0.0, rotation_axis=(0.0, 0.0, 1.0)):
+        super().__init__(start_s, distance_mm * _unit(direction, "direction"), rotation_deg, rotation_axis, duration_s)
+
+
+class Oscillation(Component):
+    """Back-and-forth displacement along `direction`: x = A (1 - cos(2 pi (t - start) / T)) / 2,
+    from rest, peak displacement `amplitude_mm`, for `cycles` periods (None: forever)."""
+
+    def __init__(self, amplitude_mm: float = 10.0, period_s: float = 20.0, direction=(0.0, 0.0, 1.0),
+                 start_s: float = 0.0, cycles: float | None = None):
+        if not period_s > 0:
+            raise ValueError("oscillation period_s must be > 0")
+        self.amplitude_mm = float(amplitude_mm)
+        self.period_s = float(period_s)
+        self.direction = _unit(direction, "direction")
+        self.start_s = float(start_s)
+        self.cycles = cycles
+
+    def at(self, t):
+        tau = t - self.start_s
+        if tau <= 0 or (self.cycles is not None and tau >= self.cycles * self.period_s):
+            return np.zeros(3), np.zeros(3)
+        x = 0.5 * self.amplitude_mm * (1.0 - math.cos(2.0 * math.pi * tau / self.period_s))
+        return x * self.direction, np.zeros(3)
+
+
+class HeadMotion:
+    """tracker_from_head(t) = motion(t) @ tracker_from_head0, where motion(t) rotates about the
+    pivot (`pivot_head_mm`, in the head frame, fixed at its t = 0 place) then translates."""
+
+    def __init__(self, tracker_from_head0: np.ndarray, *components: Component, pivot_head_mm=(0.0, 0.0, 0.0)):
+        T0 = np.asarray(tracker_from_head0, float)
+        if not is_rigid(T0):
+            raise ValueError("tracker_from_head0 must be a rigid 4x4 transform (mm)")
+        self.tracker_from_head0 = T0
+        self.components = list(components) or [Still()]
+        self.pivot_tracker = (T0 @ np.append(np.asarray(pivot_head_mm, float), 1.0))[:3]
+
+    def motion(self, t: float) -> np.ndarray:
+        """The rigid motion (tracker frame) that takes the head from its t = 0 pose to t."""
+        d = np.zeros(3)
+        R = np.eye(3)
+        for c in self.components:
+            dc, rc = c.at(t)
+            d = d + dc
+            if rc.any():
+                R = exp_so3(rc) @ R
+        M = np.eye(4)
+        M[:3, :3] = R
+        M[:3, 3] = self.pivot_tracker - R @ self.pivot_tracker + d
+        return M
+
+    def tracker_from_head(self, t: float) -> np.ndarray:
+        return self.motion(t) @ self.tracker_from_head0
+
+    __call__ = tracker_from_head
+
+    def speed_mm_s(self, t: float, point_head_mm=(0.0, 0.0, 0.0), dt: float = 1e-3) -> float:
+        """Speed of a head point (central difference), for checks and plots."""
+        p = np.append(np.asarray(point_head_mm, float), 1.0)
+        a = self.tracker_from_head(t - dt / 2) @ p
+        b = self.tracker_from_head(t + dt / 2) @ p
+        return float(np.linalg.norm(b[:3] - a[:3]) / dt)
+
+
+MOTIONS = ("none", "drift", "shift", "jump", "oscillation")
+
+
+def standard_motion(name: str, tracker_from_head0: np.ndarray, seed: int = 0, *, start_s: float = 5.0,
+                    direction=(1.0, 0.0, 0.0), up=(0.0, 0.0, 1.0), pivot_head_mm=(0.0, 0.0, 0.0)) -> HeadMotion:
+    """The CLI's `--head-motion` choices. Drift runs throughout; shift/jump/oscillation
+    happen on top of a still head from `start_s` (the oscillation is along `up`)."""
+    if name == "none":
+        comps: list[Component] = [Still()]
+    elif name == "drift":
+        comps = [SeatedDrift(seed)]
+    elif name == "shift":
+        comps = [Shift(start_s, 15.0, direction, 3.0)]
+    elif name == "jump":
+        comps = [Jump(start_s, 12.0, direction, 0.05)]
+    elif name == "oscillation":
+        comps = [Oscillation(10.0, 20.0, up, start_s)]
+    else:
+        raise ValueError(f"unknown head motion {name!r}: choose one of {', '.join(MOTIONS)}")
+    return HeadMotion(tracker_from_head0, *comps, pivot_head_mm=pivot_head_mm)
