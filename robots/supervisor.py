@@ -1,0 +1,439 @@
+"""The safety supervisor: the one place that enforces joint, speed and force limits.
+
+Controllers never talk to the joints. They hand the supervisor the joint command they want
+(`command(t, q_desired, q_measured)`) and get back a `SafeCommand`, the only thing the joint
+layer accepts (`check_safe`). The supervisor also watches the tracker (`observe`), the
+contact force (`observe_force`) and the operator (`operator_stop`), and stops the robot, with
+a stated reason, on
+
+- a sudden head motion: more than 10 mm or 5 deg between consecutive head frames, or a
+  head speed above 20 mm/s (measured over a short window, so that the tracker's 0.25 mm
+  noise at 60 Hz does not read as speed);
+- tracker loss: no fresh valid frame of a required marker for longer than a set time
+  (dropouts and latency spikes both age the newest sample);
+- a force above the hard limit (7 N; Zorn 2012 keeps 3-5 N, seed 001 Sec. III), or a
+  non-finite force reading;
+- a commanded position outside the joint limits (when the policy is "reject"; by default
+  it is clamped), a non-finite command, or a measured joint outside its limits;
+- the operator's stop.
+
+Stopped, every command becomes "hold where the joints are" until the operator calls
+`reset()`. Speeds are limited per joint from the robot's `Joint.max_speed` (e.g.
+zorn2012's J4 <= 6 mm/s, Zorn 2012 Sec. IV) by scaling the whole step, so coordinated
+motions keep their direction. Stimulation may fire only through `may_stimulate`, which
+requires the tool on target (1 mm / 2 deg by default), a fresh tracker and no stop.
+
+Units are the robot's internal ones (rad, mm); times in seconds on one clock shared with
+the tracker measurements' timestamps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Callable, Iterable, Literal, Protocol
+
+import numpy as np
+
+from robots.rigid import pose_difference
+from robots.tracking import HEAD, Measurement
+
+
+class State(str, Enum):
+    IDLE = "idle"
+    MOVING = "moving"
+    HOLDING = "holding"
+    STOPPED = "stopped"
+
+
+class StopReason(str, Enum):
+    OPERATOR = "operator_stop"
+    HEAD_JUMP = "head_jump"
+    HEAD_SPEED = "head_speed"
+    TRACKER_LOSS = "tracker_loss"
+    FORCE_LIMIT = "force_limit"
+    FORCE_SENSOR = "force_sensor_fault"
+    JOINT_LIMIT = "joint_limit"
+    JOINT_FAULT = "joint_fault"
+    INVALID_COMMAND = "invalid_command"
+
+
+class JointLimited(Protocol):
+    """What the supervisor needs from a robot (robots.base.Robot has it): internal units."""
+
+    @property
+    def lower(self) -> np.ndarray: ...
+    @property
+    def upper(self) -> np.ndarray: ...
+    @property
+    def max_speed(self) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    max_force_n: float = 7.0
+    head_jump_mm: float = 10.0
+    head_jump_deg: float = 5.0
+    max_head_speed_mm_s: float = 20.0
+    head_speed_window_s: float = 0.25  # over 0.25 s, 0.25 mm noise reads as ~1.4 mm/s RMS
+    tracker_timeout_s: float = 0.2
+    on_target_mm: float = 1.0
+    on_target_deg: float = 2.0
+    on_target_dwell_s: float = 0.0  # on target this long before stimulation may fire
+    out_of_limits: Literal["clamp", "reject"] = "clamp"
+    speed_fraction: float = 1.0  # of each joint's max speed
+    max_command_interval_s: float = 0.1  # a late command may not catch up more than this
+    joint_fault_margin: float = 0.01  # measured joints may exceed limits by this fraction of the range
+    hold_after_s: float = 0.1  # no motion this long: "holding"
+
+    def __post_init__(self) -> None:
+        positive = ["max_force_n", "head_jump_mm", "head_jump_deg", "max_head_speed_mm_s", "head_speed_window_s",
+                    "tracker_timeout_s", "on_target_mm", "on_target_deg", "max_command_interval_s", "hold_after_s"]
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"safety limit {name} = {v!r} must be a positive number")
+        if not 0 < self.speed_fraction <= 1:
+            raise ValueError(f"speed_fraction = {self.speed_fraction} must be in (0, 1]")
+        if self.out_of_limits not in ("clamp", "reject"):
+            raise ValueError(f"out_of_limits = {self.out_of_limits!r}: use 'clamp' or 'reject'")
+        if not (self.on_target_dwell_s >= 0 and self.joint_fault_margin >= 0):
+            raise ValueError("on_target_dwell_s and joint_fault_margin must be >= 0")
+
+
+@dataclass(frozen=True)
+class SupervisorEvent:
+    t: float
+    kind: str  # "stop", "reset", "state", "clamped", "speed_limited", "stimulation"
+    state: State
+    reason: StopReason | None = None
+    message: str = ""
+    data: dict = field(default_factory=dict)
+
+
+_TOKEN = object()  # only this module can mint SafeCommands
+
+
+@dataclass(frozen=True, eq=False)
+class SafeCommand:
+    """A joint command that passed the supervisor. `hold`: the robot is stopped and must
+    hold `q` (where the joints were when it stopped)."""
+
+    t: float
+    q: np.ndarray
+    seq: int
+    state: State
+    hold: bool = False
+    clamped: tuple[str, ...] = ()
+    speed_limited: bool = False
+    _token: object = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self._token is not _TOKEN:
+            raise TypeError("SafeCommand is issued by Supervisor.command(), not built by hand")
+
+
+def check_safe(cmd: object) -> np.ndarray:
+    """For the joint layer: the joint targets of a supervisor-issued command, or TypeError."""
+    if not isinstance(cmd, SafeCommand) or cmd._token is not _TOKEN:
+        raise TypeError("joints accept only a SafeCommand from robots.supervisor.Supervisor.command()")
+    return cmd.q
+
+
+@dataclass(frozen=True)
+class Gate:
+    allowed: bool
+    reason: str  # why not ("" when allowed)
+
+
+class Supervisor:
+    """See the module docstring. `sink`, if given, receives every SafeCommand (wire it to the
+    joints and give controllers only the supervisor); `on_event` receives every event (wire
+    it to the session record)."""
+
+    def __init__(
+        self,
+        robot: JointLimited,
+        limits: SafetyLimits | None = None,
+        *,
+        head: str = HEAD,
+        required: Iterable[str] = (HEAD,),
+        sink: Callable[[SafeCommand], None] | None = None,
+        on_event: Callable[[SupervisorEvent], None] | None = None,
+    ) -> None:
+        self.limits = SafetyLimits() if limits is None else limits
+        self.lower = np.array(robot.lower, float)
+        self.upper = np.array(robot.upper, float)
+        self.max_speed = np.array(robot.max_speed, float)
+        n = self.lower.shape[0] if self.lower.ndim == 1 else -1
+        if n < 1 or self.upper.shape != (n,) or self.max_speed.shape != (n,):
+            raise ValueError("robot limits must be three 1-D arrays of one length (lower, upper, max_speed)")
+        if not (np.all(np.isfinite(self.lower)) and np.all(np.isfinite(self.upper)) and np.all(self.lower < self.upper)):
+            raise ValueError("every joint needs finite limits with lower < upper")
+        if not (np.all(np.isfinite(self.max_speed)) and np.all(self.max_speed > 0)):
+            raise ValueError("every joint needs a finite max_speed > 0")
+        joints = getattr(robot, "joints", None)
+        self.names = [j.name for j in joints] if joints else [f"J{i + 1}" for i in range(n)]
+        self.head = head
+        self.required = tuple(required)
+        self.sink = sink
+        self.on_event = on_event
+        self.events: list[SupervisorEvent] = []
+
+        self.state = State.IDLE
+        self.stop_reason: StopReason | None = None
+        self._stop_reasons: set[StopReason] = set()
+        self._seq = 0
+        self._t_start: float | None = None
+        self._t_last: float | None = None
+        self._q_last: np.ndarray | None = None
+        self._q_meas: np.ndarray | None = None
+        self._q_hold: np.ndarray | None = None
+        self._t_moved = -math.inf
+        self._was_clamped = False
+        self._was_speed_limited = False
+        self._last_valid: dict[str, float] = {}
+        self._head_prev: Measurement | None = None
+        self._head_window: deque[tuple[float, np.ndarray]] = deque()
+        self._on_target_since: float | None = None
+        self._force_n: float | None = None
+        self._last_error = (math.nan, math.nan)
+
+    # --- events -----------------------------------------------------------------------
+    def _emit(self, t: float, kind: str, reason: StopReason | None = None, message: str = "", **data) -> None:
+        ev = SupervisorEvent(float(t), kind, self.state, reason, message, data)
+        self.events.append(ev)
+        if self.on_event is not None:
+            self.on_event(ev)
+
+    @property
+    def stopped(self) -> bool:
+        return self.state is State.STOPPED
+
+    def _stop(self, t: float, reason: StopReason, message: str, **data) -> None:
+        if self.stopped:
+            if reason not in self._stop_reasons:  # a further cause while stopped: say so once
+                self._stop_reasons.add(reason)
+                self._emit(t, "stop", reason, message, already_stopped=True, **data)
+            return
+        self.state = State.STOPPED
+        self.stop_reason = reason
+        self._stop_reasons = {reason}
+        q = self._q_meas if self._q_meas is not None else self._q_last
+        self._q_hold = None if q is None else np.clip(q, self.lower, self.upper)
+        self._on_target_since = None
+        self._emit(t, "stop", reason, message, **data)
+
+    def operator_stop(self, t: float, note: str = "") -> None:
+        self._stop(t, StopReason.OPERATOR, "operator stop" + (f": {note}" if note else ""))
+
+    def reset(self, t: float, operator: str) -> None:
+        """Leave the stopped state: an explicit operator action, named in the record."""
+        if not isinstance(operator, str) or not operator.strip():
+            raise ValueError("reset needs the operator's name (reset(t, operator='...'))")
+        if not self.stopped:
+            return
+        prev = self.stop_reason
+        self.state = State.IDLE
+        self.stop_reason = None
+        self._stop_reasons = set()
+        if self._q_hold is not None:
+            self._q_last = self._q_hold
+        self._t_last = t
+        self._head_prev = None
+        self._head_window.clear()
+        self._emit(t, "reset", prev, f"reset by {operator}", operator=operator)
+
+    def require(self, names: Iterable[str]) -> None:
+        """Markers whose loss stops the robot (e.g. add the tool marker in closed loop)."""
+        self.required = tuple(names)
+
+    # --- watchdog and sensors ---------------------------------------------------------
+    def check(self, t: float) -> None:
+        """Stop if a required marker has no fresh valid frame (sampled within the timeout)."""
+        if self._t_start is None:
+            return
+        for name in self.required:
+            last = self._last_valid.get(name, self._t_start)
+            age = t - last
+            if age > self.limits.tracker_timeout_s:
+                self._stop(t, StopReason.TRACKER_LOSS,
+                           f"no valid {name} frame for {age * 1000:.0f} ms (limit {self.limits.tracker_timeout_s * 1000:.0f} ms)",
+                           marker=name, age_s=age)
+
+    def observe(self, m: Measurement) -> None:
+        """A tracker measurement (sample time in `m.timestamp`)."""
+        if m.valid and m.pose is not None:
+            if m.timestamp > self._last_valid.get(m.name, -math.inf):
+                self._last_valid[m.name] = m.timestamp
+            if m.name == self.head:
+                self._observe_head(m)
+
+    def _observe_head(self, m: Measurement) -> None:
+        lim = self.limits
+        prev = self._head_prev
+        if prev is not None and m.timestamp <= prev.timestamp:
+            return  # late or repeated frame: no new information about motion
+        t = m.timestamp
+        p = m.pose[:3, 3].copy()
+        if prev is not None:
+            d_mm, d_rad = pose_difference(m.pose, prev.pose)
+            if d_mm > lim.head_jump_mm or math.degrees(d_rad) > lim.head_jump_deg:
+                self._stop(t, StopReason.HEAD_JUMP,
+                           f"head moved {d_mm:.1f} mm / {math.degrees(d_rad):.1f} deg between frames "
+                           f"(limit {lim.head_jump_mm:g} mm / {lim.head_jump_deg:g} deg)",
+                           moved_mm=d_mm, rotated_deg=math.degrees(d_rad), dt_s=t - prev.timestamp)
+        self._head_prev = m
+        w = self._head_window
+        w.append((t, p))
+        while len(w) > 2 and t - w[1][0] >= lim.head_speed_window_s:
+            w.popleft()
+        span = t - w[0][0]
+        if span >= 0.5 * lim.head_speed_window_s:
+            speed = float(np.linalg.norm(p - w[0][1])) / span
+            if speed > lim.max_head_speed_mm_s:
+                self._stop(t, StopReason.HEAD_SPEED,
+                           f"head speed {speed:.1f} mm/s (limit {lim.max_head_speed_mm_s:g} mm/s)", speed_mm_s=speed)
+
+    def observe_force(self, t: float, force_n: float) -> None:
+        """The contact force along the tool's approach axis (N, pressing positive)."""
+        f = float(force_n)
+        self._force_n = f
+        if not math.isfinite(f):
+            self._stop(t, StopReason.FORCE_SENSOR, "force sensor reads a non-finite value")
+        elif f > self.limits.max_force_n:
+            self._stop(t, StopReason.FORCE_LIMIT, f"contact force {f:.2f} N above the {self.limits.max_force_n:g} N limit",
+                       force_n=f)
+
+    # --- the joint command filter -----------------------------------------------------
+    def start(self, t: float, q_measured: np.ndarray) -> None:
+        """Where the joints are when supervision begins (also done by the first command)."""
+        q = self._vector(q_measured, "q_measured")
+        if not np.all(np.isfinite(q)):
+            raise ValueError("q_measured must be finite to start supervision")
+        self._q_meas = q
+        self._q_last = np.clip(q, self.lower, self.upper)
+        self._t_last = t
+        self._t_start = t
+
+    def _vector(self, q, what: str) -> np.ndarray:
+        q = np.array(q, float)
+        if q.shape != self.lower.shape:
+            raise ValueError(f"{what} has {q.size} values; the robot has {self.lower.size} joints ({', '.join(self.names)})")
+        return q
+
+    def command(self, t: float, q_desired: np.ndarray, q_measured: np.ndarray | None = None) -> SafeCommand:
+        """Filter a joint command; returns what may reach the joints (and sends it to the sink)."""
+        qd = self._vector(q_desired, "q_desired")
+        if q_measured is None:
+            self._q_meas = None  # unknown: a stop holds the last command
+        else:
+            qm = self._vector(q_measured, "q_measured")
+            if self._q_last is None and np.all(np.isfinite(qm)):
+                self.start(t, qm)
+            self._check_measured(t, qm)
+        if self._q_last is None:
+            raise ValueError("the supervisor does not know where the joints are: call start(t, q_measured) first")
+        self.check(t)
+        clamped: tuple[str, ...] = ()
+        limited = False
+        if not self.stopped and not np.all(np.isfinite(qd)):
+            self._stop(t, StopReason.INVALID_COMMAND, "joint command contains NaN or inf")
+        if not self.stopped:
+            out = (qd < self.lower) | (qd > self.upper)
+            if out.any():
+                clamped = tuple(n for n, o in zip(self.names, out) if o)
+                if self.limits.out_of_limits == "reject":
+                    self._stop(t, StopReason.JOINT_LIMIT, f"command outside the limits of {', '.join(clamped)}",
+                               joints=list(clamped), q_desired=qd.tolist())
+                else:
+                    if not self._was_clamped:
+                        self._emit(t, "clamped", None, f"command clamped to the limits of {', '.join(clamped)}",
+                                   joints=list(clamped), q_desired=qd.tolist())
+                    qd = np.clip(qd, self.lower, self.upper)
+            self._was_clamped = bool(clamped)
+        if self.stopped:
+            q = self._q_hold if self._q_hold is not None else self._q_last
+            self._q_hold = q
+            self._q_last = q
+            self._t_last = t
+            return self._issue(t, q, hold=True)
+        dt = min(max(t - self._t_last, 0.0), self.limits.max_command_interval_s)
+        step = qd - self._q_last
+        allowed = self.max_speed * self.limits.speed_fraction * dt
+        big = np.abs(step) > allowed
+        if big.any():
+            scale = float(np.min(np.where(big, allowed / np.maximum(np.abs(step), 1e-300), 1.0)))
+            step = step * scale
+            limited = True
+            if not self._was_speed_limited:
+                self._emit(t, "speed_limited", None, "command slowed to the joint speed limits",
+                           joints=[n for n, b in zip(self.names, big) if b])
+        self._was_speed_limited = limited
+        q = np.clip(self._q_last + step, self.lower, self.upper)
+        moved = bool(np.any(np.abs(q - self._q_last) > 1e-9))
+        if moved:
+            self._t_moved = t
+        new_state = State.MOVING if moved or t - self._t_moved < self.limits.hold_after_s else State.HOLDING
+        if new_state is not self.state:
+            self.state = new_state
+            self._emit(t, "state", None, new_state.value)
+        self._q_last = q
+        self._t_last = t
+        return self._issue(t, q, clamped=clamped, speed_limited=limited)
+
+    def _check_measured(self, t: float, qm: np.ndarray) -> None:
+        if not np.all(np.isfinite(qm)):
+            self._stop(t, StopReason.JOINT_FAULT, "joint encoders read NaN or inf")
+            return
+        self._q_meas = qm
+        margin = self.limits.joint_fault_margin * (self.upper - self.lower)
+        bad = (qm < self.lower - margin) | (qm > self.upper + margin)
+        if bad.any():
+            names = [n for n, b in zip(self.names, bad) if b]
+            self._stop(t, StopReason.JOINT_FAULT, f"measured joints outside their limits: {', '.join(names)}",
+                       joints=names, q_measured=qm.tolist())
+
+    def _issue(self, t: float, q: np.ndarray, **kw) -> SafeCommand:
+        self._seq += 1
+        q = q.copy()
+        q.flags.writeable = False
+        cmd = SafeCommand(float(t), q, self._seq, self.state, _token=_TOKEN, **kw)
+        if self.sink is not None:
+            self.sink(cmd)
+        return cmd
+
+    # --- stimulation gate -------------------------------------------------------------
+    def target_error(self, t: float, position_error_mm: float, orientation_error_deg: float) -> bool:
+        """Report the tool's current error to its target (each cycle); True if on target."""
+        on = (math.isfinite(position_error_mm) and math.isfinite(orientation_error_deg)
+              and position_error_mm <= self.limits.on_target_mm and orientation_error_deg <= self.limits.on_target_deg)
+        if not on:
+            self._on_target_since = None
+        elif self._on_target_since is None:
+            self._on_target_since = t
+        self._last_error = (position_error_mm, orientation_error_deg)
+        return on
+
+    def may_stimulate(self, t: float, position_error_mm: float | None = None,
+                      orientation_error_deg: float | None = None) -> Gate:
+        """May a stimulus fire now? Recorded as an event either way."""
+        if position_error_mm is not None and orientation_error_deg is not None:
+            self.target_error(t, position_error_mm, orientation_error_deg)
+        self.check(t)
+        lim = self.limits
+        err = self._last_error
+        if self.stopped:
+            gate = Gate(False, f"robot stopped ({self.stop_reason.value})")
+        elif self._on_target_since is None:
+            gate = Gate(False, f"not on target: {err[0]:.2f} mm / {err[1]:.2f} deg "
+                               f"(tolerance {lim.on_target_mm:g} mm / {lim.on_target_deg:g} deg)")
+        elif t - self._on_target_since < lim.on_target_dwell_s:
+            gate = Gate(False, f"on target for {t - self._on_target_since:.2f} s of the {lim.on_target_dwell_s:g} s required")
+        else:
+            gate = Gate(True, "")
+        self._emit(t, "stimulation", None, "allowed" if gate.allowed else gate.reason, allowed=gate.allowed,
+                   position_error_mm=err[0], orientation_error_deg=err[1])
+        return gate
