@@ -1,4 +1,5 @@
 import math
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -340,3 +341,46 @@ def test_bad_limits():
 
     with pytest.raises(ValueError, match="lower < upper"):
         Supervisor(Bad())
+
+
+# --- fault injection -------------------------------------------------------------------
+from robots.fault_injection import run_faults  # noqa: E402
+
+
+def test_fault_injection_50_seeded_runs():
+    total = Counter()
+    reasons = Counter()
+    for seed in range(50):
+        r = run_faults(ROBOT, seed, duration_s=2.0)
+        assert r.violations == [], (seed, r.violations[:3])
+        assert r.missed == [], (seed, r.missed[:3])
+        assert r.unexplained == []
+        total.update(r.injected)
+        reasons.update(e.reason for e in r.stops)
+    # the sample exercised every kind of fault and every stop reason it can cause
+    assert min(total[k] for k in ("dropout", "latency_spike", "head_jump", "force_spike", "far_command", "nan_command")) > 5
+    for reason in (StopReason.TRACKER_LOSS, StopReason.FORCE_LIMIT, StopReason.INVALID_COMMAND, StopReason.OPERATOR):
+        assert reasons[reason] > 0
+    assert reasons[StopReason.HEAD_SPEED] + reasons[StopReason.HEAD_JUMP] > 0
+
+
+class TooFast(Supervisor):
+    def __init__(self, robot, limits=None, **kw):
+        super().__init__(robot, limits, **kw)
+        self.max_speed = self.max_speed * 3.0
+
+
+class ForceBlind(Supervisor):
+    def observe_force(self, t, force_n):
+        pass
+
+
+class JumpBlind(Supervisor):
+    def _observe_head(self, m):
+        pass
+
+
+def test_fault_injection_catches_broken_supervisors():
+    assert any(run_faults(ROBOT, s, 2.0, supervisor=TooFast).violations for s in range(5))
+    assert any("force" in x for s in range(10) for x in run_faults(ROBOT, s, 2.0, supervisor=ForceBlind).missed)
+    assert any("head jump" in x for s in range(10) for x in run_faults(ROBOT, s, 2.0, supervisor=JumpBlind).missed)

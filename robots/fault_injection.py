@@ -1,0 +1,194 @@
+"""Fault injection for the safety supervisor: seeded runs with random bad commands
+(out of limits, speed spikes, NaN), tracker dropouts and latency spikes, head jumps, force
+spikes and operator stops/resets, checked independently of the supervisor's own logic:
+
+- no joint position outside its limits and no joint step faster than its max speed ever
+  reaches the (ideal, instantly following) joints;
+- every stop event names a reason and says why;
+- every injected hazard is caught: the robot is stopped while the force exceeds the hard
+  limit, while the head has had no fresh frame for longer than the timeout, and within a
+  few frames of a head jump.
+
+`python -m robots.fault_injection --runs 1000` runs the full sample; the tests run 50.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robots.head_motion import HeadMotion, Jump, SeatedDrift
+from robots.rigid import exp_so3, make_pose
+from robots.supervisor import JointLimited, SafetyLimits, StopReason, Supervisor, SupervisorEvent, check_safe
+from robots.tracker_sim import SimulatedTracker, TrackerConfig, random_faults
+from robots.tracking import HEAD
+
+
+@dataclass
+class Box:
+    """Plain joint limits (internal units) for running without a robot model."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    max_speed: np.ndarray
+
+
+TOY = Box(np.array([-100.0, -100.0, 0.0]), np.array([100.0, 100.0, 80.0]), np.array([20.0, 20.0, 6.0]))
+
+
+@dataclass
+class FaultRun:
+    seed: int
+    steps: int = 0
+    stops: list[SupervisorEvent] = field(default_factory=list)
+    violations: list[str] = field(default_factory=list)  # limit violations that reached the joints
+    missed: list[str] = field(default_factory=list)  # hazards the supervisor did not stop on
+    unexplained: list[str] = field(default_factory=list)  # stops without a reason
+    injected: Counter = field(default_factory=Counter)
+
+    @property
+    def ok(self) -> bool:
+        return not (self.violations or self.missed or self.unexplained)
+
+
+def run_faults(robot: JointLimited = TOY, seed: int = 0, duration_s: float = 3.0, dt: float = 0.002,
+               limits: SafetyLimits | None = None, supervisor: type[Supervisor] = Supervisor) -> FaultRun:
+    """One seeded run; `supervisor` may be a subclass (tests pass broken ones to show the
+    checks catch them)."""
+    rng = np.random.default_rng(seed)
+    lim = SafetyLimits() if limits is None else limits
+    lo, hi, vmax = (np.array(a, float) for a in (robot.lower, robot.upper, robot.max_speed))
+    span = hi - lo
+    res = FaultRun(seed)
+
+    drops, spikes = random_faults(rng, duration_s, dropouts_per_min=30.0, mean_dropout_s=0.25,
+                                  spikes_per_min=20.0, mean_spike_s=0.3, mean_extra_latency_s=0.2, markers=(HEAD,))
+    tracker = SimulatedTracker(TrackerConfig(dropouts=drops, latency_spikes=spikes), seed=rng)
+    res.injected.update(dropout=len(drops), latency_spike=len(spikes))
+
+    head0 = make_pose(exp_so3(rng.normal(0, 0.3, 3)), [rng.uniform(-100, 100), rng.uniform(-100, 100), 1100.0])
+    comps = [SeatedDrift(rng)]
+    jumps = []
+    for _ in range(rng.poisson(0.8)):
+        j = Jump(float(rng.uniform(0.2, duration_s)), float(rng.uniform(11.0, 25.0)), rng.normal(size=3),
+                 float(rng.uniform(0.02, 0.15)), float(rng.uniform(0.0, 8.0)), rng.normal(size=3))
+        comps.append(j)
+        jumps.append(j)
+    res.injected.update(head_jump=len(jumps))
+    head = HeadMotion(head0, *comps)
+
+    force_spikes = [(float(rng.uniform(0, duration_s)), float(rng.uniform(0.005, 0.1)), float(rng.uniform(7.2, 15.0)))
+                    for _ in range(rng.poisson(0.8))]
+    res.injected.update(force_spike=len(force_spikes))
+
+    def force(t: float) -> float:
+        f = 4.0 + 0.1 * rng.standard_normal()
+        for t0, d, peak in force_spikes:
+            if t0 <= t < t0 + d:
+                f = peak
+        return f
+
+    sup = supervisor(robot, lim)
+    q = np.clip(lo + rng.uniform(0.2, 0.8, lo.shape) * span, lo, hi)
+    sup.start(0.0, q)
+    target = q.copy()
+    last_head_sample = 0.0
+    reset_at: float | None = None
+    stopped_log = []
+    n = int(round(duration_s / dt))
+    for k in range(n):
+        t = k * dt
+        for m in tracker.step(t, lambda: {HEAD: head(t)}):
+            sup.observe(m)
+            if m.valid and m.timestamp > last_head_sample:
+                last_head_sample = m.timestamp
+        f = force(t)
+        sup.observe_force(t, f)
+        if f > lim.max_force_n and not sup.stopped:
+            res.missed.append(f"t={t:.3f}: force {f:.1f} N above the limit, robot not stopped")
+
+        # the operator: an occasional stop; after any stop, a reset 0.3-0.6 s later
+        if rng.random() < 0.0005:
+            sup.operator_stop(t, "fault injection")
+            res.injected["operator_stop"] += 1
+        if sup.stopped and reset_at is None:
+            reset_at = t + float(rng.uniform(0.3, 0.6))
+        if reset_at is not None and t >= reset_at:
+            sup.reset(t, operator="fault-injection")
+            reset_at = None
+
+        # a misbehaving controller: a wandering target, sudden far targets, NaN
+        u = rng.random()
+        if u < 0.004:
+            target = lo + rng.uniform(-0.3, 1.3, lo.shape) * span  # speed spike, often out of limits
+            res.injected["far_command"] += 1
+        else:
+            target = target + rng.normal(0.0, 0.002, lo.shape) * span
+        qd = target.copy()
+        if u > 0.9995:
+            qd[int(rng.integers(qd.size))] = math.nan
+            res.injected["nan_command"] += 1
+        cmd = sup.command(t, qd, q)
+        q_new = np.array(check_safe(cmd))
+
+        # independent checks on what reached the joints
+        if np.any(q_new < lo - 1e-9) or np.any(q_new > hi + 1e-9):
+            res.violations.append(f"t={t:.3f}: joints {q_new.tolist()} outside the limits")
+        if np.any(np.abs(q_new - q) > vmax * dt * (1 + 1e-9) + 1e-12):
+            res.violations.append(f"t={t:.3f}: joint speed {(np.abs(q_new - q) / dt).tolist()} above the limits")
+        stale = t - last_head_sample
+        if stale > lim.tracker_timeout_s + 1e-9 and not sup.stopped:
+            res.missed.append(f"t={t:.3f}: no head frame for {stale * 1000:.0f} ms, robot not stopped")
+        stopped_log.append(sup.stopped)
+        q = q_new
+        res.steps += 1
+
+    stopped = np.array(stopped_log)
+    ts = np.arange(n) * dt
+    frame = 1.0 / tracker.config.rate_hz
+    for j in jumps:
+        # caught if the robot is stopped at some point from the jump's start until it has
+        # been seen: the end of the jump plus latency (spikes included) and two frames
+        late = j.end_s + tracker.config.latency_s + max([s.extra_s for s in spikes] + [0.0]) + 2 * frame + dt
+        window = (ts >= j.start_s) & (ts <= late)
+        if window.any() and not stopped[window].any() and late < duration_s:
+            res.missed.append(f"head jump at t={j.start_s:.3f} s ({np.linalg.norm(j.displacement):.1f} mm) not stopped on")
+
+    res.stops = [e for e in sup.events if e.kind == "stop"]
+    for e in res.stops:
+        if not isinstance(e.reason, StopReason) or not e.message:
+            res.unexplained.append(f"t={e.t:.3f}: stop without a reason")
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="Fault injection for the safety supervisor")
+    ap.add_argument("--runs", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=0, help="first seed")
+    ap.add_argument("--duration-s", type=float, default=3.0)
+    a = ap.parse_args(argv)
+    reasons: Counter = Counter()
+    injected: Counter = Counter()
+    bad = 0
+    steps = 0
+    for seed in range(a.seed, a.seed + a.runs):
+        r = run_faults(TOY, seed, a.duration_s)
+        steps += r.steps
+        injected.update(r.injected)
+        reasons.update(e.reason.value for e in r.stops)
+        if not r.ok:
+            bad += 1
+            print(f"seed {seed}:", *(r.violations + r.missed + r.unexplained)[:5], sep="\n  ")
+    print(f"{a.runs} runs, {steps} supervised commands, {bad} runs with a violation, a missed hazard or an unexplained stop")
+    print("injected:", dict(injected))
+    print("stops by reason:", dict(reasons))
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
