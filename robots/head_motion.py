@@ -79,16 +79,15 @@ class SeatedDrift(Component):
         a = f**-0.5
         a *= math.sqrt(2.0) / math.sqrt(np.sum(a**2))  # sum a^2 / 2 = 1: unit variance per axis
         self.omega = 2.0 * math.pi * f
-        self.amp_p = position_sd_mm * a[:, None] * np.ones((1, 3))
-        self.amp_r = math.radians(rotation_sd_deg) * a[:, None] * np.ones((1, 3))
-        self.phase_p = rng.uniform(0.0, 2.0 * math.pi, (n_components, 3))
-        self.phase_r = rng.uniform(0.0, 2.0 * math.pi, (n_components, 3))
+        self.weights = a
+        # columns: x, y, z translation then x, y, z rotation; one phase per component and axis
+        self.phase = rng.uniform(0.0, 2.0 * math.pi, (n_components, 6))
+        self.scale = np.array([position_sd_mm] * 3 + [math.radians(rotation_sd_deg)] * 3)
+        self._at_zero = self.weights @ np.cos(self.phase)
 
     def at(self, t):
-        wt = (self.omega * t)[:, None]
-        d = np.sum(self.amp_p * (np.cos(wt + self.phase_p) - np.cos(self.phase_p)), axis=0)
-        r = np.sum(self.amp_r * (np.cos(wt + self.phase_r) - np.cos(self.phase_r)), axis=0)
-        return d, r
+        v = self.scale * (self.weights @ np.cos(np.multiply.outer(self.omega, t)[:, None] + self.phase) - self._at_zero)
+        return v[:3], v[3:]
 
 
 class _Ramp(Component):

@@ -15,14 +15,46 @@ def skew(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
-def exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector `w` (axis * angle, rad), Rodrigues' formula."""
+def exp_so3(w) -> np.ndarray:
+    """Rotation matrix of the rotation vector `w` (axis * angle, rad), Rodrigues' formula
+    R = I + A [w]x + B [w]x^2 with A = sin(th)/th, B = (1 - cos(th))/th^2, written out on
+    floats (this runs per tracker frame and per head-motion sample)."""
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-12:  # series: A = 1 - th^2/6, B = 1/2 - th^2/24
+        A, B = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+    else:
+        th = math.sqrt(th2)
+        A, B = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    c = 1.0 - B * th2
+    return np.array([
+        [c + B * x * x, B * x * y - A * z, B * x * z + A * y],
+        [B * x * y + A * z, c + B * y * y, B * y * z - A * x],
+        [B * x * z - A * y, B * y * z + A * x, c + B * z * z],
+    ])
+
+
+def exp_so3_many(w: np.ndarray) -> np.ndarray:
+    """`exp_so3` of each row of an (n, 3) array: (n, 3, 3)."""
     w = np.asarray(w, float)
-    th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    K = skew(w)
-    if th < 1e-9:
-        return np.eye(3) + K
-    return np.eye(3) + (math.sin(th) / th) * K + ((1.0 - math.cos(th)) / (th * th)) * (K @ K)
+    th2 = np.einsum("ij,ij->i", w, w)
+    small = th2 < 1e-12
+    th = np.sqrt(np.where(small, 1.0, th2))
+    A = np.where(small, 1.0 - th2 / 6.0, np.sin(th) / th)
+    B = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / np.where(small, 1.0, th2))
+    x, y, z = w[:, 0], w[:, 1], w[:, 2]
+    R = B[:, None, None] * (w[:, :, None] * w[:, None, :])
+    R[:, 0, 1] -= A * z
+    R[:, 1, 0] += A * z
+    R[:, 0, 2] += A * y
+    R[:, 2, 0] -= A * y
+    R[:, 1, 2] -= A * x
+    R[:, 2, 1] += A * x
+    d = 1.0 - B * th2
+    R[:, 0, 0] += d
+    R[:, 1, 1] += d
+    R[:, 2, 2] += d
+    return R
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:

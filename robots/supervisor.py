@@ -174,6 +174,13 @@ class Supervisor:
             raise ValueError("every joint needs finite limits with lower < upper")
         if not (np.all(np.isfinite(self.max_speed)) and np.all(self.max_speed > 0)):
             raise ValueError("every joint needs a finite max_speed > 0")
+        # the hot path works on Python floats: for a handful of joints that beats numpy calls
+        self._lo = self.lower.tolist()
+        self._hi = self.upper.tolist()
+        margin = self.limits.joint_fault_margin * (self.upper - self.lower)
+        self._lo_fault = (self.lower - margin).tolist()
+        self._hi_fault = (self.upper + margin).tolist()
+        self._vlim = (self.max_speed * self.limits.speed_fraction).tolist()
         joints = getattr(robot, "joints", None)
         self.names = [j.name for j in joints] if joints else [f"J{i + 1}" for i in range(n)]
         self.head = head
@@ -188,9 +195,9 @@ class Supervisor:
         self._seq = 0
         self._t_start: float | None = None
         self._t_last: float | None = None
-        self._q_last: np.ndarray | None = None
-        self._q_meas: np.ndarray | None = None
-        self._q_hold: np.ndarray | None = None
+        self._q_last: list[float] | None = None
+        self._q_meas: list[float] | None = None
+        self._q_hold: list[float] | None = None
         self._t_moved = -math.inf
         self._was_clamped = False
         self._was_speed_limited = False
@@ -222,9 +229,12 @@ class Supervisor:
         self.stop_reason = reason
         self._stop_reasons = {reason}
         q = self._q_meas if self._q_meas is not None else self._q_last
-        self._q_hold = None if q is None else np.clip(q, self.lower, self.upper)
+        self._q_hold = None if q is None else self._clip(q)
         self._on_target_since = None
         self._emit(t, "stop", reason, message, **data)
+
+    def _clip(self, q: list[float]) -> list[float]:
+        return [a if v < a else b if v > b else v for v, a, b in zip(q, self._lo, self._hi)]
 
     def operator_stop(self, t: float, note: str = "") -> None:
         self._stop(t, StopReason.OPERATOR, "operator stop" + (f": {note}" if note else ""))
@@ -310,28 +320,28 @@ class Supervisor:
     # --- the joint command filter -----------------------------------------------------
     def start(self, t: float, q_measured: np.ndarray) -> None:
         """Where the joints are when supervision begins (also done by the first command)."""
-        q = self._vector(q_measured, "q_measured")
-        if not np.all(np.isfinite(q)):
+        q = self._list(q_measured, "q_measured")
+        if not math.isfinite(sum(q)):
             raise ValueError("q_measured must be finite to start supervision")
         self._q_meas = q
-        self._q_last = np.clip(q, self.lower, self.upper)
+        self._q_last = self._clip(q)
         self._t_last = t
         self._t_start = t
 
-    def _vector(self, q, what: str) -> np.ndarray:
-        q = np.array(q, float)
-        if q.shape != self.lower.shape:
-            raise ValueError(f"{what} has {q.size} values; the robot has {self.lower.size} joints ({', '.join(self.names)})")
-        return q
+    def _list(self, q, what: str) -> list[float]:
+        a = q if type(q) is np.ndarray and q.dtype == np.float64 else np.asarray(q, dtype=float)
+        if a.shape != self.lower.shape:
+            raise ValueError(f"{what} has {a.size} values; the robot has {self.lower.size} joints ({', '.join(self.names)})")
+        return a.tolist()
 
     def command(self, t: float, q_desired: np.ndarray, q_measured: np.ndarray | None = None) -> SafeCommand:
         """Filter a joint command; returns what may reach the joints (and sends it to the sink)."""
-        qd = self._vector(q_desired, "q_desired")
+        qd = self._list(q_desired, "q_desired")
         if q_measured is None:
             self._q_meas = None  # unknown: a stop holds the last command
         else:
-            qm = self._vector(q_measured, "q_measured")
-            if self._q_last is None and np.all(np.isfinite(qm)):
+            qm = self._list(q_measured, "q_measured")
+            if self._q_last is None and math.isfinite(sum(qm)):
                 self.start(t, qm)
             self._check_measured(t, qm)
         if self._q_last is None:
@@ -339,20 +349,21 @@ class Supervisor:
         self.check(t)
         clamped: tuple[str, ...] = ()
         limited = False
-        if not self.stopped and not np.all(np.isfinite(qd)):
+        if not self.stopped and not math.isfinite(sum(qd)):
             self._stop(t, StopReason.INVALID_COMMAND, "joint command contains NaN or inf")
         if not self.stopped:
-            out = (qd < self.lower) | (qd > self.upper)
-            if out.any():
-                clamped = tuple(n for n, o in zip(self.names, out) if o)
+            lo, hi = self._lo, self._hi
+            out = [i for i, v in enumerate(qd) if v < lo[i] or v > hi[i]]
+            if out:
+                clamped = tuple(self.names[i] for i in out)
                 if self.limits.out_of_limits == "reject":
                     self._stop(t, StopReason.JOINT_LIMIT, f"command outside the limits of {', '.join(clamped)}",
-                               joints=list(clamped), q_desired=qd.tolist())
+                               joints=list(clamped), q_desired=qd)
                 else:
                     if not self._was_clamped:
                         self._emit(t, "clamped", None, f"command clamped to the limits of {', '.join(clamped)}",
-                                   joints=list(clamped), q_desired=qd.tolist())
-                    qd = np.clip(qd, self.lower, self.upper)
+                                   joints=list(clamped), q_desired=qd)
+                    qd = self._clip(qd)
             self._was_clamped = bool(clamped)
         if self.stopped:
             q = self._q_hold if self._q_hold is not None else self._q_last
@@ -361,19 +372,22 @@ class Supervisor:
             self._t_last = t
             return self._issue(t, q, hold=True)
         dt = min(max(t - self._t_last, 0.0), self.limits.max_command_interval_s)
-        step = qd - self._q_last
-        allowed = self.max_speed * self.limits.speed_fraction * dt
-        big = np.abs(step) > allowed
-        if big.any():
-            scale = float(np.min(np.where(big, allowed / np.maximum(np.abs(step), 1e-300), 1.0)))
-            step = step * scale
+        q_last = self._q_last
+        steps = [a - b for a, b in zip(qd, q_last)]
+        scale = 1.0
+        slow: list[str] = []
+        for i, (st, v) in enumerate(zip(steps, self._vlim)):
+            a = v * dt
+            if abs(st) > a:
+                scale = min(scale, a / abs(st))
+                slow.append(self.names[i])
+        if slow:
             limited = True
             if not self._was_speed_limited:
-                self._emit(t, "speed_limited", None, "command slowed to the joint speed limits",
-                           joints=[n for n, b in zip(self.names, big) if b])
+                self._emit(t, "speed_limited", None, "command slowed to the joint speed limits", joints=slow)
         self._was_speed_limited = limited
-        q = np.clip(self._q_last + step, self.lower, self.upper)
-        moved = bool(np.any(np.abs(q - self._q_last) > 1e-9))
+        q = self._clip([b + st * scale for b, st in zip(q_last, steps)])
+        moved = any(abs(a - b) > 1e-9 for a, b in zip(q, q_last))
         if moved:
             self._t_moved = t
         new_state = State.MOVING if moved or t - self._t_moved < self.limits.hold_after_s else State.HOLDING
@@ -384,23 +398,22 @@ class Supervisor:
         self._t_last = t
         return self._issue(t, q, clamped=clamped, speed_limited=limited)
 
-    def _check_measured(self, t: float, qm: np.ndarray) -> None:
-        if not np.all(np.isfinite(qm)):
+    def _check_measured(self, t: float, qm: list[float]) -> None:
+        if not math.isfinite(sum(qm)):
             self._stop(t, StopReason.JOINT_FAULT, "joint encoders read NaN or inf")
             return
         self._q_meas = qm
-        margin = self.limits.joint_fault_margin * (self.upper - self.lower)
-        bad = (qm < self.lower - margin) | (qm > self.upper + margin)
-        if bad.any():
-            names = [n for n, b in zip(self.names, bad) if b]
-            self._stop(t, StopReason.JOINT_FAULT, f"measured joints outside their limits: {', '.join(names)}",
-                       joints=names, q_measured=qm.tolist())
+        lo, hi = self._lo_fault, self._hi_fault
+        bad = [self.names[i] for i, v in enumerate(qm) if v < lo[i] or v > hi[i]]
+        if bad:
+            self._stop(t, StopReason.JOINT_FAULT, f"measured joints outside their limits: {', '.join(bad)}",
+                       joints=bad, q_measured=qm)
 
-    def _issue(self, t: float, q: np.ndarray, **kw) -> SafeCommand:
+    def _issue(self, t: float, q: list[float], **kw) -> SafeCommand:
         self._seq += 1
-        q = q.copy()
-        q.flags.writeable = False
-        cmd = SafeCommand(float(t), q, self._seq, self.state, _token=_TOKEN, **kw)
+        a = np.array(q)
+        a.flags.writeable = False
+        cmd = SafeCommand(float(t), a, self._seq, self.state, _token=_TOKEN, **kw)
         if self.sink is not None:
             self.sink(cmd)
         return cmd

@@ -27,7 +27,7 @@ from typing import Callable, Iterable, Mapping
 
 import numpy as np
 
-from robots.rigid import exp_so3
+from robots.rigid import exp_so3_many
 from robots.tracking import TOOL, Measurement
 
 OcclusionRule = Callable[[np.ndarray], bool]  # True: the marker is hidden at this true pose
@@ -194,23 +194,20 @@ class SimulatedTracker:
         """One frame sampled at time t from the true poses `truth` (name -> tracker_from_marker)."""
         cfg = self.config
         names = list(truth)
-        noise = self.rng.standard_normal((len(names), 6))
-        drift = self.drift_mm(t)
-        sp, sr = cfg.position_sigma_mm, cfg.rotation_sigma_rad
-        out = []
-        for i, name in enumerate(names):
-            T = np.asarray(truth[name], float)
-            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-                raise ValueError(f"true pose of {name!r} must be a finite 4x4 matrix")
-            if not self.visible(t, name, T):
-                out.append(Measurement(t, name, None, False))
-                continue
-            M = np.empty((4, 4))
-            M[:3, :3] = exp_so3(sr * noise[i, 3:]) @ T[:3, :3]
-            M[:3, 3] = T[:3, 3] + sp * noise[i, :3] + drift
-            M[3] = (0.0, 0.0, 0.0, 1.0)
-            out.append(Measurement(t, name, M, True))
-        return out
+        n = len(names)
+        if n == 0:
+            return []
+        Ts = np.array([truth[k] for k in names], dtype=float)
+        if Ts.shape != (n, 4, 4) or not np.isfinite(Ts).all():
+            bad = next(k for k in names if np.shape(truth[k]) != (4, 4) or not np.all(np.isfinite(truth[k])))
+            raise ValueError(f"true pose of {bad!r} must be a finite 4x4 matrix")
+        noise = self.rng.standard_normal((n, 6))
+        M = np.empty((n, 4, 4))
+        M[:, :3, :3] = exp_so3_many(cfg.rotation_sigma_rad * noise[:, 3:]) @ Ts[:, :3, :3]
+        M[:, :3, 3] = Ts[:, :3, 3] + cfg.position_sigma_mm * noise[:, :3] + self.drift_mm(t)
+        M[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        return [Measurement(t, k, M[i], True) if self.visible(t, k, Ts[i]) else Measurement(t, k, None, False)
+                for i, k in enumerate(names)]
 
     # --- the camera running in time ---------------------------------------------------
     def step(

@@ -367,7 +367,7 @@ def test_fault_injection_50_seeded_runs():
 class TooFast(Supervisor):
     def __init__(self, robot, limits=None, **kw):
         super().__init__(robot, limits, **kw)
-        self.max_speed = self.max_speed * 3.0
+        self._vlim = [3.0 * v for v in self._vlim]
 
 
 class ForceBlind(Supervisor):
