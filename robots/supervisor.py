@@ -38,7 +38,7 @@ from typing import Callable, Iterable, Literal, Protocol
 import numpy as np
 
 from robots.rigid import pose_difference
-from robots.tracking import HEAD, Measurement
+from robots.tracking import HEAD, Measurement, marker_name
 
 
 class State(str, Enum):
@@ -274,11 +274,13 @@ class Supervisor:
                            marker=name, age_s=age)
 
     def observe(self, m: Measurement) -> None:
-        """A tracker measurement (sample time in `m.timestamp`)."""
+        """A tracker measurement (sample time in `m.timestamp`, on the supervisor's clock:
+        re-stamp a real tracker's frames with their local arrival time, `m.received`)."""
         if m.valid and m.pose is not None:
-            if m.timestamp > self._last_valid.get(m.name, -math.inf):
-                self._last_valid[m.name] = m.timestamp
-            if m.name == self.head:
+            name = marker_name(m.name)  # "HeadMarkerToTracker" (OpenIGTLink) is "HeadMarker"
+            if m.timestamp > self._last_valid.get(name, -math.inf):
+                self._last_valid[name] = m.timestamp
+            if name == self.head:
                 self._observe_head(m)
 
     def _observe_head(self, m: Measurement) -> None:

@@ -14,8 +14,9 @@ Error model (defaults), after the seeds:
 - frames at `rate_hz` (default 60 Hz; Zorn's Polaris ran at 30 Hz), each delivered
   `latency_s` after it was sampled, in order (a latency spike delays the frames behind
   it too).
-- occlusion: per marker, a rule of its true pose (default: the tool marker is hidden when
-  its normal turns more than 60 deg away from the camera), plus scheduled dropouts.
+- occlusion: per marker, a rule of its true pose (default: the tool marker, facing the
+  tool's -z, is hidden when it turns more than 60 deg away from the camera), plus
+  scheduled dropouts.
 """
 
 from __future__ import annotations
@@ -104,7 +105,10 @@ class LatencySpike:
 
 
 def _default_occlusion() -> dict[str, OcclusionRule]:
-    return {TOOL: FacingAway(60.0)}
+    # The tool's pose is taken to be tracker_from_tool (DESIGN.md: tool z points into the
+    # head), with its marker on the back of the coil or transducer, facing -z. Pass your
+    # own rule when the pose you give is a marker frame with its own normal.
+    return {TOOL: FacingAway(60.0, normal=(0.0, 0.0, -1.0))}
 
 
 @dataclass

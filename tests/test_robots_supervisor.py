@@ -384,3 +384,13 @@ def test_fault_injection_catches_broken_supervisors():
     assert any(run_faults(ROBOT, s, 2.0, supervisor=TooFast).violations for s in range(5))
     assert any("force" in x for s in range(10) for x in run_faults(ROBOT, s, 2.0, supervisor=ForceBlind).missed)
     assert any("head jump" in x for s in range(10) for x in run_faults(ROBOT, s, 2.0, supervisor=JumpBlind).missed)
+
+
+def test_openigtlink_device_names_count_as_their_markers():
+    sup = make()
+    sup.observe(Measurement(0.1, "HeadMarkerToTracker", HEAD0, True))
+    sup.command(0.25, Q0)
+    assert not sup.stopped  # fresh: the device name is the head marker's
+    sup.observe(Measurement(0.1 + 1 / 60, "HeadMarkerToTracker",
+                            make_pose(HEAD0[:3, :3], HEAD0[:3, 3] + [12.0, 0.0, 0.0]), True))
+    assert sup.stop_reason is StopReason.HEAD_JUMP

@@ -8,21 +8,25 @@ from robots.tracker_sim import Dropout, FacingAway, LatencySpike, SimulatedTrack
 from robots.tracking import HEAD, POINTER, TOOL
 
 
-def facing_camera(p, tilt_deg=0.0):
+def facing_camera(p, tilt_deg=0.0, flip=False):
     """A marker at p whose +z normal points back at the camera (origin), tilted about an axis
-    perpendicular to the line of sight by tilt_deg."""
+    perpendicular to the line of sight by tilt_deg; flip: -z points at the camera instead
+    (a tool frame whose z points into the head, its marker on the back)."""
     p = np.asarray(p, float)
     z = -p / np.linalg.norm(p)
     x = np.cross([0.0, 1.0, 0.0], z)
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     R = np.column_stack([x, y, z])
-    return make_pose(R @ exp_so3(np.radians(tilt_deg) * np.array([1.0, 0.0, 0.0])), p)
+    T = make_pose(R @ exp_so3(np.radians(tilt_deg) * np.array([1.0, 0.0, 0.0])), p)
+    if flip:
+        T[:3, :3] = T[:3, :3] @ np.diag([1.0, -1.0, -1.0])
+    return T
 
 
 TRUTH = {
     HEAD: facing_camera([30.0, -20.0, 1200.0]),
-    TOOL: facing_camera([-40.0, 50.0, 1150.0], tilt_deg=20.0),
+    TOOL: facing_camera([-40.0, 50.0, 1150.0], tilt_deg=20.0, flip=True),
     POINTER: facing_camera([0.0, 80.0, 1100.0]),
 }
 
@@ -133,11 +137,16 @@ def test_occlusion_by_facing_angle():
     far = FacingAway(60.0, max_distance_mm=1500.0)
     assert far(facing_camera([0.0, 0.0, 2000.0]))
 
-    trk = SimulatedTracker(seed=5)  # default: tool hidden beyond 60 deg
-    truth = dict(TRUTH, **{TOOL: facing_camera([0.0, 0.0, 1000.0], 70.0), HEAD: facing_camera(p, 70.0)})
+    trk = SimulatedTracker(seed=5)  # default: the tool (marker facing its -z) hidden beyond 60 deg
+    p2 = [0.0, 0.0, 1000.0]
+    truth = {TOOL: facing_camera(p2, 70.0, flip=True), HEAD: facing_camera(p, 70.0)}
     ms = {m.name: m for m in trk.measure(0.0, truth)}
     assert not ms[TOOL].valid and ms[TOOL].pose is None
     assert ms[HEAD].valid  # the default rule only hides the tool marker
+    ms = {m.name: m for m in trk.measure(0.0, {TOOL: facing_camera(p2, 50.0, flip=True)})}
+    assert ms[TOOL].valid
+    ms = {m.name: m for m in trk.measure(0.0, {TOOL: facing_camera(p2, 0.0)})}  # tool z at the camera
+    assert not ms[TOOL].valid
 
 
 def test_scheduled_dropouts():
