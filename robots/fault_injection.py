@@ -154,7 +154,11 @@ def run_faults(robot: JointLimited = TOY, seed: int = 0, duration_s: float = 3.0
     for j in jumps:
         # caught if the robot is stopped at some point from the jump's start until it has
         # been seen: the end of the jump plus latency (spikes included) and two frames
-        late = j.end_s + tracker.config.latency_s + max([s.extra_s for s in spikes] + [0.0]) + 2 * frame + dt
+        seen_after = tracker.config.latency_s + max([s.extra_s for s in spikes] + [0.0]) + 2 * frame + dt
+        late = j.end_s + seen_after
+        for d in sorted(drops, key=lambda d: d.start_s):  # hidden by a dropout: seen when it ends
+            if d.start_s <= late and d.end_s >= j.start_s:
+                late = max(late, d.end_s + seen_after)
         window = (ts >= j.start_s) & (ts <= late)
         if window.any() and not stopped[window].any() and late < duration_s:
             res.missed.append(f"head jump at t={j.start_s:.3f} s ({np.linalg.norm(j.displacement):.1f} mm) not stopped on")

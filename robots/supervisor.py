@@ -78,6 +78,7 @@ class SafetyLimits:
     head_jump_deg: float = 5.0
     max_head_speed_mm_s: float = 20.0
     head_speed_window_s: float = 0.25  # over 0.25 s, 0.25 mm noise reads as ~1.4 mm/s RMS
+    head_speed_noise_mm: float = 1.5  # ~4x the RMS difference of two 0.25 mm RMS frames
     tracker_timeout_s: float = 0.2
     on_target_mm: float = 1.0
     on_target_deg: float = 2.0
@@ -90,6 +91,7 @@ class SafetyLimits:
 
     def __post_init__(self) -> None:
         positive = ["max_force_n", "head_jump_mm", "head_jump_deg", "max_head_speed_mm_s", "head_speed_window_s",
+                    "head_speed_noise_mm",
                     "tracker_timeout_s", "on_target_mm", "on_target_deg", "max_command_interval_s", "hold_after_s"]
         for name in positive:
             v = getattr(self, name)
@@ -203,7 +205,7 @@ class Supervisor:
         self._was_speed_limited = False
         self._last_valid: dict[str, float] = {}
         self._head_prev: Measurement | None = None
-        self._head_window: deque[tuple[float, np.ndarray]] = deque()
+        self._head_window: deque[tuple[float, float, float, float]] = deque()
         self._on_target_since: float | None = None
         self._force_n: float | None = None
         self._last_error = (math.nan, math.nan)
@@ -273,41 +275,54 @@ class Supervisor:
                            f"no valid {name} frame for {age * 1000:.0f} ms (limit {self.limits.tracker_timeout_s * 1000:.0f} ms)",
                            marker=name, age_s=age)
 
-    def observe(self, m: Measurement) -> None:
-        """A tracker measurement (sample time in `m.timestamp`, on the supervisor's clock:
-        re-stamp a real tracker's frames with their local arrival time, `m.received`)."""
+    def observe(self, m: Measurement, now: float | None = None) -> None:
+        """A tracker measurement. Its sample time `m.timestamp` must be on the supervisor's
+        clock (re-stamp a real tracker's frames with their local arrival time). A stop it
+        causes is dated `now`, else `m.received`, else the sample time."""
         if m.valid and m.pose is not None:
             name = marker_name(m.name)  # "HeadMarkerToTracker" (OpenIGTLink) is "HeadMarker"
             if m.timestamp > self._last_valid.get(name, -math.inf):
                 self._last_valid[name] = m.timestamp
             if name == self.head:
-                self._observe_head(m)
+                self._observe_head(m, now if now is not None else m.received if m.received is not None else m.timestamp)
 
-    def _observe_head(self, m: Measurement) -> None:
+    def _observe_head(self, m: Measurement, now: float) -> None:
         lim = self.limits
         prev = self._head_prev
         if prev is not None and m.timestamp <= prev.timestamp:
             return  # late or repeated frame: no new information about motion
         t = m.timestamp
-        p = m.pose[:3, 3].copy()
+        p = m.pose[:3, 3].tolist()
         if prev is not None:
             d_mm, d_rad = pose_difference(m.pose, prev.pose)
             if d_mm > lim.head_jump_mm or math.degrees(d_rad) > lim.head_jump_deg:
-                self._stop(t, StopReason.HEAD_JUMP,
+                self._stop(now, StopReason.HEAD_JUMP,
                            f"head moved {d_mm:.1f} mm / {math.degrees(d_rad):.1f} deg between frames "
                            f"(limit {lim.head_jump_mm:g} mm / {lim.head_jump_deg:g} deg)",
-                           moved_mm=d_mm, rotated_deg=math.degrees(d_rad), dt_s=t - prev.timestamp)
+                           moved_mm=d_mm, rotated_deg=math.degrees(d_rad), dt_s=t - prev.timestamp, sampled_at=t)
         self._head_prev = m
+        # Speed against every earlier frame in the window: over half the window or more the
+        # plain average; over shorter spans (right after a start, a reset or a gap) less a
+        # noise allowance, so a jump is caught within a frame or two without the 0.25 mm
+        # tracker noise ever reading as speed.
         w = self._head_window
-        w.append((t, p))
+        x, y, z = p
+        w.append((t, x, y, z))
         while len(w) > 2 and t - w[1][0] >= lim.head_speed_window_s:
             w.popleft()
-        span = t - w[0][0]
-        if span >= 0.5 * lim.head_speed_window_s:
-            speed = float(np.linalg.norm(p - w[0][1])) / span
-            if speed > lim.max_head_speed_mm_s:
-                self._stop(t, StopReason.HEAD_SPEED,
-                           f"head speed {speed:.1f} mm/s (limit {lim.max_head_speed_mm_s:g} mm/s)", speed_mm_s=speed)
+        half = 0.5 * lim.head_speed_window_s
+        worst = 0.0
+        for ts, px, py, pz in w:
+            span = t - ts
+            if span <= 1e-6:
+                continue
+            d = math.sqrt((x - px) ** 2 + (y - py) ** 2 + (z - pz) ** 2)
+            v = d / span if span >= half else (d - lim.head_speed_noise_mm) / span
+            worst = max(worst, v)
+        if worst > lim.max_head_speed_mm_s:
+            self._stop(now, StopReason.HEAD_SPEED,
+                       f"head speed {worst:.1f} mm/s (limit {lim.max_head_speed_mm_s:g} mm/s)",
+                       speed_mm_s=worst, sampled_at=t)
 
     def observe_force(self, t: float, force_n: float) -> None:
         """The contact force along the tool's approach axis (N, pressing positive)."""

@@ -181,10 +181,12 @@ def test_sudden_jump_stops_within_a_few_frames():
     cmds = feed(sup, motion, 2.0)
     (ev,) = stops(sup)
     assert ev.reason in (StopReason.HEAD_SPEED, StopReason.HEAD_JUMP)
-    # the sample that showed it was taken during the jump; the command of the same cycle holds
-    assert 1.0 < ev.t <= 1.05 + 1e-9
+    # the frame that showed it was sampled during the jump and arrived 20 ms later
+    assert 1.0 < ev.data["sampled_at"] <= 1.05 + 1e-9
+    assert ev.t == pytest.approx(ev.data["sampled_at"] + 0.020, abs=0.0011)
+    # the command of that very cycle already holds
     first_hold = next(c for c in cmds if c.hold)
-    assert first_hold.t <= ev.t + 0.020 + 1 / 60 + 0.001  # latency + a frame + one cycle
+    assert first_hold.t == pytest.approx(ev.t)
 
 
 def test_tracker_loss_after_timeout_not_before():
@@ -376,7 +378,7 @@ class ForceBlind(Supervisor):
 
 
 class JumpBlind(Supervisor):
-    def _observe_head(self, m):
+    def _observe_head(self, m, now):
         pass
 
 
@@ -394,3 +396,35 @@ def test_openigtlink_device_names_count_as_their_markers():
     sup.observe(Measurement(0.1 + 1 / 60, "HeadMarkerToTracker",
                             make_pose(HEAD0[:3, :3], HEAD0[:3, 3] + [12.0, 0.0, 0.0]), True))
     assert sup.stop_reason is StopReason.HEAD_JUMP
+
+
+def test_no_false_head_stop_over_a_minute_of_noisy_frames():
+    # 3600 frames of 0.25 mm RMS noise on a head shifting 15 mm at 5 mm/s on average
+    # (peak 9.4 mm/s): never read as a jump or as speed above 20 mm/s
+    trk = SimulatedTracker(TrackerConfig(latency_s=0.0), seed=21)
+    motion = HeadMotion(HEAD0, Shift(start_s=20.0, distance_mm=15.0, speed_mm_s=5.0))
+    sup = make()
+    for k in range(3600):
+        t = k / 60.0
+        for m in trk.step(t, {HEAD: motion(t)}):
+            sup.observe(m)
+        if k % 600 == 0:
+            sup.operator_stop(t)  # resets restart the speed window: no false alarm there either
+            sup.reset(t, "bob")
+    assert [e.reason for e in stops(sup)] == [StopReason.OPERATOR] * 6
+
+
+def test_jump_right_after_a_reset_is_caught_within_two_frames():
+    trk = SimulatedTracker(TrackerConfig(latency_s=0.0), seed=22)
+    motion = HeadMotion(HEAD0, Jump(start_s=1.0, distance_mm=12.0, duration_s=0.05))
+    sup = make()
+    sup.operator_stop(0.0)
+    for k in range(120):
+        t = k / 60.0
+        if k == 59:
+            sup.reset(t, "bob")  # just before the jump: the speed window starts empty
+        for m in trk.step(t, {HEAD: motion(t)}):
+            sup.observe(m)
+    ev = stops(sup)[-1]
+    assert ev.reason is StopReason.HEAD_SPEED
+    assert ev.data["sampled_at"] <= 1.0 + 2.5 / 60
