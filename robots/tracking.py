@@ -18,8 +18,9 @@ MARKERS = (HEAD, TOOL, POINTER)
 
 
 def device_name(marker: str) -> str:
-    """OpenIGTLink device name of a marker's pose, PLUS style: `ToolToTracker`."""
-    return f"{marker}ToTracker"
+    """OpenIGTLink device name of a marker's pose, PLUS style: `ToolToTracker` (a name that
+    already is one is returned unchanged)."""
+    return marker if marker.endswith("ToTracker") else f"{marker}ToTracker"
 
 
 def marker_name(device: str) -> str:

@@ -185,3 +185,10 @@ def test_bad_arguments():
         transform_message("AVeryLongMarkerNameToTracker", np.eye(4), 0.0)
     with pytest.raises(ValueError, match="timestamps"):
         transform_message("ToolToTracker", np.eye(4), -1.0)
+
+
+def test_device_names():
+    from robots.tracking import marker_name
+
+    assert device_name(HEAD) == "HeadMarkerToTracker" and device_name("ToolToTracker") == "ToolToTracker"
+    assert marker_name("PointerToTracker") == POINTER and marker_name("StylusToReference") == "StylusToReference"
