@@ -89,12 +89,13 @@ def main() -> None:
     j = [k[0]]
     pose = T[HEAD].copy()
 
-    def observe():
+    def observe():  # 60 Hz frames of a slowly moving head
         j[0] += 1
-        pose[0, 3] += 0.001
-        sup.observe(Measurement(j[0] * 0.001, HEAD, pose, True))
+        pose[0, 3] += 0.01
+        sup.observe(Measurement(j[0] / 60.0, HEAD, pose, True))
 
-    print("supervisor observe(head frame)                  ", us(per_call(observe, 20000)))
+    print("supervisor observe(head frame), 60 Hz frames    ", us(per_call(observe, 20000)))
+    assert not sup.stopped
 
     with tempfile.TemporaryDirectory() as d:
         for policy, n in (("never", 20000), ("interval", 20000), ("always", 300)):

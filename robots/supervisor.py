@@ -29,7 +29,10 @@ the tracker measurements' timestamps.
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
+import threading
 from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
@@ -118,6 +121,18 @@ class SupervisorEvent:
 _TOKEN = object()  # only this module can mint SafeCommands
 
 
+def _locked(method):
+    """One caller at a time: the tracker client's thread, the control loop and the operator's
+    UI may all call the supervisor."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
 @dataclass(frozen=True, eq=False)
 class SafeCommand:
     """A joint command that passed the supervisor. `hold`: the robot is stopped and must
@@ -166,6 +181,7 @@ class Supervisor:
         on_event: Callable[[SupervisorEvent], None] | None = None,
     ) -> None:
         self.limits = SafetyLimits() if limits is None else limits
+        self._lock = threading.RLock()
         self.lower = np.array(robot.lower, float)
         self.upper = np.array(robot.upper, float)
         self.max_speed = np.array(robot.max_speed, float)
@@ -238,9 +254,11 @@ class Supervisor:
     def _clip(self, q: list[float]) -> list[float]:
         return [a if v < a else b if v > b else v for v, a, b in zip(q, self._lo, self._hi)]
 
+    @_locked
     def operator_stop(self, t: float, note: str = "") -> None:
         self._stop(t, StopReason.OPERATOR, "operator stop" + (f": {note}" if note else ""))
 
+    @_locked
     def reset(self, t: float, operator: str) -> None:
         """Leave the stopped state: an explicit operator action, named in the record."""
         if not isinstance(operator, str) or not operator.strip():
@@ -258,11 +276,13 @@ class Supervisor:
         self._head_window.clear()
         self._emit(t, "reset", prev, f"reset by {operator}", operator=operator)
 
+    @_locked
     def require(self, names: Iterable[str]) -> None:
         """Markers whose loss stops the robot (e.g. add the tool marker in closed loop)."""
         self.required = tuple(names)
 
     # --- watchdog and sensors ---------------------------------------------------------
+    @_locked
     def check(self, t: float) -> None:
         """Stop if a required marker has no fresh valid frame (sampled within the timeout)."""
         if self._t_start is None:
@@ -275,6 +295,7 @@ class Supervisor:
                            f"no valid {name} frame for {age * 1000:.0f} ms (limit {self.limits.tracker_timeout_s * 1000:.0f} ms)",
                            marker=name, age_s=age)
 
+    @_locked
     def observe(self, m: Measurement, now: float | None = None) -> None:
         """A tracker measurement. Its sample time `m.timestamp` must be on the supervisor's
         clock (re-stamp a real tracker's frames with their local arrival time). A stop it
@@ -312,7 +333,9 @@ class Supervisor:
             w.popleft()
         half = 0.5 * lim.head_speed_window_s
         worst = 0.0
-        for ts, px, py, pz in w:
+        # the oldest frame and the 8 newest (at 60 Hz that is all of them; a faster tracker
+        # must not make this loop long)
+        for ts, px, py, pz in (w[0], *itertools.islice(reversed(w), 8)):
             span = t - ts
             if span <= 1e-6:
                 continue
@@ -324,6 +347,7 @@ class Supervisor:
                        f"head speed {worst:.1f} mm/s (limit {lim.max_head_speed_mm_s:g} mm/s)",
                        speed_mm_s=worst, sampled_at=t)
 
+    @_locked
     def observe_force(self, t: float, force_n: float) -> None:
         """The contact force along the tool's approach axis (N, pressing positive)."""
         f = float(force_n)
@@ -335,6 +359,7 @@ class Supervisor:
                        force_n=f)
 
     # --- the joint command filter -----------------------------------------------------
+    @_locked
     def start(self, t: float, q_measured: np.ndarray) -> None:
         """Where the joints are when supervision begins (also done by the first command)."""
         q = self._list(q_measured, "q_measured")
@@ -351,6 +376,7 @@ class Supervisor:
             raise ValueError(f"{what} has {a.size} values; the robot has {self.lower.size} joints ({', '.join(self.names)})")
         return a.tolist()
 
+    @_locked
     def command(self, t: float, q_desired: np.ndarray, q_measured: np.ndarray | None = None) -> SafeCommand:
         """Filter a joint command; returns what may reach the joints (and sends it to the sink)."""
         qd = self._list(q_desired, "q_desired")
@@ -436,6 +462,7 @@ class Supervisor:
         return cmd
 
     # --- stimulation gate -------------------------------------------------------------
+    @_locked
     def target_error(self, t: float, position_error_mm: float, orientation_error_deg: float) -> bool:
         """Report the tool's current error to its target (each cycle); True if on target."""
         on = (math.isfinite(position_error_mm) and math.isfinite(orientation_error_deg)
@@ -447,6 +474,7 @@ class Supervisor:
         self._last_error = (position_error_mm, orientation_error_deg)
         return on
 
+    @_locked
     def may_stimulate(self, t: float, position_error_mm: float | None = None,
                       orientation_error_deg: float | None = None) -> Gate:
         """May a stimulus fire now? Recorded as an event either way."""

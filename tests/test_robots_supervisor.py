@@ -428,3 +428,33 @@ def test_jump_right_after_a_reset_is_caught_within_two_frames():
     ev = stops(sup)[-1]
     assert ev.reason is StopReason.HEAD_SPEED
     assert ev.data["sampled_at"] <= 1.0 + 2.5 / 60
+
+
+def test_threads_share_the_supervisor():
+    import threading
+
+    sup = make()
+    stop_feed = threading.Event()
+    errors = []
+
+    def feed_frames():  # the tracker client's thread
+        k = 0
+        try:
+            while not stop_feed.is_set() and k < 200000:
+                k += 1
+                sup.observe(head(k * 1e-5))
+        except Exception as e:  # pragma: no cover - the assertion below reports it
+            errors.append(e)
+
+    th = threading.Thread(target=feed_frames)
+    th.start()
+    try:
+        for k in range(1, 3001):
+            cmd = sup.command(k * 1e-5, [5.0, 0.0, 40.0])
+            if k == 1500:
+                sup.operator_stop(k * 1e-5, "from the UI thread")
+            assert cmd.hold == (k > 1500)
+    finally:
+        stop_feed.set()
+        th.join(timeout=10)
+    assert not errors and sup.stop_reason is StopReason.OPERATOR
