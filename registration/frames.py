@@ -1,0 +1,173 @@
+"""Named 4x4 rigid frames (`a_from_b` maps points in b into a) and hand-eye calibration.
+
+The chain of a session: image_from_head = image_from_tracker @ tracker_from_head, and the
+robot is placed by tracker_from_robot (from `calibrate_robot_tracker`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from registration.errors import HandEyeError
+
+
+def make(rotation: np.ndarray | None = None, translation=None) -> np.ndarray:
+    """4x4 from a 3x3 rotation and a translation (mm)."""
+    m = np.eye(4)
+    if rotation is not None:
+        m[:3, :3] = rotation
+    if translation is not None:
+        m[:3, 3] = translation
+    return m
+
+
+def axis_angle(axis, angle_rad: float) -> np.ndarray:
+    """3x3 rotation by angle_rad about axis (Rodrigues)."""
+    k = np.asarray(axis, dtype=float)
+    k = k / np.linalg.norm(k)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle_rad) * kx + (1 - np.cos(angle_rad)) * kx @ kx
+
+
+def invert(a_from_b: np.ndarray) -> np.ndarray:
+    """b_from_a of a rigid a_from_b (transpose the rotation; no general matrix inverse)."""
+    r = a_from_b[:3, :3]
+    return make(r.T, -r.T @ a_from_b[:3, 3])
+
+
+def compose(*transforms: np.ndarray) -> np.ndarray:
+    """compose(a_from_b, b_from_c, ...) = a_from_b @ b_from_c @ ... (left to right)."""
+    out = np.eye(4)
+    for t in transforms:
+        out = out @ t
+    return out
+
+
+def apply(a_from_b: np.ndarray, points_b) -> np.ndarray:
+    """Points (..., 3) in b mapped into a."""
+    p = np.asarray(points_b, dtype=float)
+    return p @ a_from_b[:3, :3].T + a_from_b[:3, 3]
+
+
+def is_rigid(m, tol: float = 1e-6) -> bool:
+    """A 4x4 with an orthonormal, right-handed rotation and a [0 0 0 1] last row."""
+    m = np.asarray(m, dtype=float)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        return False
+    r = m[:3, :3]
+    return bool(np.allclose(r.T @ r, np.eye(3), atol=tol) and abs(np.linalg.det(r) - 1) < tol
+                and np.allclose(m[3], [0, 0, 0, 1], atol=tol))
+
+
+def rotation_angle(r: np.ndarray) -> float:
+    """Rotation angle (rad) of a 3x3 rotation, accurate near 0 and pi."""
+    # atan2 of |axis part| and trace part avoids arccos' loss of precision near 0.
+    s = np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2
+    c = (np.trace(r) - 1) / 2
+    return float(np.arctan2(s, c))
+
+
+def rotation_between(t1: np.ndarray, t2: np.ndarray) -> float:
+    """Angle (rad) of the rotation taking t1's orientation to t2's (same frames a_from_b)."""
+    return rotation_angle(t1[:3, :3].T @ t2[:3, :3])
+
+
+def translation_between(t1: np.ndarray, t2: np.ndarray) -> float:
+    """|t2 - t1| of the translation columns (mm): how far the origin of b lands apart in a."""
+    return float(np.linalg.norm(t2[:3, 3] - t1[:3, 3]))
+
+
+def displacement_at(t1: np.ndarray, t2: np.ndarray, points_b) -> np.ndarray:
+    """How far points of b land apart in a under t1 and t2 (mm); origin-independent."""
+    return np.linalg.norm(apply(t2, points_b) - apply(t1, points_b), axis=-1)
+
+
+@dataclass(frozen=True)
+class HandEyeResult:
+    tracker_from_robot: np.ndarray
+    flange_from_marker: np.ndarray
+    rotation_rms_deg: float  # RMS angle of the residual pose error over the pairs
+    translation_rms_mm: float  # RMS position error of the marker over the pairs
+
+
+def calibrate_robot_tracker(robot_from_flange, tracker_from_marker) -> HandEyeResult:
+    """Solve tracker_from_robot @ robot_from_flange_i @ flange_from_marker = tracker_from_marker_i.
+
+    The robot-world/hand-eye problem A_i X = Y B_i with A = robot_from_flange,
+    X = flange_from_marker, Y = robot_from_tracker, B = tracker_from_marker, by Shah 2013
+    (J. Mech. Robot. 5:031007): rotations from the null vector of the stacked Kronecker
+    system (I (x) R_A) vec R_X - (R_B^T (x) I) vec R_Y = 0, each projected onto SO(3); then
+    translations by linear least squares R_A t_X - t_Y = R_Y t_B - t_A.
+    Needs >= 3 pose pairs whose relative motions rotate about >= 2 distinct axes.
+    """
+    a = np.asarray(robot_from_flange, dtype=float)
+    b = np.asarray(tracker_from_marker, dtype=float)
+    if a.ndim != 3 or a.shape[1:] != (4, 4) or a.shape != b.shape:
+        raise HandEyeError(
+            f"need matching stacks of 4x4 poses, got {a.shape} robot and {b.shape} tracker poses")
+    n = a.shape[0]
+    if n < 3:
+        raise HandEyeError(f"{n} pose pair(s): hand-eye calibration needs at least 3, rotating about 2 axes")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise HandEyeError("NaN or infinite value in the calibration poses")
+    bad = [i for i in range(n) if not (is_rigid(a[i], 1e-4) and is_rigid(b[i], 1e-4))]
+    if bad:
+        raise HandEyeError(f"pose pair(s) {bad} are not rigid transforms: check units and ordering")
+    _check_rotation_axes(a)
+
+    ra, rb = a[:, :3, :3], b[:, :3, :3]
+    eye = np.eye(3)
+    # vec() is column-major: vec(A X) = (I (x) A) vec(X), vec(Y B) = (B^T (x) I) vec(Y).
+    k = np.concatenate([np.hstack([np.kron(eye, ra[i]), -np.kron(rb[i].T, eye)]) for i in range(n)])
+    _, sv, vt = np.linalg.svd(k)
+    v = vt[-1]
+    rx = _nearest_rotation(v[:9].reshape(3, 3, order="F"))
+    ry = _nearest_rotation(v[9:].reshape(3, 3, order="F"))
+    if np.linalg.det(v[:9].reshape(3, 3, order="F")) < 0:  # the null vector's sign is arbitrary
+        rx = _nearest_rotation(-v[:9].reshape(3, 3, order="F"))
+        ry = _nearest_rotation(-v[9:].reshape(3, 3, order="F"))
+
+    lhs = np.concatenate([np.hstack([ra[i], -eye]) for i in range(n)])
+    rhs = np.concatenate([ry @ b[i, :3, 3] - a[i, :3, 3] for i in range(n)])
+    sol, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
+    x = make(rx, sol[:3])
+    y = make(ry, sol[3:])
+
+    tracker_from_robot = invert(y)
+    pred = tracker_from_robot @ a @ x
+    ang = [rotation_between(pred[i], b[i]) for i in range(n)]
+    pos = np.linalg.norm(pred[:, :3, 3] - b[:, :3, 3], axis=1)
+    return HandEyeResult(
+        tracker_from_robot=tracker_from_robot,
+        flange_from_marker=x,
+        rotation_rms_deg=float(np.degrees(np.sqrt(np.mean(np.square(ang))))),
+        translation_rms_mm=float(np.sqrt(np.mean(pos**2))),
+    )
+
+
+def _nearest_rotation(m: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(m)
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def _check_rotation_axes(a: np.ndarray, min_angle_deg: float = 2.0) -> None:
+    """The relative robot motions must rotate about at least two non-parallel axes."""
+    axes = []
+    for i in range(1, a.shape[0]):
+        r = a[0, :3, :3].T @ a[i, :3, :3]
+        if np.degrees(rotation_angle(r)) < min_angle_deg:
+            continue
+        w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+        if np.linalg.norm(w) < 1e-9:  # rotation by ~180 deg: axis from R + I
+            w = np.linalg.eigh(r + r.T)[1][:, -1]
+        axes.append(w / np.linalg.norm(w))
+    for i in range(len(axes)):
+        for j in range(i + 1, len(axes)):
+            if np.degrees(np.arccos(min(1.0, abs(axes[i] @ axes[j])))) > min_angle_deg:
+                return
+    raise HandEyeError(
+        "the robot poses rotate about fewer than two distinct axes (or by < 2 deg): "
+        "add poses that tilt the flange about different axes")
