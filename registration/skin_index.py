@@ -1,0 +1,74 @@
+"""Nearest-point queries on a skin mesh: a dense oriented sample in a scipy KD-tree.
+
+ICP needs, for each digitised scalp point, the closest skin point and the skin normal there.
+Exact closest-point queries on a 90k-face mesh (trimesh.proximity) cost tens of ms per 200
+points; a cKDTree over a sample a fraction of a mm apart answers in ~0.1 ms, and the
+tangent-plane distance to the nearest sample is within ~0.01 mm of the true distance on a
+smooth head (error ~ spacing^2 / (8 * radius of curvature)).  The index is built once per
+mesh (~0.1 s) and cached.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+DEFAULT_SPACING_MM = 0.7
+NEIGHBOURS = 6
+
+_CACHE: "weakref.WeakKeyDictionary[trimesh.Trimesh, tuple]" = weakref.WeakKeyDictionary()
+
+
+class SkinIndex:
+    """Points on the skin with unit outward normals (interpolated vertex normals)."""
+
+    def __init__(self, mesh: trimesh.Trimesh, spacing_mm: float = DEFAULT_SPACING_MM, seed: int = 0):
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            raise ValueError("skin must be a non-empty triangle mesh (trimesh.Trimesh)")
+        if not np.all(np.isfinite(mesh.vertices)):
+            raise ValueError("skin mesh has NaN or infinite vertices")
+        count = int(np.ceil(mesh.area / spacing_mm**2))
+        pts, face, bary = trimesh.sample.sample_surface(mesh, count, return_barycentric=True, seed=seed)
+        vn = mesh.vertex_normals[mesh.faces[face]]  # (count, 3 corners, 3)
+        nrm = np.einsum("ij,ijk->ik", bary, vn)
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        self.points = np.vstack([pts, mesh.vertices])
+        self.normals = np.vstack([nrm, mesh.vertex_normals])
+        self.tree = cKDTree(self.points)
+        self.spacing_mm = spacing_mm
+
+    def nearest(self, p: np.ndarray, k: int = NEIGHBOURS):
+        """For points (M, 3): a foot point (M, 3), the normal there (M, 3), distance to it (M,).
+
+        The tangent plane is blended from the k nearest samples (Gaussian weights of width
+        one spacing): with k = 1 the plane jumps from sample to sample, and ICP then cycles
+        between assignments instead of settling.
+        """
+        dist, idx = self.tree.query(p, k=k)
+        if k == 1:
+            return self.points[idx], self.normals[idx], dist
+        w = np.exp(-0.5 * ((dist - dist[:, :1]) / self.spacing_mm) ** 2)
+        w /= w.sum(axis=1, keepdims=True)
+        q = np.einsum("mk,mkj->mj", w, self.points[idx])
+        n = np.einsum("mk,mkj->mj", w, self.normals[idx])
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        return q, n, np.linalg.norm(p - q, axis=1)
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        """Tangent-plane distance (mm) of points to the skin; > 0 outside (along the normal)."""
+        q, n, _ = self.nearest(p)
+        return np.einsum("ij,ij->i", p - q, n)
+
+
+def skin_index(mesh: trimesh.Trimesh, spacing_mm: float = DEFAULT_SPACING_MM) -> SkinIndex:
+    """The SkinIndex of a mesh, built on first use and reused while the mesh is unchanged."""
+    key = (hash(mesh), spacing_mm)  # trimesh's hash changes when vertices or faces change
+    hit = _CACHE.get(mesh)
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    index = SkinIndex(mesh, spacing_mm)
+    _CACHE[mesh] = (key, index)
+    return index

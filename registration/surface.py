@@ -1,0 +1,221 @@
+"""Surface refinement: point-to-plane ICP of digitised scalp points onto the skin mesh.
+
+Starts from the landmark fit `image_from_tracker` and moves it so that points digitised on
+the scalp (in tracker/head-marker space) lie on the subject's skin.  Robust to outliers
+(points lifted off the scalp, on hair or the ear) by Tukey's biweight on the point-to-plane
+residuals (scale from the median absolute residual), and bounded: the change from the
+landmark fit may not exceed `max_translation_mm` / `max_rotation_deg`, measured at the
+centroid of the scalp points (the head, not the far-away tracker origin).  A change beyond
+the bound raises `SurfaceRefinementError` (on_exceed="raise", the default: a large surface
+correction usually means wrong landmarks or the wrong subject) or is scaled back to the
+bound (on_exceed="clip", reported in the result).
+
+Each step is Gauss-Newton on sum_i w_i (n_i . (p_i + w x (p_i - c) + t - q_i))^2 (Chen &
+Medioni 1992; linearised small rotation, Low 2004), about the points' centroid c.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from registration import frames
+from registration.errors import RegistrationWarning, SurfaceRefinementError
+from registration.skin_index import SkinIndex, skin_index
+
+TUKEY_C = 4.685  # 95 % efficiency at Gaussian noise
+MIN_SCALE_MM = 0.3  # floor on the robust scale so noise-free points do not reject each other
+MIN_POINTS = 6
+
+
+@dataclass(frozen=True)
+class SurfaceRefinement:
+    """Result of `refine_on_surface` (all transforms image_from_tracker)."""
+
+    initial: np.ndarray
+    refined: np.ndarray
+    rms_before_mm: float  # RMS point-to-skin distance of all points, landmark fit
+    rms_after_mm: float  # the same after refinement
+    inlier_rms_after_mm: float  # RMS over the points the robust weights kept
+    outliers: tuple[int, ...]  # indices of points given zero weight at the end
+    change_mm: float  # displacement of the scalp points' centroid, landmark fit -> refined
+    change_deg: float  # rotation angle between landmark fit and refined
+    clipped: bool  # the change was scaled back to the bound
+    iterations: int
+    converged: bool
+    centre_mm: np.ndarray  # image-space centroid of the scalp points (the change is about it)
+    covariance: np.ndarray  # 6x6 of the final correction (rotation vector rad, translation mm)
+    warnings: tuple[str, ...] = field(default=())
+
+    def predicted_tre(self, targets_image) -> np.ndarray:
+        """Predicted RMS error (mm) of the refined transform at image target(s) from scalp noise.
+
+        First-order propagation of the least-squares covariance sigma^2 (J^T W J)^-1 of the
+        6-DoF correction to the target displacement w x (r - c) + t.  It counts only the
+        scatter of the digitised points about the skin, not an error in the skin mesh itself.
+        """
+        r = np.atleast_2d(np.asarray(targets_image, dtype=float)) - self.centre_mm
+        out = np.empty(len(r))
+        for i, d in enumerate(r):
+            g = np.hstack([-_skew(d), np.eye(3)])  # displacement = -[d]x w + t
+            out[i] = np.sqrt(max(np.trace(g @ self.covariance @ g.T), 0.0))
+        return out if np.ndim(targets_image) > 1 else out[0]
+
+    def rotation_sd_deg(self) -> float:
+        """Predicted RMS rotation error (deg) of the refined transform."""
+        return float(np.degrees(np.sqrt(max(np.trace(self.covariance[:3, :3]), 0.0))))
+
+
+def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
+                      max_translation_mm: float = 10.0, max_rotation_deg: float = 10.0,
+                      on_exceed: str = "raise", max_iterations: int = 60,
+                      tolerance_mm: float = 1e-3) -> SurfaceRefinement:
+    """Refine a landmark registration with scalp points.  skin: trimesh.Trimesh or SkinIndex."""
+    initial = np.asarray(image_from_tracker, dtype=float)
+    if not frames.is_rigid(initial, 1e-6):
+        raise SurfaceRefinementError("initial image_from_tracker is not a rigid 4x4 transform")
+    p = np.asarray(points_tracker, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise SurfaceRefinementError(f"scalp points must be an (N, 3) array of mm, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise SurfaceRefinementError("NaN or infinite scalp point coordinates: remove those rows")
+    if len(p) < MIN_POINTS:
+        raise SurfaceRefinementError(f"{len(p)} scalp points; surface refinement needs at least {MIN_POINTS}, spread over the head")
+    if on_exceed not in ("raise", "clip"):
+        raise ValueError(f"on_exceed must be 'raise' or 'clip', got {on_exceed!r}")
+    index = skin if isinstance(skin, SkinIndex) else skin_index(_as_mesh(skin))
+
+    p0 = frames.apply(initial, p)  # scalp points in image space under the landmark fit
+    c = p0.mean(axis=0)
+    radius = np.sqrt(((p0 - c) ** 2).sum(axis=1).mean())  # makes rotation and mm comparable
+    before = index.signed_distance(p0)
+
+    delta = np.eye(4)  # image-side correction: refined = delta @ initial
+    converged = False
+    it = 0
+    steps: list[float] = []
+    for it in range(1, max_iterations + 1):
+        x = frames.apply(delta, p0)
+        q, n, _ = index.nearest(x)
+        r = np.einsum("ij,ij->i", x - q, n)
+        w = _tukey(r)
+        jac = np.hstack([np.cross(x - c, n) / radius, n])  # rotation scaled to mm at `radius`
+        jw = jac * w[:, None]
+        h = jw.T @ jac
+        g = jw.T @ r
+        step = -np.linalg.solve(h + 1e-9 * np.trace(h) * np.eye(6), g)
+        rot = frames.axis_angle(step[:3], np.linalg.norm(step[:3]) / radius) if np.any(step[:3]) else np.eye(3)
+        delta = _about(rot, step[3:], c) @ delta
+        size = float(np.linalg.norm(step))
+        steps.append(size)
+        # Done when the step is negligible, or when it stops shrinking at the scale of the
+        # sample spacing: the nearest sample then flips back and forth (a 2-cycle of a few
+        # hundredths of a mm), which is convergence at the resolution of the skin index.
+        if size < tolerance_mm or (it > 2 and size < 0.2 * index.spacing_mm and size >= 0.95 * steps[-3]):
+            converged = True
+            break
+
+    notes = []
+    weak = _weakest_direction(h, radius)
+    if weak is not None:
+        notes.append(weak)
+    change_mm, change_deg = _change(delta, c)
+    clipped = False
+    if change_mm > max_translation_mm or change_deg > max_rotation_deg:
+        if on_exceed == "raise":
+            raise SurfaceRefinementError(
+                f"surface refinement would move the landmark registration by {change_mm:.1f} mm / "
+                f"{change_deg:.1f} deg, beyond the bound {max_translation_mm:g} mm / "
+                f"{max_rotation_deg:g} deg: check the landmarks and the subject, or raise the bound")
+        delta = _clip(delta, c, max_translation_mm, max_rotation_deg)
+        change_mm, change_deg = _change(delta, c)
+        clipped = True
+        notes.append(f"surface refinement was clipped to the bound {max_translation_mm:g} mm / {max_rotation_deg:g} deg")
+    if not converged:
+        notes.append(f"ICP did not converge in {max_iterations} iterations")
+    for note in notes:
+        warnings.warn(note, RegistrationWarning, stacklevel=2)
+
+    after = index.signed_distance(frames.apply(delta, p0))
+    w = _tukey(after)
+    keep = w > 0
+    cov = _covariance(h, after, w, radius)
+    return SurfaceRefinement(
+        initial=initial,
+        refined=delta @ initial,
+        rms_before_mm=float(np.sqrt(np.mean(before**2))),
+        rms_after_mm=float(np.sqrt(np.mean(after**2))),
+        inlier_rms_after_mm=float(np.sqrt(np.mean(after[keep] ** 2))) if keep.any() else float("nan"),
+        outliers=tuple(int(i) for i in np.flatnonzero(~keep)),
+        change_mm=change_mm,
+        change_deg=change_deg,
+        clipped=clipped,
+        iterations=it,
+        converged=converged,
+        centre_mm=c,
+        covariance=cov,
+        warnings=tuple(notes),
+    )
+
+
+def _as_mesh(skin) -> trimesh.Trimesh:
+    if isinstance(skin, trimesh.Trimesh):
+        return skin
+    raise SurfaceRefinementError(f"skin must be a trimesh.Trimesh or SkinIndex, got {type(skin).__name__}")
+
+
+def _tukey(r: np.ndarray) -> np.ndarray:
+    """Tukey biweight weights; scale 1.4826 * median |r| (the residuals should centre on 0)."""
+    scale = max(1.4826 * np.median(np.abs(r)), MIN_SCALE_MM)
+    u = r / (TUKEY_C * scale)
+    return np.where(np.abs(u) < 1, (1 - u**2) ** 2, 0.0)
+
+
+def _about(rot: np.ndarray, t: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Rotate by rot about point c, then translate by t."""
+    return frames.make(rot, c - rot @ c + t)
+
+
+def _change(delta: np.ndarray, c: np.ndarray) -> tuple[float, float]:
+    moved = frames.apply(delta, c)
+    return float(np.linalg.norm(moved - c)), float(np.degrees(frames.rotation_angle(delta[:3, :3])))
+
+
+def _clip(delta, c, max_mm, max_deg) -> np.ndarray:
+    """Scale the correction (rotation vector about c and c's displacement) back to the bound."""
+    r = delta[:3, :3]
+    ang = frames.rotation_angle(r)
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    shift = frames.apply(delta, c) - c
+    s = min(1.0,
+            max_mm / np.linalg.norm(shift) if np.linalg.norm(shift) > 0 else 1.0,
+            np.radians(max_deg) / ang if ang > 0 else 1.0)
+    rot = frames.axis_angle(axis, s * ang) if ang > 0 and np.linalg.norm(axis) > 0 else np.eye(3)
+    return _about(rot, s * shift, c)
+
+
+def _covariance(h: np.ndarray, r: np.ndarray, w: np.ndarray, radius: float) -> np.ndarray:
+    """sigma^2 (J^T W J)^-1, back from the radius-scaled rotation to radians."""
+    dof = w.sum() - 6.0
+    sigma2 = float((w * r**2).sum() / dof) if dof > 0 else float("inf")
+    cov = sigma2 * np.linalg.pinv(h)
+    scale = np.r_[np.full(3, 1.0 / radius), np.ones(3)]
+    return cov * np.outer(scale, scale)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def _weakest_direction(h: np.ndarray, radius: float) -> str | None:
+    """A warning when the points barely constrain some motion (e.g. a sphere-like patch)."""
+    vals, vecs = np.linalg.eigh(h)
+    if vals[-1] <= 0 or vals[0] / vals[-1] > 1e-3:
+        return None
+    v = vecs[:, 0]
+    kind = "rotation" if np.linalg.norm(v[:3]) > np.linalg.norm(v[3:]) else "translation"
+    return (f"the scalp points barely constrain a {kind} (conditioning {vals[0] / vals[-1]:.1e}): "
+            "digitise points over more of the head (forehead, temples, back)")

@@ -1,0 +1,214 @@
+"""Surface refinement (point-to-plane ICP onto the skin) on the built-in head."""
+
+from __future__ import annotations
+
+import warnings
+from functools import lru_cache
+from pathlib import Path
+
+import nibabel as nib
+import numpy as np
+import pytest
+import trimesh
+
+from registration import frames
+from registration.errors import RegistrationWarning, SurfaceRefinementError
+from registration.skin_index import SkinIndex, skin_index
+from registration.surface import refine_on_surface
+
+COLIN = Path(__file__).resolve().parents[1] / "assets" / "source" / "colin27"
+M1_MNI = np.array([-37.0, -21.0, 58.0])  # left M1 hand knob (MNI); projected onto the cortex below
+
+
+def _gifti(path: Path) -> trimesh.Trimesh:
+    arrays = [d.data for d in nib.load(str(path)).darrays]
+    coords = next(a for a in arrays if a.dtype.kind == "f")
+    faces = next(a for a in arrays if a.dtype.kind in "iu")
+    return trimesh.Trimesh(coords.astype(float), faces, process=False)
+
+
+@lru_cache(maxsize=1)
+def head():
+    """Built-in head skin (image mm) and the left-M1 target on its cortex."""
+    skin = _gifti(COLIN / "scalp_2562.surf.gii").subdivide_loop(2)  # smooth, 82k faces
+    cortex = _gifti(COLIN / "cortex_20484.surf.gii").vertices
+    m1 = cortex[np.argmin(np.linalg.norm(cortex - M1_MNI, axis=1))]
+    return skin, m1
+
+
+def upper_head_points(skin: trimesh.Trimesh, n: int, rng) -> np.ndarray:
+    """n points on the skin above z = -20 mm (forehead, vertex, temples, back of the head)."""
+    pts, _ = trimesh.sample.sample_surface(skin, 20000, seed=int(rng.integers(1 << 31)))
+    pts = pts[pts[:, 2] > -20]
+    return pts[rng.choice(len(pts), n, replace=False)]
+
+
+def perturb(truth: np.ndarray, centre: np.ndarray, rng, mm: float = 5.0, deg: float = 5.0):
+    """truth moved by `deg` about a random axis through `centre` and `mm` along a random direction."""
+    rot = frames.axis_angle(rng.normal(size=3), np.radians(deg))
+    shift = rng.normal(size=3)
+    shift *= mm / np.linalg.norm(shift)
+    return frames.make(rot, centre - rot @ centre + shift) @ truth
+
+
+def scenario(seed: int, n: int = 40, noise_mm: float = 1.0):
+    """Truth, 5 mm / 5 deg-off start, and noisy scalp points in tracker space.
+
+    noise_mm is the 3-D RMS of the digitising noise (per-axis sigma noise/sqrt 3), the same
+    convention as FLE.
+    """
+    skin, m1 = head()
+    rng = np.random.default_rng(seed)
+    truth = frames.make(frames.axis_angle(rng.normal(size=3), rng.uniform(0, np.pi)),
+                        rng.normal(scale=500, size=3))  # image_from_tracker
+    on_skin = upper_head_points(skin, n, rng)
+    tracker = frames.apply(frames.invert(truth), on_skin)
+    tracker += rng.normal(scale=noise_mm / np.sqrt(3), size=tracker.shape)
+    start = perturb(truth, skin.vertices.mean(axis=0), rng)
+    return skin, m1, truth, start, tracker
+
+
+def errors(truth, estimate, image_point):
+    """(rotation deg, displacement mm at an image point) of estimate vs truth."""
+    p_tracker = frames.apply(frames.invert(truth), image_point)
+    return (np.degrees(frames.rotation_between(truth, estimate)),
+            float(frames.displacement_at(truth, estimate, p_tracker)))
+
+
+def test_noise_free_points_recover_the_truth_exactly():
+    skin, m1, truth, start, pts = scenario(0, noise_mm=0.0)
+    res = refine_on_surface(start, pts, skin)
+    ang, mm = errors(truth, res.refined, m1)
+    # to the resolution of the skin index (interpolated normals on a faceted mesh, ~0.01 mm)
+    assert ang < 0.02 and mm < 0.02
+    assert res.converged and res.rms_after_mm < 0.02 and res.rms_before_mm > 1
+
+
+def test_five_mm_five_deg_off_with_40_noisy_points():
+    """Start 5 mm / 5 deg off; 40 upper-head points with 1 mm noise; ten seeded trials.
+
+    Every trial ends within 1 mm of the truth at the head centre and closer to the truth
+    than the start in rotation and at the left-M1 target.  Rotation is what a head-shaped
+    surface pins down least (it is close to a sphere, and 40 points with 1 mm noise leave
+    ~0.7 deg RMS, see the predicted SD); the RMS rotation error over the trials is < 1 deg
+    and each trial's error is within 3x its own predicted SD.
+    """
+    skin, m1 = head()
+    centre = skin.vertices.mean(axis=0)
+    rot_err, tre_before, tre_after = [], [], []
+    for seed in range(10):
+        _, _, truth, start, pts = scenario(seed)
+        res = refine_on_surface(start, pts, skin)
+        ang0, _ = errors(truth, start, m1)
+        ang, mm_centre = errors(truth, res.refined, centre)
+        _, m1_before = errors(truth, start, m1)
+        _, m1_after = errors(truth, res.refined, m1)
+        assert mm_centre < 1.0
+        assert ang < ang0 and m1_after < m1_before
+        assert ang < 3 * res.rotation_sd_deg()
+        assert res.rms_after_mm < res.rms_before_mm
+        assert 3.0 < res.change_deg < 7.0  # it undid (most of) the 5 deg perturbation
+        rot_err.append(ang)
+        tre_before.append(m1_before)
+        tre_after.append(m1_after)
+    assert np.sqrt(np.mean(np.square(rot_err))) < 1.0
+    print(f"\nleft M1 TRE (RMS over 10 trials): landmark-only start {np.sqrt(np.mean(np.square(tre_before))):.2f} mm"
+          f" -> refined {np.sqrt(np.mean(np.square(tre_after))):.2f} mm; rotation RMS "
+          f"{np.sqrt(np.mean(np.square(rot_err))):.2f} deg")
+
+
+def test_predicted_surface_tre_matches_monte_carlo():
+    skin, m1 = head()
+    rng = np.random.default_rng(42)
+    on_skin = upper_head_points(skin, 40, rng)
+    index = skin_index(skin)
+    err, pred = [], []
+    for _ in range(60):
+        pts = on_skin + rng.normal(scale=1 / np.sqrt(3), size=on_skin.shape)
+        res = refine_on_surface(np.eye(4), pts, index)
+        err.append(frames.displacement_at(np.eye(4), res.refined, m1))
+        pred.append(res.predicted_tre(m1))
+    mc = np.sqrt(np.mean(np.square(err)))
+    assert mc == pytest.approx(np.mean(pred), rel=0.25)
+
+
+def test_outliers_are_rejected():
+    skin, m1, truth, start, pts = scenario(3)
+    rng = np.random.default_rng(3)
+    normals = skin.vertex_normals[skin.kdtree.query(frames.apply(truth, pts[:5]))[1]]
+    lifted = frames.apply(truth, pts[:5]) + normals * rng.uniform(8, 15, size=(5, 1))  # pointer off the scalp
+    bad = np.vstack([frames.apply(frames.invert(truth), lifted), pts[5:]])
+    res = refine_on_surface(start, bad, skin)
+    assert set(range(5)) <= set(res.outliers)
+    ang, mm = errors(truth, res.refined, m1)
+    clean = refine_on_surface(start, pts[5:], skin)
+    ang_c, mm_c = errors(truth, clean.refined, m1)
+    assert abs(mm - mm_c) < 0.2 and abs(ang - ang_c) < 0.2
+
+
+def test_change_beyond_the_bound_is_refused_or_clipped():
+    skin, m1, truth, _, pts = scenario(5)
+    far = perturb(truth, skin.vertices.mean(axis=0), np.random.default_rng(0), mm=8.0, deg=2.0)
+    with pytest.raises(SurfaceRefinementError, match="beyond the bound 4 mm"):
+        refine_on_surface(far, pts, skin, max_translation_mm=4.0)
+    with pytest.warns(RegistrationWarning, match="clipped"):
+        res = refine_on_surface(far, pts, skin, max_translation_mm=4.0, on_exceed="clip")
+    assert res.clipped and res.change_mm == pytest.approx(4.0, abs=1e-6)
+    assert res.change_deg < 10.0
+    unbounded = refine_on_surface(far, pts, skin, max_translation_mm=20.0)
+    assert not unbounded.clipped and unbounded.change_mm > 4.0
+    assert unbounded.rms_after_mm < res.rms_after_mm < res.rms_before_mm
+
+
+def test_change_is_reported_at_the_points_centroid():
+    skin, m1, truth, start, pts = scenario(6)
+    res = refine_on_surface(start, pts, skin)
+    c_tracker = pts.mean(axis=0)
+    assert res.change_mm == pytest.approx(float(frames.displacement_at(start, res.refined, c_tracker)), abs=1e-9)
+    assert res.change_deg == pytest.approx(np.degrees(frames.rotation_between(start, res.refined)), abs=1e-9)
+
+
+def test_skin_index_distance_matches_exact_closest_point():
+    skin, _ = head()
+    index = skin_index(skin)
+    rng = np.random.default_rng(1)
+    pts = skin.vertices[rng.choice(len(skin.vertices), 200)] + rng.normal(scale=1.5, size=(200, 3))
+    _, exact, _ = trimesh.proximity.closest_point(skin, pts)
+    assert np.abs(np.abs(index.signed_distance(pts)) - exact).max() < 0.05
+    outward = skin.vertices[:50] + skin.vertex_normals[:50] * 2.0
+    assert np.all(index.signed_distance(outward) > 0)
+
+
+def test_skin_index_is_cached_per_mesh_and_rebuilt_on_change():
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=80.0)
+    first = skin_index(mesh, spacing_mm=2.0)
+    assert skin_index(mesh, spacing_mm=2.0) is first
+    mesh.vertices = mesh.vertices * 1.1
+    assert skin_index(mesh, spacing_mm=2.0) is not first
+    assert isinstance(first, SkinIndex)
+
+
+def test_bad_surface_input():
+    skin, _, truth, start, pts = scenario(7)
+    with pytest.raises(SurfaceRefinementError, match="at least 6"):
+        refine_on_surface(start, pts[:4], skin)
+    nan = pts.copy()
+    nan[2, 1] = np.nan
+    with pytest.raises(SurfaceRefinementError, match="NaN"):
+        refine_on_surface(start, nan, skin)
+    with pytest.raises(SurfaceRefinementError, match=r"\(N, 3\)"):
+        refine_on_surface(start, pts[:, :2], skin)
+    with pytest.raises(SurfaceRefinementError, match="not a rigid"):
+        refine_on_surface(np.diag([2.0, 1, 1, 1]), pts, skin)
+    with pytest.raises(SurfaceRefinementError, match="trimesh"):
+        refine_on_surface(start, pts, "skin.stl")
+    with pytest.raises(ValueError, match="on_exceed"):
+        refine_on_surface(start, pts, skin, on_exceed="ignore")
+
+
+def test_weakly_constrained_points_warn():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=80.0)
+    pts = sphere.vertices[sphere.vertices[:, 2] > 20][::7][:40]
+    with pytest.warns(RegistrationWarning, match="barely constrain a rotation"):
+        res = refine_on_surface(np.eye(4), pts, sphere)
+    assert res.warnings
