@@ -18,6 +18,10 @@ from scipy.spatial import cKDTree
 
 DEFAULT_SPACING_MM = 0.7
 NEIGHBOURS = 6
+# Passes of neighbour averaging of the vertex normals.  On a decimated marching-cubes skin the
+# raw normals scatter by a few degrees; on a near-spherical head that scatter fakes a
+# constraint on rotation (p x n != 0), which would make the ICP covariance optimistic.
+NORMAL_SMOOTHING = 3
 
 _CACHE: "weakref.WeakKeyDictionary[trimesh.Trimesh, tuple]" = weakref.WeakKeyDictionary()
 
@@ -32,11 +36,12 @@ class SkinIndex:
             raise ValueError("skin mesh has NaN or infinite vertices")
         count = int(np.ceil(mesh.area / spacing_mm**2))
         pts, face, bary = trimesh.sample.sample_surface(mesh, count, return_barycentric=True, seed=seed)
-        vn = mesh.vertex_normals[mesh.faces[face]]  # (count, 3 corners, 3)
+        vertex_normals = _smoothed_normals(mesh, NORMAL_SMOOTHING)
+        vn = vertex_normals[mesh.faces[face]]  # (count, 3 corners, 3)
         nrm = np.einsum("ij,ijk->ik", bary, vn)
         nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
         self.points = np.vstack([pts, mesh.vertices])
-        self.normals = np.vstack([nrm, mesh.vertex_normals])
+        self.normals = np.vstack([nrm, vertex_normals])
         self.tree = cKDTree(self.points)
         self.spacing_mm = spacing_mm
 
@@ -61,6 +66,19 @@ class SkinIndex:
         """Tangent-plane distance (mm) of points to the skin; > 0 outside (along the normal)."""
         q, n, _ = self.nearest(p)
         return np.einsum("ij,ij->i", p - q, n)
+
+
+def _smoothed_normals(mesh: trimesh.Trimesh, passes: int) -> np.ndarray:
+    n = np.array(mesh.vertex_normals, dtype=float)
+    if passes <= 0:
+        return n
+    e = mesh.edges_unique
+    for _ in range(passes):
+        acc = n.copy()  # each vertex plus its edge neighbours
+        np.add.at(acc, e[:, 0], n[e[:, 1]])
+        np.add.at(acc, e[:, 1], n[e[:, 0]])
+        n = acc / np.linalg.norm(acc, axis=1, keepdims=True)
+    return n
 
 
 def skin_index(mesh: trimesh.Trimesh, spacing_mm: float = DEFAULT_SPACING_MM) -> SkinIndex:

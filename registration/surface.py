@@ -29,6 +29,9 @@ from registration.skin_index import SkinIndex, skin_index
 TUKEY_C = 4.685  # 95 % efficiency at Gaussian noise
 MIN_SCALE_MM = 0.3  # floor on the robust scale so noise-free points do not reject each other
 MIN_POINTS = 6
+# Directions of the 6-DoF correction whose curvature (eigenvalue of J^T W J) is below this
+# fraction of the largest are left unmoved and reported.  A head gives ~0.02, a sphere 0.
+WEAK_RATIO = 1e-3
 
 
 @dataclass(frozen=True)
@@ -106,7 +109,9 @@ def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
         jw = jac * w[:, None]
         h = jw.T @ jac
         g = jw.T @ r
-        step = -np.linalg.solve(h + 1e-9 * np.trace(h) * np.eye(6), g)
+        # Truncated solve: no motion along directions the points do not constrain (a sphere
+        # leaves rotation about its centre free; drifting there would only add error).
+        step = -np.linalg.lstsq(h, g, rcond=WEAK_RATIO)[0]
         rot = frames.axis_angle(step[:3], np.linalg.norm(step[:3]) / radius) if np.any(step[:3]) else np.eye(3)
         delta = _about(rot, step[3:], c) @ delta
         size = float(np.linalg.norm(step))
@@ -139,10 +144,11 @@ def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
     for note in notes:
         warnings.warn(note, RegistrationWarning, stacklevel=2)
 
-    after = index.signed_distance(frames.apply(delta, p0))
-    w = _tukey(after)
-    keep = w > 0
-    cov = _covariance(h, after, w, radius)
+    x = frames.apply(delta, p0)
+    q, n, _ = index.nearest(x)
+    after = np.einsum("ij,ij->i", x - q, n)
+    keep = _tukey(after) > 0
+    cov = _covariance(x, n, c, after)
     return SurfaceRefinement(
         initial=initial,
         refined=delta @ initial,
@@ -197,13 +203,26 @@ def _clip(delta, c, max_mm, max_deg) -> np.ndarray:
     return _about(rot, s * shift, c)
 
 
-def _covariance(h: np.ndarray, r: np.ndarray, w: np.ndarray, radius: float) -> np.ndarray:
-    """sigma^2 (J^T W J)^-1, back from the radius-scaled rotation to radians."""
-    dof = w.sum() - 6.0
-    sigma2 = float((w * r**2).sum() / dof) if dof > 0 else float("inf")
-    cov = sigma2 * np.linalg.pinv(h)
-    scale = np.r_[np.full(3, 1.0 / radius), np.ones(3)]
-    return cov * np.outer(scale, scale)
+def _covariance(x, n, c, r) -> np.ndarray:
+    """Huber's sandwich covariance of the Tukey M-estimate of the 6-DoF correction.
+
+    Cov = n/(n-6) * A^-1 (J^T diag(psi^2) J) A^-1, A = J^T diag(psi') J, psi(r) = w(r) r
+    (Huber 1981, Sec. 7.6).  The plain sigma^2 (J^T W J)^-1 of IRLS is ~14 % too small in
+    variance for Tukey weights at Gaussian noise.  Returned in rad (rotation vector) and mm.
+    """
+    scale = max(1.4826 * np.median(np.abs(r)), MIN_SCALE_MM)
+    u = r / (TUKEY_C * scale)
+    inside = np.abs(u) < 1
+    psi = np.where(inside, r * (1 - u**2) ** 2, 0.0)
+    dpsi = np.where(inside, (1 - u**2) * (1 - 5 * u**2), 0.0)
+    jac = np.hstack([np.cross(x - c, n), n])  # rotation in rad here
+    a = (jac * dpsi[:, None]).T @ jac
+    b = (jac * (psi**2)[:, None]).T @ jac
+    dof = inside.sum() - 6
+    if dof <= 0:
+        return np.full((6, 6), np.inf)
+    a_inv = np.linalg.pinv(a)
+    return inside.sum() / dof * a_inv @ b @ a_inv
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -213,7 +232,7 @@ def _skew(v: np.ndarray) -> np.ndarray:
 def _weakest_direction(h: np.ndarray, radius: float) -> str | None:
     """A warning when the points barely constrain some motion (e.g. a sphere-like patch)."""
     vals, vecs = np.linalg.eigh(h)
-    if vals[-1] <= 0 or vals[0] / vals[-1] > 1e-3:
+    if vals[-1] <= 0 or vals[0] / vals[-1] > WEAK_RATIO:
         return None
     v = vecs[:, 0]
     kind = "rotation" if np.linalg.norm(v[:3]) > np.linalg.norm(v[3:]) else "translation"

@@ -4,43 +4,47 @@ from __future__ import annotations
 
 import warnings
 from functools import lru_cache
-from pathlib import Path
 
-import nibabel as nib
 import numpy as np
 import pytest
 import trimesh
 
+from planning.subject import load_subject
 from registration import frames
 from registration.errors import RegistrationWarning, SurfaceRefinementError
+from registration.points import fit_points
 from registration.skin_index import SkinIndex, skin_index
 from registration.surface import refine_on_surface
+from registration.tre import predicted_tre
 
-COLIN = Path(__file__).resolve().parents[1] / "assets" / "source" / "colin27"
 M1_MNI = np.array([-37.0, -21.0, 58.0])  # left M1 hand knob (MNI); projected onto the cortex below
-
-
-def _gifti(path: Path) -> trimesh.Trimesh:
-    arrays = [d.data for d in nib.load(str(path)).darrays]
-    coords = next(a for a in arrays if a.dtype.kind == "f")
-    faces = next(a for a in arrays if a.dtype.kind in "iu")
-    return trimesh.Trimesh(coords.astype(float), faces, process=False)
 
 
 @lru_cache(maxsize=1)
 def head():
-    """Built-in head skin (image mm) and the left-M1 target on its cortex."""
-    skin = _gifti(COLIN / "scalp_2562.surf.gii").subdivide_loop(2)  # smooth, 82k faces
-    cortex = _gifti(COLIN / "cortex_20484.surf.gii").vertices
+    """Built-in head (colin27): skin (image mm), the left-M1 target on its cortex, nasion z."""
+    subject = load_subject("colin27")
+    cortex = subject.cortex.vertices
     m1 = cortex[np.argmin(np.linalg.norm(cortex - M1_MNI, axis=1))]
-    return skin, m1
+    return subject.skin, m1
 
 
 def upper_head_points(skin: trimesh.Trimesh, n: int, rng) -> np.ndarray:
-    """n points on the skin above z = -20 mm (forehead, vertex, temples, back of the head)."""
+    """n points spread evenly over the skin more than 10 mm above the nasion.
+
+    Forehead, vertex, temples and the back of the head, spread the way an operator sweeps
+    the pointer (farthest-point order from a random start).  Clumped random points carry
+    less information: ~1.1 deg RMS rotation instead of ~0.85 deg for 40 points at 1 mm.
+    """
+    z_min = load_subject("colin27").landmarks["nasion"][2] + 10.0
     pts, _ = trimesh.sample.sample_surface(skin, 20000, seed=int(rng.integers(1 << 31)))
-    pts = pts[pts[:, 2] > -20]
-    return pts[rng.choice(len(pts), n, replace=False)]
+    pts = pts[pts[:, 2] > z_min]
+    chosen = [int(rng.integers(len(pts)))]
+    dist = np.linalg.norm(pts - pts[chosen[0]], axis=1)
+    for _ in range(n - 1):
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(pts - pts[chosen[-1]], axis=1))
+    return pts[chosen]
 
 
 def perturb(truth: np.ndarray, centre: np.ndarray, rng, mm: float = 5.0, deg: float = 5.0):
@@ -79,9 +83,9 @@ def test_noise_free_points_recover_the_truth_exactly():
     skin, m1, truth, start, pts = scenario(0, noise_mm=0.0)
     res = refine_on_surface(start, pts, skin)
     ang, mm = errors(truth, res.refined, m1)
-    # to the resolution of the skin index (interpolated normals on a faceted mesh, ~0.01 mm)
-    assert ang < 0.02 and mm < 0.02
-    assert res.converged and res.rms_after_mm < 0.02 and res.rms_before_mm > 1
+    # to the resolution of the skin index (smoothed normals on a 40k-face mesh: ~0.05 mm)
+    assert ang < 0.05 and mm < 0.05
+    assert res.converged and res.rms_after_mm < 0.05 and res.rms_before_mm > 1
 
 
 def test_five_mm_five_deg_off_with_40_noisy_points():
@@ -89,9 +93,10 @@ def test_five_mm_five_deg_off_with_40_noisy_points():
 
     Every trial ends within 1 mm of the truth at the head centre and closer to the truth
     than the start in rotation and at the left-M1 target.  Rotation is what a head-shaped
-    surface pins down least (it is close to a sphere, and 40 points with 1 mm noise leave
-    ~0.7 deg RMS, see the predicted SD); the RMS rotation error over the trials is < 1 deg
-    and each trial's error is within 3x its own predicted SD.
+    surface pins down least (it is close to a sphere: 40 points with 1 mm noise leave
+    ~0.85 deg RMS, see `rotation_sd_deg`), so a single trial can end 1-2 deg off; the RMS
+    rotation error over the trials is < 1 deg and each trial's error is within 3x its own
+    predicted SD.
     """
     skin, m1 = head()
     centre = skin.vertices.mean(axis=0)
@@ -117,6 +122,30 @@ def test_five_mm_five_deg_off_with_40_noisy_points():
           f"{np.sqrt(np.mean(np.square(rot_err))):.2f} deg")
 
 
+def test_refinement_beats_a_three_landmark_fit():
+    """The clinical case: nasion/LPA/RPA touched with FLE 2 mm, then 40 scalp points."""
+    skin, m1 = head()
+    landmarks = load_subject("colin27").landmarks
+    names = ["nasion", "lpa", "rpa"]
+    img = np.array([landmarks[n] for n in names])
+    before, after = [], []
+    for seed in range(10):
+        rng = np.random.default_rng(200 + seed)
+        truth = frames.make(frames.axis_angle(rng.normal(size=3), rng.uniform(0, np.pi)),
+                            rng.normal(scale=500, size=3))
+        trk = frames.apply(frames.invert(truth), img) + rng.normal(scale=2 / np.sqrt(3), size=img.shape)
+        fit = fit_points((names, img), (names, trk))
+        pts = frames.apply(frames.invert(truth), upper_head_points(skin, 40, rng))
+        pts += rng.normal(scale=1 / np.sqrt(3), size=pts.shape)
+        res = refine_on_surface(fit.a_from_b, pts, skin)
+        before.append(errors(truth, fit.a_from_b, m1)[1])
+        after.append(errors(truth, res.refined, m1)[1])
+    rms = lambda v: float(np.sqrt(np.mean(np.square(v))))  # noqa: E731
+    assert rms(after) < 0.6 * rms(before)
+    print(f"\nleft M1 TRE, RMS over 10 trials: nasion/LPA/RPA fit {rms(before):.2f} mm "
+          f"(predicted {predicted_tre(img, m1, 2.0):.2f}) -> surface-refined {rms(after):.2f} mm")
+
+
 def test_predicted_surface_tre_matches_monte_carlo():
     skin, m1 = head()
     rng = np.random.default_rng(42)
@@ -129,7 +158,7 @@ def test_predicted_surface_tre_matches_monte_carlo():
         err.append(frames.displacement_at(np.eye(4), res.refined, m1))
         pred.append(res.predicted_tre(m1))
     mc = np.sqrt(np.mean(np.square(err)))
-    assert mc == pytest.approx(np.mean(pred), rel=0.25)
+    assert mc == pytest.approx(np.mean(pred), rel=0.15)
 
 
 def test_outliers_are_rejected():
@@ -174,7 +203,8 @@ def test_skin_index_distance_matches_exact_closest_point():
     rng = np.random.default_rng(1)
     pts = skin.vertices[rng.choice(len(skin.vertices), 200)] + rng.normal(scale=1.5, size=(200, 3))
     _, exact, _ = trimesh.proximity.closest_point(skin, pts)
-    assert np.abs(np.abs(index.signed_distance(pts)) - exact).max() < 0.05
+    # smoothed normals tilt the tangent plane slightly against the facets: < 0.1 mm at 3 mm
+    assert np.abs(np.abs(index.signed_distance(pts)) - exact).max() < 0.1
     outward = skin.vertices[:50] + skin.vertex_normals[:50] * 2.0
     assert np.all(index.signed_distance(outward) > 0)
 
@@ -212,3 +242,4 @@ def test_weakly_constrained_points_warn():
     with pytest.warns(RegistrationWarning, match="barely constrain a rotation"):
         res = refine_on_surface(np.eye(4), pts, sphere)
     assert res.warnings
+    assert res.change_deg < 0.1  # it does not wander along the free rotation
