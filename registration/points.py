@@ -64,15 +64,17 @@ class PointRegistration:
 
 def fit_points(a: Landmarks, b: Landmarks, weights=None, *, fle_mm: float = DEFAULT_FLE_MM,
                min_spread_ratio: float = MIN_SPREAD_RATIO,
-               warn_spread_ratio: float = WARN_SPREAD_RATIO) -> PointRegistration:
+               warn_spread_ratio: float = WARN_SPREAD_RATIO,
+               labels: tuple[str, str] = ("first", "second")) -> PointRegistration:
     """Rigid `a_from_b` from landmarks named in both sets (e.g. a = image, b = tracker).
 
     a, b: dict name -> (x, y, z) mm, or (names, (N, 3) array).  weights: dict name -> w > 0,
-    or a sequence in the order of a's names; None for equal weights.
+    or a sequence in the order of a's names; None for equal weights.  labels name the two
+    sets in error messages (e.g. ("image", "tracker")).
     """
-    names_a, xa = _landmarks(a, "first")
-    names_b, xb = _landmarks(b, "second")
-    _check_names(names_a, names_b)
+    names_a, xa = _landmarks(a, f"{labels[0]} landmark set")
+    names_b, xb = _landmarks(b, f"{labels[1]} landmark set")
+    _check_names(names_a, names_b, labels)
     order = {n: i for i, n in enumerate(names_b)}
     xb = xb[[order[n] for n in names_a]]
     names = tuple(names_a)
@@ -88,10 +90,11 @@ def fit_points(a: Landmarks, b: Landmarks, weights=None, *, fle_mm: float = DEFA
     spread = min(_spread_ratio(xa), _spread_ratio(xb))
     if spread < min_spread_ratio:
         tre = worst_tre_within(xa, WARN_TRE_RADIUS_MM, fle_mm)
+        tre_text = f"{tre:.3g} mm" if np.isfinite(tre) else "unbounded"
         raise CollinearError(
             f"landmarks {', '.join(names)} are nearly collinear (spread ratio {spread:.3g} < "
-            f"{min_spread_ratio}; predicted TRE up to {tre:.3g} mm within "
-            f"{WARN_TRE_RADIUS_MM:.0f} mm): add a landmark well off their line")
+            f"{min_spread_ratio}; predicted TRE up to {tre_text} within "
+            f"{WARN_TRE_RADIUS_MM:.0f} mm of their centroid): add a landmark well off their line")
 
     rot, t, s, d = rigid_fit(xa, xb, w)
     if d < 0 and _needs_reflection(xa, xb, w, s):
@@ -107,7 +110,7 @@ def fit_points(a: Landmarks, b: Landmarks, weights=None, *, fle_mm: float = DEFA
         notes.append(
             f"landmarks are close to collinear (spread ratio {spread:.3g} < {warn_spread_ratio}): "
             f"predicted TRE up to {tre:.3g} mm within {WARN_TRE_RADIUS_MM:.0f} mm of their "
-            f"centroid at FLE {fle_mm:g} mm; add a landmark off their line")
+            f"centroid at FLE {fle_mm:.3g} mm; add a landmark off their line")
     for note in notes:
         warnings.warn(note, RegistrationWarning, stacklevel=2)
     return PointRegistration(
@@ -131,39 +134,39 @@ def _landmarks(x: Landmarks, which: str) -> tuple[list[str], np.ndarray]:
             names_in, vals = x
         except (TypeError, ValueError):
             raise RegistrationError(
-                f"{which} landmark set must be a dict name -> xyz or a (names, array) pair"
+                f"{which} must be a dict name -> xyz or a (names, array) pair"
             ) from None
         names = [str(k).strip() for k in names_in]
     try:
         arr = np.asarray(vals, dtype=float).reshape(-1, 3) if len(vals) else np.zeros((0, 3))
     except (TypeError, ValueError):
-        raise RegistrationError(f"{which} landmark set: coordinates must be numbers, 3 per landmark") from None
+        raise RegistrationError(f"{which}: coordinates must be numbers, 3 per landmark") from None
     if arr.shape[0] != len(names) or np.size(vals) != 3 * len(names):
         raise RegistrationError(
-            f"{which} landmark set has {len(names)} names but {np.size(vals)} numbers; "
+            f"{which} has {len(names)} names but {np.size(vals)} numbers; "
             "give x, y, z for each landmark")
     bad = [nm for nm, row in zip(names, arr) if not np.all(np.isfinite(row))]
     if bad:
-        raise NonFiniteError(f"{which} landmark set: NaN or infinite coordinates at {', '.join(bad)}")
+        raise NonFiniteError(f"{which}: NaN or infinite coordinates at {', '.join(bad)}")
     seen, dup = set(), []
     for nm in names:
         if nm in seen and nm not in dup:
             dup.append(nm)
         seen.add(nm)
     if dup:
-        raise DuplicateNameError(f"{which} landmark set names {', '.join(dup)} more than once: keep one of each")
+        raise DuplicateNameError(f"{which} names {', '.join(dup)} more than once: keep one of each")
     return names, arr
 
 
-def _check_names(names_a: list[str], names_b: list[str]) -> None:
+def _check_names(names_a: list[str], names_b: list[str], labels: tuple[str, str]) -> None:
     only_a = [n for n in names_a if n not in set(names_b)]
     only_b = [n for n in names_b if n not in set(names_a)]
     if only_a or only_b:
         parts = []
         if only_a:
-            parts.append(f"only in the first set: {', '.join(only_a)}")
+            parts.append(f"only in the {labels[0]} set: {', '.join(only_a)}")
         if only_b:
-            parts.append(f"only in the second set: {', '.join(only_b)}")
+            parts.append(f"only in the {labels[1]} set: {', '.join(only_b)}")
         raise NameMismatchError(f"landmark names do not match ({'; '.join(parts)}): use the same names in both")
 
 

@@ -1,0 +1,203 @@
+"""`stimnav register`: landmark registration (image <- tracker), its errors, surface refinement."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import warnings
+from pathlib import Path
+
+from app.cli import CliError, print_json
+
+LABELS = ("image", "tracker")  # how errors name the two landmark files
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "register",
+        help="register image and tracker landmarks: transform, FRE, residuals, predicted TRE",
+        description="Fit image_from_tracker to landmarks named in both CSV files (header name,x,y,z, mm), "
+        "report per-landmark residuals, FRE and the predicted TRE at targets (Fitzpatrick 1998, eq. 46); "
+        "optionally refine with scalp points digitised in tracker space (ICP onto the subject's skin).",
+    )
+    p.add_argument("--image", required=True, metavar="IMAGE.csv", help="landmarks in image space: name,x,y,z (mm)")
+    p.add_argument("--tracker", required=True, metavar="TRACKER.csv", help="the same names in tracker (head-marker) space")
+    p.add_argument("--head-points", metavar="PTS.csv", help="scalp points in tracker space: x,y,z or name,x,y,z (mm)")
+    p.add_argument("--subject", help="subject whose skin the head points are fitted to (built-in name or folder)")
+    p.add_argument("--targets", metavar="TARGETS.csv", help="targets in image space: name,x,y,z (mm)")
+    p.add_argument("--fle-mm", default="2.0", metavar="MM",
+                   help="RMS fiducial localisation error for the TRE prediction (default 2.0), or 'fre' to estimate it from the FRE")
+    p.add_argument("--max-change-mm", type=float, default=10.0, help="bound on the surface correction at the head (default 10)")
+    p.add_argument("--max-change-deg", type=float, default=10.0, help="bound on the surface correction's rotation (default 10)")
+    p.add_argument("--clip", action="store_true", help="clip a surface correction beyond the bound instead of refusing it")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(func=cmd_register)
+
+
+def read_points(path: str, what: str, names_required: bool = True) -> tuple[list[str], list[list[float]]]:
+    """Rows of a `name,x,y,z` CSV (or `x,y,z` when names are optional), kept as written.
+
+    Duplicates and NaN are passed on so the registration's own checks name them.
+    """
+    text = Path(path).read_text(errors="replace")  # FileNotFoundError -> one line, exit 2
+    rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)
+            and not r[0].lstrip().startswith("#")]
+    label = f"{what} file {Path(path).name}"
+    if not rows:
+        raise CliError(f"{label} is empty: expected a header name,x,y,z and one row per point")
+    header = [h.strip().lower() for h in rows[0]]
+    named = header == ["name", "x", "y", "z"]
+    if not named and not (header == ["x", "y", "z"] and not names_required):
+        want = "name,x,y,z" if names_required else "x,y,z or name,x,y,z"
+        raise CliError(f"{label}: the header must be {want} (got {','.join(rows[0])})")
+    names, xyz = [], []
+    for i, r in enumerate(rows[1:], start=2):
+        if len(r) != len(header):
+            raise CliError(f"{label} line {i}: expected {len(header)} columns ({','.join(header)}), got {len(r)}")
+        try:
+            xyz.append([float(v) for v in r[-3:]])
+        except ValueError:
+            raise CliError(f"{label} line {i}: x, y, z must be numbers in mm (got {','.join(r[-3:])})") from None
+        names.append(r[0].strip() if named else f"p{i - 1}")
+    if not xyz:
+        raise CliError(f"{label} has a header but no points")
+    return names, xyz
+
+
+def _fle(value: str) -> float | None:
+    if value.strip().lower() == "fre":
+        return None
+    try:
+        fle = float(value)
+    except ValueError:
+        raise CliError(f"--fle-mm must be a number of mm or 'fre', got {value!r}") from None
+    if not math.isfinite(fle) or fle <= 0:
+        raise CliError(f"--fle-mm must be a positive number of mm, got {value}")
+    return fle
+
+
+def cmd_register(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from registration.points import fit_points
+
+    fle = _fle(args.fle_mm)
+    if args.head_points and not args.subject:
+        raise CliError("--head-points needs --subject (the skin to fit them to), e.g. --subject colin27")
+    if args.subject and not args.head_points:
+        raise CliError("--subject is only used with --head-points (scalp points to refine with)")
+    for flag, v in (("--max-change-mm", args.max_change_mm), ("--max-change-deg", args.max_change_deg)):
+        if not math.isfinite(v) or v <= 0:
+            raise CliError(f"{flag} must be a positive number, got {v}")
+
+    image = read_points(args.image, "image landmarks")
+    tracker = read_points(args.tracker, "tracker landmarks")
+    targets = read_points(args.targets, "targets") if args.targets else None
+    head = read_points(args.head_points, "head points", names_required=False) if args.head_points else None
+
+    pairs = ((image[0], np.array(image[1])), (tracker[0], np.array(tracker[1])))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # they come back in fit.warnings
+        fit = fit_points(*pairs, fle_mm=fle if fle is not None else 2.0, labels=LABELS)
+        fle_used = fle if fle is not None else fit.estimated_fle_mm()
+        if fle is None and fle_used > 0:  # again, so the warnings quote the estimated FLE
+            fit = fit_points(*pairs, fle_mm=fle_used, labels=LABELS)
+    out: dict = {
+        "image_from_tracker": fit.a_from_b,
+        "fre_mm": fit.fre_mm,
+        "residuals_mm": fit.residuals_mm,
+        "fle_mm": fle_used,
+        "fle_source": "given" if fle is not None else "estimated from FRE",
+        "spread_ratio": fit.spread_ratio,
+        "warnings": list(fit.warnings),
+    }
+    if targets is not None:
+        _check_targets(targets)
+        tre = fit.predicted_tre(np.array(targets[1]), fle_mm=fle_used) if fle_used > 0 else np.zeros(len(targets[0]))
+        out["tre_mm"] = dict(zip(targets[0], map(float, tre)))
+
+    if head is not None:
+        out["refined"] = _refine(args, fit.a_from_b, np.array(head[1]), targets)
+        out["warnings"] += out["refined"].pop("warnings")
+
+    if args.json:
+        print_json(out)
+    else:
+        _print_text(out)
+    return 0
+
+
+def _check_targets(targets) -> None:
+    import numpy as np
+
+    seen = set()
+    for n, p in zip(*targets):
+        if n in seen:
+            raise CliError(f"targets: {n!r} appears twice; give each target a unique name")
+        seen.add(n)
+        if not np.all(np.isfinite(p)):
+            raise CliError(f"targets: {n!r} has a NaN or infinite coordinate")
+
+
+def _refine(args, image_from_tracker, points, targets) -> dict:
+    import numpy as np
+
+    from planning.subject import load_subject
+    from registration.surface import refine_on_surface
+
+    skin = load_subject(args.subject).skin
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = refine_on_surface(image_from_tracker, points, skin,
+                                max_translation_mm=args.max_change_mm, max_rotation_deg=args.max_change_deg,
+                                on_exceed="clip" if args.clip else "raise")
+    block = {
+        "image_from_tracker": res.refined,
+        "surface_rms_before_mm": res.rms_before_mm,
+        "surface_rms_after_mm": res.rms_after_mm,
+        "inlier_rms_after_mm": res.inlier_rms_after_mm,
+        "outliers": [int(i) for i in res.outliers],
+        "change_mm": res.change_mm,
+        "change_deg": res.change_deg,
+        "clipped": res.clipped,
+        "converged": res.converged,
+        "iterations": res.iterations,
+        "rotation_sd_deg": res.rotation_sd_deg(),
+        "warnings": list(res.warnings),
+    }
+    if targets is not None:
+        tre = res.predicted_tre(np.array(targets[1]))
+        block["surface_tre_mm"] = dict(zip(targets[0], map(float, tre)))
+    return block
+
+
+def _print_text(out: dict) -> None:
+    def matrix(m):
+        for row in m:
+            print("  " + " ".join(f"{v:11.5f}" for v in row))
+
+    print("image_from_tracker")
+    matrix(out["image_from_tracker"])
+    print(f"FRE {out['fre_mm']:.2f} mm   (FLE {out['fle_mm']:.2f} mm, {out['fle_source']})")
+    print("residuals (mm)")
+    for n, r in out["residuals_mm"].items():
+        print(f"  {n:<16} {r:6.2f}")
+    if "tre_mm" in out:
+        print("predicted RMS TRE at targets (mm)")
+        for n, t in out["tre_mm"].items():
+            print(f"  {n:<16} {t:6.2f}")
+    if "refined" in out:
+        r = out["refined"]
+        print("surface-refined image_from_tracker")
+        matrix(r["image_from_tracker"])
+        print(f"surface RMS {r['surface_rms_before_mm']:.2f} -> {r['surface_rms_after_mm']:.2f} mm; "
+              f"change {r['change_mm']:.2f} mm / {r['change_deg']:.2f} deg"
+              + (" (clipped to the bound)" if r["clipped"] else "")
+              + (f"; outliers {r['outliers']}" if r["outliers"] else ""))
+        if "surface_tre_mm" in r:
+            print("predicted RMS error from scalp-point scatter at targets (mm)")
+            for n, t in r["surface_tre_mm"].items():
+                print(f"  {n:<16} {t:6.2f}")
+    for w in out["warnings"]:
+        print(f"warning: {w}")
