@@ -87,7 +87,7 @@ def fit_points(a: Landmarks, b: Landmarks, weights=None, *, fle_mm: float = DEFA
     if not np.isfinite(fle_mm) or fle_mm <= 0:
         raise RegistrationError(f"FLE must be a positive number of mm, got {fle_mm}")
 
-    spread = min(_spread_ratio(xa), _spread_ratio(xb))
+    spread = _spread_ratio(xa, xb)
     if spread < min_spread_ratio:
         tre = worst_tre_within(xa, WARN_TRE_RADIUS_MM, fle_mm)
         tre_text = f"{tre:.3g} mm" if np.isfinite(tre) else "unbounded"
@@ -103,7 +103,7 @@ def fit_points(a: Landmarks, b: Landmarks, weights=None, *, fle_mm: float = DEFA
             "a reflection): check left/right landmark names and the tracker's handedness")
 
     m = to_matrix(rot, t)
-    res = np.linalg.norm(xb @ rot.T + t - xa, axis=1)
+    res = np.sqrt(((xb @ rot.T + t - xa) ** 2).sum(axis=1))
     notes = []
     if spread < warn_spread_ratio:
         tre = worst_tre_within(xa, WARN_TRE_RADIUS_MM, fle_mm)
@@ -116,8 +116,8 @@ def fit_points(a: Landmarks, b: Landmarks, weights=None, *, fle_mm: float = DEFA
     return PointRegistration(
         a_from_b=m,
         names=names,
-        residuals_mm={nm: float(r) for nm, r in zip(names, res)},
-        fre_mm=float(np.sqrt(np.mean(res**2))),
+        residuals_mm=dict(zip(names, res.tolist())),
+        fre_mm=float(np.sqrt((res**2).sum() / n)),
         spread_ratio=float(spread),
         fiducials_a=xa,
         fle_mm=float(fle_mm),
@@ -141,26 +141,29 @@ def _landmarks(x: Landmarks, which: str) -> tuple[list[str], np.ndarray]:
         arr = np.asarray(vals, dtype=float).reshape(-1, 3) if len(vals) else np.zeros((0, 3))
     except (TypeError, ValueError):
         raise RegistrationError(f"{which}: coordinates must be numbers, 3 per landmark") from None
-    if arr.shape[0] != len(names) or np.size(vals) != 3 * len(names):
+    if arr.shape[0] != len(names):
         raise RegistrationError(
-            f"{which} has {len(names)} names but {np.size(vals)} numbers; "
+            f"{which} has {len(names)} names but {arr.size} numbers; "
             "give x, y, z for each landmark")
-    bad = [nm for nm, row in zip(names, arr) if not np.all(np.isfinite(row))]
-    if bad:
+    if not np.isfinite(arr).all():
+        bad = [nm for nm, row in zip(names, arr) if not np.all(np.isfinite(row))]
         raise NonFiniteError(f"{which}: NaN or infinite coordinates at {', '.join(bad)}")
-    seen, dup = set(), []
-    for nm in names:
-        if nm in seen and nm not in dup:
-            dup.append(nm)
-        seen.add(nm)
-    if dup:
+    if len(set(names)) != len(names):
+        seen, dup = set(), []
+        for nm in names:
+            if nm in seen and nm not in dup:
+                dup.append(nm)
+            seen.add(nm)
         raise DuplicateNameError(f"{which} names {', '.join(dup)} more than once: keep one of each")
     return names, arr
 
 
 def _check_names(names_a: list[str], names_b: list[str], labels: tuple[str, str]) -> None:
-    only_a = [n for n in names_a if n not in set(names_b)]
-    only_b = [n for n in names_b if n not in set(names_a)]
+    set_a, set_b = set(names_a), set(names_b)
+    if set_a == set_b:
+        return
+    only_a = [n for n in names_a if n not in set_b]
+    only_b = [n for n in names_b if n not in set_a]
     if only_a or only_b:
         parts = []
         if only_a:
@@ -189,10 +192,13 @@ def _weights(weights, names: tuple[str, ...]) -> np.ndarray | None:
     return w
 
 
-def _spread_ratio(x: np.ndarray) -> float:
-    """sigma2 / sigma1 of the centred points: 0 on a line, larger the better spread."""
-    sv = np.linalg.svd(x - x.mean(axis=0), compute_uv=False)
-    return float(sv[1] / sv[0]) if sv[0] > 0 else 0.0
+def _spread_ratio(*sets: np.ndarray) -> float:
+    """Smallest sigma2 / sigma1 of the centred point sets: 0 on a line, larger the better spread."""
+    worst = 1.0
+    for x in sets:
+        sv = np.linalg.svd(x - x.sum(axis=0) / len(x), compute_uv=False)
+        worst = min(worst, float(sv[1] / sv[0]) if sv[0] > 0 else 0.0)
+    return worst
 
 
 def _needs_reflection(xa, xb, w, s) -> bool:
