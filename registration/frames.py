@@ -75,7 +75,14 @@ def rotation_between(t1: np.ndarray, t2: np.ndarray) -> float:
 
 
 def translation_between(t1: np.ndarray, t2: np.ndarray) -> float:
-    """|t2 - t1| of the translation columns (mm): how far the origin of b lands apart in a."""
+    """|t2 - t1| of the translation columns (mm): how far the origin of b lands apart in a.
+
+    This (with `rotation_between`) is how Localite quotes its surface-registration step:
+    for tests/data/localite_registration_reference.json, the landmark-only
+    image_from_tracker and Localite's final image_from_tracker differ by 34.5 deg and
+    84.1 mm, its reported figures.  The tracker origin is far from the head, so prefer
+    `displacement_at` head points (there: 5-23 mm at the landmarks) to judge a change.
+    """
     return float(np.linalg.norm(t2[:3, 3] - t1[:3, 3]))
 
 
