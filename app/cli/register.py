@@ -115,7 +115,7 @@ def cmd_register(args: argparse.Namespace) -> int:
     if targets is not None:
         _check_targets(targets)
         tre = fit.predicted_tre(np.array(targets[1]), fle_mm=fle_used) if fle_used > 0 else np.zeros(len(targets[0]))
-        out["tre_mm"] = dict(zip(targets[0], map(float, tre)))
+        out["tre_mm"] = dict(zip(targets[0], map(_finite, tre)))
 
     if head is not None:
         out["refined"] = _refine(args, fit.a_from_b, np.array(head[1]), targets)
@@ -156,20 +156,26 @@ def _refine(args, image_from_tracker, points, targets) -> dict:
         "image_from_tracker": res.refined,
         "surface_rms_before_mm": res.rms_before_mm,
         "surface_rms_after_mm": res.rms_after_mm,
-        "inlier_rms_after_mm": res.inlier_rms_after_mm,
+        "inlier_rms_after_mm": _finite(res.inlier_rms_after_mm),
         "outliers": [int(i) for i in res.outliers],
         "change_mm": res.change_mm,
         "change_deg": res.change_deg,
         "clipped": res.clipped,
         "converged": res.converged,
         "iterations": res.iterations,
-        "rotation_sd_deg": res.rotation_sd_deg(),
+        "rotation_sd_deg": _finite(res.rotation_sd_deg()),
         "warnings": list(res.warnings),
     }
     if targets is not None:
         tre = res.predicted_tre(np.array(targets[1]))
-        block["surface_tre_mm"] = dict(zip(targets[0], map(float, tre)))
+        block["surface_tre_mm"] = dict(zip(targets[0], map(_finite, tre)))
     return block
+
+
+def _finite(x) -> float | None:
+    """JSON has no NaN/inf: an undetermined value is null."""
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 def _print_text(out: dict) -> None:
@@ -186,7 +192,7 @@ def _print_text(out: dict) -> None:
     if "tre_mm" in out:
         print("predicted RMS TRE at targets (mm)")
         for n, t in out["tre_mm"].items():
-            print(f"  {n:<16} {t:6.2f}")
+            print(f"  {n:<16} {_fmt(t)}")
     if "refined" in out:
         r = out["refined"]
         print("surface-refined image_from_tracker")
@@ -198,6 +204,10 @@ def _print_text(out: dict) -> None:
         if "surface_tre_mm" in r:
             print("predicted RMS error from scalp-point scatter at targets (mm)")
             for n, t in r["surface_tre_mm"].items():
-                print(f"  {n:<16} {t:6.2f}")
+                print(f"  {n:<16} {_fmt(t)}")
     for w in out["warnings"]:
         print(f"warning: {w}")
+
+
+def _fmt(v) -> str:
+    return f"{v:6.2f}" if v is not None else "   n/a"
