@@ -1,1 +1,9 @@
-"""Point-set rigid registration, error prediction (FRE, TRE), surface refinement and frames. Headless: numpy, scipy, trimesh only."""
+"""Point-set rigid registration, error prediction (FRE, TRE), surface refinement and frames. Headless: numpy, scipy, trimesh only.
+
+- `points.fit_points`: landmark fit (Arun/Umeyama) by name, residuals, FRE, degenerate-input checks
+- `tre`: predicted TRE (Fitzpatrick, West & Maurer 1998, Eq. 46), FLE from FRE, Monte-Carlo check
+- `surface.refine_on_surface`: robust, bounded point-to-plane ICP of scalp points onto the skin
+- `skin_index`: cached KD-tree over a dense oriented sample of a skin mesh
+- `frames`: compose/invert named 4x4s, differences between transforms, robot-tracker hand-eye
+- `svd_fit`: the bare least-squares kernel (single or batched); `errors`: the error classes
+"""
