@@ -61,10 +61,12 @@ def test_hand_eye_with_tracker_noise():
                              rng.normal(scale=0.25, size=3))
         noisy.append(b @ jitter)
     r = frames.calibrate_robot_tracker(robot_from_flange, np.array(noisy))
-    assert np.degrees(frames.rotation_between(r.tracker_from_robot, tracker_from_robot)) < 0.2
-    assert frames.translation_between(r.flange_from_marker, flange_from_marker) < 2.0
-    # what matters for placing the tool: where the marker is predicted, within ~1 mm
-    assert r.translation_rms_mm < 2.0 and r.rotation_rms_deg < 0.3
+    # 20 poses with 0.25 mm / 0.1 deg tracker noise: the calibration is a few times better
+    assert np.degrees(frames.rotation_between(r.tracker_from_robot, tracker_from_robot)) < 0.1
+    assert frames.translation_between(r.tracker_from_robot, tracker_from_robot) < 0.5
+    assert frames.translation_between(r.flange_from_marker, flange_from_marker) < 0.5
+    # the residuals are the tracker noise itself (0.43 mm 3-D RMS, 0.1 deg)
+    assert 0.2 < r.translation_rms_mm < 0.8 and 0.05 < r.rotation_rms_deg < 0.2
 
 
 def test_hand_eye_rejects_degenerate_motion():
