@@ -204,25 +204,27 @@ def _clip(delta, c, max_mm, max_deg) -> np.ndarray:
 
 
 def _covariance(x, n, c, r) -> np.ndarray:
-    """Huber's sandwich covariance of the Tukey M-estimate of the 6-DoF correction.
+    """Covariance of the Tukey M-estimate of the 6-DoF correction (rad, mm).
 
-    Cov = n/(n-6) * A^-1 (J^T diag(psi^2) J) A^-1, A = J^T diag(psi') J, psi(r) = w(r) r
-    (Huber 1981, Sec. 7.6).  The plain sigma^2 (J^T W J)^-1 of IRLS is ~14 % too small in
-    variance for Tukey weights at Gaussian noise.  Returned in rad (rotation vector) and mm.
+    Huber's approximation (Huber 1981, Sec. 7.6, Eq. 6.5) over the m points inside the
+    biweight's support:  Cov = [sum psi^2 / (m - 6)] / [mean psi']^2 * (J^T J)^-1, with
+    psi(r) = w(r) r.  Unlike the full sandwich, (J^T J)^-1 stays positive definite when some
+    psi' < 0; unlike IRLS's sigma^2 (J^T W J)^-1 it is not ~15 % optimistic for Tukey weights.
     """
     scale = max(1.4826 * np.median(np.abs(r)), MIN_SCALE_MM)
     u = r / (TUKEY_C * scale)
     inside = np.abs(u) < 1
-    psi = np.where(inside, r * (1 - u**2) ** 2, 0.0)
-    dpsi = np.where(inside, (1 - u**2) * (1 - 5 * u**2), 0.0)
-    jac = np.hstack([np.cross(x - c, n), n])  # rotation in rad here
-    a = (jac * dpsi[:, None]).T @ jac
-    b = (jac * (psi**2)[:, None]).T @ jac
-    dof = inside.sum() - 6
-    if dof <= 0:
+    m = int(inside.sum())
+    if m <= 6:
         return np.full((6, 6), np.inf)
-    a_inv = np.linalg.pinv(a)
-    return inside.sum() / dof * a_inv @ b @ a_inv
+    ui, ri = u[inside], r[inside]
+    psi = ri * (1 - ui**2) ** 2
+    dpsi = (1 - ui**2) * (1 - 5 * ui**2)
+    if dpsi.mean() <= 0:
+        return np.full((6, 6), np.inf)
+    jac = np.hstack([np.cross(x[inside] - c, n[inside]), n[inside]])  # rotation in rad here
+    factor = (psi**2).sum() / (m - 6) / dpsi.mean() ** 2
+    return factor * np.linalg.pinv(jac.T @ jac)
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
