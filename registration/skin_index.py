@@ -1,11 +1,11 @@
 """Nearest-point queries on a skin mesh: a dense oriented sample in a scipy KD-tree.
 
 ICP needs, for each digitised scalp point, the closest skin point and the skin normal there.
-Exact closest-point queries on a 90k-face mesh (trimesh.proximity) cost tens of ms per 200
-points; a cKDTree over a sample a fraction of a mm apart answers in ~0.1 ms, and the
-tangent-plane distance to the nearest sample is within ~0.01 mm of the true distance on a
-smooth head (error ~ spacing^2 / (8 * radius of curvature)).  The index is built once per
-mesh (~0.1 s) and cached.
+Exact closest-point queries on the 40k-face built-in skin (trimesh.proximity, rtree) cost
+~0.3 s per 200 points; a cKDTree over a sample 0.7 mm apart answers in ~1 ms.  The tangent
+plane at the nearest samples (smoothed vertex normals, so it follows the smooth head rather
+than the facets) is within 0.1 mm of the exact facet distance for points within 3 mm of
+the skin.  The index is built once per mesh (~0.3 s) and cached.
 """
 
 from __future__ import annotations
