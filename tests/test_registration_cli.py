@@ -46,6 +46,8 @@ def test_json_recovers_the_truth(tmp_path):
 
 def test_text_output_reports_residuals(tmp_path):
     image, tracker, *_ = landmark_files(tmp_path, noise=1.0)
+    # a spreadsheet's byte-order mark and upper-case header are fine
+    tracker.write_text("\ufeff" + tracker.read_text().replace("name,x,y,z", "Name,X,Y,Z"), encoding="utf-8")
     r = run_cli("register", "--image", image, "--tracker", tracker)
     assert r.returncode == 0, r.stderr
     assert "FRE" in r.stdout and "nasion" in r.stdout and "image_from_tracker" in r.stdout

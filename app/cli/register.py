@@ -40,7 +40,8 @@ def read_points(path: str, what: str, names_required: bool = True) -> tuple[list
 
     Duplicates and NaN are passed on so the registration's own checks name them.
     """
-    text = Path(path).read_text(errors="replace")  # FileNotFoundError -> one line, exit 2
+    # utf-8-sig: spreadsheets often start a CSV with a byte-order mark.
+    text = Path(path).read_text(encoding="utf-8-sig", errors="replace")  # FileNotFoundError -> exit 2
     rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)
             and not r[0].lstrip().startswith("#")]
     label = f"{what} file {Path(path).name}"
