@@ -56,8 +56,8 @@ class SurfaceRefinement:
     def predicted_tre(self, targets_image) -> np.ndarray:
         """Predicted RMS error (mm) of the refined transform at image target(s) from scalp noise.
 
-        First-order propagation of the least-squares covariance sigma^2 (J^T W J)^-1 of the
-        6-DoF correction to the target displacement w x (r - c) + t.  It counts only the
+        First-order propagation of the covariance of the 6-DoF correction (`_covariance`) to
+        the target displacement w x (r - c) + t.  It counts only the
         scatter of the digitised points about the skin, not an error in the skin mesh itself.
         """
         r = np.atleast_2d(np.asarray(targets_image, dtype=float)) - self.centre_mm
