@@ -1,12 +1,16 @@
 """Named 4x4 rigid frames (`a_from_b` maps points in b into a) and hand-eye calibration.
 
 The chain of a session: image_from_head = image_from_tracker @ tracker_from_head, and the
-robot is placed by tracker_from_robot (from `calibrate_robot_tracker`).
+robot is placed by tracker_from_robot (from `calibrate_robot_tracker`).  `FrameSet` holds
+such named transforms and returns any a_from_b they link.
 """
 
 from __future__ import annotations
 
+import re
+from collections import deque
 from dataclasses import dataclass
+from typing import Mapping
 
 import numpy as np
 
@@ -89,6 +93,64 @@ def translation_between(t1: np.ndarray, t2: np.ndarray) -> float:
 def displacement_at(t1: np.ndarray, t2: np.ndarray, points_b) -> np.ndarray:
     """How far points of b land apart in a under t1 and t2 (mm); origin-independent."""
     return np.linalg.norm(apply(t2, points_b) - apply(t1, points_b), axis=-1)
+
+
+_NAME = re.compile(r"^([a-z][a-z0-9]*)_from_([a-z][a-z0-9]*)$")
+
+
+def parse_name(name: str) -> tuple[str, str]:
+    """'image_from_tracker' -> ('image', 'tracker')."""
+    m = _NAME.match(name)
+    if not m or m.group(1) == m.group(2):
+        raise ValueError(f"frame name {name!r} must read a_from_b with two different frames, e.g. image_from_tracker")
+    return m.group(1), m.group(2)
+
+
+class FrameSet:
+    """Named rigid transforms; any a_from_b reachable through them, composed and inverted.
+
+    FrameSet({"image_from_head": ih, "tracker_from_head": th, "tracker_from_robot": tr})
+    .get("image_from_robot") is ih @ invert(th) @ tr.
+    """
+
+    def __init__(self, transforms: Mapping[str, np.ndarray] | None = None):
+        self._edges: dict[str, dict[str, np.ndarray]] = {}
+        for name, m in (transforms or {}).items():
+            self.set(name, m)
+
+    def set(self, name: str, a_from_b) -> None:
+        a, b = parse_name(name)
+        m = np.asarray(a_from_b, dtype=float)
+        if not is_rigid(m, 1e-6):
+            raise ValueError(f"{name} is not a rigid 4x4 transform (orthonormal rotation, last row 0 0 0 1)")
+        self._edges.setdefault(a, {})[b] = m
+        self._edges.setdefault(b, {})[a] = invert(m)
+
+    @property
+    def frames(self) -> list[str]:
+        return sorted(self._edges)
+
+    def get(self, name: str) -> np.ndarray:
+        """a_from_b by the shortest chain of known transforms."""
+        a, b = parse_name(name)
+        for f in (a, b):
+            if f not in self._edges:
+                raise ValueError(f"no transform involves frame {f!r} (known: {', '.join(self.frames) or 'none'})")
+        came = {b: None}
+        todo = deque([b])
+        while todo:  # breadth-first from b; edges[x][y] = x_from_y
+            y = todo.popleft()
+            for x in self._edges[y]:
+                if x not in came:
+                    came[x] = y
+                    todo.append(x)
+        if a not in came:
+            raise ValueError(f"{name}: no chain of known transforms links {b} to {a}")
+        out, x = np.eye(4), a
+        while came[x] is not None:
+            out = out @ self._edges[x][came[x]]
+            x = came[x]
+        return out
 
 
 @dataclass(frozen=True)

@@ -90,3 +90,33 @@ def test_hand_eye_rejects_degenerate_motion():
     b[2, :3, :3] *= 1.1
     with pytest.raises(HandEyeError, match="not rigid"):
         frames.calibrate_robot_tracker(a, b)
+
+
+def test_frame_set_composes_the_session_chain():
+    rng = np.random.default_rng(3)
+    image_from_head, tracker_from_head, tracker_from_robot, flange_from_tool = (rnd(rng) for _ in range(4))
+    robot_from_flange = rnd(rng)
+    fs = frames.FrameSet({"image_from_head": image_from_head, "tracker_from_head": tracker_from_head,
+                          "tracker_from_robot": tracker_from_robot})
+    fs.set("robot_from_flange", robot_from_flange)
+    fs.set("flange_from_tool", flange_from_tool)
+    expect = image_from_head @ frames.invert(tracker_from_head) @ tracker_from_robot
+    assert np.allclose(fs.get("image_from_robot"), expect, atol=1e-9)
+    tool_in_image = expect @ robot_from_flange @ flange_from_tool
+    assert np.allclose(fs.get("image_from_tool"), tool_in_image, atol=1e-9)
+    assert np.allclose(fs.get("tool_from_image"), frames.invert(tool_in_image), atol=1e-9)
+    assert fs.frames == ["flange", "head", "image", "robot", "tool", "tracker"]
+
+
+def test_frame_set_rejects_bad_names_and_gaps():
+    fs = frames.FrameSet({"image_from_head": np.eye(4)})
+    fs.set("tracker_from_robot", np.eye(4))
+    with pytest.raises(ValueError, match="no chain"):
+        fs.get("image_from_robot")
+    with pytest.raises(ValueError, match="no transform involves frame 'pointer'"):
+        fs.get("image_from_pointer")
+    for bad in ("imageFromHead", "image_from_image", "image_to_head"):
+        with pytest.raises(ValueError, match="a_from_b"):
+            fs.set(bad, np.eye(4))
+    with pytest.raises(ValueError, match="not a rigid"):
+        fs.set("head_from_pointer", np.diag([1.0, 1.0, -1.0, 1.0]))
