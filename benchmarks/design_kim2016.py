@@ -1,0 +1,212 @@
+"""Choose kim2016's free design values for the built-in head and write them to
+robots/kim2016_constants.py.  Run: `python benchmarks/design_kim2016.py [--write]`.
+
+Kim & Lee 2016 (seed 000) give the SPM link angles (Table I) but not d1, d2, psi nor where
+the SPM centre P0 sits on the head. Following their Sec. III-C:
+
+1. 30 design points Q_i on the left postcentral gyrus of the Colin27 cortex (crowns, 3
+   coronal rows y = -24, -30, -36 mm x 10 positions from near the midline down to above the
+   Sylvian fissure): `robots.kim2016_design.postcentral_design_points`.
+2. P0 = the point minimising the standard deviation of |P0 Q_i|.
+3. d2 = 20 mm (the paper: non-zero "because of the space required for mechanical
+   elements"; small against r so the SPM/RRP decomposition stays nearly ideal). r is set
+   so the RRP centre P3 stays >= 25 mm outside the scalp and the stage keeps d >= 60 mm
+   (transducer focal length 35 mm + its 12 mm housing + the RRP joint block) for every
+   design point: r = max|P0 Q_i| + 60 mm, rounded up to 5 mm. d1 = sqrt(r^2 - d2^2) (Eq. 1).
+4. The base orientation (F0's axes in the head) and psi minimise the mean moment
+   transmissibility index I (Eq. 28) over the target workspace -- Eq. 29's objective with the
+   link angles held at Table I -- where the target workspace is the paper's test poses
+   (focus at Q_i, beam toward P0; the paper's own IK branch). Coarse grid, then Nelder-Mead.
+5. Joint limits: the range the strip needs (radial and normal-incidence beams) plus margins.
+
+The meshes are read only here (nibabel); robots/ itself never reads them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from robots.kim2016 import Kim2016  # noqa: E402
+from robots.kim2016_design import (  # noqa: E402
+    evaluate_placement,
+    min_spread_centre,
+    postcentral_design_points,
+    rotation_from_z_roll,
+)
+
+SRC = REPO / "assets" / "source" / "colin27"
+D2_MM = 20.0
+D_MIN_MM = 60.0
+CLEARANCE_MM = 25.0
+
+
+def load_mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
+    import nibabel as nib
+
+    g = nib.load(str(SRC / f"{name}.surf.gii"))
+    return g.agg_data("pointset").astype(float), g.agg_data("triangle").astype(int)
+
+
+def ray_mesh(origin: np.ndarray, dirs: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Farthest hit distance of rays from `origin` on a triangle mesh (Moller-Trumbore)."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = b - a, c - a
+    out = []
+    for d in dirs:
+        p = np.cross(d, e2)
+        det = np.einsum("ij,ij->i", e1, p)
+        ok = np.abs(det) > 1e-12
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        s = origin - a
+        u = np.einsum("ij,ij->i", s, p) * inv
+        qv = np.cross(s, e1)
+        v = (qv @ d) * inv
+        t = np.einsum("ij,ij->i", e2, qv) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+        out.append(t[hit].max() if np.any(hit) else np.nan)
+    return np.array(out)
+
+
+def normal_incidence_beams(Q: np.ndarray, scalp: np.ndarray) -> np.ndarray:
+    """Beam through each focus from the nearest scalp point (perpendicular entry)."""
+    i = np.argmin(np.linalg.norm(scalp[None] - Q[:, None], axis=2), axis=1)
+    s = Q - scalp[i]
+    return s / np.linalg.norm(s, axis=1, keepdims=True)
+
+
+def objective(robot: Kim2016, P: np.ndarray) -> tuple[float, float, np.ndarray]:
+    S = -P / np.linalg.norm(P, axis=1, keepdims=True)
+    Is, qs = [], []
+    for p, s in zip(P, S):
+        q = robot.ik_paper(p, s)
+        if q is None:
+            return math.inf, math.inf, np.empty((0, 5))
+        Is.append(robot.transmissibility(q))
+        qs.append(q)
+    return float(np.mean(Is)), float(np.max(Is)), np.array(qs)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--write", action="store_true", help="write robots/kim2016_constants.py")
+    args = ap.parse_args()
+    from scipy.optimize import minimize
+
+    cortex, _ = load_mesh("cortex_20484")
+    scalp, scalp_f = load_mesh("scalp_2562")
+    Q = postcentral_design_points(cortex)
+    p0 = min_spread_centre(Q)
+    dist = np.linalg.norm(Q - p0, axis=1)
+    dirs = (Q - p0) / dist[:, None]
+    scalp_r = ray_mesh(p0, dirs, scalp, scalp_f)
+    r = 5.0 * math.ceil((dist.max() + D_MIN_MM) / 5.0)
+    assert r - np.nanmax(scalp_r) >= CLEARANCE_MM, "P3 would not clear the scalp"
+    d1 = math.sqrt(r * r - D2_MM * D2_MM)
+    print(f"design points: {len(Q)}; P0 = {np.round(p0, 2)} mm; |P0 Q| = {dist.mean():.1f} +- {dist.std():.2f} "
+          f"(min {dist.min():.1f}, max {dist.max():.1f}) mm; scalp along them {np.nanmin(scalp_r):.1f}.."
+          f"{np.nanmax(scalp_r):.1f} mm; r = {r:.1f} mm, d1 = {d1:.3f} mm, d2 = {D2_MM} mm")
+
+    def robot(psi_deg: float) -> Kim2016:
+        return Kim2016(d1_mm=d1, d2_mm=D2_MM, psi_deg=psi_deg, head_from_robot=np.eye(4))
+
+    def placed(x):
+        el, az, roll, _ = x
+        z = np.array([math.sin(el) * math.cos(az), math.sin(el) * math.sin(az), math.cos(el)])
+        return rotation_from_z_roll(z, roll)
+
+    def f(x):
+        R = placed(x)
+        return objective(robot(math.degrees(x[3])), (Q - p0) @ R)[0]
+
+    step = math.radians(15.0)
+    grid = []
+    for psi in np.radians([0.0, 90.0, 180.0, 270.0]):
+        k = robot(math.degrees(psi))
+        for el in np.arange(0.0, math.pi + 1e-9, step):
+            for az in np.arange(0.0, 2 * math.pi - 1e-9, step):
+                for roll in np.arange(0.0, 2 * math.pi - 1e-9, step):
+                    R = placed((el, az, roll, psi))
+                    m = objective(k, (Q - p0) @ R)[0]
+                    if math.isfinite(m):
+                        grid.append((m, (el, az, roll, psi)))
+    grid.sort(key=lambda g: g[0])
+    best = None
+    for m0, x0 in grid[:6]:
+        res = minimize(f, np.array(x0), method="Nelder-Mead",
+                       options=dict(xatol=1e-4, fatol=1e-6, maxiter=600, initial_simplex=None))
+        if best is None or res.fun < best.fun:
+            best = res
+    x = best.x
+    psi_deg = round(math.degrees(x[3]) % 360.0, 2)
+    R = placed(x)
+    k = robot(psi_deg)
+    P = (Q - p0) @ R
+    mean_i, max_i, q_rad = objective(k, P)
+    # Normal-incidence beams too (what planning will ask for): their joint ranges.
+    Sn = normal_incidence_beams(Q, scalp) @ R
+    q_ni, i_ni = evaluate_placement(k, P, Sn, q_rad)
+    tilt = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", Sn, -P / np.linalg.norm(P, axis=1, keepdims=True)), -1, 1)))
+    print(f"base: z0 (theta1 axis) in head = {np.round(R[:, 2], 4)}, x0 = {np.round(R[:, 0], 4)}; psi = {psi_deg} deg")
+    print(f"transmissibility over the radial target poses: mean {mean_i:.4f}, max {max_i:.4f}")
+    print(f"normal-incidence beams: tilt from radial {tilt.min():.1f}..{tilt.max():.1f} deg; reached (branch nearest the radial pose's) "
+          f"{np.isfinite(q_ni[:, 0]).sum()}/{len(Q)}; I max {np.nanmax(i_ni):.4f}")
+    allq = np.vstack([q_rad, q_ni[np.isfinite(q_ni[:, 0])]])
+    deg = np.degrees(allq[:, :4])
+    for i, nm in enumerate(["theta1", "theta2", "theta3", "theta4"]):
+        print(f"  {nm}: {deg[:, i].min():8.2f} .. {deg[:, i].max():8.2f} deg")
+    print(f"  d: {allq[:, 4].min():8.2f} .. {allq[:, 4].max():8.2f} mm")
+
+    def lim(v, margin):
+        return 5.0 * math.floor((v.min() - margin) / 5.0), 5.0 * math.ceil((v.max() + margin) / 5.0)
+
+    t1 = lim(deg[:, 0], 20.0)
+    t2 = lim(deg[:, 1], 20.0)
+    dl = lim(allq[:, 4], 15.0)
+    limits = [("theta1", "revolute", *t1), ("theta2", "revolute", *t2), ("theta3", "revolute", -35.0, 35.0),
+              ("theta4", "revolute", -35.0, 35.0), ("d", "prismatic", *dl)]
+    H = np.eye(4)
+    H[:3, :3], H[:3, 3] = R, p0
+    if not args.write:
+        print("(dry run: --write to update robots/kim2016_constants.py)")
+        return 0
+    fmt = lambda a: np.array2string(np.asarray(a), separator=", ", precision=10, floatmode="maxprec",  # noqa: E731
+                                    max_line_width=100, threshold=10**6)
+    text = f'''"""kim2016 design values for the built-in Colin27 head -- GENERATED by
+`python benchmarks/design_kim2016.py --write` (see that script for the method); do not edit.
+
+Summary when generated: P0 = the point of least spread of |P0 Q_i| over the 30 design points
+(|P0 Q| = {dist.mean():.1f} +- {dist.std():.2f} mm); scalp {np.nanmin(scalp_r):.1f}..{np.nanmax(scalp_r):.1f} mm from P0 along
+them; r = {r:.1f} mm; base orientation and psi minimise the mean transmissibility index over
+the paper's radial target poses: mean I = {mean_i:.4f}, max I = {max_i:.4f}.
+"""
+
+import numpy as np
+
+D1_MM = {d1!r}
+D2_MM = {D2_MM!r}
+PSI_DEG = {psi_deg!r}
+# The SPM centre P0 in the head (image) frame, mm.
+P0_HEAD_MM = np.array({fmt(p0)})
+# head_from_robot: F0's axes (columns: x0, y0, z0 = the theta1 axis) and origin P0.
+HEAD_FROM_ROBOT = np.array({fmt(H)})
+# The 30 design points Q_i on the left postcentral gyrus (head frame, mm).
+DESIGN_POINTS_HEAD_MM = np.array({fmt(Q)})
+# Joint limits (user units: deg, mm): the strip's range plus 20 deg (SPM) / 15 mm (d) margins,
+# RRP tilts +-35 deg.
+JOINT_LIMITS = {limits!r}
+'''
+    (REPO / "robots" / "kim2016_constants.py").write_text(text)
+    print("wrote robots/kim2016_constants.py")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
