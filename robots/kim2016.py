@@ -561,7 +561,7 @@ def build_urdf(g: dict[str, float], focal_length_mm: float = 35.0, visual: bool 
 
     def joint(name, kind, parent, child, xyz=(0, 0, 0), rpy=(0, 0, 0), axis=(0, 0, 1), lim=(-big, big)):
         s = (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
-             f'<origin xyz="{xyz[0]:.12g} {xyz[1]:.12g} {xyz[2]:.12g}" rpy="{rpy[0]:.17g} {rpy[1]:.17g} {rpy[2]:.17g}"/>')
+             f'<origin xyz="{xyz[0]:.17g} {xyz[1]:.17g} {xyz[2]:.17g}" rpy="{rpy[0]:.17g} {rpy[1]:.17g} {rpy[2]:.17g}"/>')
         if kind != "fixed":
             s += (f'<axis xyz="{axis[0]:g} {axis[1]:g} {axis[2]:g}"/>'
                   f'<limit lower="{lim[0]:.9g}" upper="{lim[1]:.9g}" effort="10" velocity="10"/>')

@@ -1,0 +1,41 @@
+"""The robots stimnav knows, by name. Adding one is one line in `_ENTRIES`."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Mapping
+
+from robots.base import Robot
+
+# name -> "module:Class"; imported lazily so listing names stays cheap.
+_ENTRIES: dict[str, str] = {
+    "kim2016": "robots.kim2016:Kim2016",
+}
+
+
+class _Registry(Mapping):
+    """name -> Robot subclass (imports the module on first access)."""
+
+    def __getitem__(self, name: str) -> type[Robot]:
+        mod, cls = _ENTRIES[name].split(":")
+        return getattr(importlib.import_module(mod), cls)
+
+    def __iter__(self):
+        return iter(_ENTRIES)
+
+    def __len__(self) -> int:
+        return len(_ENTRIES)
+
+
+ROBOTS: Mapping[str, type[Robot]] = _Registry()
+
+
+def list_robots() -> list[str]:
+    return list(_ENTRIES)
+
+
+def get_robot(name: str, **kwargs) -> Robot:
+    """An instance of the named robot; keyword arguments go to its constructor."""
+    if name not in _ENTRIES:
+        raise ValueError(f"unknown robot {name!r}; known robots: {', '.join(list_robots())}")
+    return ROBOTS[name](**kwargs)
