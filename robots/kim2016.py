@@ -494,7 +494,7 @@ class Kim2016(Robot):
         lo, hi = self._lo, self._hi
         inside = [s for s in sols if all(lo[i] <= s[i] <= hi[i] for i in range(5))]
         if not inside:
-            best = np.array(min(sols, key=lambda s: _joint_distance(s, ref)))
+            best = np.array(min(sols, key=lambda s: _joint_distance(s, ref))[:5])
             user = self.to_user(best)
             bad = [f"{j.name}={user[i]:.2f} {j.unit} (limits {j.lower:g}..{j.upper:g})"
                    for i, j in enumerate(self.joints) if not lo[i] <= best[i] <= hi[i]]
