@@ -117,6 +117,14 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _into(a: float, lo: float, hi: float) -> float | None:
+    """a + 2 pi k inside [lo, hi] (the one nearest a), or None."""
+    if lo <= a <= hi:
+        return a
+    b = a + 2.0 * math.pi * math.ceil((lo - a) / (2.0 * math.pi))
+    return b if b <= hi else None
+
+
 def paper_transforms(q: np.ndarray, p: dict[str, float]) -> list[np.ndarray]:
     """A01, A12, A23, A34, A45, A56 of Eq. 2-7 for actuated q = (theta1, theta2, theta3,
     theta4, d) [rad, mm], with phi1 from Eq. 8. `p`: radians and mm (see Kim2016.geometry)."""
@@ -261,6 +269,7 @@ class Kim2016(Robot):
         self._k3 = cb * sa * d1 - cp * sa * sb * d2
         self._k4 = sb * d1 + cb * cp * d2
         self._k2b = sp * d2
+        self._rho, self._mu = math.hypot(self._a3, self._a4), math.atan2(self._a4, self._a3)
 
     def urdf(self) -> str:
         return build_urdf(self.geometry, self.focal_length_mm, visual=True)
@@ -274,8 +283,9 @@ class Kim2016(Robot):
 
     # --- kinematics ----------------------------------------------------------------------
     def phi1(self, q: np.ndarray) -> float:
-        g = self.geometry
-        return closure_phi1(float(q[0]), float(q[1]), g["alpha"], g["beta"], g["gamma"], g["delta"], g["eta"])
+        """The passive phi1 at q (Eq. 8, + sign), rad."""
+        t1, t2 = self._unpack(q)[:2]
+        return self._closure(t1, t2)
 
     def _phi2(self, theta1: float, theta2: float, phi1: float) -> float:
         """Right leg's passive angle: turns its distal arc onto n (drawing only).
@@ -299,34 +309,65 @@ class Kim2016(Robot):
         order = sorted(names, key=lambda nm: self._iq[nm])
         assert [self._iq[nm] for nm in order] == list(range(m.nq)), "all joints must be 1-dof"
         self._perm = [names.index(nm) for nm in order]
+        self._perm_identity = self._perm == list(range(len(names)))
         self._link_ids = {f.name: i for i, f in enumerate(m.frames) if f.type == pin.FrameType.BODY}
 
     def _unpack(self, q) -> tuple[float, float, float, float, float]:
         try:
-            t1, t2, t3, t4, d = (float(v) for v in q)
+            t1, t2, t3, t4, d = q.tolist() if isinstance(q, np.ndarray) else [float(v) for v in q]
         except (TypeError, ValueError):
             raise ValueError("kim2016 needs 5 joint values (theta1, theta2, theta3, theta4, d)") from None
         if not math.isfinite(t1 + t2 + t3 + t4 + d):
             raise ValueError("kim2016 joint values must be finite numbers (got NaN or inf)")
         return t1, t2, t3, t4, d
 
-    def _pin_q(self, q, right_leg: bool = False) -> tuple[np.ndarray, float]:
+    def _closure(self, t1: float, t2: float, deriv: bool = False):
+        """phi1 (Eq. 8, + sign) and, with `deriv`, d phi1 / d theta1, d theta2. The same
+        closure as `closure_phi1`, written with w2 expressed in F1 (P = s_beta v_x,
+        Q = s_beta v_y, R = c_gamma - c_beta v_z, v = A01^T w2) because it is cheaper; the
+        derivatives by implicit differentiation of F = n . w2 - c_gamma = 0."""
+        ca, sa, sb, cb = self._ca, self._sa, self._sb, self._cb
+        ce, se, cd, sd = self._ce, self._se, self._cd, self._sd
+        c1, s1, c2, s2 = math.cos(t1), math.sin(t1), math.cos(t2), math.sin(t2)
+        w2x, w2y, w2z = ce * c2 * sd + se * cd, s2 * sd, -se * c2 * sd + ce * cd
+        ux, uy = c1 * w2x + s1 * w2y, -s1 * w2x + c1 * w2y  # Rz(-theta1) w2
+        vx, vz = ca * ux - sa * w2z, sa * ux + ca * w2z  # Ry(-alpha)
+        P, Q, R = sb * vx, sb * uy, self._cg - cb * vz
+        rho = math.hypot(P, Q)
+        if rho < 1e-12 or abs(R) > rho:
+            raise ClosureError(
+                f"theta1={math.degrees(t1):.3f} deg, theta2={math.degrees(t2):.3f} deg do not assemble the "
+                "five-bar (Eq. 8 has no real phi1); move them closer together")
+        phi1 = _wrap(math.atan2(Q, P) + math.acos(R / rho))
+        if not deriv:
+            return phi1
+        cf, sf = math.cos(phi1), math.sin(phi1)
+        f_p = sb * (-sf * vx + cf * uy)  # dF/dphi1 = (w1 x n) . w2
+        if abs(f_p) < 1e-12:
+            raise ValueError("kim2016 SPM is at a parallel singularity (w1, w2, n coplanar): no Jacobian")
+        nx0, ny0 = ca * cf * sb + sa * cb, sf * sb
+        nx, ny, nz = c1 * nx0 - s1 * ny0, s1 * nx0 + c1 * ny0, -sa * cf * sb + ca * cb
+        f_t1 = -ny * w2x + nx * w2y  # (u1 x n) . w2
+        f_t2 = nx * (-ce * w2y) + ny * (ce * w2x - se * w2z) + nz * (se * w2y)  # n . (u2 x w2)
+        return phi1, -f_t1 / f_p, -f_t2 / f_p
+
+    def _pin_q(self, q, right_leg: bool = False, deriv: bool = False):
         """Pinocchio configuration of the open chain, phi1 from the closure (Eq. 8). The
         right leg's phi2 does not move the tool: computed only when drawing (`right_leg`)."""
         t1, t2, t3, t4, d = self._unpack(q)
-        g = self.geometry
-        phi1 = closure_phi1(t1, t2, g["alpha"], g["beta"], g["gamma"], g["delta"], g["eta"])
+        c = self._closure(t1, t2, deriv)
+        phi1 = c[0] if deriv else c
         phi2 = self._phi2(t1, t2, phi1) if right_leg else 0.0
         vals = (t1, phi1, t3, t4, d, t2, phi2)  # the order of `_JOINT_NAMES`
-        return np.array([vals[i] for i in self._perm]), phi1
+        return np.array(vals if self._perm_identity else [vals[i] for i in self._perm]), c
 
     def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(robot_from_tool, 6x5 Jacobian) in one pass."""
-        x, phi1 = self._pin_q(q)
+        x, c = self._pin_q(q, deriv=True)
         m, dt = self._model, self._data
         J = pin.computeFrameJacobian(m, dt, x, self._tool_id, pin.LOCAL_WORLD_ALIGNED)
         T = pin.updateFramePlacement(m, dt, self._tool_id).homogeneous
-        return T, self._actuated_jacobian(J, q, phi1)
+        return T, self._actuated_jacobian(J, c[1], c[2])
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         x, _ = self._pin_q(q)
@@ -338,29 +379,24 @@ class Kim2016(Robot):
         pin.framesForwardKinematics(self._model, self._data, x)
         return {nm: self._data.oMf[i].homogeneous.copy() for nm, i in self._link_ids.items()}
 
-    def closure_derivatives(self, q: np.ndarray, phi1: float | None = None) -> tuple[float, float]:
+    def closure_derivatives(self, q: np.ndarray) -> tuple[float, float]:
         """d phi1 / d theta1, d phi1 / d theta2 by implicit differentiation of the closure
         F = n(theta1, phi1) . w2(theta2) - cos(gamma) = 0 (Eq. 8), F_phi1 = (w1 x n) . w2."""
-        phi1 = self.phi1(q) if phi1 is None else phi1
-        w1, w2, n = _spm_scalar(self.geometry, float(q[0]), float(q[1]), phi1)
-        ce, se = self._ce, self._se
-        f_t1 = -n[1] * w2[0] + n[0] * w2[1]  # (u1 x n) . w2, u1 = z0
-        f_t2 = _dot(n, (-ce * w2[1], ce * w2[0] - se * w2[2], se * w2[1]))  # n . (u2 x w2)
-        f_p = _dot(_cross(w1, n), w2)
-        if abs(f_p) < 1e-12:
-            raise ValueError("kim2016 SPM is at a parallel singularity (w1, w2, n coplanar): no Jacobian")
-        return -f_t1 / f_p, -f_t2 / f_p
+        t1, t2 = self._unpack(q)[:2]
+        return self._closure(t1, t2, deriv=True)[1:]
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
-        x, phi1 = self._pin_q(q)
+        x, c = self._pin_q(q, deriv=True)
         J = pin.computeFrameJacobian(self._model, self._data, x, self._tool_id, pin.LOCAL_WORLD_ALIGNED)
-        return self._actuated_jacobian(J, q, phi1)
+        return self._actuated_jacobian(J, c[1], c[2])
 
-    def _actuated_jacobian(self, J: np.ndarray, q, phi1: float) -> np.ndarray:
-        dp1, dp2 = self.closure_derivatives(q, phi1)
-        out = J[:, self._jcols]  # theta1, phi1, theta3, theta4, d
-        out[:, 1] *= dp2  # theta2 moves the tool only through the closure (chain rule)
-        out[:, 0] += dp1 * J[:, self._jcols[1]]
+    def _actuated_jacobian(self, J: np.ndarray, dp1: float, dp2: float) -> np.ndarray:
+        """Chain rule through the closure: columns theta1, theta2, theta3, theta4, d from
+        Pinocchio's (theta1, phi1, theta3, theta4, d, ...)."""
+        out = J[:, self._jcols]
+        jp = J[:, self._jcols[1]]
+        out[:, 0] += dp1 * jp
+        out[:, 1] = dp2 * jp  # theta2 moves the tool only through the closure
         return out
 
     def transmissibility(self, q: np.ndarray) -> float:
@@ -379,11 +415,13 @@ class Kim2016(Robot):
         sols, _ = self._ik_tuples(focus, beam)
         return np.array(sols[0][:5]) if sols and sols[0][6] == 0 else None
 
-    def _ik_tuples(self, focus, beam) -> tuple[list[tuple], str]:
+    def _ik_tuples(self, focus, beam, lo=None, hi=None) -> tuple[list[tuple], str]:
         """Solutions as tuples (theta1, theta2, theta3, theta4, d, singularity measure,
-        branch); branch = 8 i_t + 4 i_phi1 + 2 i_theta2 + i_rrp, 0 = the paper's branch."""
-        px, py, pz = (float(v) for v in focus)
-        sx, sy, sz = (float(v) for v in beam)
+        branch); branch = 8 i_t + 4 i_phi1 + 2 i_theta2 + i_rrp, 0 = the paper's branch.
+        With limits `lo`, `hi` (internal units) branches outside them are pruned early and
+        angles are taken modulo 2 pi into the limits; without, angles are in [-pi, pi)."""
+        px, py, pz = (focus.tolist() if isinstance(focus, np.ndarray) else [float(v) for v in focus])
+        sx, sy, sz = (beam.tolist() if isinstance(beam, np.ndarray) else [float(v) for v in beam])
         ns = math.sqrt(sx * sx + sy * sy + sz * sz)
         if not (math.isfinite(ns) and ns > 1e-12 and math.isfinite(px + py + pz)):
             raise ValueError("kim2016 IK needs a finite focus and a non-zero finite beam direction")
@@ -399,71 +437,97 @@ class Kim2016(Robot):
         ts = [t for t in (-ps - sq, -ps + sq) if t < -1e-9]  # Eq. 12's "-" sign first
         if not ts:
             return [], "the focus lies outside the sphere r of P3 on the wrong side (d would be negative)"
+        prune = lo is not None
+        if prune:
+            lo1, lo2, lo3, lo4, lod = lo
+            hi1, hi2, hi3, hi4, hid = hi
         sols: list[tuple] = []
         why = ""
-        ca, sa, cb, sb = self._ca, self._sa, self._cb, self._sb
+        ca, sa, cb, sb, cg = self._ca, self._sa, self._cb, self._sb, self._cg
         cp, sp, ce, se, cd, sd = self._cp, self._sp, self._ce, self._se, self._cd, self._sd
-        a3, a4, a5 = self._a3, self._a4, self._a5
-        rho = math.hypot(a3, a4)
-        mu = math.atan2(a4, a3)
+        k1, k2, k3, k4, k2b = self._k1, self._k2, self._k3, self._k4, self._k2b
+        a5, rho, mu = self._a5, self._rho, self._mu
+        atan2, cos, sin, hypot, acos = math.atan2, math.cos, math.sin, math.hypot, math.acos
         for it, t in enumerate(ts):
+            d = -t  # Eq. 22: |P3 P6|
+            if prune and not lod <= d <= hid:
+                continue
             qx, qy, qz = px + t * sx, py + t * sy, pz + t * sz  # P3, Eq. 10
             k = (qz - a5) / rho
             if abs(k) > 1.0:
                 why = "P3 would need a z0 height the left SPM leg cannot give (Eq. 15 has no real root)"
                 continue
-            eps = math.acos(k)
+            eps = acos(k)
             for ip, phi1 in enumerate((mu + eps, mu - eps)):  # Eq. 15 is the "+" root; both solve
-                cf, sf = math.cos(phi1), math.sin(phi1)
-                a1 = self._k1 * cf - self._k2 * sf + self._k3
-                a2 = self._k2b * cf + self._k4 * sf
-                th1 = math.atan2(-a2 * qx + a1 * qy, a1 * qx + a2 * qy)  # Eq. 14
-                c1, s1 = math.cos(th1), math.sin(th1)
-                # Columns of R02 = Rz(th1) Ry(alpha) Rz(phi1) Ry(beta) (n = z2, Eq. 16).
-                nx0, ny0, nz0 = ca * cf * sb + sa * cb, sf * sb, -sa * cf * sb + ca * cb
-                xx0, xy0, xz0 = ca * cf * cb - sa * sb, sf * cb, -sa * cf * cb - ca * sb
-                yx0, yy0, yz0 = -ca * sf, cf, sa * sf
-                nx, ny, nz = c1 * nx0 - s1 * ny0, s1 * nx0 + c1 * ny0, nz0
+                cf, sf = cos(phi1), sin(phi1)
+                a1 = k1 * cf - k2 * sf + k3
+                a2 = k2b * cf + k4 * sf
+                th1 = atan2(-a2 * qx + a1 * qy, a1 * qx + a2 * qy)  # Eq. 14
+                if prune:
+                    th1 = _into(th1, lo1, hi1)
+                    if th1 is None:
+                        continue
+                c1, s1 = cos(th1), sin(th1)
+                # n = z2 = R02 z (Eq. 16), R02 = Rz(th1) Ry(alpha) Rz(phi1) Ry(beta).
+                nx0, ny0 = ca * cf * sb + sa * cb, sf * sb
+                nx, ny, nz = c1 * nx0 - s1 * ny0, s1 * nx0 + c1 * ny0, -sa * cf * sb + ca * cb
                 # Eq. 17: the right leg's elbow w2 . n = cos(gamma); n' = Ry(-eta) n.
-                mx, my, mz = ce * nx - se * nz, ny, se * nx + ce * nz
-                b1 = (self._cg - cd * mz) / sd
-                rm = math.hypot(mx, my)
+                mx, mz = ce * nx - se * nz, se * nx + ce * nz
+                b1 = (cg - cd * mz) / sd
+                rm = hypot(mx, ny)
                 if rm < 1e-12 or abs(b1) > rm:
                     why = "the right SPM leg cannot reach the distal axis this pose needs (Eq. 17 has no real root)"
                     continue
-                zeta, e2 = math.atan2(my, mx), math.acos(b1 / rm)
-                w1x, w1y, w1z = c1 * sa, s1 * sa, ca
+                zeta, e2 = atan2(ny, mx), acos(b1 / rm)
+                w1x, w1y = c1 * sa, s1 * sa
                 jq1 = -w1y * nx + w1x * ny  # (u1 x w1) . n
-                # (w1 x n) components, for the assembly-mode test below.
-                cx, cy, cz = w1y * nz - w1z * ny, w1z * nx - w1x * nz, w1x * ny - w1y * nx
-                x2x, x2y, x2z = c1 * xx0 - s1 * xy0, s1 * xx0 + c1 * xy0, xz0
-                y2x, y2y, y2z = c1 * yx0 - s1 * yy0, s1 * yx0 + c1 * yy0, yz0
-                x3 = (cp * x2x + sp * y2x, cp * x2y + sp * y2y, cp * x2z + sp * y2z)
-                y3 = (-sp * x2x + cp * y2x, -sp * x2y + cp * y2y, -sp * x2z + cp * y2z)
-                # Eq. 18-24 with p' = A03^-1 p6 = d (x3.s, y3.s, z3.s), since p6 - p3 = -t s.
-                d = -t
-                bx = x3[0] * sx + x3[1] * sy + x3[2] * sz
-                by = y3[0] * sx + y3[1] * sy + y3[2] * sz
-                bz = nx * sx + ny * sy + nz * sz
-                cth4 = math.hypot(by, bz)
-                th4a = math.atan2(-bx, cth4)  # Eq. 24
-                th3a = math.atan2(by, -bz)  # Eq. 23
-                rrp = ((th3a, th4a), (_wrap(th3a + math.pi), _wrap(math.pi - th4a)))
+                # (w1 x n), for the assembly-mode test below.
+                cx, cy, cz = w1y * nz - ca * ny, ca * nx - w1x * nz, w1x * ny - w1y * nx
+                rrp = None
                 for i2, th2 in enumerate((zeta - e2, zeta + e2)):  # Eq. 17 is the "-" root
-                    c2, s2 = math.cos(th2), math.sin(th2)
+                    if prune:
+                        th2 = _into(th2, lo2, hi2)
+                        if th2 is None:
+                            continue
+                    else:
+                        th2 = _wrap(th2)
+                    c2, s2 = cos(th2), sin(th2)
                     w2x, w2y, w2z = ce * c2 * sd + se * cd, s2 * sd, -se * c2 * sd + ce * cd
                     # Eq. 8's "+" sign is the mode with (w1 x n) . w2 < 0 (dF/dphi1 < 0).
                     fp = cx * w2x + cy * w2y + cz * w2z
                     if fp >= 0.0:
                         why = "the only SPM assemblies for this pose are in the other working mode (Eq. 8, - sign)"
                         continue
+                    if rrp is None:
+                        # Eq. 18-24 with p' = A03^-1 p6 = d (x3.s, y3.s, z3.s) as p6 - p3 = -t s;
+                        # x3, y3 = R02 Rz(psi) x, y.
+                        xx0, xy0, xz0 = ca * cf * cb - sa * sb, sf * cb, -sa * cf * cb - ca * sb
+                        yx0, yy0, yz0 = -ca * sf, cf, sa * sf
+                        xs = (c1 * xx0 - s1 * xy0) * sx + (s1 * xx0 + c1 * xy0) * sy + xz0 * sz  # x2 . s
+                        ys = (c1 * yx0 - s1 * yy0) * sx + (s1 * yx0 + c1 * yy0) * sy + yz0 * sz  # y2 . s
+                        bx, by = cp * xs + sp * ys, -sp * xs + cp * ys
+                        bz = nx * sx + ny * sy + nz * sz
+                        cth4 = hypot(by, bz)
+                        th4a = atan2(-bx, cth4)  # Eq. 24
+                        th3a = atan2(by, -bz)  # Eq. 23
+                        rrp = []
+                        for ir, (th3, th4) in enumerate(((th3a, th4a), (th3a + math.pi, math.pi - th4a))):
+                            if prune:
+                                th3, th4 = _into(th3, lo3, hi3), _into(th4, lo4, hi4)
+                                if th3 is None or th4 is None:
+                                    continue
+                            else:
+                                th3, th4 = _wrap(th3), _wrap(th4)
+                            rrp.append((ir, th3, th4))
+                    if not rrp:
+                        continue
                     # Singularity measures: parallel (fp), each leg stretched/folded
                     # ((u_i x w_i) . n, the J_q of Eq. 25), RRP gimbal (cos theta4), d.
                     jq2 = (-ce * w2y) * nx + (ce * w2x - se * w2z) * ny + (se * w2y) * nz
                     sing = min(-fp, abs(jq1), abs(jq2), cth4, d)
-                    for ir, (th3, th4) in enumerate(rrp):
-                        branch = 8 * it + 4 * ip + 2 * i2 + ir
-                        sols.append((_wrap(th1), _wrap(th2), th3, th4, d, sing, branch))
+                    t1o = th1 if prune else _wrap(th1)
+                    for ir, th3, th4 in rrp:
+                        sols.append((t1o, th2, th3, th4, d, sing, 8 * it + 4 * ip + 2 * i2 + ir))
         return sols, why
 
     def singularity(self, q: np.ndarray) -> str:
@@ -487,24 +551,24 @@ class Kim2016(Robot):
         return self.ik_focus(T[:3, 3], T[:3, 2], near)
 
     def ik_focus(self, focus_mm: np.ndarray, direction: np.ndarray, near: np.ndarray | None = None) -> IKResult:
-        sols, why = self._ik_tuples(focus_mm, direction)
-        if not sols:
-            return IKResult(IKStatus.OUT_OF_REACH, message=f"kim2016 cannot reach this focus and beam: {why}")
         ref = self._home if near is None else self._unpack(near)
-        lo, hi = self._lo, self._hi
-        inside = [s for s in sols if all(lo[i] <= s[i] <= hi[i] for i in range(5))]
+        inside, _ = self._ik_tuples(focus_mm, direction, self._lo, self._hi)
         if not inside:
+            sols, why = self._ik_tuples(focus_mm, direction)
+            if not sols:
+                return IKResult(IKStatus.OUT_OF_REACH, message=f"kim2016 cannot reach this focus and beam: {why}")
             best = np.array(min(sols, key=lambda s: _joint_distance(s, ref))[:5])
             user = self.to_user(best)
             bad = [f"{j.name}={user[i]:.2f} {j.unit} (limits {j.lower:g}..{j.upper:g})"
-                   for i, j in enumerate(self.joints) if not lo[i] <= best[i] <= hi[i]]
-            return IKResult(IKStatus.JOINT_LIMIT, solutions=[],
+                   for i, j in enumerate(self.joints) if not self._lo[i] <= best[i] <= self._hi[i]]
+            return IKResult(IKStatus.JOINT_LIMIT,
                             message="kim2016 reaches this pose only outside its joint limits: " + "; ".join(bad))
-        inside.sort(key=lambda s: _joint_distance(s, ref))
+        if len(inside) > 1:
+            inside.sort(key=lambda s: _joint_distance(s, ref))
         regular = [np.array(s[:5]) for s in inside if s[5] > _SINGULAR_TOL]
         if not regular:
             return IKResult(IKStatus.SINGULAR, solutions=[np.array(s[:5]) for s in inside],
-                            message=f"kim2016 reaches this pose only at a singularity: {self.singularity(inside[0])}")
+                            message=f"kim2016 reaches this pose only at a singularity: {self.singularity(inside[0][:5])}")
         return IKResult(IKStatus.OK, q=regular[0], solutions=regular)
 
 
