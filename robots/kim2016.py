@@ -306,6 +306,8 @@ class Kim2016(Robot):
         self._iq = {nm: m.joints[m.getJointId(nm)].idx_q for nm in names}
         self._iv = {nm: m.joints[m.getJointId(nm)].idx_v for nm in names}
         self._jcols = [self._iv[nm] for nm in ("theta1", "phi1", "theta3", "theta4", "d")]
+        self._jcols_leading = self._jcols == [0, 1, 2, 3, 4]
+        self._chain = np.eye(5)
         order = sorted(names, key=lambda nm: self._iq[nm])
         assert [self._iq[nm] for nm in order] == list(range(m.nq)), "all joints must be 1-dof"
         self._perm = [names.index(nm) for nm in order]
@@ -391,13 +393,12 @@ class Kim2016(Robot):
         return self._actuated_jacobian(J, c[1], c[2])
 
     def _actuated_jacobian(self, J: np.ndarray, dp1: float, dp2: float) -> np.ndarray:
-        """Chain rule through the closure: columns theta1, theta2, theta3, theta4, d from
-        Pinocchio's (theta1, phi1, theta3, theta4, d, ...)."""
-        out = J[:, self._jcols]
-        jp = J[:, self._jcols[1]]
-        out[:, 0] += dp1 * jp
-        out[:, 1] = dp2 * jp  # theta2 moves the tool only through the closure
-        return out
+        """Chain rule through the closure: Pinocchio's columns (theta1, phi1, theta3, theta4,
+        d) times d(theta1, phi1, ...)/d(theta1, theta2, ...), i.e. the identity with row
+        phi1 = (dp1, dp2, 0, 0, 0); theta2 moves the tool only through phi1."""
+        C = self._chain
+        C[1, 0], C[1, 1] = dp1, dp2
+        return J[:, :5] @ C if self._jcols_leading else J[:, self._jcols] @ C
 
     def transmissibility(self, q: np.ndarray) -> float:
         return transmissibility_index(float(q[0]), float(q[1]), self.geometry)
