@@ -55,6 +55,20 @@ def load_mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
     return g.agg_data("pointset").astype(float), g.agg_data("triangle").astype(int)
 
 
+def load_head() -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], str]:
+    """(cortex, skin) as (vertices, faces): the built-in subject's skin (extracted from the
+    MRI by planning.subject) when available, else SPM's BEM scalp; SPM's cortex either way."""
+    try:
+        from planning.subject import load_subject
+
+        s = load_subject("colin27")
+        return ((np.asarray(s.cortex.vertices, float), np.asarray(s.cortex.faces)),
+                (np.asarray(s.skin.vertices, float), np.asarray(s.skin.faces)), "planning colin27 skin")
+    except Exception as e:  # a checkout without planning's built-in subject
+        print(f"(built-in subject not available: {e}; using the BEM scalp)")
+        return load_mesh("cortex_20484"), load_mesh("scalp_2562"), "SPM BEM scalp_2562"
+
+
 def ray_mesh(origin: np.ndarray, dirs: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Farthest hit distance of rays from `origin` on a triangle mesh (Moller-Trumbore)."""
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
@@ -100,8 +114,8 @@ def main() -> int:
     args = ap.parse_args()
     from scipy.optimize import minimize
 
-    cortex, _ = load_mesh("cortex_20484")
-    scalp, scalp_f = load_mesh("scalp_2562")
+    (cortex, _), (scalp, scalp_f), scalp_name = load_head()
+    print(f"head: {scalp_name}, {len(scalp)} vertices")
     Q = postcentral_design_points(cortex)
     p0 = min_spread_centre(Q)
     dist = np.linalg.norm(Q - p0, axis=1)
@@ -183,8 +197,8 @@ def main() -> int:
 `python benchmarks/design_kim2016.py --write` (see that script for the method); do not edit.
 
 Summary when generated: P0 = the point of least spread of |P0 Q_i| over the 30 design points
-(|P0 Q| = {dist.mean():.1f} +- {dist.std():.2f} mm); scalp {np.nanmin(scalp_r):.1f}..{np.nanmax(scalp_r):.1f} mm from P0 along
-them; r = {r:.1f} mm; base orientation and psi minimise the mean transmissibility index over
+(|P0 Q| = {dist.mean():.1f} +- {dist.std():.2f} mm); skin ({scalp_name}) {np.nanmin(scalp_r):.1f}..{np.nanmax(scalp_r):.1f} mm
+from P0 along them; r = {r:.1f} mm; base orientation and psi minimise the mean transmissibility index over
 the paper's radial target poses: mean I = {mean_i:.4f}, max I = {max_i:.4f}.
 """
 

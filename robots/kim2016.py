@@ -197,6 +197,22 @@ def transmissibility_index(theta1: float, theta2: float, p: dict[str, float]) ->
     return math.inf if sv[-1] < 1e-12 else float(sv[0] / sv[-1])
 
 
+def transmissibility_map(robot: "Kim2016", n: int = 41) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The index I over an n x n grid of (theta1, theta2) inside the joint limits (the
+    paper's Fig. 6(b) workspace map): (theta1 grid, theta2 grid, I), rad; NaN where the
+    five-bar does not assemble."""
+    t1 = np.linspace(robot.lower[0], robot.upper[0], n)
+    t2 = np.linspace(robot.lower[1], robot.upper[1], n)
+    out = np.full((n, n), np.nan)
+    for i, a in enumerate(t1):
+        for j, b in enumerate(t2):
+            try:
+                out[i, j] = transmissibility_index(a, b, robot.geometry)
+            except ClosureError:
+                pass
+    return t1, t2, out
+
+
 class Kim2016(Robot):
     name = "kim2016"
     title = "Kim & Lee 2016 wearable 5-DOF focused-ultrasound robot (SPM + RRP)"

@@ -2,8 +2,8 @@
 `python benchmarks/design_kim2016.py --write` (see that script for the method); do not edit.
 
 Summary when generated: P0 = the point of least spread of |P0 Q_i| over the 30 design points
-(|P0 Q| = 61.6 +- 1.07 mm); scalp 80.9..89.9 mm from P0 along
-them; r = 125.0 mm; base orientation and psi minimise the mean transmissibility index over
+(|P0 Q| = 61.6 +- 1.07 mm); skin (planning colin27 skin) 80.4..89.7 mm
+from P0 along them; r = 125.0 mm; base orientation and psi minimise the mean transmissibility index over
 the paper's radial target poses: mean I = 1.1153, max I = 1.1990.
 """
 
@@ -52,4 +52,4 @@ DESIGN_POINTS_HEAD_MM = np.array([[ -8.3952169418, -22.8123397827,  74.432609558
  [-62.4161872864, -37.4678344727,  29.058889389 ]])
 # Joint limits (user units: deg, mm): the strip's range plus 20 deg (SPM) / 15 mm (d) margins,
 # RRP tilts +-35 deg.
-JOINT_LIMITS = [('theta1', 'revolute', 60.0, 180.0), ('theta2', 'revolute', -110.0, 55.0), ('theta3', 'revolute', -35.0, 35.0), ('theta4', 'revolute', -35.0, 35.0), ('d', 'prismatic', 45.0, 85.0)]
+JOINT_LIMITS = [('theta1', 'revolute', 60.0, 180.0), ('theta2', 'revolute', -105.0, 55.0), ('theta3', 'revolute', -35.0, 35.0), ('theta4', 'revolute', -35.0, 35.0), ('d', 'prismatic', 45.0, 85.0)]

@@ -20,6 +20,7 @@ from robots.kim2016 import (
     paper_transforms,
     spm_axes,
     transmissibility_index,
+    transmissibility_map,
 )
 from robots.kim2016_constants import DESIGN_POINTS_HEAD_MM, HEAD_FROM_ROBOT, P0_HEAD_MM
 from robots.kim2016_design import min_spread_centre, postcentral_design_points
@@ -327,6 +328,33 @@ def test_postcentral_strip_reached_and_transmissibility_within_papers_target(rob
         idx.append(robot.transmissibility(robot.ik_paper(p, s)))
     assert max(idx) <= 1.25, max(idx)
     assert min(idx) >= 1.0
+
+
+def test_transmissibility_with_normal_incidence_beams(robot):
+    """The beams planning will ask for enter the skin perpendicularly (here: from the
+    nearest skin vertex); they tilt up to ~20 deg from radial. Computed: reached, and
+    I <= 1.25 still holds for our placement."""
+    subject = pytest.importorskip("planning.subject")
+    try:
+        skin = np.asarray(subject.load_subject("colin27").skin.vertices, float)
+    except Exception as e:  # noqa: BLE001 -- no built-in subject in this checkout
+        pytest.skip(f"built-in subject not available: {e}")
+    Q = DESIGN_POINTS_HEAD_MM
+    entry = skin[np.argmin(np.linalg.norm(skin[None] - Q[:, None], axis=2), axis=1)]
+    R = HEAD_FROM_ROBOT[:3, :3]
+    idx = []
+    for q_head, e in zip(Q, entry):
+        s = (q_head - e) / np.linalg.norm(q_head - e)
+        res = robot.ik_focus(R.T @ (q_head - P0_HEAD_MM), R.T @ s)
+        assert res.ok, res.message
+        idx.append(robot.transmissibility(res.q))
+    assert max(idx) <= 1.25, max(idx)
+
+
+def test_transmissibility_map(robot):
+    t1, t2, m = transmissibility_map(robot, n=9)
+    assert m.shape == (9, 9) and np.all(m[np.isfinite(m)] >= 1.0)
+    assert m[3, 5] == pytest.approx(transmissibility_index(t1[3], t2[5], robot.geometry))
 
 
 def test_head_from_robot_places_the_focus_on_the_cortex(robot):
