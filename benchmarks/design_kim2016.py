@@ -16,8 +16,14 @@ the SPM centre P0 sits on the head. Following their Sec. III-C:
 4. The base orientation (F0's axes in the head) and psi minimise the mean moment
    transmissibility index I (Eq. 28) over the target workspace -- Eq. 29's objective with the
    link angles held at Table I -- where the target workspace is the paper's test poses
-   (focus at Q_i, beam toward P0; the paper's own IK branch). Coarse grid, then Nelder-Mead.
-5. Joint limits: the range the strip needs (radial and normal-incidence beams) plus margins.
+   (focus at Q_i, beam toward P0; the paper's own IK branch). Coarse grid; among the grid
+   placements within 2 % of the best mean I, the most compact one (the SPM's arcs and base
+   servos clear the skin at the smallest radius: the paper's compactness goal), refined by
+   Nelder-Mead on the mean I.
+5. The arcs' radius (drawing only: the kinematics depend on their angles alone) is the
+   skin's largest distance under them over the target poses + 27 mm (servo bodies 22 mm
+   under the arcs, 5 mm clearance).
+6. Joint limits: the range the strip needs (radial and normal-incidence beams) plus margins.
 
 The meshes are read only here (nibabel); robots/ itself never reads them.
 """
@@ -40,6 +46,7 @@ from robots.kim2016_design import (  # noqa: E402
     min_spread_centre,
     postcentral_design_points,
     rotation_from_z_roll,
+    spm_link_directions,
 )
 
 SRC = REPO / "assets" / "source" / "colin27"
@@ -136,6 +143,19 @@ def main() -> int:
         z = np.array([math.sin(el) * math.cos(az), math.sin(el) * math.sin(az), math.cos(el)])
         return rotation_from_z_roll(z, roll)
 
+    import trimesh
+
+    skin_mesh = trimesh.Trimesh(scalp, scalp_f, process=False)
+
+    def skin_extent(dirs_head: np.ndarray) -> float:
+        """Farthest skin hit from P0 along the directions (mm)."""
+        loc, ray_i, _ = skin_mesh.ray.intersects_location(np.repeat(p0[None], len(dirs_head), 0), dirs_head)
+        return float(np.linalg.norm(loc - p0, axis=1).max()) if len(loc) else 0.0
+
+    def spm_clearance_radius(k: Kim2016, R: np.ndarray, qs: np.ndarray) -> float:
+        dirs = np.vstack([spm_link_directions(k, q, 6) for q in qs])
+        return skin_extent(dirs @ R.T)
+
     def f(x):
         R = placed(x)
         return objective(robot(math.degrees(x[3])), (Q - p0) @ R)[0]
@@ -152,18 +172,25 @@ def main() -> int:
                     if math.isfinite(m):
                         grid.append((m, (el, az, roll, psi)))
     grid.sort(key=lambda g: g[0])
-    best = None
-    for m0, x0 in grid[:6]:
-        res = minimize(f, np.array(x0), method="Nelder-Mead",
-                       options=dict(xatol=1e-4, fatol=1e-6, maxiter=600, initial_simplex=None))
-        if best is None or res.fun < best.fun:
-            best = res
+    compact = []
+    for m0, x0 in [g for g in grid if g[0] <= 1.02 * grid[0][0]][:60]:
+        k = robot(math.degrees(x0[3]))
+        R = placed(x0)
+        qs = objective(k, (Q - p0) @ R)[2]
+        compact.append((spm_clearance_radius(k, R, qs), m0, x0))
+    compact.sort(key=lambda c: (round(c[0], 1), c[1]))
+    print(f"grid: best mean I {grid[0][0]:.4f}; {len(compact)} placements within 2 %: skin under the SPM "
+          f"{compact[0][0]:.1f}..{compact[-1][0]:.1f} mm from P0; the most compact has mean I {compact[0][1]:.4f}")
+    best = minimize(f, np.array(compact[0][2]), method="Nelder-Mead", options=dict(xatol=1e-4, fatol=1e-6, maxiter=600))
     x = best.x
     psi_deg = round(math.degrees(x[3]) % 360.0, 2)
     R = placed(x)
     k = robot(psi_deg)
     P = (Q - p0) @ R
     mean_i, max_i, q_rad = objective(k, P)
+    skin_under = spm_clearance_radius(k, R, q_rad)
+    arc_radius = 5.0 * math.ceil((skin_under + 27.0) / 5.0)
+    print(f"SPM arcs: the skin reaches {skin_under:.1f} mm from P0 under them; arc radius {arc_radius:.0f} mm")
     # Normal-incidence beams too (what planning will ask for): their joint ranges.
     Sn = normal_incidence_beams(Q, scalp) @ R
     q_ni, i_ni = evaluate_placement(k, P, Sn, q_rad)
@@ -207,6 +234,8 @@ import numpy as np
 D1_MM = {d1!r}
 D2_MM = {D2_MM!r}
 PSI_DEG = {psi_deg!r}
+# Radius of the SPM's arcs around P0 (drawing only): skin under them + 27 mm.
+ARC_RADIUS_MM = {arc_radius!r}
 # The SPM centre P0 in the head (image) frame, mm.
 P0_HEAD_MM = np.array({fmt(p0)})
 # head_from_robot: F0's axes (columns: x0, y0, z0 = the theta1 axis) and origin P0.

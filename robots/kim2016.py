@@ -37,11 +37,13 @@ from robots.base import IKResult, IKStatus, Joint, Robot
 # `python benchmarks/design_kim2016.py --write` into its own module so robots/ needs no mesh
 # at run time; the method is in that script and robots/kim2016_design.py:
 #   d2 = 20 mm, r = 125 mm (P3 25+ mm outside the skin, stage d >= 60 mm), d1 = 123.39 mm,
-#   psi = 304.3 deg; P0 = (-3.4, -29.0, 13.3) mm; F0's z0 (theta1 axis) points anterior.
+#   psi = 307.66 deg; P0 = (-3.4, -29.0, 13.3) mm; F0's z0 (theta1 axis) points to the back
+#   of the head, so the SPM's base servos sit behind it; arcs drawn at 135 mm.
 # Joint limits (user units): the SPM ranges the strip needs plus 20 deg; the RRP tilts
 # +-35 deg about P3 (normal incidence on the scalp departs < 20 deg from radial over the
 # strip); d spans the stroke that puts the focus at cortical depth, plus 15 mm.
 from robots.kim2016_constants import (
+    ARC_RADIUS_MM,
     D1_MM,
     D2_MM,
     DESIGN_POINTS_HEAD_MM,  # noqa: F401  (re-exported: the design points Q_i)
@@ -231,6 +233,7 @@ class Kim2016(Robot):
         head_from_robot: np.ndarray | None = None,
         joints: list[Joint] | None = None,
         focal_length_mm: float = 35.0,
+        arc_radius_mm: float = ARC_RADIUS_MM,
     ) -> None:
         super().__init__(HEAD_FROM_ROBOT if head_from_robot is None else head_from_robot)
         vals = dict(alpha_deg=alpha_deg, beta_deg=beta_deg, gamma_deg=gamma_deg, delta_deg=delta_deg,
@@ -248,7 +251,8 @@ class Kim2016(Robot):
         self.geometry = dict(alpha=r(alpha_deg), beta=r(beta_deg), gamma=r(gamma_deg), delta=r(delta_deg),
                              eta=r(eta_deg), psi=r(psi_deg), d1=float(d1_mm), d2=float(d2_mm))
         self.r = math.hypot(d1_mm, d2_mm)  # Eq. 1
-        self.focal_length_mm = float(focal_length_mm)
+        self.focal_length_mm = float(focal_length_mm)  # transducer face to focus (drawing)
+        self.arc_radius_mm = float(arc_radius_mm)  # the SPM arcs' radius (drawing)
         self.joints = list(joints) if joints is not None else [
             Joint(nm, kind, lo, hi, SPEED_MM_S if kind == "prismatic" else SPEED_DEG_S)
             for nm, kind, lo, hi in JOINT_LIMITS
@@ -287,7 +291,7 @@ class Kim2016(Robot):
         self._rho, self._mu = math.hypot(self._a3, self._a4), math.atan2(self._a4, self._a3)
 
     def urdf(self) -> str:
-        return build_urdf(self.geometry, self.focal_length_mm, visual=True)
+        return build_urdf(self.geometry, self.focal_length_mm, visual=True, arc_radius_mm=self.arc_radius_mm)
 
     def urdf_configuration(self, q: np.ndarray) -> dict[str, float]:
         cfg = super().urdf_configuration(q)
@@ -626,14 +630,17 @@ def _cyl(z0: float, length: float, radius: float, rgba: str, xyz=(0.0, 0.0)) -> 
             f'<material name="c{abs(hash((z0, length, radius))) % 10**8}"><color rgba="{rgba}"/></material></visual>')
 
 
-def build_urdf(g: dict[str, float], focal_length_mm: float = 35.0, visual: bool = True) -> str:
+def build_urdf(g: dict[str, float], focal_length_mm: float = 35.0, visual: bool = True,
+               arc_radius_mm: float = ARC_RADIUS_MM) -> str:
     """The open chain F0 -theta1- -phi1- F2 - F3 -theta3- -theta4- -d- F6 - tool, plus the
     right leg (theta2, passive phi2) as a second branch, lengths in mm. Frames named F2..F6
     equal the paper's; `tool` is F6 turned half a turn about x (z along the beam). The
-    passive joints are revolute with wide limits: drive them from the closure."""
+    passive joints are revolute with wide limits: drive them from the closure. Visuals:
+    the SPM's arcs at `arc_radius_mm` around P0 (servos under them), a strut down the
+    distal axis n to the RRP block at P3, the transducer on the stage."""
     d1, d2 = g["d1"], g["d2"]
     psi = g["psi"]
-    rad = d1  # the SPM arcs ride on the sphere through the distal axis' point d1 n
+    R = float(arc_radius_mm)
     big = 4.0 * math.pi
 
     def link(name: str, vis: str = "") -> str:
@@ -647,19 +654,21 @@ def build_urdf(g: dict[str, float], focal_length_mm: float = 35.0, visual: bool 
                   f'<limit lower="{lim[0]:.9g}" upper="{lim[1]:.9g}" effort="10" velocity="10"/>')
         return s + "</joint>"
 
-    motor = '0.15 0.15 0.18 1'
+    motor, pin_c = "0.15 0.15 0.18 1", "0.7 0.7 0.75 1"
+    e = g["eta"]
     parts = [
         '<?xml version="1.0"?><robot name="kim2016">',
-        link("F0", _cyl(rad - 30.0, 24.0, 14.0, motor)  # theta1 servo on its axis
-             + _box((math.sin(g["eta"]) * (rad - 18.0), 0, math.cos(g["eta"]) * (rad - 18.0)), (30, 30, 24), motor,
-                    rpy=(0, g["eta"], 0))),  # theta2 servo on the Ry(eta) axis
+        link("F0", _cyl(R - 22.0, 22.0, 14.0, motor)  # theta1 servo on its axis, under the arc
+             + _box((math.sin(e) * (R - 11.0), 0, math.cos(e) * (R - 11.0)), (30, 30, 22), motor,
+                    rpy=(0, e, 0))),  # theta2 servo on the Ry(eta) axis
         joint("theta1", "revolute", "F0", "left_proximal"),
-        link("left_proximal", _arc_visuals(rad - 12.0, g["alpha"], 4.0)),
+        link("left_proximal", _arc_visuals(R, g["alpha"], 4.0)),
         joint("phi1", "revolute", "left_proximal", "left_distal", rpy=(0, g["alpha"], 0)),
-        link("left_distal", _arc_visuals(rad, g["beta"], 4.0)),
+        link("left_distal", _cyl(R - 4.0, 16.0, 5.0, pin_c) + _arc_visuals(R + 8.0, g["beta"], 4.0)),
         joint("F2_fixed", "fixed", "left_distal", "F2", rpy=(0, g["beta"], 0)),
-        link("F2", _box((0.5 * d2 * math.cos(psi), 0.5 * d2 * math.sin(psi), d1), (abs(d2) + 10.0, 10.0, 10.0),
-                        rpy=(0, 0, psi))),
+        link("F2", _cyl(d1, R + 20.0 - d1, 5.0, pin_c)  # the distal joint's strut down n to the RRP
+             + _box((0.5 * d2 * math.cos(psi), 0.5 * d2 * math.sin(psi), d1), (abs(d2) + 10.0, 10.0, 10.0),
+                    rpy=(0, 0, psi))),
         joint("F3_fixed", "fixed", "F2", "F3", xyz=(d2 * math.cos(psi), d2 * math.sin(psi), d1), rpy=(0, 0, psi)),
         link("F3", _box((0, 0, 0), (26, 18, 18))),  # theta3 servo, axis x3
         joint("theta3", "revolute", "F3", "F4", axis=(1, 0, 0)),
@@ -673,10 +682,10 @@ def build_urdf(g: dict[str, float], focal_length_mm: float = 35.0, visual: bool 
         joint("tool_fixed", "fixed", "F6", "tool", rpy=(math.pi, 0, 0)),
         link("tool"),
         # Right leg: drawn and moved, not part of the tool's chain.
-        joint("theta2", "revolute", "F0", "right_proximal", rpy=(0, g["eta"], 0)),
-        link("right_proximal", _arc_visuals(rad - 12.0, g["delta"], 4.0)),
+        joint("theta2", "revolute", "F0", "right_proximal", rpy=(0, e, 0)),
+        link("right_proximal", _arc_visuals(R, g["delta"], 4.0)),
         joint("phi2", "revolute", "right_proximal", "right_distal", rpy=(0, g["delta"], 0)),
-        link("right_distal", _arc_visuals(rad + 6.0, g["gamma"], 4.0)),
+        link("right_distal", _cyl(R - 4.0, 24.0, 5.0, pin_c) + _arc_visuals(R + 16.0, g["gamma"], 4.0)),
         "</robot>",
     ]
     return "".join(parts)

@@ -4,21 +4,23 @@
 Summary when generated: P0 = the point of least spread of |P0 Q_i| over the 30 design points
 (|P0 Q| = 61.6 +- 1.07 mm); skin (planning colin27 skin) 80.4..89.7 mm
 from P0 along them; r = 125.0 mm; base orientation and psi minimise the mean transmissibility index over
-the paper's radial target poses: mean I = 1.1153, max I = 1.1990.
+the paper's radial target poses: mean I = 1.1135, max I = 1.2131.
 """
 
 import numpy as np
 
 D1_MM = 123.38962679253066
 D2_MM = 20.0
-PSI_DEG = 304.3
+PSI_DEG = 307.66
+# Radius of the SPM's arcs around P0 (drawing only): skin under them + 27 mm.
+ARC_RADIUS_MM = 135.0
 # The SPM centre P0 in the head (image) frame, mm.
 P0_HEAD_MM = np.array([ -3.4441618174, -29.0013333872,  13.3281400432])
 # head_from_robot: F0's axes (columns: x0, y0, z0 = the theta1 axis) and origin P0.
-HEAD_FROM_ROBOT = np.array([[ -0.9959528376,   0.0589346335,  -0.0678576022,  -3.4441618174],
- [ -0.0537070914,   0.215131609 ,   0.9751071424, -29.0013333872],
- [  0.0720658972,   0.9748051599,  -0.2110957287,  13.3281400432],
- [  0.          ,   0.          ,   0.          ,   1.          ]])
+HEAD_FROM_ROBOT = np.array([[ 6.7262276081e-02, -9.6538155604e-01,  2.5202031165e-01, -3.4441618174e+00],
+ [ 2.3981568312e-02, -2.5095508412e-01, -9.6770162247e-01, -2.9001333387e+01],
+ [ 9.9744707659e-01,  7.1133656014e-02,  6.2715535811e-03,  1.3328140043e+01],
+ [ 0.0000000000e+00,  0.0000000000e+00,  0.0000000000e+00,  1.0000000000e+00]])
 # The 30 design points Q_i on the left postcentral gyrus (head frame, mm).
 DESIGN_POINTS_HEAD_MM = np.array([[ -8.3952169418, -22.8123397827,  74.4326095581],
  [-13.6269130707, -25.8893508911,  73.6596069336],
@@ -52,4 +54,4 @@ DESIGN_POINTS_HEAD_MM = np.array([[ -8.3952169418, -22.8123397827,  74.432609558
  [-62.4161872864, -37.4678344727,  29.058889389 ]])
 # Joint limits (user units: deg, mm): the strip's range plus 20 deg (SPM) / 15 mm (d) margins,
 # RRP tilts +-35 deg.
-JOINT_LIMITS = [('theta1', 'revolute', 60.0, 180.0), ('theta2', 'revolute', -105.0, 55.0), ('theta3', 'revolute', -35.0, 35.0), ('theta4', 'revolute', -35.0, 35.0), ('d', 'prismatic', 45.0, 85.0)]
+JOINT_LIMITS = [('theta1', 'revolute', 60.0, 180.0), ('theta2', 'revolute', -105.0, 60.0), ('theta3', 'revolute', -35.0, 35.0), ('theta4', 'revolute', -35.0, 35.0), ('d', 'prismatic', 45.0, 85.0)]

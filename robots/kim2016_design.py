@@ -108,3 +108,18 @@ def evaluate_placement(robot, points_robot: np.ndarray, beams: np.ndarray, near:
         qs.append(q)
         idx.append(robot.transmissibility(q))
     return np.array(qs), np.array(idx)
+
+
+def spm_link_directions(robot, q: np.ndarray, samples: int = 8) -> np.ndarray:
+    """Unit directions from P0 (robot frame) swept by the SPM's four arcs at q, from each
+    base axis through its elbow to the distal axis n: where the links and servos sit, for
+    checking they clear the head."""
+    links = robot.fk_links(q)
+    g = robot.geometry
+    out = []
+    for name, angle in (("left_proximal", g["alpha"]), ("left_distal", g["beta"]),
+                        ("right_proximal", g["delta"]), ("right_distal", g["gamma"])):
+        R = links[name][:3, :3]
+        for a in np.linspace(0.0, angle, samples):
+            out.append(R @ np.array([math.sin(a), 0.0, math.cos(a)]))
+    return np.array(out)

@@ -351,6 +351,24 @@ def test_transmissibility_with_normal_incidence_beams(robot):
     assert max(idx) <= 1.25, max(idx)
 
 
+def test_drawn_spm_clears_the_skin(robot):
+    """The SPM's arcs (at arc_radius_mm) and the servos 22 mm under them stay outside the
+    built-in skin at every target pose."""
+    subject = pytest.importorskip("planning.subject")
+    from robots.kim2016_design import spm_link_directions
+
+    try:
+        skin = subject.load_subject("colin27").skin
+    except Exception as e:  # noqa: BLE001 -- no built-in subject in this checkout
+        pytest.skip(f"built-in subject not available: {e}")
+    P, S = _target_workspace(robot)
+    R, p0 = HEAD_FROM_ROBOT[:3, :3], HEAD_FROM_ROBOT[:3, 3]
+    dirs = np.vstack([spm_link_directions(robot, robot.ik_focus(p, s).q) for p, s in zip(P, S)]) @ R.T
+    loc, _, _ = skin.ray.intersects_location(np.repeat(p0[None], len(dirs), 0), dirs)
+    assert len(loc) > 0
+    assert np.linalg.norm(loc - p0, axis=1).max() < robot.arc_radius_mm - 22.0
+
+
 def test_transmissibility_map(robot):
     t1, t2, m = transmissibility_map(robot, n=9)
     assert m.shape == (9, 9) and np.all(m[np.isfinite(m)] >= 1.0)
