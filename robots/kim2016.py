@@ -279,7 +279,7 @@ class Kim2016(Robot):
         self._cp, self._sp = math.cos(g["psi"]), math.sin(g["psi"])
         ca, sa, cb, sb, cp, sp = self._ca, self._sa, self._cb, self._sb, self._cp, self._sp
         d1, d2 = g["d1"], g["d2"]
-        # Eq. 15's constants; a1 = k1 c(phi1) - k2 s(phi1) + k3, a2 = k2 c(phi1) + k4 s(phi1)
+        # Eq. 15's constants; a1 = k1 c(phi1) - k2 s(phi1) + k3, a2 = k2b c(phi1) + k4 s(phi1)
         self._a3 = -sa * sb * d1 - cb * cp * sa * d2
         self._a4 = sa * sp * d2
         self._a5 = ca * cb * d1 - ca * cp * sb * d2
@@ -289,6 +289,9 @@ class Kim2016(Robot):
         self._k4 = sb * d1 + cb * cp * d2
         self._k2b = sp * d2
         self._rho, self._mu = math.hypot(self._a3, self._a4), math.atan2(self._a4, self._a3)
+        if self._rho < 1e-9:
+            raise ValueError("kim2016 geometry is degenerate: phi1 does not move P3 off its cone "
+                             "(a3 = a4 = 0 in Eq. 15); change d1, d2 or psi")
 
     def urdf(self) -> str:
         return build_urdf(self.geometry, self.focal_length_mm, visual=True, arc_radius_mm=self.arc_radius_mm)
