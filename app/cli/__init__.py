@@ -18,6 +18,7 @@ from typing import Any, Sequence
 SUBCOMMAND_MODULES = [
     "subject",
     "register",
+    "robot",
 ]
 
 EXIT_USAGE = 2
