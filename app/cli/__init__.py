@@ -17,6 +17,8 @@ from typing import Any, Sequence
 # Modules under app.cli that contribute subcommands, in the order `--help` lists them.
 SUBCOMMAND_MODULES = [
     "subject",
+    "plan",
+    "export",
 ]
 
 EXIT_USAGE = 2
