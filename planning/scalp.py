@@ -7,8 +7,8 @@ are built once per mesh and every query is vectorised over points.
 Patch normal (the "scalp patch of coil size" of Zorn 2012, Sec. III-A, seed 001): the
 area-weighted mean of the surface normals within `radius_mm` of a point, with a smooth
 taper w(d) = (1 - d^2/r^2)^2 so the normal varies smoothly as the point slides (which the
-fixed-point placement needs). The integral is taken over quadrature samples: skin
-vertices merged into cells of `cell_mm` (their area-normal vectors summed), which changes
+fixed-point placement needs). The integral is taken over quadrature samples: face
+centres merged into cells of `cell_mm` (their area-normal vectors summed), which changes
 the result by far less than the 2 deg tolerance while making a 35 mm patch ~6x cheaper.
 """
 
@@ -39,15 +39,17 @@ class Surface:
         for k in range(3):
             np.add.at(an, self.faces[:, k], fn * (fa / 3.0)[:, None])
         self.vertex_area_normals = an
-        area = np.linalg.norm(an, axis=1) + 1e-12
-        cell = np.floor(self.vertices / cell_mm).astype(np.int64)
+        # quadrature samples: face centres carrying their area normals, merged per cell
+        centres = np.asarray(mesh.triangles_center, float)
+        fan = fn * fa[:, None]
+        cell = np.floor(centres / cell_mm).astype(np.int64)
         _, inv = np.unique(cell, axis=0, return_inverse=True)
         inv = inv.ravel()
         m = inv.max() + 1
-        w = np.bincount(inv, weights=area, minlength=m)
-        pos = np.stack([np.bincount(inv, weights=self.vertices[:, i] * area, minlength=m) for i in range(3)], 1)
+        w = np.bincount(inv, weights=fa, minlength=m) + 1e-300
+        pos = np.stack([np.bincount(inv, weights=centres[:, i] * fa, minlength=m) for i in range(3)], 1)
         self._q_pos = pos / w[:, None]
-        self._q_an = np.stack([np.bincount(inv, weights=an[:, i], minlength=m) for i in range(3)], 1)
+        self._q_an = np.stack([np.bincount(inv, weights=fan[:, i], minlength=m) for i in range(3)], 1)
         self._q_tree = cKDTree(self._q_pos)
         self._vertex_normals = np.asarray(mesh.vertex_normals, float)
         self._vertex_patch: dict[float, np.ndarray] = {}
