@@ -142,6 +142,7 @@ def coil_poses_at(
     }
     conv = np.ones(len(s), bool) if converged is None else converged
     warns: list[list[str]] = []
+    fov_floor = surface.vertices[:, 2].min() + 2.0
     for i in range(len(s)):
         w = []
         if not conv[i]:
@@ -153,7 +154,7 @@ def coil_poses_at(
                 f"scalp rises {-res['clearance_mm'][i]:.1f} mm through the coil face off-centre: "
                 "contact will not be at the coil centre"
             )
-        if s[i, 2] < surface.vertices[:, 2].min() + 2.0:
+        if s[i, 2] < fov_floor:
             w.append("contact lies on the lower cut of the image field of view, not on real scalp")
         warns.append(w)
     return CoilPlacement(T, s, n, res, conv, warns)

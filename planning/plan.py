@@ -46,14 +46,18 @@ def _finite(v: list[float]) -> list[float]:
     return v
 
 
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_I3 = np.eye(3)
+
+
 def _rigid(m: list[list[float]]) -> list[list[float]]:
     a = np.asarray(m, float)
     if not np.all(np.isfinite(a)):
         raise ValueError("must be finite numbers (no NaN or inf)")
-    if not np.allclose(a[3], [0, 0, 0, 1], atol=1e-9):
+    if np.abs(a[3] - _LAST_ROW).max() > 1e-9:
         raise ValueError("last row must be [0, 0, 0, 1]")
     R = a[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+    if np.abs(R.T @ R - _I3).max() > 1e-6 or np.linalg.det(R) < 0:
         raise ValueError("is not a rigid transform: its 3x3 block must be a rotation (orthonormal, det +1)")
     return m
 

@@ -145,16 +145,22 @@ class Surface:
 
     def clearance(self, centres: np.ndarray, normals: np.ndarray, radius_mm: float) -> np.ndarray:
         """How far the surface stays behind a flat face of radius `radius_mm` through each
-        centre with outward normal `normals`: min over vertices in the footprint of their
-        depth below the face plane (mm). Negative: the scalp rises through the face
-        somewhere other than the centre (a non-convex spot, Zorn 2012 Sec. VI)."""
+        centre with outward normal `normals`: min over the surface within the footprint
+        (the quadrature samples, `cell_mm` apart) of its depth below the face plane (mm).
+        Negative: the scalp rises through the face somewhere other than the centre (a
+        non-convex spot, Zorn 2012 Sec. VI)."""
         c = np.atleast_2d(centres)
         n = np.atleast_2d(normals)
-        lists = self.vertex_tree.query_ball_point(c, radius_mm, return_sorted=False)
+        lists = self._q_tree.query_ball_point(c, radius_mm, return_sorted=False)
         counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
         out = np.full(len(c), np.inf)
         if counts.sum() == 0:
             return out
+        idx = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists])
+        rows = np.repeat(np.arange(len(c)), counts)
+        depth = -np.einsum("ij,ij->i", self._q_pos[idx] - c[rows], n[rows])
+        np.minimum.at(out, rows, depth)
+        return out
         idx = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists])
         rows = np.repeat(np.arange(len(c)), counts)
         depth = -np.einsum("ij,ij->i", self.vertices[idx] - c[rows], n[rows])

@@ -1,0 +1,92 @@
+"""Planning speed on the built-in head: `python benchmarks/bench_planning.py`.
+
+Targets (issue 4): pick <= 2 ms, 50-point grid <= 50 ms, 1000-target plan <= 1 s.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from planning.coil import place_coils  # noqa: E402
+from planning.grids import make_grid  # noqa: E402
+from planning.paths import plan_path  # noqa: E402
+from planning.planner import build_plan  # noqa: E402
+from planning.scalp import Surface, _CACHE, surface_of  # noqa: E402
+from planning.subject import load_subject  # noqa: E402
+from planning.targets import Target, pick  # noqa: E402
+from planning.transducer import place_transducer  # noqa: E402
+
+
+def timeit(fn, repeat: int) -> float:
+    """Median seconds per call."""
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def main() -> None:
+    import os
+
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (figures scale with it)")
+    s = load_subject("colin27")
+    skin_mesh, cortex = s.skin, s.cortex
+    print(f"skin {len(skin_mesh.faces)} faces, cortex {len(cortex.faces)} faces")
+
+    t0 = time.perf_counter()
+    Surface(skin_mesh)
+    print(f"surface preparation (once per subject): {1e3 * (time.perf_counter() - t0):.1f} ms")
+    skin = surface_of(skin_mesh)
+
+    rng = np.random.default_rng(0)
+    dirs = rng.normal(size=(500, 3))
+    dirs[:, 2] = np.abs(dirs[:, 2])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    origins = 300 * dirs
+    pick(skin_mesh, origins[0], -dirs[0])
+    t0 = time.perf_counter()
+    for o, d in zip(origins, dirs):
+        pick(skin_mesh, o, -d)
+    print(f"pick (ray hit on the skin): {1e3 * (time.perf_counter() - t0) / len(origins):.3f} ms per click")
+
+    cv = np.asarray(cortex.vertices)
+    depth, _ = skin.vertex_tree.query(cv)
+    pool = cv[(cv[:, 2] > 20) & (depth < 30)]  # cortex under the upper scalp
+    t1000 = pool[rng.choice(len(pool), 1000, replace=False)]
+
+    place_coils(skin, t1000[:1])
+    per = timeit(lambda: place_coils(skin, t1000[rng.integers(1000)][None], -45.0), 30)
+    print(f"coil placement, one target per call: {1e3 * per:.2f} ms")
+    per = timeit(lambda: place_transducer(skin, t1000[rng.integers(1000)]), 20)
+    print(f"transducer placement (normal incidence), one target per call: {1e3 * per:.2f} ms")
+
+    seed = np.array([-38.0, -20.0, 58.0])
+    g = timeit(lambda: make_grid(skin, "M1", seed, 5, 10, 5.0, angle_deg=-45.0), 20)
+    print(f"50-point grid (5x10, 5 mm): {1e3 * g:.1f} ms")
+
+    five = np.array([[-40, -20, 60], [-30, -5, 65], [-15, 10, 68], [0, 15, 70], [20, 5, 66.0]])
+    pth = timeit(lambda: plan_path(skin, list("abcde"), five, 0.0, spacing_mm=2.0, frequency_hz=5.0,
+                                   pulses_per_point=10), 10)
+    print(f"path through 5 targets (2 mm samples): {1e3 * pth:.1f} ms")
+
+    targets = [Target(f"t{i}", p, angle_deg=-45.0) for i, p in enumerate(t1000)]
+    warm = timeit(lambda: build_plan(s, targets, "coil"), 3)
+    print(f"1000-target coil plan (prepared surface, with validation and the plan model): {warm:.3f} s")
+    _CACHE.clear()
+    t0 = time.perf_counter()
+    build_plan(s, targets, "coil")
+    print(f"1000-target coil plan, cold (surface preparation included): {time.perf_counter() - t0:.3f} s")
+    v = timeit(lambda: place_coils(surface_of(skin_mesh), t1000, -45.0), 3)
+    print(f"1000 coil placements, vectorised, no plan model: {v:.3f} s")
+
+
+if __name__ == "__main__":
+    main()
