@@ -17,7 +17,7 @@ from planning.coil import place_coils  # noqa: E402
 from planning.grids import make_grid  # noqa: E402
 from planning.paths import plan_path  # noqa: E402
 from planning.planner import build_plan  # noqa: E402
-from planning.scalp import Surface, _CACHE, surface_of  # noqa: E402
+from planning.scalp import Surface, forget_surface, surface_of  # noqa: E402
 from planning.subject import load_subject  # noqa: E402
 from planning.targets import Target, pick  # noqa: E402
 from planning.transducer import place_transducer  # noqa: E402
@@ -80,7 +80,7 @@ def main() -> None:
     targets = [Target(f"t{i}", p, angle_deg=-45.0) for i, p in enumerate(t1000)]
     warm = timeit(lambda: build_plan(s, targets, "coil"), 3)
     print(f"1000-target coil plan (prepared surface, with validation and the plan model): {warm:.3f} s")
-    _CACHE.clear()
+    forget_surface(skin_mesh)
     t0 = time.perf_counter()
     build_plan(s, targets, "coil")
     print(f"1000-target coil plan, cold (surface preparation included): {time.perf_counter() - t0:.3f} s")

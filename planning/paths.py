@@ -6,9 +6,12 @@ derived from the stimulation frequency and the imposed number of pulses per stim
 point". Here:
 
 1. Each target gets its coil placement (`planning.coil`): scalp contact s_i, depth d_i.
-2. Consecutive contacts are joined by the scalp geodesic (potpourri3d's edge-flip
-   geodesic solver on the skin mesh), so the curve lies on the scalp rather than cutting
-   through it as a 3D spline would.
+2. The curve (`curve="spline"`, Zorn's choice): a cubic spline (scipy `CubicSpline`)
+   through the contacts, parameterised by the scalp geodesic distance between them
+   (potpourri3d's edge-flip geodesic solver on the skin mesh), densely sampled and
+   projected back onto the scalp along the patch normal, so the path is smooth through
+   the targets (no corner: the robot need not stop) and lies on the scalp.
+   `curve="geodesic"` keeps the piecewise geodesic itself (shortest, with corners).
 3. Stimulation points lie every `spacing_mm` of arc along the curve. Each receives
    `pulses_per_point` pulses at `frequency_hz`, i.e. it takes N / F seconds, during which
    the coil moves on by one spacing:
@@ -100,6 +103,27 @@ def scalp_geodesic(skin: Surface, points_mm: np.ndarray) -> tuple[np.ndarray, np
     return line, np.flatnonzero(node)
 
 
+def _spline_on_scalp(
+    skin: Surface, geodesic: np.ndarray, node_idx: np.ndarray, radius_mm: float, step_mm: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Zorn's cubic spline through the nodes, parameterised by geodesic arc length,
+    projected onto the scalp: (polyline, node indices)."""
+    from scipy.interpolate import CubicSpline
+
+    cum = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(geodesic, axis=0), axis=1))]
+    u_nodes = cum[node_idx]
+    keep = np.r_[True, np.diff(u_nodes) > 1e-9]  # coincident nodes would break the spline
+    spline = CubicSpline(u_nodes[keep], geodesic[node_idx][keep], bc_type="natural")
+    u = np.unique(np.r_[np.arange(0.0, u_nodes[-1], step_mm), u_nodes])
+    p = spline(u)
+    q = skin.project_along(p, skin.patch_normal(p, radius_mm), lift_mm=10.0)
+    miss = ~np.all(np.isfinite(q), axis=1)
+    q[miss] = p[miss]
+    idx = np.searchsorted(u, u_nodes)
+    q[idx] = geodesic[node_idx]  # the nodes exactly (they are on the scalp already)
+    return q, idx
+
+
 def plan_path(
     skin: Surface,
     names: list[str],
@@ -112,6 +136,7 @@ def plan_path(
     samples_per_point: int = 1,
     geometry: CoilGeometry = CoilGeometry(),
     prefix: str = "path",
+    curve: str = "spline",
 ) -> Path:
     t = np.atleast_2d(np.asarray(targets_mm, float))
     if len(t) < 2:
@@ -121,7 +146,11 @@ def plan_path(
     speed = stimulation_speed_mm_s(spacing_mm, frequency_hz, pulses_per_point)
     ang = np.broadcast_to(np.asarray(angles_deg, float), (len(t),))
     nodes = place_coils(skin, t, ang, geometry)
+    if curve not in ("spline", "geodesic"):
+        raise ValueError(f"path curve {curve!r}: use spline or geodesic")
     line, node_idx = scalp_geodesic(skin, nodes.contact_mm)
+    if curve == "spline":
+        line, node_idx = _spline_on_scalp(skin, line, node_idx, geometry.radius_mm)
     seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
     cum = np.r_[0.0, np.cumsum(seg)]
     node_arc = cum[node_idx]

@@ -14,8 +14,6 @@ the result by far less than the 2 deg tolerance while making a 35 mm patch ~6x c
 
 from __future__ import annotations
 
-import weakref
-
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
@@ -169,18 +167,25 @@ class Surface:
         return out
 
 
-_CACHE: dict[int, tuple[weakref.ref, dict[float, Surface]]] = {}
+_ATTR = "_stimnav_surfaces"
 
 
 def surface_of(mesh: trimesh.Trimesh, cell_mm: float = 4.0) -> Surface:
-    """The prepared `Surface` of a mesh, built once per mesh object and kept while it lives."""
-    entry = _CACHE.get(id(mesh))
-    if entry is None or entry[0]() is not mesh:
-        entry = (weakref.ref(mesh), {})
-        _CACHE[id(mesh)] = entry
-    if cell_mm not in entry[1]:
-        entry[1][cell_mm] = Surface(mesh, cell_mm)
-    return entry[1][cell_mm]
+    """The prepared `Surface` of a mesh, built once per mesh object. It is kept on the
+    mesh itself, so it lives exactly as long as the mesh does."""
+    cache = getattr(mesh, _ATTR, None)
+    if cache is None:
+        cache = {}
+        setattr(mesh, _ATTR, cache)
+    if cell_mm not in cache:
+        cache[cell_mm] = Surface(mesh, cell_mm)
+    return cache[cell_mm]
+
+
+def forget_surface(mesh: trimesh.Trimesh) -> None:
+    """Drop the prepared structures (after editing the mesh in place)."""
+    if hasattr(mesh, _ATTR):
+        delattr(mesh, _ATTR)
 
 
 # --- frames on the surface -------------------------------------------------------------

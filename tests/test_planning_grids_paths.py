@@ -77,12 +77,12 @@ def test_speed_formula():
         stimulation_speed_mm_s(5.0, 1.0, 0)
 
 
-@pytest.mark.parametrize("per_point", [1, 4])
-def test_path_through_5_targets(head, per_point):
+@pytest.mark.parametrize("per_point, curve", [(1, "spline"), (4, "spline"), (1, "geodesic")])
+def test_path_through_5_targets(head, per_point, curve):
     s, skin = head
     F, N, sp = 5.0, 10, 4.0
     p = plan_path(skin, [f"t{i}" for i in range(5)], FIVE, [-45, -30, 0, 20, 45], spacing_mm=sp,
-                  frequency_hz=F, pulses_per_point=N, samples_per_point=per_point)
+                  frequency_hz=F, pulses_per_point=N, samples_per_point=per_point, curve=curve)
     speed = sp / (N / F)
     assert p.speed_mm_s == pytest.approx(speed)
     dt = np.diff(p.time_s)
@@ -126,3 +126,34 @@ def test_path_needs_two_targets(head):
     _, skin = head
     with pytest.raises(ValueError, match="at least 2"):
         plan_path(skin, ["a"], FIVE[:1], 0, spacing_mm=2, frequency_hz=1, pulses_per_point=1)
+
+
+def _turn_deg(line, i, reach_mm=3.0):
+    """Direction change of a polyline across point i, over +-reach_mm of arc."""
+    d = np.linalg.norm(line - line[i], axis=1)
+    before = line[max(j for j in range(i) if d[j] >= reach_mm)]
+    after = line[min(j for j in range(i + 1, len(line)) if d[j] >= reach_mm)]
+    a, b = line[i] - before, after - line[i]
+    return np.degrees(np.arccos(a @ b / np.linalg.norm(a) / np.linalg.norm(b)))
+
+
+def test_spline_path_has_no_corners_at_the_targets(head):
+    # a zig-zag: the geodesic turns sharply at the middle targets, Zorn's spline does not
+    _, skin = head
+    zig = np.array([[-40, -30, 60], [-20, -10, 66], [-30, 10, 64], [-10, 25, 64.0]])
+    kw = dict(spacing_mm=2, frequency_hz=1, pulses_per_point=1)
+    geo = plan_path(skin, list("abcd"), zig, 0.0, curve="geodesic", **kw)
+    spl = plan_path(skin, list("abcd"), zig, 0.0, curve="spline", **kw)
+    for k in (1, 2):
+        i_geo = int(np.argmin(np.linalg.norm(geo.polyline_mm - geo.node_placement.contact_mm[k], axis=1)))
+        i_spl = int(np.argmin(np.linalg.norm(spl.polyline_mm - spl.node_placement.contact_mm[k], axis=1)))
+        turn_geo, turn_spl = _turn_deg(geo.polyline_mm, i_geo), _turn_deg(spl.polyline_mm, i_spl)
+        assert turn_geo > 30 and turn_spl < turn_geo / 3, (turn_geo, turn_spl)
+        print(f"turn at target {k}: geodesic {turn_geo:.1f} deg, spline {turn_spl:.1f} deg")
+    # and the spline lies on the scalp too
+    import trimesh
+
+    _, dist, _ = trimesh.proximity.closest_point(head[0].skin, spl.polyline_mm)
+    assert dist.max() < 0.05
+    with pytest.raises(ValueError, match="curve"):
+        plan_path(skin, list("ab"), zig[:2], 0.0, curve="bezier", **kw)

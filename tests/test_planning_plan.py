@@ -60,6 +60,16 @@ def test_transducer_plan_round_trip(subject, tmp_path):
     assert load_plan(save_plan(p, tmp_path / "t.json")) == p
 
 
+def test_transducer_grid(subject):
+    p = build_plan(subject, [Target("a", [-38.0, -20.0, 58.0])], "transducer", grid=GridRequest(2, 2, 6.0))
+    grid = [q for q in p.poses if q.source == "grid"]
+    assert len(grid) == 4
+    for q in grid:
+        T = np.asarray(q.image_from_tool)
+        assert np.linalg.norm(T[:3, 3] - np.asarray(q.target_mm)) <= 0.1  # centroid focus on the node's target
+        assert q.residuals.incidence_skin_deg < 2.0
+
+
 def _mutate(raw, how):
     r = copy.deepcopy(raw)
     how(r)

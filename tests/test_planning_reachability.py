@@ -162,3 +162,19 @@ def test_non_finite_poses_rejected():
     T[0, 3] = np.nan
     with pytest.raises(ValueError, match="finite"):
         check_reachability(CartesianToy(), T[None])
+
+
+def test_plan_gets_reachability_and_keeps_it_on_disk(tmp_path):
+    from planning.plan import load_plan, save_plan
+    from planning.planner import add_reachability, build_plan
+    from planning.targets import Target
+
+    s = load_subject("colin27")
+    plan = build_plan(s, [Target("a", [-38.0, -20, 58]), Target("b", [20.0, 5, 66])], "coil")
+    robot = CartesianToy(head_from_robot=_head_from_robot(40.0))
+    marked = add_reachability(plan, robot)
+    assert plan.poses[0].reach is None  # the input plan is left alone
+    assert all(p.reach.reachable and p.reach.robot == "toy" for p in marked.poses)
+    far = add_reachability(plan, CartesianToy(head_from_robot=_head_from_robot(-400.0)))
+    assert all(p.reach.status == "out_of_reach" and "max 250" in p.reach.message for p in far.poses)
+    assert load_plan(save_plan(far, tmp_path / "p.json")) == far
