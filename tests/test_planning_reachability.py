@@ -178,3 +178,32 @@ def test_plan_gets_reachability_and_keeps_it_on_disk(tmp_path):
     far = add_reachability(plan, CartesianToy(head_from_robot=_head_from_robot(-400.0)))
     assert all(p.reach.status == "out_of_reach" and "max 250" in p.reach.message for p in far.poses)
     assert load_plan(save_plan(far, tmp_path / "p.json")) == far
+
+
+def test_zorn2012_robot_marks_poses_and_says_why():
+    # The real TMS robot model (robots/zorn2012.py) at its default place, centred on the head.
+    zorn = pytest.importorskip("robots.zorn2012")
+    from planning.planner import build_plan
+    from planning.targets import Target
+
+    s = load_subject("colin27")
+    plan = build_plan(
+        s,
+        [Target("M1", [-38.0, -20, 58], angle_deg=-45), Target("t3", [20.0, 5, 66], angle_deg=45),
+         Target("occ", [0.0, -95, 10])],
+        "coil",
+    )
+    robot = zorn.Zorn2012()
+    reach = check_reachability(robot, plan.pose_matrices())
+    assert [r.status for r in reach[:2]] == ["ok", "ok"]
+    r_from_i = robot_from_image(robot)
+    for r, T in zip(reach[:2], plan.pose_matrices()[:2]):
+        np.testing.assert_allclose(robot.fk(r.q), r_from_i @ T, atol=1e-6)
+    # the occipital pole needs the J4 line far out of the coronal plane: J3 is held at 20 deg
+    assert reach[2].status == "joint_limit" and "J3" in reach[2].message
+    # the arm centre 120 mm above the head centre: the coil cannot get there along J4
+    up = np.eye(4)
+    up[:3, 3] = np.asarray(zorn.COLIN27_HEAD_CENTRE_MM) + [0.0, 0.0, 120.0]
+    moved = check_reachability(zorn.Zorn2012(head_from_robot=up), plan.pose_matrices())
+    assert not any(r.reachable for r in moved)
+    assert any(r.status == "out_of_reach" and "stroke" in r.message for r in moved)
