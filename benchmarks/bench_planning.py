@@ -88,5 +88,51 @@ def main() -> None:
     print(f"1000 coil placements, vectorised, no plan model: {v:.3f} s")
 
 
+def accuracy() -> None:
+    """The figures behind the tests, as distributions (100 convexity targets)."""
+    import trimesh
+
+    s = load_subject("colin27")
+    skin = surface_of(s.skin)
+    cv = np.asarray(s.cortex.vertices)
+    cn = np.asarray(s.cortex.vertex_normals)
+    radial = (cv - cv.mean(0)) / np.linalg.norm(cv - cv.mean(0), axis=1, keepdims=True)
+    d, _ = skin.vertex_tree.query(cv)
+    pool = cv[(cv[:, 2] > 20) & (np.einsum("ij,ij->i", cn, radial) > 0.3) & (d < 25)]
+    t = pool[np.random.default_rng(0).choice(len(pool), 100, replace=False)]
+    pl = place_coils(skin, t, -45.0)
+    fc, fa, fn = s.skin.triangles_center, s.skin.area_faces, s.skin.face_normals
+
+    def raw_patch(p, r=35.0):
+        d2 = np.sum((fc - p) ** 2, axis=1)
+        w = np.where(d2 < r * r, (1 - d2 / r**2) ** 2, 0.0) * fa
+        v = (fn * w[:, None]).sum(0)
+        return v / np.linalg.norm(v)
+
+    def ang(a, b):
+        return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=1), -1, 1)))
+
+    raw = ang(pl.normal, np.array([raw_patch(p) for p in pl.contact_mm]))
+    fit = ang(pl.normal, np.array([skin.plane_fit_normal(p, 35.0) for p in pl.contact_mm]))
+    _, dist, _ = trimesh.proximity.closest_point(s.skin, pl.image_from_tool[:, :3, 3])
+    rows = {
+        "coil normal vs patch normal (deg)": pl.residuals["normal_angle_deg"],
+        "coil normal vs raw-face patch normal (deg)": raw,
+        "coil normal vs plane fit to vertices within 35 mm (deg)": fit,
+        "coil normal vs facet-scale vertex normal (deg)": pl.residuals["local_normal_angle_deg"],
+        "target to coil axis (mm)": pl.residuals["axis_to_target_mm"],
+        "coil centre to scalp, trimesh closest point (mm)": dist,
+        "coil face clearance over 35 mm (mm, <0: scalp rises through)": pl.residuals["clearance_mm"],
+        "coil centre to target depth (mm)": pl.residuals["depth_mm"],
+    }
+    print("\naccuracy over 100 convexity targets: median / p95 / max")
+    for k, v in rows.items():
+        print(f"  {k}: {np.median(v):.4g} / {np.percentile(v, 95):.4g} / {np.max(v):.4g}")
+    inc = [place_transducer(skin, x).residuals["incidence_skin_deg"] for x in t[:30]]
+    print(f"  transducer scalp incidence, no entry, 30 targets (deg): {np.median(inc):.3g} / "
+          f"{np.percentile(inc, 95):.3g} / {np.max(inc):.3g}")
+
+
 if __name__ == "__main__":
     main()
+    accuracy()

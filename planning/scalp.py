@@ -30,18 +30,16 @@ class Surface:
         self.vertices = np.asarray(mesh.vertices, dtype=float)
         self.faces = np.asarray(mesh.faces, dtype=np.int64)
         self.vertex_tree = cKDTree(self.vertices)
-        # area normal per vertex: a third of each adjacent face's area * unit normal
         fa = np.asarray(mesh.area_faces, float)
         fn = np.asarray(mesh.face_normals, float)
-        an = np.zeros_like(self.vertices)
-        for k in range(3):
-            np.add.at(an, self.faces[:, k], fn * (fa / 3.0)[:, None])
-        self.vertex_area_normals = an
         # quadrature samples: face centres carrying their area normals, merged per cell
         centres = np.asarray(mesh.triangles_center, float)
         fan = fn * fa[:, None]
         cell = np.floor(centres / cell_mm).astype(np.int64)
-        _, inv = np.unique(cell, axis=0, return_inverse=True)
+        cell -= cell.min(axis=0)
+        span = cell.max(axis=0) + 1
+        key = (cell[:, 0] * span[1] + cell[:, 1]) * span[2] + cell[:, 2]
+        _, inv = np.unique(key, return_inverse=True)
         inv = inv.ravel()
         m = inv.max() + 1
         w = np.bincount(inv, weights=fa, minlength=m) + 1e-300
