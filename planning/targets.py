@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Sequence
 
@@ -111,7 +111,7 @@ def read_targets_csv(path: str | Path, tool: ToolType = "coil") -> list[Target]:
         raise FileNotFoundError(f"targets file not found: {path}")
     out: list[Target] = []
     seen: dict[str, int] = {}
-    with path.open(newline="") as f:
+    with path.open(newline="", encoding="utf-8-sig") as f:  # Excel writes a BOM
         for lineno, row in enumerate(csv.reader(f), start=1):
             row = [c.strip() for c in row]
             if not row or not any(row) or row[0].startswith("#"):
