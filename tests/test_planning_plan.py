@@ -291,6 +291,25 @@ def test_cli_plan_then_export(tmp_path):
     assert r.returncode == 0 and r.json()["poses"] == len(d["poses"])
 
 
+def test_schema_module_prints_the_published_schema():
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    out = subprocess.run([sys.executable, "-m", "planning.plan", "--schema"], cwd=REPO, capture_output=True, text=True)
+    assert out.returncode == 0 and json.loads(out.stdout) == json.loads(SCHEMA_PATH.read_text())
+
+
+def test_cli_grid_on_cortex(tmp_path):
+    t = _targets_csv(tmp_path, "a,-38,-20,58\n")
+    r = run_cli("plan", "--subject", "colin27", "--targets", t, "--tool", "coil", "--grid", "2x2", "--spacing-mm", "6",
+                "--grid-on", "cortex", "--json")
+    assert r.returncode == 0, r.stderr
+    d = r.json()
+    assert d["grid"]["target_on"] == "cortex" and len(d["poses"]) == 5
+
+
 def test_cli_transducer_table(tmp_path):
     t = _targets_csv(tmp_path, "a,-38,-20,58\n")
     r = run_cli("plan", "--subject", "colin27", "--targets", t, "--tool", "transducer", "--focus", "far_edge")

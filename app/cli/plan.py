@@ -22,6 +22,8 @@ def add_parser(sub) -> None:
     p.add_argument("--grid", metavar="ROWSxCOLS", help="a grid of targets around the first (or --grid-seed) target")
     p.add_argument("--grid-seed", help="target the grid is centred on (default: the first)")
     p.add_argument("--grid-orientation-deg", type=float, default=0.0, help="grid columns vs the handle direction")
+    p.add_argument("--grid-on", choices=["depth", "cortex"], default="depth",
+                   help="grid node targets at the seed's depth below the scalp, or on the cortex")
     p.add_argument("--spacing-mm", type=float, help="grid spacing, and path spacing between stimulation points")
     p.add_argument("--path", action="store_true", help="a continuous path through the targets, in file order")
     p.add_argument("--frequency-hz", type=float, help="path: stimulation frequency")
@@ -57,7 +59,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     grid = None
     if args.grid:
         rows, cols = parse_grid_shape(args.grid)
-        grid = GridRequest(rows, cols, args.spacing_mm, args.grid_orientation_deg, args.grid_seed)
+        grid = GridRequest(rows, cols, args.spacing_mm, args.grid_orientation_deg, args.grid_seed, args.grid_on)
     path = PathRequest(args.spacing_mm, args.frequency_hz, args.pulses) if args.path else None
     plan = build_plan(subject, targets, args.tool, coil=coil, transducer=tx, focus_mode=args.focus,
                       use_skull=args.skull, grid=grid, path=path)
