@@ -60,8 +60,16 @@ def default_ik_case(robot, qs, rng):
     return robot.ik, cases
 
 
+def zorn2012_fixed_j3(robot, qs, rng):
+    """zorn2012's default IK holds J3 at `j3_fixed` (the 7th DOF is redundant), so its
+    targets come from joints with J3 there; benchmarks/bench_robots_zorn_najafi.py has the
+    null-space option and the treatment-cap workload."""
+    fixed = [np.r_[q[:2], robot.j3_fixed, q[3:]] for q in qs]
+    return default_ik_case(robot, fixed, rng)
+
+
 # name -> function(robot, qs, rng) returning (callable, args); add special workloads here.
-IK_CASES: dict = {}
+IK_CASES: dict = {"zorn2012": zorn2012_fixed_j3}
 
 
 def bench(name: str, n: int) -> dict[str, float]:

@@ -10,6 +10,8 @@ from robots.base import Robot
 # name -> "module:Class"; imported lazily so listing names stays cheap.
 _ENTRIES: dict[str, str] = {
     "kim2016": "robots.kim2016:Kim2016",
+    "zorn2012": "robots.zorn2012:Zorn2012",
+    "najafi2009": "robots.najafi2009:Najafi2009",
 }
 
 

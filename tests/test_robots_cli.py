@@ -123,3 +123,26 @@ def test_bad_pose_json(tmp_path):
     bad.write_text(json.dumps({"robot_from_tool": [[1, 0], [0, 1]]}))
     assert_one_line_error(run_cli("robot", "ik", "kim2016", "--pose-json", bad), "4x4")
     assert_one_line_error(run_cli("robot", "ik", "kim2016", "--pose-json", tmp_path / "missing.json"), "missing.json")
+
+
+@pytest.mark.parametrize("name", list_robots())
+def test_every_registered_robot_round_trips_through_the_cli(name, tmp_path):
+    """The CLI is generic over the registry: info, fk at home, ik of that pose."""
+    robot = get_robot(name)
+    info = run_cli("robot", "info", name, "--json")
+    assert info.returncode == 0, info.stderr
+    assert [j["name"] for j in info.json()["joints"]] == [j.name for j in robot.joints]
+    q_user = robot.to_user(robot.home())
+    fk = run_cli("robot", "fk", name, "--joints", ",".join(f"{v:.12g}" for v in q_user), "--json")
+    assert fk.returncode == 0, fk.stderr
+    T = np.array(fk.json()["robot_from_tool"])
+    assert np.abs(T - robot.fk(robot.home())).max() < 1e-9
+    pose = tmp_path / "pose.json"
+    pose.write_text(fk.stdout)
+    ik = run_cli("robot", "ik", name, "--pose-json", pose, "--json")
+    assert ik.returncode == 0, ik.stdout + ik.stderr
+    T2 = robot.fk(robot.to_internal(ik.json()["joints"]))
+    if robot.task == "pose":
+        assert np.abs(T2 - T).max() < 1e-6
+    else:
+        assert np.linalg.norm(T2[:3, 3] - T[:3, 3]) < 1e-6 and np.allclose(T2[:3, 2], T[:3, 2], atol=1e-9)
