@@ -45,6 +45,7 @@ from robots.kim2016_design import (  # noqa: E402
     evaluate_placement,
     min_spread_centre,
     postcentral_design_points,
+    radial_poses,
     rotation_from_z_roll,
     spm_link_directions,
 )
@@ -104,7 +105,9 @@ def normal_incidence_beams(Q: np.ndarray, scalp: np.ndarray) -> np.ndarray:
 
 
 def objective(robot: Kim2016, P: np.ndarray) -> tuple[float, float, np.ndarray]:
-    S = -P / np.linalg.norm(P, axis=1, keepdims=True)
+    """(mean I, max I, joints) over the paper's radial poses at the points P (robot frame),
+    on the paper's IK branch; inf if any is out of reach."""
+    P, S = radial_poses(P)
     Is, qs = [], []
     for p, s in zip(P, S):
         q = robot.ik_paper(p, s)

@@ -23,7 +23,7 @@ from robots.kim2016 import (
     transmissibility_map,
 )
 from robots.kim2016_constants import DESIGN_POINTS_HEAD_MM, HEAD_FROM_ROBOT, P0_HEAD_MM
-from robots.kim2016_design import min_spread_centre, postcentral_design_points
+from robots.kim2016_design import min_spread_centre, postcentral_design_points, radial_poses
 
 COLIN = Path(__file__).resolve().parents[1] / "assets" / "source" / "colin27"
 
@@ -312,7 +312,9 @@ def test_transmissibility_is_the_condition_of_the_spm_jacobian(robot):
 def _target_workspace(robot):
     """The paper's target poses on our design points: focus at Q_i, beam toward P0."""
     P = (DESIGN_POINTS_HEAD_MM - P0_HEAD_MM) @ HEAD_FROM_ROBOT[:3, :3]
-    return P, -P / np.linalg.norm(P, axis=1, keepdims=True)
+    S = -P / np.linalg.norm(P, axis=1, keepdims=True)
+    assert np.allclose(radial_poses(P)[1], S)
+    return P, S
 
 
 def test_postcentral_strip_reached_and_transmissibility_within_papers_target(robot):
