@@ -20,6 +20,7 @@ SUBCOMMAND_MODULES = [
     "register",
     "plan",
     "export",
+    "robot",
 ]
 
 EXIT_USAGE = 2
