@@ -207,3 +207,19 @@ def test_zorn2012_robot_marks_poses_and_says_why():
     moved = check_reachability(zorn.Zorn2012(head_from_robot=up), plan.pose_matrices())
     assert not any(r.reachable for r in moved)
     assert any(r.status == "out_of_reach" and "stroke" in r.message for r in moved)
+
+
+def test_plan_cli_marks_reachability_with_a_real_robot(tmp_path):
+    from tests.conftest import assert_one_line_error, run_cli
+
+    csv = tmp_path / "t.csv"
+    # Left M1 lies in the strip kim2016 was designed for; the frontal pole does not.
+    csv.write_text("name,x,y,z\nM1,-37,-21,58\nFront,0,60,40\n")
+    r = run_cli("plan", "--subject", "colin27", "--targets", csv, "--tool", "transducer", "--robot", "kim2016", "--json")
+    assert r.returncode == 0, r.stderr
+    reach = {p["target"]: p["reach"] for p in r.json()["poses"]}
+    assert reach["M1"]["robot"] == "kim2016" and reach["M1"]["reachable"] is True
+    assert reach["Front"]["reachable"] is False and reach["Front"]["status"] != "ok" and reach["Front"]["message"]
+    assert_one_line_error(
+        run_cli("plan", "--subject", "colin27", "--targets", csv, "--tool", "coil", "--robot", "nope"), "unknown robot"
+    )

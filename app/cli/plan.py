@@ -28,6 +28,7 @@ def add_parser(sub) -> None:
     p.add_argument("--path", action="store_true", help="a continuous path through the targets, in file order")
     p.add_argument("--frequency-hz", type=float, help="path: stimulation frequency")
     p.add_argument("--pulses", type=int, help="path: pulses per stimulation point")
+    p.add_argument("--robot", help="mark each pose reachable or not by this robot (see `stimnav robot list`)")
     p.add_argument("--out", help="write the plan file (JSON) here")
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object on stdout")
     p.set_defaults(func=cmd_plan)
@@ -63,6 +64,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
     path = PathRequest(args.spacing_mm, args.frequency_hz, args.pulses) if args.path else None
     plan = build_plan(subject, targets, args.tool, coil=coil, transducer=tx, focus_mode=args.focus,
                       use_skull=args.skull, grid=grid, path=path)
+    if args.robot:
+        from planning.planner import add_reachability
+        from robots.registry import get_robot
+
+        plan = add_reachability(plan, get_robot(args.robot))
     if args.out:
         save_plan(plan, args.out)
     if args.json:
@@ -85,6 +91,8 @@ def _print_table(plan) -> None:
         vals = (r.normal_angle_deg, r.axis_to_target_mm, r.scalp_gap_mm, r.depth_mm) if coil else (
             r.incidence_skin_deg, r.focus_to_target_mm, r.skin_to_target_mm, r.standoff_mm)
         cells = [f"{p.target:>12}", f"{p.source:>12}"] + [f"{v:12.3f}" if v is not None else f"{'-':>12}" for v in vals]
+        if p.reach is not None:
+            cells.append(f"{p.reach.robot}: {'reachable' if p.reach.reachable else p.reach.status}")
         print("  ".join(cells) + ("  ! " + "; ".join(p.warnings) if p.warnings else ""))
     if plan.path:
         pa = plan.path
