@@ -18,6 +18,8 @@ from typing import Any, Sequence
 SUBCOMMAND_MODULES = [
     "subject",
     "register",
+    "plan",
+    "export",
     "robot",
 ]
 
