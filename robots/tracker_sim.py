@@ -242,6 +242,13 @@ class SimulatedTracker:
                 delivered.append(m)
         return delivered
 
+    def next_event_s(self) -> float | None:
+        """When `step` next has work: the next frame to sample or to deliver (None before
+        the first step). Lets a simulation loop skip the ticks in between."""
+        if self._next_sample is None:
+            return None
+        return min(self._next_sample, self._pending[0][0]) if self._pending else self._next_sample
+
     def latest(self, name: str) -> Measurement | None:
         """The most recent delivered measurement of `name` (valid or not)."""
         return self._latest.get(name)

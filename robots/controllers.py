@@ -1,0 +1,486 @@
+"""Controllers: open loop, tracker closed loop (Kim & Lee 2016 Eq. 30), Zorn's open loop with
+pre-identified corrections, head-motion compensation (Zorn 2012 Fig. 15) and contact-force
+control on the approach joint (Zorn 2012 Sec. V-C3).
+
+Each controller is a generator run by `robots.room.Room.run`: every control cycle it reads
+the `Context` (encoder joints, filtered force, tracker frames) and yields the joint target
+it wants; the room passes it through the supervisor. Targets are tool poses in the image
+frame (`image_from_target`), placed in the robot frame through the measured head pose, the
+registration and the robot-to-tracker calibration — all three only as well as the
+controller knows them. Only the nominal model is used (IK, FK, Jacobian); IK runs once per
+move, never per servo tick.
+
+- open loop: IK on the nominal model, a quintic joint trajectory within the speed limits,
+  joint feedback only (the servos').
+- closed loop: after the open-loop move, look-and-move iterations of Eq. 30,
+  q_d = K J^-1 dx + q (seed 000, Sec. III-E), with J^-1 a damped pseudo-inverse of the
+  nominal Jacobian restricted to the task's rows and the controlled joints, and dx the
+  tool-to-target error averaged over `n_frames` tracker frames; it stops when that error is
+  not distinguishable from zero (below 3 standard errors of the average: the noise floor).
+- corrected (Zorn 2012 Sec. VI-A2): joint corrections identified in closed loop beforehand
+  on a set of poses, interpolated (inverse-distance over the nearest identified targets) and
+  replayed open loop when the tool marker is hidden.
+- compensation (`track`): the target follows the head through the measured
+  tracker_from_head (filtered), x* = x0* + dx* (Fig. 15); one Gauss-Newton step of the
+  nominal model per cycle; with the tool visible, an integral correction from the tracker
+  removes the model and calibration errors as in closed loop.
+- force (`ForceLoop`): fast then slow approach along the approach joint, contact detection
+  on the filtered force, proportional force control (velocity = K_f (f* - f)) to a 3-5 N
+  reference, retraction when the contact is lost.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robots.rigid import exp_so3, invert, log_so3
+from robots.room import Context, Frame, mean_pose
+
+
+# --- task spaces ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class TaskSpace:
+    """Which error rows the closed loop drives to zero, with which joints.
+
+    kind: "pose" (6: position and rotation), "beam" (5: position and the beam direction; the
+    rotation about the beam is free, Kim & Lee's 5-DOF task), "tangential" (5: the position
+    in the tool's x-y plane and the rotation; the approach axis is force-controlled)."""
+
+    kind: str
+    columns: tuple[int, ...]
+
+
+def task_space(robot, contact: bool = False) -> TaskSpace:
+    n = robot.dof
+    if robot.name == "zorn2012":
+        # J3 is set by hand and held (fixed_j3, Sec. IV-C2); J4 is force-controlled in contact
+        cols = (0, 1, 4, 5, 6) if contact else (0, 1, 3, 4, 5, 6)
+        return TaskSpace("tangential" if contact else "pose", cols)
+    if robot.task == "focus_beam":
+        return TaskSpace("beam", tuple(range(n)))
+    return TaskSpace("pose", tuple(range(n)))
+
+
+def task_error(kind: str, T_target: np.ndarray, T_meas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(error rows, row map M) so that error = M @ [dp; dw] with dp = target - measured
+    position and dw the rotation from measured to target, both in the parent frame."""
+    dp = T_target[:3, 3] - T_meas[:3, 3]
+    if kind == "beam":
+        z, zt = T_meas[:3, 2], T_target[:3, 2]
+        c = np.cross(z, zt)
+        s = float(np.linalg.norm(c))
+        ang = math.atan2(s, float(z @ zt))
+        dw = c * (ang / s) if s > 1e-12 else np.zeros(3)
+    else:
+        dw = log_so3(T_target[:3, :3] @ T_meas[:3, :3].T)
+    if kind == "pose":
+        M = np.eye(6)
+    elif kind == "beam":
+        M = np.zeros((5, 6))
+        M[:3, :3] = np.eye(3)
+        M[3:, 3:] = T_meas[:3, :2].T
+    elif kind == "tangential":
+        M = np.zeros((5, 6))
+        M[:2, :3] = T_meas[:3, :2].T
+        M[2:, 3:] = np.eye(3)
+    else:
+        raise ValueError(f"unknown task kind {kind!r}: use pose, beam or tangential")
+    return M @ np.concatenate([dp, dw]), M
+
+
+def damped_pinv(J: np.ndarray, lam: float = 1e-3) -> np.ndarray:
+    """J^T (J J^T + lam^2 I)^-1: a pseudo-inverse that stays bounded near singularities."""
+    return J.T @ np.linalg.inv(J @ J.T + (lam * lam) * np.eye(J.shape[0]))
+
+
+def joint_step(robot, q: np.ndarray, space: TaskSpace, T_target: np.ndarray, T_meas: np.ndarray,
+               gain: float = 1.0, lam: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 30's K J^-1 dx on the task's rows and joints; returns (dq, error rows)."""
+    e, M = task_error(space.kind, T_target, T_meas)
+    J = (M @ robot.jacobian(q))[:, list(space.columns)]
+    dq = np.zeros(robot.dof)
+    dq[list(space.columns)] = gain * (damped_pinv(J, lam) @ e)
+    return dq, e
+
+
+# --- joint trajectories -----------------------------------------------------------------
+def quintic(q0: np.ndarray, q1: np.ndarray, vmax: np.ndarray, fraction: float = 0.8, min_s: float = 0.05):
+    """Minimum-jerk joint path q0 -> q1 whose peak speed (1.875 |dq| / T) stays within
+    `fraction` of every joint's limit. Returns (duration, sample(t))."""
+    q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
+    d = q1 - q0
+    T = max(min_s, float(np.max(1.875 * np.abs(d) / (fraction * vmax))))
+
+    def sample(t: float) -> np.ndarray:
+        s = min(max(t / T, 0.0), 1.0)
+        return q0 + d * (s * s * s * (10.0 - 15.0 * s + 6.0 * s * s))
+
+    return T, sample
+
+
+def move_joints(ctx: Context, q_goal: np.ndarray, fraction: float = 0.8, settle_s: float = 0.3):
+    """Follow a quintic from the last command to q_goal, then hold `settle_s`."""
+    q_goal = np.asarray(q_goal, float)
+    T, path = quintic(ctx.q_cmd, q_goal, ctx.robot.max_speed, fraction)
+    t0 = ctx.t
+    while ctx.t - t0 < T + settle_s:
+        if ctx.stopped:
+            return False
+        yield path(ctx.t - t0)
+    return True
+
+
+def hold(ctx: Context, seconds: float):
+    t0 = ctx.t
+    while ctx.t - t0 < seconds and not ctx.stopped:
+        yield None
+    return not ctx.stopped
+
+
+def wait_frames(ctx: Context, n: int, timeout_s: float = 5.0):
+    """Hold until n new head+tool frames have arrived; returns them (fewer on timeout)."""
+    t0 = ctx.t
+    start = ctx.n_frames
+    while ctx.n_frames - start < n and ctx.t - t0 < timeout_s and not ctx.stopped:
+        yield None
+    k = min(ctx.n_frames - start, len(ctx.frames))
+    return list(ctx.frames)[len(ctx.frames) - k:] if k > 0 else []
+
+
+def wait_heads(ctx: Context, n: int, timeout_s: float = 5.0):
+    """Hold until n new head frames have arrived; returns their mean tracker_from_head."""
+    t0 = ctx.t
+    seen = ctx.heads[-1][0] if ctx.heads else -math.inf
+    while ctx.t - t0 < timeout_s and not ctx.stopped:
+        new = [h for h in ctx.heads if h[0] > seen]
+        if len(new) >= n:
+            break
+        yield None
+    new = [h for h in ctx.heads if h[0] > seen] or list(ctx.heads)[-1:]
+    return mean_pose([h[1] for h in new]) if new else None
+
+
+# --- open loop and closed loop ----------------------------------------------------------
+@dataclass
+class MoveConfig:
+    n_frames: int = 90  # frames averaged per closed-loop measurement (1.5 s at 60 Hz)
+    gain: float = 0.9  # K of Eq. 30
+    max_iterations: int = 8
+    settle_s: float = 0.3
+    fraction: float = 0.8  # of each joint's speed limit
+    floor_sigmas: float = 3.0  # converged when the mean error is within this many standard errors
+    clearance_mm: float = 15.0  # approach joint held this far back during arm moves (contact robots)
+
+
+@dataclass
+class MoveResult:
+    ok: bool
+    q_goal: np.ndarray | None = None
+    iterations: int = 0
+    measured_error: np.ndarray | None = None  # last averaged error rows (robot frame)
+    message: str = ""
+    history: list = field(default_factory=list)  # per iteration: (|dp| mm, angle deg) measured
+
+
+def target_in_robot(ctx: Context, image_from_target: np.ndarray, n_heads: int = 30):
+    """Average n head frames, then the target's pose in the robot frame (generator)."""
+    T_head = None
+    if ctx.room.mount == "floor":
+        T_head = yield from wait_heads(ctx, n_heads)
+        if T_head is None:
+            return None
+    return ctx.robot_from_image(T_head) @ image_from_target
+
+
+def solve_ik(robot, T: np.ndarray, near: np.ndarray):
+    res = robot.ik(T, near=near)
+    if not res.ok and res.q is None:
+        return None, f"IK failed: {res.status.value}: {res.message}"
+    return res.q, ""
+
+
+def open_loop(ctx: Context, image_from_target: np.ndarray, cfg: MoveConfig | None = None,
+              correction: np.ndarray | None = None, approach_axis: int | None = None):
+    """IK on the nominal model and a smooth joint move (generator; returns MoveResult).
+    `correction`: joint offsets added to the IK solution (the corrected strategy).
+    `approach_axis`: for a contact robot, that joint stays `clearance_mm` short of the
+    IK value (the caller then approaches with the force loop)."""
+    cfg = cfg or MoveConfig()
+    T = yield from target_in_robot(ctx, image_from_target)
+    if T is None:
+        return MoveResult(False, message="no head frames: the target cannot be placed")
+    q, msg = solve_ik(ctx.robot, T, ctx.q_cmd)
+    if q is None:
+        return MoveResult(False, message=msg)
+    if correction is not None:
+        q = q + correction
+    goal = q.copy()
+    if approach_axis is not None:
+        goal[approach_axis] = max(ctx.robot.lower[approach_axis], q[approach_axis] - cfg.clearance_mm)
+    goal = np.clip(goal, ctx.robot.lower, ctx.robot.upper)
+    ok = yield from move_joints(ctx, goal, cfg.fraction, cfg.settle_s)
+    return MoveResult(ok, q_goal=q, message="" if ok else "stopped during the move")
+
+
+def measure_error(ctx: Context, image_from_target: np.ndarray, space: TaskSpace, n: int):
+    """Average n frames of the tool-to-target error (generator). Returns (mean rows, standard
+    error per row, robot_from_tool mean, robot_from_target mean) or None."""
+    frames = yield from wait_frames(ctx, n)
+    if len(frames) < max(3, n // 3):
+        return None
+    tools, targets = zip(*(ctx.measured_tool_and_target(f, image_from_target) for f in frames))
+    E = np.array([task_error(space.kind, Tt, Tm)[0] for Tm, Tt in zip(tools, targets)])
+    return E.mean(axis=0), E.std(axis=0, ddof=1) / math.sqrt(len(E)), mean_pose(list(tools)), mean_pose(list(targets))
+
+
+def closed_loop(ctx: Context, image_from_target: np.ndarray, cfg: MoveConfig | None = None,
+                space: TaskSpace | None = None, skip_open_loop: bool = False):
+    """Open-loop move, then Eq. 30 iterations until the error is at the noise floor
+    (generator; returns MoveResult)."""
+    cfg = cfg or MoveConfig()
+    robot = ctx.robot
+    space = space or task_space(robot)
+    res = MoveResult(True)
+    if not skip_open_loop:
+        res = yield from open_loop(ctx, image_from_target, cfg)
+        if not res.ok:
+            return res
+    for it in range(cfg.max_iterations + 1):
+        m = yield from measure_error(ctx, image_from_target, space, cfg.n_frames)
+        if m is None:
+            res.message = "tool marker not seen: closed loop not possible here"
+            res.ok = False
+            return res
+        e, se, T_tool, T_target = m
+        res.measured_error = e
+        res.history.append((float(np.linalg.norm(e[:3] if space.kind != "tangential" else e[:2])),
+                            math.degrees(float(np.linalg.norm(e[-3:] if space.kind != "beam" else e[3:])))))
+        res.iterations = it
+        if np.all(np.abs(e) <= cfg.floor_sigmas * se) or it == cfg.max_iterations:
+            break
+        # Eq. 30: q_d = K J^-1 dx + q, q the encoders' joints, J the nominal Jacobian there
+        dq, _ = joint_step(robot, ctx.q, space, T_target, T_tool, cfg.gain)
+        goal = np.clip(ctx.q_cmd + dq, robot.lower, robot.upper)
+        if ctx.force_loop is not None:
+            goal[ctx.force_loop.axis] = ctx.q_cmd[ctx.force_loop.axis]
+        ok = yield from move_joints(ctx, goal, cfg.fraction, cfg.settle_s)
+        if not ok:
+            res.ok = False
+            res.message = "stopped during the closed loop"
+            return res
+    res.q_goal = ctx.q_cmd.copy()
+    return res
+
+
+# --- force control on the approach joint ------------------------------------------------
+@dataclass
+class ForceConfig:
+    axis: int = 3  # zorn2012 J4 (+: toward the head)
+    reference_n: float = 4.0  # Zorn 2012 Sec. III: 3-5 N, a light pressure
+    fast_mm_s: float = 5.0  # to `slow_from` (under the 6 mm/s J4 limit)
+    approach_mm_s: float = 2.0  # slow approach until contact
+    contact_n: float = 0.4  # filtered force that counts as contact
+    gain_mm_s_per_n: float = 1.2  # K_f: J4 speed per newton of force error
+    lost_n: float = 0.15  # below this for `lost_s` in force control: contact lost
+    lost_s: float = 0.3
+    retract_mm_s: float = 5.0
+    retract_mm: float = 20.0  # how far back to retract when the contact is lost
+
+    def __post_init__(self) -> None:
+        if not 0 < self.reference_n < 7.0:
+            raise ValueError(f"force reference {self.reference_n} N must be in (0, 7) N (the hard limit is 7 N)")
+
+
+class ForceLoop:
+    """Owns the approach joint while engaged (the room lets it overwrite that joint)."""
+
+    def __init__(self, cfg: ForceConfig, slow_from: float, upper: float) -> None:
+        self.cfg = cfg
+        self.axis = cfg.axis
+        self.slow_from = slow_from
+        self.upper = upper
+        self.state = "fast"
+        self.t_contact: float | None = None
+        self.t_low: float | None = None
+        self.retract_to: float | None = None
+        self.events: list[tuple[float, str]] = []
+
+    def _set(self, t: float, s: str) -> None:
+        self.state = s
+        self.events.append((t, s))
+
+    def update(self, ctx: Context, q_desired_axis: float) -> float:
+        c, dt, t = self.cfg, ctx.dt, ctx.t
+        q = float(ctx.q_cmd[self.axis])
+        f = ctx.force_n
+        if self.state == "fast":
+            if f >= c.contact_n:
+                self._set(t, "force")
+                self.t_contact = t
+            elif q >= self.slow_from:
+                self._set(t, "slow")
+            return min(q + c.fast_mm_s * dt, self.upper)
+        if self.state == "slow":
+            if f >= c.contact_n:
+                self._set(t, "force")
+                self.t_contact = t
+                return q
+            return min(q + c.approach_mm_s * dt, self.upper)
+        if self.state == "force":
+            if f < c.lost_n:
+                self.t_low = t if self.t_low is None else self.t_low
+                if t - self.t_low >= c.lost_s:
+                    self._set(t, "retract")
+                    self.retract_to = q - c.retract_mm
+                    return q
+            else:
+                self.t_low = None
+            return min(q + c.gain_mm_s_per_n * (c.reference_n - f) * dt, self.upper)
+        if self.state == "retract":
+            if q <= self.retract_to:
+                self._set(t, "retracted")
+                return q
+            return q - c.retract_mm_s * dt
+        return q  # retracted: hold
+
+
+def approach(ctx: Context, cfg: ForceConfig, planned: float, settle_s: float = 4.0, standoff_mm: float = 5.0):
+    """Engage the force loop: fast to `planned - standoff_mm`, slow to contact, then force
+    control for `settle_s` (generator; returns the loop, still engaged)."""
+    loop = ForceLoop(cfg, planned - standoff_mm, ctx.robot.upper[cfg.axis])
+    ctx.force_loop = loop
+    t0 = ctx.t
+    while loop.state in ("fast", "slow") and not ctx.stopped and ctx.t - t0 < 60.0:
+        yield None
+    if loop.state == "force":
+        yield from hold(ctx, settle_s)
+    return loop
+
+
+def release(ctx: Context, cfg: ForceConfig, back_mm: float):
+    """Disengage the force loop and move the approach joint back by `back_mm`."""
+    ctx.force_loop = None
+    q = ctx.q_cmd.copy()
+    q[cfg.axis] = max(ctx.robot.lower[cfg.axis], q[cfg.axis] - back_mm)
+    yield from move_joints(ctx, q, 0.8, 0.05)
+
+
+# --- corrections (Zorn 2012 Sec. VI-A2) -------------------------------------------------
+class CorrectionTable:
+    """Joint corrections identified in closed loop at known targets (robot frame), and their
+    inverse-distance interpolation at new targets from the `k` nearest."""
+
+    def __init__(self, k: int = 4) -> None:
+        self.k = k
+        self.points: list[np.ndarray] = []
+        self.dq: list[np.ndarray] = []
+
+    def add(self, robot_from_target: np.ndarray, dq: np.ndarray) -> None:
+        self.points.append(np.asarray(robot_from_target, float)[:3, 3].copy())
+        self.dq.append(np.asarray(dq, float).copy())
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def correction(self, robot_from_target: np.ndarray) -> np.ndarray:
+        if not self.points:
+            raise ValueError("no corrections identified yet: run the identification first")
+        P = np.array(self.points)
+        d = np.linalg.norm(P - np.asarray(robot_from_target)[:3, 3], axis=1)
+        idx = np.argsort(d)[: self.k]
+        if d[idx[0]] < 1e-6:
+            return self.dq[idx[0]].copy()
+        w = 1.0 / d[idx] ** 2
+        return (w[:, None] * np.array([self.dq[i] for i in idx])).sum(axis=0) / w.sum()
+
+
+def identify_correction(ctx: Context, image_from_target: np.ndarray, cfg: MoveConfig, table: CorrectionTable,
+                        space: TaskSpace | None = None):
+    """Closed loop at a target without contact (the approach joint position-controlled);
+    stores q_closed - q_ik (generator; returns MoveResult)."""
+    T = yield from target_in_robot(ctx, image_from_target)
+    if T is None:
+        return MoveResult(False, message="no head frames")
+    q_ik, msg = solve_ik(ctx.robot, T, ctx.q_cmd)
+    if q_ik is None:
+        return MoveResult(False, message=msg)
+    res = yield from closed_loop(ctx, image_from_target, cfg, space)
+    if res.ok and res.q_goal is not None:
+        table.add(T, res.q_goal - q_ik)
+    return res
+
+
+def corrected(ctx: Context, image_from_target: np.ndarray, table: CorrectionTable, cfg: MoveConfig | None = None,
+              approach_axis: int | None = None):
+    """Open loop with the interpolated correction (generator; returns MoveResult)."""
+    cfg = cfg or MoveConfig()
+    T = yield from target_in_robot(ctx, image_from_target)
+    if T is None:
+        return MoveResult(False, message="no head frames")
+    q, msg = solve_ik(ctx.robot, T, ctx.q_cmd)
+    if q is None:
+        return MoveResult(False, message=msg)
+    q = q + table.correction(T)
+    goal = q.copy()
+    if approach_axis is not None:
+        goal[approach_axis] = max(ctx.robot.lower[approach_axis], q[approach_axis] - cfg.clearance_mm)
+    ok = yield from move_joints(ctx, np.clip(goal, ctx.robot.lower, ctx.robot.upper), cfg.fraction, cfg.settle_s)
+    return MoveResult(ok, q_goal=q)
+
+
+# --- head-motion compensation (Zorn 2012 Fig. 15) ---------------------------------------
+@dataclass
+class TrackConfig:
+    head_window_s: float = 0.5  # straight-line fit of the head over this window
+    closed: bool = True  # integral correction from the tool marker when it is seen
+    correction_frames: int = 30  # frames averaged per correction update
+    correction_gain: float = 0.7
+    lam: float = 1e-3
+
+
+def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: TrackConfig | None = None,
+          space: TaskSpace | None = None, correction: tuple[np.ndarray, np.ndarray] | None = None):
+    """Keep the tool on a head-fixed target for `duration_s` while the head moves
+    (generator; returns the final correction (dp, dw) in the robot frame)."""
+    cfg = cfg or TrackConfig()
+    robot = ctx.robot
+    space = space or task_space(robot, contact=ctx.force_loop is not None)
+    rot_space = TaskSpace("pose" if space.kind != "beam" else "beam", space.columns)
+    cp, cw = (np.zeros(3), np.zeros(3)) if correction is None else (np.array(correction[0]), np.array(correction[1]))
+    seen = ctx.n_frames
+    t0 = ctx.t
+    q = ctx.q_cmd.copy()
+    while ctx.t - t0 < duration_s:
+        if ctx.stopped:
+            return cp, cw
+        T_head = ctx.head_pose(cfg.head_window_s) if ctx.room.mount == "floor" else None
+        if ctx.room.mount == "floor" and T_head is None:
+            yield None
+            continue
+        T = ctx.robot_from_image(T_head) @ image_from_target
+        Tc = T.copy()
+        Tc[:3, :3] = exp_so3(cw) @ T[:3, :3]
+        Tc[:3, 3] = T[:3, 3] + cp
+        # x* = x0* + dx*: one Gauss-Newton step of the nominal model toward the moved target
+        q = ctx.q_cmd.copy()
+        dq, _ = joint_step(robot, q, space if ctx.force_loop is not None else rot_space, Tc, robot.fk(q), 1.0, cfg.lam)
+        q = np.clip(q + dq, robot.lower, robot.upper)
+        if cfg.closed and ctx.n_frames - seen >= cfg.correction_frames:
+            frames = list(ctx.frames)[-cfg.correction_frames:]
+            seen = ctx.n_frames
+            errs = []
+            for f in frames:
+                Tm, Tt = ctx.measured_tool_and_target(f, image_from_target)
+                dp = Tt[:3, 3] - Tm[:3, 3]
+                if ctx.force_loop is not None:  # the approach axis is the force loop's
+                    z = Tm[:3, 2]
+                    dp = dp - (dp @ z) * z
+                errs.append(np.concatenate([dp, log_so3(Tt[:3, :3] @ Tm[:3, :3].T)]))
+            e = np.mean(errs, axis=0)
+            cp = cp + cfg.correction_gain * e[:3]
+            cw = cw + cfg.correction_gain * e[3:]
+        yield q
+    return cp, cw

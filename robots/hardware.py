@@ -1,0 +1,372 @@
+"""Simulated robot hardware: a "true" robot that differs from the controller's nominal model,
+joints driven by 1 kHz digital PD servos, encoders, backlash, and a scalp contact read by a
+noisy, low-pass filtered force sensor.
+
+The error model (`ErrorModel`, seeded) perturbs, for each robot, the geometric parameters its
+constructor takes (Kim & Lee 2016's link angles alpha..eta and lengths d1, d2, psi; Zorn's
+rho0) and, for the robots whose kinematics are an open chain in Pinocchio (zorn2012,
+najafi2009), every joint placement by a small rotation (link-angle error) and translation
+(link-length / axis-offset error). On top of that: a joint zero offset per joint (encoder
+zero vs the link's true zero), a base attachment error (the true base frame vs where the
+controller's calibration puts it) and backlash (a play of width b between the motor, which
+the encoder reads, and the link). Sizes by default are those of a carefully built
+prototype: tenths of a degree and of a millimetre per parameter, a few millimetres and a
+degree or more at the base (Kim & Lee 2016 name "kinematic robot modeling error,
+registration error, and unstable base attachment", Sec. III-E, seed 000; Zorn 2012 the
+wrist's "manufacturing and assembly imperfections", Sec. VI-D, seed 001).
+
+Servo: per joint, at the fixed 1 kHz rate, u = kp (r - q) - kd v (an acceleration), clipped
+to +-a_max (the torque limit), velocity clipped to +-v_max (the rate limit), integrated
+exactly over the 1 ms tick (zero-order hold). The setpoint r is the last SafeCommand
+(zero-order hold between commands). Between events the linear recurrence is advanced in
+closed form (precomputed powers of the per-joint 3x3 transition matrix); only a chunk in
+which a limit would bind is stepped tick by tick. najafi2009 uses the thesis' PD gains
+(V/deg, Vs/deg; seed 002 Figs. 2-12..2-15) through a plant gain b (rad/s^2 per volt) chosen
+so that they give a damping ratio of 0.8 (the figures' step responses are well damped);
+the others a critically damped 4-5 Hz loop.
+
+Contact: the tool's origin (coil centre, transducer face) below a skin surface given by
+the caller (`PlaneSkin`: a local tangent plane in the image frame, or any object with
+`depth(points_image)`) produces f = k * depth + c * d(depth)/dt along the skin normal
+(k = 2 N/mm: a scalp with hair, a few N/mm), read along the tool z by a force sensor with
+0.1 N noise and a first-order 1 Hz low-pass filter (Najafi 2009, Sec. 2.4 footnote: noise
+amplitude 0.1 N, 1 Hz filter).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, replace
+from typing import Protocol
+
+import numpy as np
+
+from robots.base import Robot
+from robots.rigid import exp_so3, make_pose
+from robots.supervisor import check_safe
+
+DT = 1e-3  # the servo rate: 1 kHz
+
+
+# --- the error model ------------------------------------------------------------------
+@dataclass(frozen=True)
+class ErrorModel:
+    """Standard deviations of the seeded errors (each drawn N(0, sd), backlash exact)."""
+
+    link_angle_deg: float = 0.3  # constructor link angles and joint-placement rotations
+    link_length_mm: float = 0.3  # constructor lengths and joint-placement translations
+    joint_offset_deg: float = 0.2  # revolute encoder zero offsets
+    joint_offset_mm: float = 0.1  # prismatic encoder zero offsets
+    base_mm: float = 2.0  # base attachment / tracker_from_robot calibration error (per axis)
+    base_deg: float = 0.7  # (per axis)
+    backlash_deg: float = 0.03  # full play width, revolute
+    backlash_mm: float = 0.02  # full play width, prismatic
+    encoder_deg: float = 0.005  # encoder resolution (motor side, after the gear)
+    encoder_mm: float = 0.001
+
+    def __post_init__(self) -> None:
+        for k, v in self.__dict__.items():
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"error model {k} = {v!r} must be a finite number >= 0")
+
+    def scaled(self, s: float) -> "ErrorModel":
+        """Every geometric error times s (encoder resolution kept): s = 0 is a perfect robot."""
+        return replace(self, **{k: v * s for k, v in self.__dict__.items() if not k.startswith("encoder")})
+
+
+# Realistic sizes per robot. kim2016 is worn on the head with Velcro straps (Sec. IV-A): its
+# base attachment is the dominant error, several mm and degrees (open loop 6.3 mm / 6.9 deg,
+# Sec. IV-B); zorn2012 stands on the floor, calibrated to the tracker, with a wrist that does
+# not match its model (Sec. VI-D: mean tangential error 5 mm open loop).
+DEFAULT_ERRORS: dict[str, ErrorModel] = {
+    "kim2016": ErrorModel(link_angle_deg=0.5, link_length_mm=0.4, joint_offset_deg=0.5, base_mm=2.5, base_deg=3.5,
+                          backlash_deg=0.05),
+    "zorn2012": ErrorModel(link_angle_deg=0.4, link_length_mm=0.5, joint_offset_deg=0.3, base_mm=2.0, base_deg=0.8),
+    "najafi2009": ErrorModel(),
+}
+
+
+def default_errors(robot_name: str) -> ErrorModel:
+    return DEFAULT_ERRORS.get(robot_name, ErrorModel())
+
+
+def _perturbed_pose(rng: np.random.Generator, mm: float, deg: float) -> np.ndarray:
+    return make_pose(exp_so3(rng.normal(0.0, math.radians(deg), 3)), rng.normal(0.0, mm, 3))
+
+
+def perturb_pose(T: np.ndarray, mm: float, deg: float, seed: int | np.random.Generator = 0) -> np.ndarray:
+    """T composed with a seeded random rigid error (per-axis sd `mm`, `deg`), e.g. a
+    registration that is off by about that much."""
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    return np.asarray(T, float) @ _perturbed_pose(rng, mm, deg)
+
+
+def _pin_model(robot: Robot):
+    m = getattr(robot, "model", None)
+    if m is None:
+        m = getattr(robot, "_model", None)
+    return m
+
+
+def true_robot(nominal: Robot, errors: ErrorModel, rng: np.random.Generator) -> Robot:
+    """A robot of the nominal's kind whose geometry carries the model errors."""
+    ang, ln = errors.link_angle_deg, errors.link_length_mm
+    name = nominal.name
+    if name == "kim2016":
+        from robots.kim2016 import Kim2016
+
+        p = nominal.params
+        kw = {k: p[k] + rng.normal(0.0, ang) for k in ("alpha_deg", "beta_deg", "gamma_deg", "delta_deg", "eta_deg",
+                                                        "psi_deg")}
+        kw.update({k: p[k] + rng.normal(0.0, ln) for k in ("d1_mm", "d2_mm")})
+        # the SPM's closure is analytic (Eq. 8): perturb the parameters it is built from
+        return Kim2016(**kw, head_from_robot=nominal.head_from_robot, joints=list(nominal.joints),
+                       focal_length_mm=nominal.focal_length_mm)
+    true = copy.deepcopy(nominal)
+    if name == "zorn2012":
+        from robots.zorn2012 import Zorn2012
+
+        true = Zorn2012(nominal.head_from_robot, rho0_mm=nominal.rho0 + rng.normal(0.0, ln), stroke_mm=nominal.stroke,
+                        arc_radii_mm=nominal.arc_radii, wrist_radii_mm=nominal.wrist_radii,
+                        j3_deg=math.degrees(nominal.j3_fixed), redundancy=nominal.redundancy)
+    m = _pin_model(true)
+    if m is None:
+        raise ValueError(f"no error model for robot {name!r}: it exposes no Pinocchio model to perturb")
+    import pinocchio as pin
+
+    # open chain: every joint placement (parent-to-joint) off by a small rotation and shift,
+    # i.e. arcs that are not exactly 90 deg, axes that do not exactly meet, lengths off.
+    for i in range(1, m.njoints):
+        E = _perturbed_pose(rng, ln, ang)
+        m.jointPlacements[i] = m.jointPlacements[i] * pin.SE3(E[:3, :3], E[:3, 3])
+    return true
+
+
+# --- servo gains ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class ServoGains:
+    """Per joint (internal units): kp [1/s^2], kd [1/s], a_max [unit/s^2], v_max [unit/s]."""
+
+    kp: np.ndarray
+    kd: np.ndarray
+    a_max: np.ndarray
+    v_max: np.ndarray
+
+
+def najafi_gains(robot: Robot, zeta: float = 0.8, v_max_volts: float = 24.0) -> ServoGains:
+    """The thesis' PD gains (seed 002, Figs. 2-12..2-15) through a plant gain b per joint:
+    a = b * V with V = Kp e - Kv de/dt; b set so that zeta = b Kv / (2 sqrt(b Kp))."""
+    from robots.najafi2009 import PD_GAINS
+
+    kp, kd, amax = [], [], []
+    for j in robot.joints:
+        g = PD_GAINS[j.name]
+        if j.kind == "revolute":
+            kpv, kvv = g["kp_V_per_deg"] * 180 / math.pi, g["kv_Vs_per_deg"] * 180 / math.pi
+        else:
+            kpv, kvv = g["kp_V_per_mm"], g["kv_Vs_per_mm"]
+        b = (2.0 * zeta * math.sqrt(kpv) / kvv) ** 2
+        kp.append(b * kpv)
+        kd.append(b * kvv)
+        amax.append(b * v_max_volts)
+    return ServoGains(np.array(kp), np.array(kd), np.array(amax), 1.5 * robot.max_speed)
+
+
+def default_gains(robot: Robot) -> ServoGains:
+    if robot.name == "najafi2009":
+        return najafi_gains(robot)
+    wn = 2.0 * math.pi * 4.5  # critically damped 4.5 Hz position loop
+    n = robot.dof
+    amax = np.array([8.0 if j.kind == "revolute" else 300.0 for j in robot.joints])  # rad/s^2, mm/s^2
+    return ServoGains(np.full(n, wn * wn), np.full(n, 2.0 * wn), amax, 1.5 * robot.max_speed)
+
+
+class JointServos:
+    """n joints, state (q, v) of the motor side, setpoint r (held between commands)."""
+
+    def __init__(self, gains: ServoGains, q0: np.ndarray, dt: float = DT, max_chunk: int = 128) -> None:
+        self.g = gains
+        self.dt = dt
+        n = len(q0)
+        self.q = np.array(q0, float)
+        self.v = np.zeros(n)
+        self.r = self.q.copy()
+        kp, kd, h = gains.kp, gains.kd, dt
+        A = np.zeros((n, 3, 3))
+        A[:, 0, 0] = 1 - kp * h * h / 2
+        A[:, 0, 1] = h - kd * h * h / 2
+        A[:, 0, 2] = kp * h * h / 2
+        A[:, 1, 0] = -kp * h
+        A[:, 1, 1] = 1 - kd * h
+        A[:, 1, 2] = kp * h
+        A[:, 2, 2] = 1.0
+        P = np.empty((max_chunk + 1, n, 3, 3))
+        P[0] = np.eye(3)
+        for k in range(1, max_chunk + 1):
+            P[k] = A @ P[k - 1]
+        self._P = P
+        # saturation check in one product: per joint, for tick k the coefficients (on the
+        # state at the chunk start) of u_k / a_max and of v_(k+1) / v_max, interleaved so
+        # that a chunk of k ticks reads the first 2k columns
+        c = np.stack([-kp, -kd, kp], axis=1)  # u = c . (q, v, r)
+        W = np.empty((n, 3, 2 * max_chunk))
+        W[:, :, 0::2] = (np.einsum("ja,kjab->jbk", c, P[:max_chunk]) / gains.a_max[:, None, None])
+        W[:, :, 1::2] = (np.transpose(P[1:, :, 1, :], (1, 2, 0)) / gains.v_max[:, None, None])
+        self._W = W
+        self.max_chunk = max_chunk
+        self._kp, self._kd, self._amax, self._vmax = kp, kd, gains.a_max, gains.v_max
+        self.saturated_ticks = 0
+
+    def advance(self, n: int) -> None:
+        while n > 0:
+            k = min(n, self.max_chunk)
+            self._chunk(k)
+            n -= k
+
+    def _chunk(self, k: int) -> None:
+        z0 = np.stack([self.q, self.v, self.r], axis=1)  # (n, 3)
+        w = np.einsum("ja,jak->jk", z0, self._W[:, :, : 2 * k])
+        if np.abs(w).max() <= 1.0:
+            z = np.einsum("jab,jb->ja", self._P[k], z0)
+            self.q, self.v = z[:, 0], z[:, 1]
+            return
+        self.saturated_ticks += k
+        q, v, r, h = self.q, self.v, self.r, self.dt
+        for _ in range(k):  # a limit binds: step tick by tick with the saturations
+            a = np.clip(self._kp * (r - q) - self._kd * v, -self._amax, self._amax)
+            v_new = np.clip(v + a * h, -self._vmax, self._vmax)
+            q = q + 0.5 * (v + v_new) * h
+            v = v_new
+        self.q, self.v = q, v
+
+
+# --- contact ----------------------------------------------------------------------------
+class Skin(Protocol):
+    def depth(self, p_image: np.ndarray) -> tuple[float, np.ndarray]:
+        """(depth of p below the skin in mm, > 0 inside; outward unit normal there)."""
+
+
+@dataclass(frozen=True)
+class PlaneSkin:
+    """The scalp near a target as its tangent plane: a point and the outward normal (image mm)."""
+
+    point_mm: np.ndarray
+    normal: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.normal, float)
+        if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
+            raise ValueError("skin plane normal must be a non-zero 3-vector")
+        object.__setattr__(self, "normal", n / np.linalg.norm(n))
+        object.__setattr__(self, "point_mm", np.asarray(self.point_mm, float))
+
+    def depth(self, p_image):
+        return float((self.point_mm - p_image) @ self.normal), self.normal
+
+
+@dataclass
+class ContactModel:
+    stiffness_n_per_mm: float = 2.0
+    damping_ns_per_mm: float = 0.05
+
+    def force(self, depth_mm: float, rate_mm_s: float) -> float:
+        if depth_mm <= 0:
+            return 0.0
+        return max(0.0, self.stiffness_n_per_mm * depth_mm + self.damping_ns_per_mm * rate_mm_s)
+
+
+class ForceSensor:
+    """Noise uniform within +-noise_n (the thesis' measured amplitude), then a first-order
+    low-pass filter with cut-off `cutoff_hz` (Najafi 2009, Sec. 2.4 footnote: 0.1 N, 1 Hz).
+    `spikes`: (start_s, end_s, force_n) added faults, for fault injection."""
+
+    def __init__(self, noise_n: float = 0.1, cutoff_hz: float = 1.0, seed: int | np.random.Generator = 0,
+                 spikes: tuple[tuple[float, float, float], ...] = ()) -> None:
+        self.noise_n = float(noise_n)
+        self.cutoff_hz = float(cutoff_hz)
+        self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self.spikes = tuple(spikes)
+        self.filtered = 0.0
+        self.raw = 0.0
+        self._t: float | None = None
+
+    def read(self, t: float, true_force_n: float) -> float:
+        """Sample at t; returns the filtered reading."""
+        raw = true_force_n + self.noise_n * (2.0 * self.rng.random() - 1.0)
+        for a, b, f in self.spikes:
+            if a <= t < b:
+                raw += f
+        self.raw = raw
+        if self._t is None:
+            self.filtered = raw
+        else:
+            a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * max(t - self._t, 0.0))
+            self.filtered += a * (raw - self.filtered)
+        self._t = t
+        return self.filtered
+
+
+# --- the simulated robot ----------------------------------------------------------------
+class SimulatedRobot:
+    """The hardware: true kinematics, servos, backlash, encoders. It accepts only
+    SafeCommands (`apply`, via `check_safe`); `advance(ticks)` runs the 1 kHz servos."""
+
+    def __init__(self, nominal: Robot, errors: ErrorModel | None = None, seed: int | np.random.Generator = 0,
+                 gains: ServoGains | None = None, q0: np.ndarray | None = None) -> None:
+        self.nominal = nominal
+        self.errors = default_errors(nominal.name) if errors is None else errors
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        e = self.errors
+        self.true = true_robot(nominal, e, rng)
+        scale = np.array([math.radians(e.joint_offset_deg) if j.kind == "revolute" else e.joint_offset_mm
+                          for j in nominal.joints])
+        self.offsets = rng.normal(0.0, 1.0, nominal.dof) * scale
+        # the true base in the frame the controller's calibration gives it
+        self.base_error = _perturbed_pose(rng, e.base_mm, e.base_deg)
+        self.backlash = np.array([math.radians(e.backlash_deg) if j.kind == "revolute" else e.backlash_mm
+                                  for j in nominal.joints])
+        self.encoder_res = np.array([math.radians(e.encoder_deg) if j.kind == "revolute" else e.encoder_mm
+                                     for j in nominal.joints])
+        q0 = nominal.home() if q0 is None else np.asarray(q0, float)
+        self.servos = JointServos(default_gains(nominal) if gains is None else gains, q0)
+        self.q_out = q0.copy()  # link side, after the play
+        self.tick = 0
+        self.commands = 0
+        self._fk_tick = -1
+        self._fk = np.eye(4)
+
+    @property
+    def t(self) -> float:
+        return self.tick * DT
+
+    def apply(self, cmd) -> None:
+        """The joint layer's only input: a supervisor-issued SafeCommand."""
+        self.servos.r = np.array(check_safe(cmd), float)
+        self.commands += 1
+
+    def advance(self, ticks: int) -> None:
+        if ticks <= 0:
+            return
+        self.servos.advance(ticks)
+        self.tick += ticks
+        # backlash: the link follows the motor only once the play is taken up (applied at
+        # event times, 1-20 ms apart: reversals within a chunk are not resolved)
+        half = 0.5 * self.backlash
+        d = self.servos.q - self.q_out
+        self.q_out = np.where(d > half, self.servos.q - half, np.where(d < -half, self.servos.q + half, self.q_out))
+
+    def q_measured(self) -> np.ndarray:
+        """Encoder reading (motor side, quantised)."""
+        return np.round(self.servos.q / self.encoder_res) * self.encoder_res
+
+    def q_link(self) -> np.ndarray:
+        """The links' true joint values (in the true model's convention)."""
+        return self.q_out + self.offsets
+
+    def robot_from_tool(self) -> np.ndarray:
+        """True tool pose in the frame the calibration calls the robot base (base error included)."""
+        if self._fk_tick != self.tick:
+            self._fk = self.base_error @ self.true.fk(self.q_link())
+            self._fk_tick = self.tick
+        return self._fk

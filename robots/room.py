@@ -1,0 +1,328 @@
+"""The simulated room: robot hardware, tracker, moving head, scalp contact, supervisor and
+record, run on one clock at the servo's 1 kHz.
+
+Frames: `image` (where targets live), `head` (the head marker; the tracker reports
+tracker_from_head), `tracker`, `robot` (the base as the controller's calibration places it;
+the true base differs by the hardware's base error). A floor robot (zorn2012) has a fixed
+calibration `tracker_from_robot`; a worn robot (kim2016) is strapped to the head, its
+calibration is `head_from_robot` and it moves with the head.
+
+What the controller knows (`Context`): encoder joints, the filtered force, the tracker's
+frames (noisy, late, sometimes missing), the nominal model, the calibration and the
+registration `image_from_head` (exact, or perturbed by the caller). What only the room
+knows: the true tool pose, the true head pose and the true registration; experiments read
+errors from them (`true_image_from_tool`).
+
+The loop advances the servos in closed form up to the next event (a control cycle, every
+`control_period_s`, default 10 ms; or a tracker frame to sample or deliver) so a session
+runs far faster than real time. Every cycle: force sensor -> supervisor; encoders -> the
+controller's generator, whose joint target goes through `Supervisor.command` to the joints
+(the supervisor's sink is the hardware's `apply`). Tracker frames reach the supervisor and
+the controller at their delivery time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Generator, Literal
+
+import numpy as np
+
+from robots.hardware import DT, ContactModel, ForceSensor, SimulatedRobot, Skin
+from robots.head_motion import HeadMotion
+from robots.record import SessionRecord
+from robots.rigid import exp_so3, invert, log_so3
+from robots.supervisor import SafetyLimits, SafeCommand, Supervisor
+from robots.tracker_sim import SimulatedTracker
+from robots.tracking import HEAD, TOOL, Measurement
+
+Task = Generator[np.ndarray | None, None, object]
+
+
+@dataclass
+class Frame:
+    """One tracker frame in which both the head and the tool marker were seen."""
+
+    t: float
+    tracker_from_head: np.ndarray
+    tracker_from_tool: np.ndarray
+
+
+def mean_pose(poses: list[np.ndarray]) -> np.ndarray:
+    """Average of nearby poses: mean position, rotation as the mean rotation vector about the
+    first (exact enough for tracker noise of tenths of a degree)."""
+    P = np.asarray(poses)
+    R0 = P[0, :3, :3]
+    w = np.mean([log_so3(R0.T @ T[:3, :3]) for T in P], axis=0)
+    out = np.eye(4)
+    out[:3, :3] = R0 @ exp_so3(w)
+    out[:3, 3] = P[:, :3, 3].mean(axis=0)
+    return out
+
+
+class Context:
+    """What a controller sees and uses. Joint values in internal units (rad, mm)."""
+
+    def __init__(self, room: "Room") -> None:
+        self.room = room
+        self.robot = room.hw.nominal  # the nominal model: all the controller may use
+        self.t = 0.0
+        self.q = room.hw.q_measured()
+        self.force_n = 0.0
+        self.frames: deque[Frame] = deque(maxlen=600)
+        self.heads: deque[tuple[float, np.ndarray]] = deque(maxlen=120)
+        self.last_tool_t = -math.inf
+        self.q_cmd = self.q.copy()  # the last command that reached the joints
+        self.force_loop = None  # a controllers.ForceLoop when engaged (owns its joint)
+        self.n_frames = 0
+
+    @property
+    def dt(self) -> float:
+        return self.room.control_period_s
+
+    @property
+    def stopped(self) -> bool:
+        return self.room.supervisor.stopped
+
+    # --- frames --------------------------------------------------------------------
+    def frames_since(self, t0: float) -> list[Frame]:
+        return [f for f in self.frames if f.t >= t0]
+
+    def head_pose(self, window_s: float = 0.5) -> np.ndarray | None:
+        """tracker_from_head now: a straight-line fit over the last `window_s` of head frames,
+        evaluated at the current time (so neither the tracker's latency nor the window lags a
+        steady motion), rotation averaged over the window."""
+        hs = [h for h in self.heads if h[0] >= self.t - window_s]
+        if not hs:
+            return self.heads[-1][1] if self.heads else None
+        if len(hs) < 4:
+            return mean_pose([h[1] for h in hs])
+        ts = np.array([h[0] for h in hs]) - self.t
+        P = np.array([h[1][:3, 3] for h in hs])
+        tm = ts.mean()
+        var = float(((ts - tm) ** 2).sum())
+        slope = ((ts - tm)[:, None] * (P - P.mean(axis=0))).sum(axis=0) / var
+        out = mean_pose([h[1] for h in hs])
+        out[:3, 3] = P.mean(axis=0) - slope * tm  # the fit at ts = 0 (now)
+        return out
+
+    # --- the controller's estimates of where things are -----------------------------
+    def robot_from_tracker(self, tracker_from_head: np.ndarray | None = None) -> np.ndarray:
+        r = self.room
+        if r.mount == "floor":
+            return r._robot_from_tracker_cal
+        if tracker_from_head is None:
+            raise ValueError("a worn robot's base is found through the head marker: give tracker_from_head")
+        return r._robot_from_head_cal @ invert(tracker_from_head)
+
+    def robot_from_image(self, tracker_from_head: np.ndarray | None) -> np.ndarray:
+        """Where the controller believes an image point is in the robot frame."""
+        r = self.room
+        if r.mount == "head":
+            return r._robot_from_head_cal @ r._head_from_image_reg
+        if tracker_from_head is None:
+            raise ValueError("no head frame yet: the target cannot be placed")
+        return r._robot_from_tracker_cal @ tracker_from_head @ r._head_from_image_reg
+
+    def measured_tool_and_target(self, frame: Frame, image_from_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(robot_from_tool, robot_from_target) from one frame, both through the same
+        calibration and head sample (so latency and calibration cancel in their difference)."""
+        Rt = self.robot_from_tracker(frame.tracker_from_head)
+        tool = Rt @ frame.tracker_from_tool
+        target = self.robot_from_image(frame.tracker_from_head) @ image_from_target
+        return tool, target
+
+
+class Room:
+    def __init__(
+        self,
+        hw: SimulatedRobot,
+        head: HeadMotion,
+        *,
+        mount: Literal["floor", "head"] = "floor",
+        tracker_from_robot: np.ndarray | None = None,
+        head_from_robot: np.ndarray | None = None,
+        image_from_head: np.ndarray | None = None,
+        image_from_head_registered: np.ndarray | None = None,
+        tracker: SimulatedTracker | None = None,
+        limits: SafetyLimits | None = None,
+        skin: Skin | None = None,
+        contact: ContactModel | None = None,
+        sensor: ForceSensor | None = None,
+        record: SessionRecord | None = None,
+        record_every_cycle: bool = True,
+        control_period_s: float = 0.01,
+        seed: int = 0,
+    ) -> None:
+        if mount not in ("floor", "head"):
+            raise ValueError(f"mount = {mount!r}: use 'floor' (fixed robot) or 'head' (worn robot)")
+        if mount == "floor" and tracker_from_robot is None:
+            raise ValueError("a floor robot needs its calibration tracker_from_robot")
+        if mount == "head" and head_from_robot is None:
+            raise ValueError("a worn robot needs its calibration head_from_robot")
+        n = round(control_period_s / DT)
+        if n < 1 or abs(n * DT - control_period_s) > 1e-9:
+            raise ValueError(f"control_period_s must be a whole number of 1 ms servo ticks (got {control_period_s})")
+        self.hw = hw
+        self.head = head
+        self.mount = mount
+        self.control_period_s = float(control_period_s)
+        self._ctrl_ticks = n
+        self.image_from_head = np.eye(4) if image_from_head is None else np.asarray(image_from_head, float)
+        reg = self.image_from_head if image_from_head_registered is None else np.asarray(image_from_head_registered, float)
+        self._head_from_image_reg = invert(reg)
+        self._head_from_image = invert(self.image_from_head)
+        if mount == "floor":
+            self.tracker_from_robot = np.asarray(tracker_from_robot, float)
+            self._robot_from_tracker_cal = invert(self.tracker_from_robot)
+        else:
+            self.head_from_robot = np.asarray(head_from_robot, float)
+            self._robot_from_head_cal = invert(self.head_from_robot)
+        self.tracker = tracker if tracker is not None else SimulatedTracker(seed=seed)
+        self.skin = skin
+        self.contact_enabled = skin is not None
+        self.contact = contact if contact is not None else ContactModel()
+        self.sensor = sensor if sensor is not None else ForceSensor(seed=seed + 7)
+        self.record = record
+        self.record_every_cycle = record_every_cycle
+        self.supervisor = Supervisor(hw.nominal, limits, sink=self._to_joints,
+                                     on_event=record.supervisor_event if record is not None else None)
+        self.ctx = Context(self)
+        self.force_true_n = 0.0
+        self.depth_mm = -math.inf
+        self._depth_prev: float | None = None
+        self.commands: list[SafeCommand] = []
+        self.keep_commands = False
+        self.observers: list[Callable[["Room"], None]] = []  # called every control cycle
+        self.cycles = 0
+        self.frames_delivered = 0
+        self._next_ctrl_tick = hw.tick
+        self.supervisor.start(hw.t, hw.q_measured())
+
+    # --- truth ----------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self.hw.t
+
+    def true_tracker_from_head(self) -> np.ndarray:
+        return self.head.tracker_from_head(self.hw.t)
+
+    def true_tracker_from_tool(self) -> np.ndarray:
+        if self.mount == "floor":
+            return self.tracker_from_robot @ self.hw.robot_from_tool()
+        return self.true_tracker_from_head() @ self.head_from_robot @ self.hw.robot_from_tool()
+
+    def true_image_from_tool(self) -> np.ndarray:
+        """The tool in the image frame through the TRUE head pose and registration."""
+        return self.image_from_head @ invert(self.true_tracker_from_head()) @ self.true_tracker_from_tool()
+
+    def _truth(self) -> dict[str, np.ndarray]:
+        th = self.true_tracker_from_head()
+        if self.mount == "floor":
+            tt = self.tracker_from_robot @ self.hw.robot_from_tool()
+        else:
+            tt = th @ self.head_from_robot @ self.hw.robot_from_tool()
+        return {HEAD: th, TOOL: tt}
+
+    def _contact(self) -> float:
+        if not self.contact_enabled or self.skin is None:
+            self.depth_mm = -math.inf
+            self._depth_prev = None
+            return 0.0
+        T = self.true_image_from_tool()
+        d, n = self.skin.depth(T[:3, 3])
+        rate = 0.0 if self._depth_prev is None else (d - self._depth_prev) / self.control_period_s
+        self._depth_prev = d
+        self.depth_mm = d
+        f = self.contact.force(d, rate)
+        # the sensor reads the force along the tool axis (z into the head, n outward)
+        return f * max(0.0, -float(n @ T[:3, 2]))
+
+    # --- the joints' only input -----------------------------------------------------
+    def _to_joints(self, cmd: SafeCommand) -> None:
+        self.hw.apply(cmd)
+        self.ctx.q_cmd = np.array(cmd.q)
+        if self.keep_commands:
+            self.commands.append(cmd)
+        if self.record is not None:
+            self.record.command(cmd)
+
+    # --- the loop -------------------------------------------------------------------
+    def _on_frames(self, frames: list[Measurement]) -> None:
+        ctx = self.ctx
+        sup = self.supervisor
+        by_t: dict[float, dict[str, Measurement]] = {}
+        for m in frames:
+            sup.observe(m)
+            self.frames_delivered += 1
+            if self.record is not None:
+                self.record.measurement(m)
+            if m.valid:
+                by_t.setdefault(m.timestamp, {})[m.name] = m
+        for ts, ms in by_t.items():
+            h, tool = ms.get(HEAD), ms.get(TOOL)
+            if h is not None:
+                ctx.heads.append((ts, h.pose))
+            if h is not None and tool is not None:
+                ctx.frames.append(Frame(ts, h.pose, tool.pose))
+                ctx.last_tool_t = ts
+                ctx.n_frames += 1
+
+    def run(self, task: Task | None, duration_s: float | None = None,
+            until: Callable[[], bool] | None = None) -> object:
+        """Run `task` (a generator yielding joint targets, or None to hold) until it ends,
+        `duration_s` passes or `until()` holds; returns the task's return value."""
+        if duration_s is None and task is None:
+            raise ValueError("run needs a task or a duration")
+        hw, sup, ctx = self.hw, self.supervisor, self.ctx
+        end_tick = math.inf if duration_s is None else hw.tick + round(duration_s / DT)
+        result = None
+        while True:
+            te = self.tracker.next_event_s()
+            tr_tick = hw.tick if te is None else max(hw.tick, math.ceil(te / DT - 1e-6))
+            tick = min(self._next_ctrl_tick, tr_tick, end_tick)
+            if tick >= end_tick:
+                hw.advance(int(end_tick - hw.tick))
+                break
+            hw.advance(int(tick - hw.tick))
+            t = hw.t
+            if tick >= tr_tick:
+                frames = self.tracker.step(t, self._truth)
+                if frames:
+                    self._on_frames(frames)
+            if tick < self._next_ctrl_tick:
+                continue
+            self._next_ctrl_tick += self._ctrl_ticks
+            self.cycles += 1
+            ftrue = self._contact()
+            self.force_true_n = ftrue
+            f = self.sensor.read(t, ftrue)
+            sup.observe_force(t, f)
+            ctx.t = t
+            ctx.q = hw.q_measured()
+            ctx.force_n = f
+            q_des = None
+            if task is not None:
+                try:
+                    q_des = next(task)
+                except StopIteration as stop:
+                    result = stop.value
+                    task = None
+            q_des = ctx.q_cmd.copy() if q_des is None else np.array(q_des, float)
+            if ctx.force_loop is not None:
+                i = ctx.force_loop.axis
+                q_des[i] = ctx.force_loop.update(ctx, q_des[i])
+            sup.command(t, q_des, ctx.q)
+            if self.record is not None and self.record_every_cycle:
+                E = self.true_image_from_tool()
+                self.record.append("state", t, q_measured=ctx.q, force_n=f, force_true_n=ftrue,
+                                   image_from_tool_true=E)
+            for obs in self.observers:
+                obs(self)
+            if task is None and duration_s is None:
+                break
+            if until is not None and until():
+                break
+        return result
