@@ -283,7 +283,7 @@ class ForceConfig:
     fast_mm_s: float = 5.0  # to `slow_from` (under the 6 mm/s J4 limit)
     approach_mm_s: float = 2.0  # slow approach until contact
     contact_n: float = 0.4  # filtered force that counts as contact
-    gain_mm_s_per_n: float = 1.2  # K_f: J4 speed per newton of force error
+    gain_mm_s_per_n: float = 2.0  # K_f: J4 speed per newton of force error
     lost_n: float = 0.15  # below this for `lost_s` in force control: contact lost
     lost_s: float = 0.3
     retract_mm_s: float = 5.0

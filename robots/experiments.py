@@ -297,6 +297,7 @@ def zorn2012_table1(robot: Robot, targets: list[np.ndarray], skins: list[PlaneSk
                 tfh = room.true_tracker_from_head()
                 d = tfh[:3, :3] @ np.array([1.0, 0.0, 0.0])  # along the head's left-right axis
                 room.head.components.append(Shift(room.t + 0.5, shift_mm, d, 3.0))
+                room.invalidate_head()
                 room.run(None, 0.5 + shift_mm / 3.0 + 1.0)
             rows, room = run_targets(scene, "corrected", room=room, cfg=cfg, table=table, label=s)
         else:
@@ -362,6 +363,7 @@ def zorn2012_compensation(robot: Robot, target: np.ndarray, head_motion: str = "
     motion = standard_motion(head_motion, tfh0, seed, start_s=5.0, direction=side, up=up)
     shift_t = t_start
     room.head = HeadMotion(tfh0, *[_Delayed(c, shift_t) for c in motion.components])
+    room.invalidate_head()
     samples = []
 
     def observe(rm: Room) -> None:
@@ -438,8 +440,9 @@ def zorn2012_force(robot: Robot, target: np.ndarray, skin: PlaneSkin, seed: int 
     t_iv = room.t - t0
     tfh = room.true_tracker_from_head()
     n_tracker = tfh[:3, :3] @ invert(IMAGE_FROM_HEAD)[:3, :3] @ skin.normal  # outward, toward the coil
-    dur = 10.0
+    dur = 15.0  # a slow displacement (1/3 mm/s on average)
     room.head.components.append(Shift(room.t, displacement_mm, n_tracker, displacement_mm / dur))
+    room.invalidate_head()
     room.run(None, dur)
     t_v = room.t - t0
     room.run(None, 8.0)
@@ -525,6 +528,7 @@ def fault_run(robot: Robot, target: np.ndarray, skin: PlaneSkin, seed: int, dura
     for _ in range(rng.poisson(0.8)):
         room.head.components.append(Jump(float(rng.uniform(1.0, duration_s + 20.0)), float(rng.uniform(11.0, 25.0)),
                                          rng.normal(size=3), float(rng.uniform(0.02, 0.15))))
+        room.invalidate_head()
         res.injected["head_jump"] += 1
     lo, hi, vmax = robot.lower, robot.upper, robot.max_speed
     state = {"q": np.array(room.hw.servos.r), "t": room.t}

@@ -80,9 +80,9 @@ class ErrorModel:
 # Sec. IV-B); zorn2012 stands on the floor, calibrated to the tracker, with a wrist that does
 # not match its model (Sec. VI-D: mean tangential error 5 mm open loop).
 DEFAULT_ERRORS: dict[str, ErrorModel] = {
-    "kim2016": ErrorModel(link_angle_deg=0.5, link_length_mm=0.4, joint_offset_deg=0.5, base_mm=2.5, base_deg=3.5,
+    "kim2016": ErrorModel(link_angle_deg=0.5, link_length_mm=0.4, joint_offset_deg=0.5, base_mm=3.0, base_deg=4.5,
                           backlash_deg=0.05),
-    "zorn2012": ErrorModel(link_angle_deg=0.4, link_length_mm=0.5, joint_offset_deg=0.3, base_mm=2.0, base_deg=0.8),
+    "zorn2012": ErrorModel(link_angle_deg=0.8, link_length_mm=0.6, joint_offset_deg=0.4, base_mm=2.0, base_deg=1.0),
     "najafi2009": ErrorModel(),
 }
 
@@ -215,6 +215,7 @@ class JointServos:
         W[:, :, 1::2] = (np.transpose(P[1:, :, 1, :], (1, 2, 0)) / gains.v_max[:, None, None])
         self._W = W
         self.max_chunk = max_chunk
+        self._z = np.empty((n, 3))
         self._kp, self._kd, self._amax, self._vmax = kp, kd, gains.a_max, gains.v_max
         self.saturated_ticks = 0
 
@@ -225,9 +226,10 @@ class JointServos:
             n -= k
 
     def _chunk(self, k: int) -> None:
-        z0 = np.stack([self.q, self.v, self.r], axis=1)  # (n, 3)
+        z0 = self._z
+        z0[:, 0], z0[:, 1], z0[:, 2] = self.q, self.v, self.r
         w = np.einsum("ja,jak->jk", z0, self._W[:, :, : 2 * k])
-        if np.abs(w).max() <= 1.0:
+        if -1.0 <= w.min() and w.max() <= 1.0:
             z = np.einsum("jab,jb->ja", self._P[k], z0)
             self.q, self.v = z[:, 0], z[:, 1]
             return
@@ -353,8 +355,8 @@ class SimulatedRobot:
         # backlash: the link follows the motor only once the play is taken up (applied at
         # event times, 1-20 ms apart: reversals within a chunk are not resolved)
         half = 0.5 * self.backlash
-        d = self.servos.q - self.q_out
-        self.q_out = np.where(d > half, self.servos.q - half, np.where(d < -half, self.servos.q + half, self.q_out))
+        q = self.servos.q
+        self.q_out = np.minimum(np.maximum(self.q_out, q - half), q + half)
 
     def q_measured(self) -> np.ndarray:
         """Encoder reading (motor side, quantised)."""

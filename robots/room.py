@@ -14,7 +14,7 @@ knows: the true tool pose, the true head pose and the true registration; experim
 errors from them (`true_image_from_tool`).
 
 The loop advances the servos in closed form up to the next event (a control cycle, every
-`control_period_s`, default 10 ms; or a tracker frame to sample or deliver) so a session
+`control_period_s`, default 20 ms, 50 Hz; or a tracker frame to sample or deliver) so a session
 runs far faster than real time. Every cycle: force sensor -> supervisor; encoders -> the
 controller's generator, whose joint target goes through `Supervisor.command` to the joints
 (the supervisor's sink is the hardware's `apply`). Tracker frames reach the supervisor and
@@ -153,7 +153,7 @@ class Room:
         sensor: ForceSensor | None = None,
         record: SessionRecord | None = None,
         record_every_cycle: bool = True,
-        control_period_s: float = 0.01,
+        control_period_s: float = 0.02,
         seed: int = 0,
     ) -> None:
         if mount not in ("floor", "head"):
@@ -199,6 +199,8 @@ class Room:
         self.cycles = 0
         self.frames_delivered = 0
         self._next_ctrl_tick = hw.tick
+        self._head_tick = -1
+        self._head = np.eye(4)
         self.supervisor.start(hw.t, hw.q_measured())
 
     # --- truth ----------------------------------------------------------------------
@@ -207,7 +209,10 @@ class Room:
         return self.hw.t
 
     def true_tracker_from_head(self) -> np.ndarray:
-        return self.head.tracker_from_head(self.hw.t)
+        if self._head_tick != self.hw.tick:
+            self._head = self.head.tracker_from_head(self.hw.t)
+            self._head_tick = self.hw.tick
+        return self._head
 
     def true_tracker_from_tool(self) -> np.ndarray:
         if self.mount == "floor":
@@ -217,6 +222,10 @@ class Room:
     def true_image_from_tool(self) -> np.ndarray:
         """The tool in the image frame through the TRUE head pose and registration."""
         return self.image_from_head @ invert(self.true_tracker_from_head()) @ self.true_tracker_from_tool()
+
+    def invalidate_head(self) -> None:
+        """Call after changing `head` (its motion) so the cached true pose is recomputed."""
+        self._head_tick = -1
 
     def _truth(self) -> dict[str, np.ndarray]:
         th = self.true_tracker_from_head()

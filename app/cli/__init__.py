@@ -21,6 +21,7 @@ SUBCOMMAND_MODULES = [
     "plan",
     "export",
     "robot",
+    "simulate",
 ]
 
 EXIT_USAGE = 2

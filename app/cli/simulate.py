@@ -1,0 +1,197 @@
+"""`stimnav simulate`: the simulated room — run a plan or one of the seeds' experiments.
+
+Experiments: kim2016-fig9, zorn2012-table1, zorn2012-repeatability, zorn2012-compensation,
+zorn2012-force, fault-injection. Targets for the zorn2012 experiments are coil poses on the
+built-in Colin27 scalp (planning's coil placement, tangent to a 25 mm patch) around the
+left motor/somatosensory area; kim2016 uses its four design targets on the left
+postcentral gyrus. Errors are true errors (the simulator knows where the tool really is).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from app.cli import CliError, print_json
+
+EXPERIMENTS = ("kim2016-fig9", "zorn2012-table1", "zorn2012-repeatability", "zorn2012-compensation",
+               "zorn2012-force", "fault-injection")
+HEAD_MOTIONS = ("none", "drift", "shift", "jump", "oscillation")
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("simulate", help="run a plan or a seed experiment in the simulated room",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("--robot", required=True, help="robot name (kim2016, zorn2012, najafi2009)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--plan", type=Path, help="plan file (JSON) whose poses to visit")
+    src.add_argument("--experiment", choices=EXPERIMENTS)
+    p.add_argument("--strategy", choices=("open-loop", "closed-loop", "corrected"),
+                   help="for --plan and repeatability (default closed-loop for a plan); experiments compare their own")
+    p.add_argument("--head-motion", choices=HEAD_MOTIONS, default=None,
+                   help="head motion (compensation: default oscillation, the vertical motion of Fig. 18)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the robot's errors, the tracker and the head")
+    p.add_argument("--targets", type=int, default=None, help="number of targets (table1: 75, repeatability: 50)")
+    p.add_argument("--repetitions", type=int, default=None, help="kim2016-fig9: 25; repeatability: 10 rounds; fault-injection: runs")
+    p.add_argument("--duration", type=float, default=None, help="compensation: seconds of head motion (default 45)")
+    p.add_argument("--record", type=Path, help="session record (JSON lines) to write; must not exist")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(func=_simulate)
+
+
+def zorn_targets(n: int, seed: int = 0):
+    """n coil poses on the Colin27 scalp around the left central sulcus (image mm), each with
+    the scalp's tangent plane under it."""
+    import numpy as np
+
+    from planning.coil import CoilGeometry, place_coils
+    from planning.scalp import surface_of
+    from planning.subject import load_subject
+    from robots.experiments import sphere_targets
+    from robots.hardware import PlaneSkin
+
+    skin = load_subject("colin27").skin
+    surface = surface_of(skin)
+    dirs, _ = sphere_targets(n, radius_mm=1.0)
+    centre = np.array([0.0, -18.0, 18.0])
+    cortex = np.array([centre + 65.0 * (T[:3, 3] - centre) / np.linalg.norm(T[:3, 3] - centre) for T in dirs])
+    pl = place_coils(surface, cortex, 0.0, CoilGeometry(radius_mm=25.0))
+    poses = [np.array(T) for T in pl.image_from_tool]
+    skins = [PlaneSkin(c, nrm) for c, nrm in zip(pl.contact_mm, pl.normal)]
+    return poses, skins
+
+
+def _plan_poses(path: Path):
+    import numpy as np
+
+    from planning.plan import load_plan
+
+    plan = load_plan(path)
+    poses = [np.array(p.image_from_tool, float) for p in plan.poses]
+    contacts = [(np.array(p.contact_mm, float), -np.array(p.image_from_tool, float)[:3, 2]) for p in plan.poses]
+    if not poses:
+        raise CliError(f"plan {path} has no poses: plan some targets first (stimnav plan)")
+    return poses, contacts
+
+
+def _print_table(out: dict) -> None:
+    exp = out.get("experiment")
+    summ = out.get("summary", {})
+    if exp == "zorn2012-table1":
+        print(f"TABLE I  MEAN POSITIONING ERRORS (simulated, {out['robot']}, seed {out['seed']}, "
+              f"point {out['depth_mm']:g} mm below the coil; paper in brackets)")
+        print(f"{'Control strategy':48s} {'normal (mm)':>16s} {'tangential (mm)':>18s}")
+        names = {"open-loop": "Open loop", "closed-loop": "Closed loop", "corrected": "Open loop with correction",
+                 "corrected-after-shift": "Open loop with correction after head movement"}
+        for k, v in summ.items():
+            p = out["paper"].get(k, {})
+            print(f"{names.get(k, k):48s} {v['normal_error_mm']['mean']:8.2f} [{p.get('normal_error_mm', '')}]"
+                  f"   {v['tangential_error_mm']['mean']:8.2f} [{p.get('tangential_error_mm', '')}]")
+        return
+    if exp == "zorn2012-force":
+        print(f"force control (reference {out['reference_n']:g} N, hard limit {out['hard_limit_n']:g} N)")
+        for ph, (a, b) in out["phases_s"].items():
+            print(f"  phase {ph:3s} {a:6.1f} - {b:6.1f} s")
+        print(f"  within 0.5 N of the reference {out['settle_within_0p5n_s']} s after contact")
+        for ph, s in out["force_n"].items():
+            print(f"  phase {ph}: force {s['mean']:.2f} +- {s['sd']:.2f} N (max |error| "
+                  f"{out['max_abs_error_n'].get(ph, float('nan')):.2f} N)" if ph in out['max_abs_error_n'] else
+                  f"  phase {ph}: force {s['mean']:.2f} +- {s['sd']:.2f} N")
+        print(f"  max force {out['max_force_n']:.2f} N; J4 moved back {out['j4_travel_in_IV_mm']:.2f} mm in phase IV")
+        return
+    if exp == "fault-injection":
+        print(f"{out['runs']} runs, {out['commands']} commands to the joints, {out['violations']} limit violations, "
+              f"{out['unexplained_stops']} stops without a reason")
+        print("injected:", out["injected"])
+        print("stops by reason:", out["stops_by_reason"])
+        return
+    for k, v in summ.items():
+        parts = []
+        for key in ("position_error_mm", "orientation_error_deg", "tangential_error_mm", "normal_error_mm",
+                    "repeatability_sd_mm"):
+            s = v.get(key)
+            if s and s.get("mean") is not None:
+                parts.append(f"{key} {s['mean']:.3f} +- {s['sd']:.3f} (max {s['max']:.3f})")
+        print(f"{k}: " + "; ".join(parts))
+        stops = [e for e in v.get("events", []) if e["kind"] == "stop"]
+        for e in stops[:5]:
+            print(f"  stop at {e['t']:.3f} s: {e['reason']}: {e['message']}")
+    if "stop" in out:
+        print(f"stop: {out['stop']}")
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from robots import experiments as X
+    from robots.hardware import PlaneSkin
+    from robots.record import SessionRecord
+    from robots.registry import get_robot
+
+    robot = get_robot(args.robot)
+    for name in ("targets", "repetitions"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise CliError(f"--{name} must be at least 1 (got {v})")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise CliError(f"--duration must be a positive number of seconds (got {args.duration})")
+    exp = args.experiment
+    need = {"kim2016-fig9": "kim2016"}
+    if exp is not None and exp.startswith("zorn2012") and robot.name != "zorn2012":
+        raise CliError(f"experiment {exp} is Zorn 2012's: use --robot zorn2012")
+    if exp in need and robot.name != need[exp]:
+        raise CliError(f"experiment {exp} is Kim & Lee 2016's: use --robot kim2016")
+    if exp == "fault-injection" and robot.name != "zorn2012":
+        raise CliError("fault-injection runs the contact/force session of zorn2012: use --robot zorn2012")
+    record = None
+    if args.record is not None:
+        record = SessionRecord(args.record, meta={"command": "simulate", "robot": robot.name,
+                                                  "experiment": exp, "plan": str(args.plan) if args.plan else None,
+                                                  "seed": args.seed, "strategy": args.strategy,
+                                                  "head_motion": args.head_motion})
+    try:
+        if args.plan is not None:
+            poses, contacts = _plan_poses(args.plan)
+            strategy = args.strategy or "closed-loop"
+            if strategy == "corrected":
+                raise CliError("--strategy corrected needs identified corrections: run zorn2012-table1, or use "
+                               "open-loop / closed-loop with a plan")
+            if robot.name == "najafi2009":
+                robot.place_rcm_at(contacts[0][0])
+            if robot.name == "zorn2012":
+                robot.choose_j3([np.linalg.inv(robot.head_from_robot) @ T for T in poses], apply=True)
+            skins = [PlaneSkin(c, n) for c, n in contacts] if robot.tool == "coil" else None
+            scene = X.Scene(robot, poses, skins, seed=args.seed, head_motion=args.head_motion or "none",
+                            record=record)
+            rows, room = X.run_targets(scene, strategy)
+            out = {"experiment": None, "plan": str(args.plan), "robot": robot.name, "seed": args.seed,
+                   "targets": rows, "summary": {strategy: X.summarise(rows, X.event_dicts(room))}}
+        elif exp == "kim2016-fig9":
+            out = X.kim2016_fig9(robot, repetitions=args.repetitions or 25, seed=args.seed, record=record,
+                                 head_motion=args.head_motion or "none")
+        elif exp == "zorn2012-table1":
+            poses, skins = zorn_targets(args.targets or 75, args.seed)
+            out = X.zorn2012_table1(robot, poses, skins, seed=args.seed, record=record)
+        elif exp == "zorn2012-repeatability":
+            poses, _ = zorn_targets(args.targets or 50, args.seed)
+            out = X.zorn2012_repeatability(robot, poses, rounds=args.repetitions or 10, seed=args.seed,
+                                           strategy=args.strategy or "open-loop", record=record)
+        elif exp == "zorn2012-compensation":
+            poses, _ = zorn_targets(1, args.seed)
+            out = X.zorn2012_compensation(robot, poses[0], head_motion=args.head_motion or "oscillation",
+                                          duration_s=args.duration or 45.0, seed=args.seed, record=record)
+        elif exp == "zorn2012-force":
+            poses, skins = zorn_targets(1, args.seed)
+            out = X.zorn2012_force(robot, poses[0], skins[0], seed=args.seed, record=record)
+        else:  # fault-injection
+            poses, skins = zorn_targets(1, args.seed)
+            out = X.fault_injection(robot, poses[0], skins[0], runs=args.repetitions or 20, seed=args.seed)
+    finally:
+        if record is not None:
+            record.close(None)
+    if args.json:
+        print_json(out)
+    else:
+        _print_table(out)
+    return 0
