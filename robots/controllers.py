@@ -449,7 +449,7 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
     robot = ctx.robot
     space = space or task_space(robot, contact=ctx.force_loop is not None)
     rot_space = TaskSpace("pose" if space.kind != "beam" else "beam", space.columns)
-    cp, cw = (np.zeros(3), np.zeros(3)) if correction is None else (np.array(correction[0]), np.array(correction[1]))
+    cp, cw = (None, None) if correction is None else (np.array(correction[0]), np.array(correction[1]))
     seen = ctx.n_frames
     t0 = ctx.t
     q = ctx.q_cmd.copy()
@@ -461,6 +461,11 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
             yield None
             continue
         T = ctx.robot_from_image(T_head) @ image_from_target
+        if cp is None:
+            # start from where the tool is: the offset between the nominal model's pose of
+            # the current joints and the target is what the closed loop before has learnt
+            F = robot.fk(ctx.q_cmd)
+            cp, cw = F[:3, 3] - T[:3, 3], log_so3(F[:3, :3] @ T[:3, :3].T)
         Tc = T.copy()
         Tc[:3, :3] = exp_so3(cw) @ T[:3, :3]
         Tc[:3, 3] = T[:3, 3] + cp

@@ -373,10 +373,14 @@ def zorn2012_compensation(robot: Robot, target: np.ndarray, head_motion: str = "
                         float(np.linalg.norm(head[:3, 3] - tfh0[:3, 3])), rm.supervisor.stopped))
 
     room.observers.append(observe)
+    room.keep_commands = True
     room.run(C.track(room.ctx, target, duration_s, C.TrackConfig()))
     room.observers.clear()
     S = np.array(samples)
     moving = S[:, 0] >= 0.0
+    jumps0 = [c.inner.start_s for c in room.head.components if isinstance(c.inner, Jump)]
+    if jumps0:  # a jump is not compensated (the robot must stop): score the time before it
+        moving &= S[:, 0] < min(jumps0)
     stops = [e for e in room.supervisor.events if e.kind == "stop"]
     out = {
         "experiment": "zorn2012-compensation", "robot": robot.name, "seed": seed, "head_motion": head_motion,
@@ -395,10 +399,14 @@ def zorn2012_compensation(robot: Robot, target: np.ndarray, head_motion: str = "
         st = stops[0]
         jumps = [c for c in room.head.components if isinstance(c.inner, Jump)]
         out["stop"] = {"t": st.t, "reason": st.reason.value, "message": st.message}
+        holds = [c for c in room.commands if c.hold and c.t >= st.t]
+        if holds:
+            out["stop"]["hold_reached_joints_after_s"] = holds[0].t - st.t
+            out["stop"]["control_period_s"] = room.control_period_s
         if jumps:
             j0 = jumps[0].inner.start_s + jumps[0].offset
-            holds = [c for c in room.commands] if room.keep_commands else []
             out["stop"]["after_jump_start_s"] = st.t - j0
+            out["stop"]["jump_mm"] = float(np.linalg.norm(jumps[0].inner.displacement))
     return out
 
 

@@ -300,7 +300,12 @@ class Room:
             if tick >= tr_tick:
                 frames = self.tracker.step(t, self._truth)
                 if frames:
+                    was = sup.stopped
                     self._on_frames(frames)
+                    if sup.stopped and not was:
+                        # a stop raised by a frame reaches the joints in this servo tick,
+                        # not at the next control cycle
+                        sup.command(t, ctx.q_cmd, hw.q_measured())
             if tick < self._next_ctrl_tick:
                 continue
             self._next_ctrl_tick += self._ctrl_ticks

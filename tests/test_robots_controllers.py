@@ -1,0 +1,124 @@
+"""Controllers: Eq. 30 steps, trajectories, corrections, the force loop, open vs closed loop
+in the room, and the stop reaching the joints."""
+
+import math
+
+import numpy as np
+import pytest
+
+from robots import controllers as C
+from robots import experiments as X
+from robots.hardware import ErrorModel, PlaneSkin
+from robots.registry import get_robot
+from robots.rigid import exp_so3, make_pose, pose_difference
+
+
+@pytest.mark.parametrize("name,kind", [("zorn2012", "pose"), ("kim2016", "beam"), ("zorn2012", "tangential")])
+def test_eq30_step_removes_a_small_pose_error(name, kind):
+    r = get_robot(name)
+    q = r.home() if name == "kim2016" else r.ik(r.fk(r.home()) @ make_pose(p=[0, 0, 10.0])).q
+    T = r.fk(q)
+    target = T @ make_pose(exp_so3([0.01, -0.008, 0.005]), [0.8, -0.6, 0.4])
+    space = C.task_space(r, contact=(kind == "tangential"))
+    assert space.kind == kind
+    e0 = np.linalg.norm(C.task_error(kind, target, T)[0])
+    dq, _ = C.joint_step(r, q, space, target, T, gain=1.0)
+    e1 = np.linalg.norm(C.task_error(kind, target, r.fk(q + dq))[0])
+    assert e1 < 0.05 * e0
+    if name == "zorn2012":
+        assert dq[2] == 0.0  # J3 is held by hand
+        if kind == "tangential":
+            assert dq[3] == 0.0  # J4 belongs to the force loop
+
+
+def test_beam_error_ignores_rotation_about_the_beam():
+    T = make_pose(p=[1.0, 2.0, 3.0])
+    spun = T @ make_pose(exp_so3([0, 0, 0.7]))
+    e, _ = C.task_error("beam", spun, T)
+    assert np.allclose(e, 0.0)
+    e, _ = C.task_error("pose", spun, T)
+    assert np.linalg.norm(e[3:]) == pytest.approx(0.7)
+
+
+def test_quintic_within_speed_limits():
+    vmax = np.array([0.2, 6.0])
+    T, path = C.quintic(np.zeros(2), np.array([1.0, 10.0]), vmax, fraction=0.8)
+    ts = np.linspace(0, T, 2001)
+    Q = np.array([path(t) for t in ts])
+    v = np.abs(np.diff(Q, axis=0)) / np.diff(ts)[:, None]
+    assert np.all(v.max(axis=0) <= 0.8 * vmax * (1 + 1e-3))
+    np.testing.assert_allclose(Q[0], 0.0)
+    np.testing.assert_allclose(Q[-1], [1.0, 10.0])
+
+
+def test_correction_table_interpolates():
+    t = C.CorrectionTable(k=2)
+    t.add(make_pose(p=[0, 0, 0]), np.array([1.0, 0.0]))
+    t.add(make_pose(p=[10, 0, 0]), np.array([3.0, 0.0]))
+    np.testing.assert_allclose(t.correction(make_pose(p=[0, 0, 0])), [1.0, 0.0])
+    np.testing.assert_allclose(t.correction(make_pose(p=[5, 0, 0])), [2.0, 0.0])  # equal weights
+    assert 1.0 < t.correction(make_pose(p=[2, 0, 0]))[0] < 2.0
+    with pytest.raises(ValueError):
+        C.CorrectionTable().correction(np.eye(4))
+
+
+def _zorn_scene(errors=None, seed=0):
+    r = get_robot("zorn2012")
+    poses, skins = X.sphere_targets(1)
+    r.choose_j3([np.linalg.inv(r.head_from_robot) @ T for T in poses], apply=True)
+    return X.Scene(r, poses, skins, errors=errors, seed=seed)
+
+
+def test_open_loop_error_comes_from_the_model_errors():
+    # a perfect robot: open loop lands within servo/encoder/tracker-placement error
+    scene = _zorn_scene(ErrorModel().scaled(0.0))
+    room = scene.room()
+    room.run(C.open_loop(room.ctx, scene.targets[0], C.MoveConfig()))
+    e = X.pose_errors(scene.robot, room.true_image_from_tool(), scene.targets[0])
+    assert e["position_error_mm"] < 0.3 and e["orientation_error_deg"] < 0.2
+    # the default error model: millimetres, which the closed loop removes
+    scene = _zorn_scene()
+    room = scene.room()
+    room.run(C.open_loop(room.ctx, scene.targets[0], C.MoveConfig()))
+    e_open = X.pose_errors(scene.robot, room.true_image_from_tool(), scene.targets[0])
+    res = room.run(C.closed_loop(room.ctx, scene.targets[0], C.MoveConfig(), skip_open_loop=True))
+    e_closed = X.pose_errors(scene.robot, room.true_image_from_tool(), scene.targets[0])
+    assert e_open["position_error_mm"] > 1.0
+    assert e_closed["position_error_mm"] < 0.3 and e_closed["orientation_error_deg"] < 0.1
+    assert res.ok and res.iterations >= 1
+    assert res.history[0][0] > res.history[-1][0]
+
+
+def test_force_loop_contact_and_retraction():
+    scene = _zorn_scene()
+    room = scene.room()
+    ctx = room.ctx
+    fcfg = C.ForceConfig(reference_n=4.0)
+    res = room.run(C.open_loop(ctx, scene.targets[0], C.MoveConfig(), approach_axis=3))
+    q_before = ctx.q_cmd[3]
+    assert res.ok and q_before == pytest.approx(res.q_goal[3] - 15.0, abs=1e-6)
+    room.skin = scene.skins[0]
+    room.contact_enabled = True
+    loop = room.run(C.approach(ctx, fcfg, res.q_goal[3], settle_s=3.0))
+    assert loop.state == "force"
+    assert abs(room.force_true_n - 4.0) < 0.3
+    # the head leaves the coil: contact lost -> the loop retracts J4
+    room.skin = PlaneSkin(scene.skins[0].point_mm - 30.0 * scene.skins[0].normal, scene.skins[0].normal)
+    room.run(None, 6.0)
+    assert loop.state == "retracted"
+    assert ctx.q_cmd[3] < q_before + 5.0
+    assert [s for _, s in loop.events][-2:] == ["retract", "retracted"]
+
+
+def test_stop_reaches_the_joints_in_the_same_tick():
+    scene = _zorn_scene()
+    room = scene.room()
+    room.keep_commands = True
+    room.run(None, 0.5)
+    room.supervisor.operator_stop(room.t, "test")
+    t_stop = room.t
+    room.run(None, 0.1)
+    first = next(c for c in room.commands if c.t >= t_stop)
+    assert first.hold and first.t - t_stop <= room.control_period_s
+    hold_q = np.array(first.q)
+    assert all(np.allclose(c.q, hold_q) for c in room.commands if c.t >= t_stop)
