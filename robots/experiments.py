@@ -542,15 +542,25 @@ def fault_run(robot: Robot, target: np.ndarray, skin: PlaneSkin, seed: int, dura
     state = {"q": np.array(room.hw.servos.r), "t": room.t}
     orig = room._to_joints
 
+    margin = 0.005 * (hi - lo)
+
     def checked(cmd) -> None:  # an independent check of what reaches the joints
         q = np.array(cmd.q)
         dt = max(cmd.t - state["t"], 0.0)
-        if np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
-            res.violations.append(f"t={cmd.t:.3f}: joints {q.tolist()} outside the limits")
-        if dt > 0 and np.any(np.abs(q - state["q"]) > vmax * min(dt, 0.1) * (1 + 1e-9) + 1e-12):
-            res.violations.append(f"t={cmd.t:.3f}: a joint step above its speed limit")
         if not np.all(np.isfinite(q)):
             res.violations.append(f"t={cmd.t:.3f}: non-finite joint command")
+        if np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
+            res.violations.append(f"t={cmd.t:.3f}: joint command {q.tolist()} outside the limits")
+        # moving commands step at most at the joint speeds; a stop holds the joints where
+        # they are (the encoders), which may be a step back from the last command
+        if not cmd.hold and dt > 0 and np.any(np.abs(q - state["q"]) > vmax * min(dt, 0.1) * (1 + 1e-9) + 1e-12):
+            res.violations.append(f"t={cmd.t:.3f}: a joint command steps faster than its speed limit")
+        # and the joints themselves (servo dynamics): inside the limits, at most the speed limit
+        hwq, hwv = room.hw.servos.q, room.hw.servos.v
+        if np.any(hwq < lo - margin) or np.any(hwq > hi + margin):
+            res.violations.append(f"t={cmd.t:.3f}: joints {hwq.tolist()} outside the limits")
+        if np.any(np.abs(hwv) > 1.05 * vmax):
+            res.violations.append(f"t={cmd.t:.3f}: joint speed {np.abs(hwv / vmax).max():.2f} x its limit")
         state["q"], state["t"] = q, cmd.t
         res.commands += 1
         orig(cmd)

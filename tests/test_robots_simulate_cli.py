@@ -1,0 +1,99 @@
+"""`stimnav simulate`: experiments, plans, bad input, and a record that survives SIGKILL."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from robots.record import read_record
+from tests.conftest import REPO, assert_one_line_error, run_cli
+
+
+def test_force_experiment_json():
+    r = run_cli("simulate", "--robot", "zorn2012", "--experiment", "zorn2012-force", "--json")
+    assert r.returncode == 0, r.stderr
+    d = r.json()
+    assert d["experiment"] == "zorn2012-force"
+    assert set(d["phases_s"]) == {"I", "II", "III", "IV", "V"}
+    assert d["max_force_n"] < d["hard_limit_n"]
+    assert d["settle_within_0p5n_s"] <= 3.0
+    assert "events" in d["summary"]["force"]
+
+
+def test_kim_fig9_small_json_and_table_text():
+    r = run_cli("simulate", "--robot", "kim2016", "--experiment", "kim2016-fig9", "--repetitions", "1", "--json")
+    assert r.returncode == 0, r.stderr
+    d = r.json()
+    assert set(d["summary"]) == {"open-loop", "closed-loop"}
+    for s in d["summary"].values():
+        for k in ("position_error_mm", "orientation_error_deg"):
+            assert {"mean", "sd", "max"} <= set(s[k])
+        assert isinstance(s["events"], list)
+    assert len(d["targets"]) == 8 and {"target", "strategy", "position_error_mm"} <= set(d["targets"][0])
+    assert d["summary"]["closed-loop"]["position_error_mm"]["mean"] < d["summary"]["open-loop"]["position_error_mm"]["mean"]
+
+
+def test_table1_prints_like_the_paper():
+    r = run_cli("simulate", "--robot", "zorn2012", "--experiment", "zorn2012-table1", "--targets", "2")
+    assert r.returncode == 0, r.stderr
+    assert "TABLE I" in r.stdout
+    for line in ("Open loop ", "Closed loop", "Open loop with correction", "after head movement"):
+        assert line in r.stdout
+
+
+def test_plan_file_closed_loop(tmp_path):
+    t = tmp_path / "targets.csv"
+    t.write_text("name,x,y,z,angle_deg\nM1,-38,-20,58,-45\n")
+    plan = tmp_path / "plan.json"
+    r = run_cli("plan", "--subject", "colin27", "--targets", t, "--tool", "coil", "--out", plan)
+    assert r.returncode == 0, r.stderr
+    r = run_cli("simulate", "--robot", "zorn2012", "--plan", plan, "--strategy", "closed-loop", "--json")
+    assert r.returncode == 0, r.stderr
+    d = r.json()
+    s = d["summary"]["closed-loop"]
+    assert s["failed"] == 0
+    assert s["tangential_error_mm"]["mean"] < 0.6
+    assert len(d["targets"]) == 1
+
+
+def test_bad_input_is_one_line():
+    assert_one_line_error(run_cli("simulate", "--robot", "kim2016", "--experiment", "zorn2012-table1"), "zorn2012")
+    assert_one_line_error(run_cli("simulate", "--robot", "nosuch", "--experiment", "zorn2012-force"), "unknown robot")
+    assert_one_line_error(run_cli("simulate", "--robot", "zorn2012", "--experiment", "zorn2012-table1",
+                                  "--targets", "0"), "--targets")
+    assert_one_line_error(run_cli("simulate", "--robot", "zorn2012", "--plan", "/nonexistent/plan.json"))
+
+
+def test_record_survives_sigkill(tmp_path):
+    rec = tmp_path / "session.jsonl"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    p = subprocess.Popen([sys.executable, "-m", "app", "simulate", "--robot", "zorn2012", "--experiment",
+                          "zorn2012-table1", "--targets", "5", "--record", str(rec)],
+                         cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            if rec.exists() and rec.stat().st_size > 400_000:
+                break
+            if p.poll() is not None:
+                break
+            time.sleep(0.05)
+        assert p.poll() is None, "the session ended before it could be killed"
+        p.send_signal(signal.SIGKILL)
+        p.wait(10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    r = read_record(rec)  # readable: at most the line being written is cut
+    assert len(r.entries) > 100
+    kinds = r.kinds()
+    assert {"session_start", "command", "measurement", "state"} <= kinds
+    assert "session_end" not in kinds
+    assert [e["seq"] for e in r.entries] == list(range(len(r.entries)))
+    cmds = [e for e in r.entries if e["kind"] == "command"]
+    assert np.asarray(cmds[-1]["data"]["q"]).shape == (7,)
+    ts = [e["t"] for e in r.entries if e["kind"] == "state"]
+    assert ts == sorted(ts)
