@@ -201,6 +201,7 @@ class Room:
         self._next_ctrl_tick = hw.tick
         self._head_tick = -1
         self._head = np.eye(4)
+        self._tracker_tick = 0
         self.supervisor.start(hw.t, hw.q_measured())
 
     # --- truth ----------------------------------------------------------------------
@@ -290,7 +291,8 @@ class Room:
         result = None
         while True:
             te = self.tracker.next_event_s()
-            tr_tick = hw.tick if te is None else max(hw.tick, math.ceil(te / DT - 1e-6))
+            # (at most one tracker step per tick: a frame due a hair after a tick waits for the next)
+            tr_tick = max(self._tracker_tick, hw.tick if te is None else math.ceil(te / DT - 1e-6))
             tick = min(self._next_ctrl_tick, tr_tick, end_tick)
             if tick >= end_tick:
                 hw.advance(int(end_tick - hw.tick))
@@ -298,6 +300,7 @@ class Room:
             hw.advance(int(tick - hw.tick))
             t = hw.t
             if tick >= tr_tick:
+                self._tracker_tick = tick + 1
                 frames = self.tracker.step(t, self._truth)
                 if frames:
                     was = sup.stopped
