@@ -474,18 +474,16 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
         dq, _ = joint_step(robot, q, space if ctx.force_loop is not None else rot_space, Tc, robot.fk(q), 1.0, cfg.lam)
         q = np.clip(q + dq, robot.lower, robot.upper)
         if cfg.closed and ctx.n_frames - seen >= cfg.correction_frames:
-            frames = list(ctx.frames)[-cfg.correction_frames:]
+            k = min(cfg.correction_frames, len(ctx.frames))
+            frames = [ctx.frames[-i] for i in range(k, 0, -1)]
             seen = ctx.n_frames
-            errs = []
-            for f in frames:
-                Tm, Tt = ctx.measured_tool_and_target(f, image_from_target)
-                dp = Tt[:3, 3] - Tm[:3, 3]
-                if ctx.force_loop is not None:  # the approach axis is the force loop's
-                    z = Tm[:3, 2]
-                    dp = dp - (dp @ z) * z
-                errs.append(np.concatenate([dp, log_so3(Tt[:3, :3] @ Tm[:3, :3].T)]))
-            e = np.mean(errs, axis=0)
-            cp = cp + cfg.correction_gain * e[:3]
-            cw = cw + cfg.correction_gain * e[3:]
+            pairs = [ctx.measured_tool_and_target(f, image_from_target) for f in frames]
+            Tm, Tt = mean_pose([p[0] for p in pairs]), mean_pose([p[1] for p in pairs])
+            dp = Tt[:3, 3] - Tm[:3, 3]
+            if ctx.force_loop is not None:  # the approach axis is the force loop's
+                z = Tm[:3, 2]
+                dp = dp - (dp @ z) * z
+            cp = cp + cfg.correction_gain * dp
+            cw = cw + cfg.correction_gain * log_so3(Tt[:3, :3] @ Tm[:3, :3].T)
         yield q
     return cp, cw

@@ -82,7 +82,7 @@ class ErrorModel:
 DEFAULT_ERRORS: dict[str, ErrorModel] = {
     "kim2016": ErrorModel(link_angle_deg=0.5, link_length_mm=0.4, joint_offset_deg=0.5, base_mm=3.0, base_deg=4.5,
                           backlash_deg=0.05),
-    "zorn2012": ErrorModel(link_angle_deg=0.8, link_length_mm=0.6, joint_offset_deg=0.4, base_mm=2.0, base_deg=1.0),
+    "zorn2012": ErrorModel(link_angle_deg=0.8, link_length_mm=1.0, joint_offset_deg=0.4, base_mm=3.5, base_deg=1.0),
     "najafi2009": ErrorModel(),
 }
 

@@ -50,16 +50,34 @@ class Frame:
     tracker_from_tool: np.ndarray
 
 
-def mean_pose(poses: list[np.ndarray]) -> np.ndarray:
-    """Average of nearby poses: mean position, rotation as the mean rotation vector about the
-    first (exact enough for tracker noise of tenths of a degree)."""
-    P = np.asarray(poses)
-    R0 = P[0, :3, :3]
-    w = np.mean([log_so3(R0.T @ T[:3, :3]) for T in P], axis=0)
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """A rotation next to a 3x3 matrix that is nearly one (a mean of nearby rotations):
+    Gram-Schmidt on its columns, symmetric in x and y to first order (cheaper than the SVD's
+    polar factor, and equal to it to second order in the spread)."""
+    (a, b, _), (c, d, _), (e, f, _) = M.tolist()
+    na, nb = math.sqrt(a * a + c * c + e * e), math.sqrt(b * b + d * d + f * f)
+    x = (a / na, c / na, e / na)
+    y = (b / nb, d / nb, f / nb)
+    k = 0.5 * (x[0] * y[0] + x[1] * y[1] + x[2] * y[2])
+    x, y = (x[0] - k * y[0], x[1] - k * y[1], x[2] - k * y[2]), (y[0] - k * x[0], y[1] - k * x[1], y[2] - k * x[2])
+    nx, ny = math.sqrt(x[0] ** 2 + x[1] ** 2 + x[2] ** 2), math.sqrt(y[0] ** 2 + y[1] ** 2 + y[2] ** 2)
+    x = (x[0] / nx, x[1] / nx, x[2] / nx)
+    y = (y[0] / ny, y[1] / ny, y[2] / ny)
+    z = (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
+    return np.array([[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]])
+
+
+def mean_pose(poses) -> np.ndarray:
+    """Average of nearby poses: mean position, the rotation nearest the mean rotation matrix
+    (the chordal mean; for tracker noise of tenths of a degree it equals the geodesic one)."""
+    P = np.asarray(poses, float)
     out = np.eye(4)
-    out[:3, :3] = R0 @ exp_so3(w)
+    out[:3, :3] = nearest_rotation(P[:, :3, :3].mean(axis=0))
     out[:3, 3] = P[:, :3, 3].mean(axis=0)
     return out
+
+
+_HBUF = 256  # head frames kept (4 s at 60 Hz)
 
 
 class Context:
@@ -73,6 +91,10 @@ class Context:
         self.force_n = 0.0
         self.frames: deque[Frame] = deque(maxlen=600)
         self.heads: deque[tuple[float, np.ndarray]] = deque(maxlen=120)
+        self._h_t = np.full(_HBUF, -np.inf)
+        self._h_T = np.zeros((_HBUF, 4, 4))
+        self._h_n = 0
+        self._h_fit: tuple | None = None  # (key, t_ref, p_ref, slope, R)
         self.last_tool_t = -math.inf
         self.q_cmd = self.q.copy()  # the last command that reached the joints
         self.force_loop = None  # a controllers.ForceLoop when engaged (owns its joint)
@@ -90,22 +112,39 @@ class Context:
     def frames_since(self, t0: float) -> list[Frame]:
         return [f for f in self.frames if f.t >= t0]
 
+    def add_head(self, t: float, pose: np.ndarray) -> None:
+        self.heads.append((t, pose))
+        i = self._h_n % _HBUF
+        self._h_t[i] = t
+        self._h_T[i] = pose
+        self._h_n += 1
+
     def head_pose(self, window_s: float = 0.5) -> np.ndarray | None:
         """tracker_from_head now: a straight-line fit over the last `window_s` of head frames,
         evaluated at the current time (so neither the tracker's latency nor the window lags a
-        steady motion), rotation averaged over the window."""
-        hs = [h for h in self.heads if h[0] >= self.t - window_s]
-        if not hs:
-            return self.heads[-1][1] if self.heads else None
-        if len(hs) < 4:
-            return mean_pose([h[1] for h in hs])
-        ts = np.array([h[0] for h in hs]) - self.t
-        P = np.array([h[1][:3, 3] for h in hs])
-        tm = ts.mean()
-        var = float(((ts - tm) ** 2).sum())
-        slope = ((ts - tm)[:, None] * (P - P.mean(axis=0))).sum(axis=0) / var
-        out = mean_pose([h[1] for h in hs])
-        out[:3, 3] = P.mean(axis=0) - slope * tm  # the fit at ts = 0 (now)
+        steady motion), rotation averaged over the window. Refitted once per new frame."""
+        if self._h_n == 0:
+            return None
+        key = (self._h_n, window_s)
+        if self._h_fit is None or self._h_fit[0] != key:
+            last = self._h_t[(self._h_n - 1) % _HBUF]
+            m = self._h_t >= last - window_s
+            ts = self._h_t[m]
+            T = self._h_T[m]
+            P = T[:, :3, 3]
+            R = nearest_rotation(T[:, :3, :3].mean(axis=0))
+            tm = float(ts.mean())
+            pm = P.mean(axis=0)
+            if len(ts) >= 4:
+                d = ts - tm
+                slope = (d[:, None] * (P - pm)).sum(axis=0) / float(d @ d)
+            else:
+                slope = np.zeros(3)
+            self._h_fit = (key, tm, pm, slope, R)
+        _, tm, pm, slope, R = self._h_fit
+        out = np.eye(4)
+        out[:3, :3] = R
+        out[:3, 3] = pm + slope * (self.t - tm)
         return out
 
     # --- the controller's estimates of where things are -----------------------------
@@ -202,6 +241,7 @@ class Room:
         self._head_tick = -1
         self._head = np.eye(4)
         self._tracker_tick = 0
+        self._now_tick = hw.tick
         self.supervisor.start(hw.t, hw.q_measured())
 
     # --- truth ----------------------------------------------------------------------
@@ -229,6 +269,7 @@ class Room:
         self._head_tick = -1
 
     def _truth(self) -> dict[str, np.ndarray]:
+        self.hw.advance(self._now_tick - self.hw.tick)  # the servos, only when a frame is sampled
         th = self.true_tracker_from_head()
         if self.mount == "floor":
             tt = self.tracker_from_robot @ self.hw.robot_from_tool()
@@ -274,7 +315,7 @@ class Room:
         for ts, ms in by_t.items():
             h, tool = ms.get(HEAD), ms.get(TOOL)
             if h is not None:
-                ctx.heads.append((ts, h.pose))
+                ctx.add_head(ts, h.pose)
             if h is not None and tool is not None:
                 ctx.frames.append(Frame(ts, h.pose, tool.pose))
                 ctx.last_tool_t = ts
@@ -297,8 +338,8 @@ class Room:
             if tick >= end_tick:
                 hw.advance(int(end_tick - hw.tick))
                 break
-            hw.advance(int(tick - hw.tick))
-            t = hw.t
+            t = tick * DT
+            self._now_tick = tick
             if tick >= tr_tick:
                 self._tracker_tick = tick + 1
                 frames = self.tracker.step(t, self._truth)
@@ -308,9 +349,11 @@ class Room:
                     if sup.stopped and not was:
                         # a stop raised by a frame reaches the joints in this servo tick,
                         # not at the next control cycle
+                        hw.advance(int(tick - hw.tick))
                         sup.command(t, ctx.q_cmd, hw.q_measured())
             if tick < self._next_ctrl_tick:
                 continue
+            hw.advance(int(tick - hw.tick))
             self._next_ctrl_tick += self._ctrl_ticks
             self.cycles += 1
             ftrue = self._contact()
