@@ -338,7 +338,10 @@ class ForceLoop:
                     return q
             else:
                 self.t_low = None
-            return min(q + c.gain_mm_s_per_n * (c.reference_n - f) * dt, self.upper)
+            # toward the head never faster than the slow approach: if the head has gone, the
+            # coil must not chase it before the loss is detected
+            v = min(c.gain_mm_s_per_n * (c.reference_n - f), c.approach_mm_s)
+            return min(q + v * dt, self.upper)
         if self.state == "retract":
             if q <= self.retract_to:
                 self._set(t, "retracted")

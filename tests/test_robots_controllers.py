@@ -102,11 +102,15 @@ def test_force_loop_contact_and_retraction():
     loop = room.run(C.approach(ctx, fcfg, res.q_goal[3], settle_s=3.0))
     assert loop.state == "force"
     assert abs(room.force_true_n - 4.0) < 0.3
-    # the head leaves the coil: contact lost -> the loop retracts J4
+    assert ctx.q_cmd[3] > q_before  # J4 went forward to the contact
+    q_contact = ctx.q_cmd[3]
+    # the head leaves the coil: contact lost -> the loop retracts J4 by retract_mm
     room.skin = PlaneSkin(scene.skins[0].point_mm - 30.0 * scene.skins[0].normal, scene.skins[0].normal)
-    room.run(None, 6.0)
+    room.run(None, 8.0)
     assert loop.state == "retracted"
-    assert ctx.q_cmd[3] < q_before + 5.0
+    # until the loss is detected the force loop creeps on at no more than the approach speed
+    assert q_contact - fcfg.retract_mm <= loop.retract_to <= q_contact - fcfg.retract_mm + 2.0
+    assert ctx.q_cmd[3] <= loop.retract_to + 0.2
     assert [s for _, s in loop.events][-2:] == ["retract", "retracted"]
 
 
