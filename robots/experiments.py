@@ -524,17 +524,17 @@ def _faulty(task, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, inje
 def fault_run(robot: Robot, target: np.ndarray, skin: PlaneSkin, seed: int, duration_s: float = 6.0) -> FaultResult:
     rng = np.random.default_rng(seed)
     res = FaultResult(seed)
-    drops, spikes = random_faults(rng, duration_s + 30.0, dropouts_per_min=20.0, mean_dropout_s=0.3,
+    drops, spikes = random_faults(rng, duration_s + 10.0, dropouts_per_min=20.0, mean_dropout_s=0.3,
                                   spikes_per_min=15.0, mean_spike_s=0.3, mean_extra_latency_s=0.2)
     res.injected.update(dropout=len(drops), latency_spike=len(spikes))
     fspikes = tuple((float(t), float(t + rng.uniform(0.01, 0.2)), float(rng.uniform(4.0, 12.0)))
-                    for t in rng.uniform(0, duration_s + 30.0, rng.poisson(1.0)))
+                    for t in rng.uniform(0, duration_s + 10.0, rng.poisson(1.0)))
     res.injected.update(force_spike=len(fspikes))
     scene = Scene(robot, [target], [skin], seed=seed, tracker=TrackerConfig(dropouts=drops, latency_spikes=spikes))
     room = scene.room()
     room.sensor = ForceSensor(seed=seed, spikes=fspikes)
     for _ in range(rng.poisson(0.8)):
-        room.head.components.append(Jump(float(rng.uniform(1.0, duration_s + 20.0)), float(rng.uniform(11.0, 25.0)),
+        room.head.components.append(Jump(float(rng.uniform(1.0, duration_s + 10.0)), float(rng.uniform(11.0, 25.0)),
                                          rng.normal(size=3), float(rng.uniform(0.02, 0.15))))
         room.invalidate_head()
         res.injected["head_jump"] += 1
@@ -577,7 +577,7 @@ def fault_run(robot: Robot, target: np.ndarray, skin: PlaneSkin, seed: int, dura
             yield from C.approach(room.ctx, fcfg, r.q_goal[fcfg.axis], settle_s=1.0)
         yield from C.track(room.ctx, target, duration_s, C.TrackConfig())
 
-    t_end = room.t + duration_s + 30.0
+    t_end = room.t + duration_s + 10.0  # the moves before the session, and restarts after stops
     while room.t < t_end:
         room.run(_faulty(session(), rng, lo, hi, res.injected), duration_s=t_end - room.t,
                  until=lambda: room.supervisor.stopped)
