@@ -376,9 +376,10 @@ class Room:
                 q_des[i] = ctx.force_loop.update(ctx, q_des[i])
             sup.command(t, q_des, ctx.q)
             if self.record is not None and self.record_every_cycle:
-                E = self.true_image_from_tool()
+                E = self.true_image_from_tool()  # ground truth, for replaying the errors
                 self.record.append("state", t, q_measured=ctx.q, force_n=f, force_true_n=ftrue,
-                                   image_from_tool_true=E)
+                                   tool_true_position_mm=E[:3, 3], tool_true_rotvec_rad=log_so3(E[:3, :3]),
+                                   stopped=sup.stopped)
             for obs in self.observers:
                 obs(self)
             if task is None and duration_s is None:
