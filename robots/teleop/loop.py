@@ -5,22 +5,31 @@ one-to-one; the probe's contact force, measured by the load cell, is reflected t
 operator's hand along the grip's axis, scaled by n (n = 1 in the thesis), at 1 kHz.
 
 Delay-robust scheme (the thesis left delay, stability and transparency open, Sec. 4.2):
+rate limiting with stale-packet hold, plus a passivity observer on the force channel.
 
 * Yaw, pitch and roll carry no force back (Sec. 3.5: force reflection only along the grip),
-  so they are a one-way position servo: a delay cannot make them unstable, only late. The
-  slave keeps the newest command (older sequence numbers are stale and dropped), holds the
-  wrist where it is when no fresh command arrives for `hold_after_s`, and the supervisor
-  limits the joint speed, so a burst after a gap cannot jerk the probe.
-* The palpation axis closes a force loop through the network twice. On it, the
-  time-domain passivity approach for delayed channels (Ryu & Preusche 2007; `passivity.py`):
-  each side sums the energy entering and leaving the channel at its port and sends its
-  input energy along with every datagram; a side that would output more energy than the
-  other has put in is damped (master) or stops pushing into the tissue (slave). It needs no
-  model of the delay, works the same for constant, jittery or lossy links (an old energy
-  figure is only more conservative), acts only when the loop turns active, and keeps the
-  thesis' position-position mapping. Wave variables (Niemeyer & Slotine 1998) would also be passive for any constant
-  delay, but they turn the mapping into velocity-force, drift in position when packets are
-  lost, and echo waves unless impedance-matched - a worse fit for one-to-one positioning.
+  so they are a one-way position servo: a delay cannot make them unstable, only late.
+* Every datagram carries a sequence number and a timestamp. The slave keeps the newest
+  command (an older sequence number is stale and dropped: jitter reorders datagrams), holds
+  the wrist where it is when no fresh command has arrived for `hold_after_s` (a lost link,
+  a long burst of loss), and resumes when commands return; the supervisor limits every
+  joint's speed, so a jump in the command after a gap becomes a ramp.
+* The palpation axis closes a force loop through the network twice. Its loop gain is the
+  force scale n times the scalp's stiffness over the operator's hand stiffness; with the
+  thesis' n = 1, a soft scalp and the load cell's 1 Hz low-pass (Sec. 2.4) it stays below
+  one and the loop is stable with 0-200 ms round trips and 5 % loss (tests, benchmark).
+* A two-port time-domain passivity observer (Ryu & Preusche 2007; `passivity.py`) always
+  runs: each side counts the energy at its port and sends its input energy with every
+  datagram, so the master knows whether the channel has ever given the operator more
+  energy than the patient's side took in (`max_channel_excess_mj`: > 0 means the delay made
+  the channel active). Its controllers (`passivity=True`: a variable damper on the
+  displayed force, a hold on the palpation reference) are opt-in, because measured here
+  they are not a free lunch: the slave's hold makes the palpation drift behind the master
+  (millimetres after a press, the well-known TDPA position drift), the master's damper
+  chatters, and with n >= 3 at 200 ms neither removes the limit cycle - the device cannot
+  render enough damping (Sec. 3.7: 0.1 Ns/mm). Wave variables (Niemeyer & Slotine 1998)
+  were not chosen: they turn the thesis' one-to-one position mapping into velocity-force,
+  drift under packet loss and echo unless impedance-matched.
 * The virtual surface (Sec. 3.7) is rendered locally on the hand-controller where the probe
   meets the scalp (with the RCM on the entry point, contact begins at palpation 0), so the
   operator feels contact without the round trip; it is passive on its own.
@@ -55,7 +64,7 @@ class TeleopConfig:
     jitter_ms: float = 0.0  # round trip; each direction adds uniform [0, jitter/2]
     loss: float = 0.0
     force_scale: float = 1.0  # n of Fig. 4-4
-    passivity: bool = True
+    passivity: bool = False  # the two-port passivity controllers (the observer always runs)
     virtual_surface: bool = False
     vs_stiffness_n_mm: float = 5.0
     vs_damping_ns_mm: float = 0.06
@@ -248,6 +257,7 @@ class TeleopRun:
     hold_events: list = field(default_factory=list)
     link: dict = field(default_factory=dict)
     dissipated_mj: float = 0.0
+    max_channel_excess_mj: float = 0.0  # the passivity observer: > 0 = the channel made energy
 
     def metrics(self) -> dict:
         return teleop_metrics(self)
@@ -272,6 +282,7 @@ def run_simulated(master_script: str | Script, config: TeleopConfig | None = Non
     log = {k: np.zeros((n, 4)) for k in ("intent", "master", "wrist")}
     f_true, f_meas, f_disp = np.zeros(n), np.zeros(n), np.zeros(n)
     holding, miss, ts = np.zeros(n, bool), np.zeros(n), np.arange(n) * cfg.dt
+    excess = 0.0
     for k in range(n):
         t = ts[k]
         intent = scr(t)
@@ -283,11 +294,12 @@ def run_simulated(master_script: str | Script, config: TeleopConfig | None = Non
         log["wrist"][k] = master_from_wrist(slave.servo.q, wrist)
         f_true[k], f_meas[k], f_disp[k] = slave.force_n, fb.values[0], master.force_display_n
         holding[k], miss[k] = slave.holding, slave.rcm_miss_mm
+        excess = max(excess, master.pc.port.excess)
     sup = slave.supervisor
     return TeleopRun(cfg, scr.name, scr.hold_s, ts, log["intent"], log["master"], log["wrist"], f_true, f_meas, f_disp,
                      holding, miss, sup.stop_reason.value if sup.stop_reason else None, slave.hold_events,
                      {"sent": link.sent, "dropped": link.dropped, "stale": [master.receiver.stale, slave.receiver.stale]},
-                     master.pc.dissipated_mj)
+                     master.pc.dissipated_mj, excess)
 
 
 def teleop_metrics(run: TeleopRun) -> dict:
@@ -330,7 +342,8 @@ def teleop_metrics(run: TeleopRun) -> dict:
         "mean_contact_force_n": float(np.mean(run.force_true_n[run.force_true_n > 0])) if np.any(run.force_true_n > 0) else 0.0,
         "stable": stable,
         "stability": {"finite": bool(finite), "supervisor_stop": run.stop_reason, "final_hold_peak_to_peak": ptp,
-                      "passivity_dissipated_mj": run.dissipated_mj},
+                      "passivity_dissipated_mj": float(run.dissipated_mj),
+                      "max_channel_excess_mj": float(run.max_channel_excess_mj)},
         "max_rcm_miss_mm": float(np.max(run.rcm_miss_mm)),
         "hold_events": len([e for e in run.hold_events if e[1] == "hold"]),
         "link": run.link,

@@ -206,8 +206,8 @@ def step(contact_mm: float, speed: float = 1.0) -> Script:
 
 
 def sinusoid(contact_mm: float, speed: float = 1.0) -> Script:
-    """Pressed 1.5 mm into the scalp, one 4 s period of sines on every axis (yaw and pitch
-    3 deg, roll 10 deg, slide 0.5 mm: within the speed limits), then a hold."""
+    """Pressed 1.5 mm into the scalp, one 4 s period of sines on every axis (yaw 3 deg, pitch
+    1.5 deg at twice the rate, roll 10 deg, slide 0.5 mm: within the speed limits), then a hold."""
     k = 1.0 / speed
     t_press, t_end, t_hold = 1.5 * k, 5.5 * k, 1.5 * k
     w0 = 2 * math.pi / (4.0 * k)
@@ -216,7 +216,7 @@ def sinusoid(contact_mm: float, speed: float = 1.0) -> Script:
         s = contact_mm - 1.0 + 2.5 * _smooth(t, 0.2 * k, t_press)
         if t_press < t < t_end:
             w = w0 * (t - t_press)
-            return np.array([math.radians(3) * math.sin(w), math.radians(3) * math.sin(2 * w),
+            return np.array([math.radians(3) * math.sin(w), math.radians(1.5) * math.sin(2 * w),
                              math.radians(10) * math.sin(w), s + 0.5 * math.sin(w)])
         return np.array([0.0, 0.0, 0.0, s])
 

@@ -111,10 +111,12 @@ def run_udp(master_script: str, config: TeleopConfig | None = None, *, duration_
         n = int(round(T / cfg.dt)) + 1
         rows = []
         k = 0
+        excess = 0.0
         while k < n:
             now = time.monotonic() - epoch
             packets = ep.receive()
             while k < n and k * cfg.dt <= now:
+                excess = max(excess, master.pc.port.excess)
                 t = k * cfg.dt
                 intent = scr(t)
                 cmd = master.step(t, intent, packets)
@@ -145,4 +147,4 @@ def run_udp(master_script: str, config: TeleopConfig | None = None, *, duration_
                      {"transport": "udp", "master_port": master_port, "slave_port": port, "sent": [ep.sent, res["sent"]],
                       "dropped": [ep.dropped, res["dropped"]], "stale": [master.receiver.stale, res["stale"]],
                       "received": [master.receiver.received, res["received"]]},
-                     master.pc.dissipated_mj)
+                     master.pc.dissipated_mj, excess)
