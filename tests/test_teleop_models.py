@@ -159,3 +159,15 @@ def test_simlink_delivers_late_and_receiver_drops_stale():
     assert r.accept(Packet(COMMAND, 5, 0.0, ()), 0.0)
     assert not r.accept(Packet(COMMAND, 4, 0.0, ()), 0.1)  # older: stale
     assert r.stale == 1 and r.latest[COMMAND].seq == 5
+
+
+def test_hand_controller_from_grip_tip():
+    hc = HandController()
+    q = np.array([12 * DEG, -7 * DEG, 4 * DEG, 9.0])
+    tip = hc.centre_from_grip(q)[:3, 3]
+    assert np.allclose(hc.from_tip(tip, roll=4 * DEG), q, atol=1e-9)
+    # a tip outside the cone is brought back onto it, keeping its direction of tilt
+    far = hc.from_tip(np.array([100.0, 0.0, 20.0]))
+    assert hc.tilt(far) == pytest.approx(35 * DEG, abs=1e-6) and far[0] == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="centre of motion"):
+        hc.from_tip(np.zeros(3))

@@ -4,10 +4,12 @@ Ch. 4), shown as a gauge and a plot.
 
 Self-contained: `add_teleop_panel(server)` adds the GUI folder, the device, the handle and
 the wrist's probe to a viser server (or to one client's `gui`/`scene`) and starts the loop
-(`robots.teleop.live.LiveTeleop`) in a background thread. The handle is free in 6 DOF; its
-pose is projected onto the hand-controller's 4 DOF (cone of 70 deg, +-30 deg roll, 32 mm
-slide), which is what the drawn grip shows and what the wrist follows. The handle is
-polled (20 Hz), so a drag in the browser and a pose set from Python both drive it.
+(`robots.teleop.live.LiveTeleop`) in a background thread. The handle is the grip's tip, as
+a hand holds it: dragging it pivots the grip about the device's centre of motion (yaw and
+pitch inside the 70 deg cone) and slides it along its axis (32 mm); roll (+-30 deg) is a
+slider. The drawn grip shows the device where the hand and the reflected force put it; the
+wrist follows that. The handle is polled (20 Hz), so a drag in the browser and a pose set
+from Python both drive it.
 """
 
 from __future__ import annotations
@@ -57,17 +59,17 @@ class TeleopPanel:
         """scene_from_grip for hand-controller joints q."""
         return self.scene_from_master @ self.device.centre_from_grip(q, GRIP_LENGTH_MM)
 
+    roll_deg: float = 0.0
+
     def set_handle(self, q: np.ndarray) -> None:
         """Put the handle (the operator's hand) at hand-controller joints q, from Python."""
-        T = self.master_pose(self.device.clamp(q))
-        self.handle.wxyz = _wxyz(T[:3, :3])
-        self.handle.position = T[:3, 3]
+        q = self.device.clamp(q)
+        self.roll_deg = float(np.degrees(q[2]))
+        self.handle.position = self.master_pose(q)[:3, 3]
 
     def intent_from_handle(self) -> np.ndarray:
-        T = np.eye(4)
-        T[:3, :3] = vtf.SO3(np.asarray(self.handle.wxyz)).as_matrix()
-        T[:3, 3] = np.asarray(self.handle.position)
-        return self.device.from_pose(np.linalg.inv(self.scene_from_master) @ T, GRIP_LENGTH_MM)
+        tip = (np.linalg.inv(self.scene_from_master) @ np.append(np.asarray(self.handle.position, float), 1.0))[:3]
+        return self.device.from_tip(tip, np.radians(self.roll_deg), GRIP_LENGTH_MM)
 
     def close(self) -> None:
         self._stop.set()
@@ -87,12 +89,14 @@ def add_teleop_panel(
     scene=None,
     root: str = "/teleop",
     start: bool = True,
+    draw_scalp: bool = False,
 ) -> TeleopPanel:
     """Add the tele-operation panel. `wrist`: a najafi2009 model placed with its RCM on the
     scalp entry point (default: Najafi2009() at Colin27's vertex); `scene_from_robot`: where
     its robot frame is in the scene (default the wrist's `head_from_robot`, for a scene drawn
     in head/image mm); the hand-controller sits `master_offset_mm` from the entry point, with
-    its axes parallel to the wrist's (same motion, same direction, Sec. 4.2)."""
+    its axes parallel to the wrist's (same motion, same direction, Sec. 4.2). `draw_scalp`
+    draws the contact model's scalp sphere (for a scene without a head)."""
     if wrist is None:
         from robots.najafi2009 import Najafi2009
 
@@ -107,6 +111,10 @@ def add_teleop_panel(
 
     # --- scene: the wrist's probe, the entry point, the hand-controller and its handle -------
     scene.add_icosphere(f"{root}/rcm", radius=2.0, color=(255, 200, 0), position=T_sr[:3, 3])
+    if draw_scalp:
+        sc = live.slave.scalp
+        scene.add_icosphere(f"{root}/scalp", radius=sc.radius_mm, color=(230, 190, 170), subdivisions=4, opacity=0.5,
+                            position=(T_sr @ np.append(sc.centre_mm, 1.0))[:3])
     probe = _cylinder(6.0, -90.0, 0.0)  # from the tip (tool origin) back up the probe axis
     probe_node = scene.add_mesh_simple(f"{root}/probe", probe.vertices, probe.faces, color=(120, 180, 255))
     scene.add_frame(f"{root}/master", axes_length=15.0, axes_radius=0.8, position=T_sm[:3, 3], wxyz=_wxyz(T_sm[:3, :3]))
@@ -119,7 +127,8 @@ def add_teleop_panel(
     scene.add_line_segments(f"{root}/master/cone", segs, (150, 150, 150), thickness=0.6)
     grip = _cylinder(5.0, -(GRIP_LENGTH_MM - 10.0), 0.0)
     grip_node = scene.add_mesh_simple(f"{root}/grip", grip.vertices, grip.faces, color=(255, 140, 80))
-    handle = scene.add_transform_controls(f"{root}/handle", scale=35.0, line_width=3.0)
+    handle = scene.add_transform_controls(f"{root}/handle", scale=40.0, line_width=4.0, disable_rotations=True,
+                                          wxyz=_wxyz(T_sm[:3, :3]))
 
     # --- GUI ---------------------------------------------------------------------------------
     with gui.add_folder("Tele-operation", expand_by_default=True):
@@ -130,11 +139,12 @@ def add_teleop_panel(
             (np.zeros(2), np.zeros(2), np.zeros(2)),
             (viser.uplot.Series(label="t (s)"), viser.uplot.Series(label="contact (N)", stroke="red", width=2),
              viser.uplot.Series(label="felt (N)", stroke="blue", width=2)),
-            title="Force along the probe", aspect=2.0,
+            title="Force along the probe", aspect=2.0, scales={"x": viser.uplot.Scale(time=False)},
         )
         delay = gui.add_slider("Round trip (ms)", 0, 400, 10, 0)
         jitter = gui.add_slider("Jitter (ms)", 0, 50, 1, 0)
         loss = gui.add_slider("Loss (%)", 0, 20, 1, 0)
+        roll = gui.add_slider("Roll (deg)", -30.0, 30.0, 1.0, 0.0)
         scale = gui.add_slider("Force scale n", 0.0, 3.0, 0.1, 1.0)
         home = gui.add_button("Hand-controller to home")
         reset = gui.add_button("Reset stop", color="red")
@@ -148,7 +158,16 @@ def add_teleop_panel(
     for s in (delay, jitter, loss):
         s.on_update(_link)
     scale.on_update(lambda _: live.set_force_scale(float(scale.value)))
-    home.on_click(lambda _: panel.set_handle(np.array([0.0, 0.0, 0.0, live.master.contact_slide_mm - 5.0])))
+
+    def _roll(_):
+        panel.roll_deg = float(roll.value)
+
+    roll.on_update(_roll)
+    def _home(_):
+        panel.set_handle(np.array([0.0, 0.0, 0.0, live.master.contact_slide_mm - 5.0]))
+        roll.value = 0.0
+
+    home.on_click(_home)
     reset.on_click(lambda _: live.reset_stop("browser operator"))
 
     def _refresh() -> None:
@@ -180,12 +199,22 @@ def add_teleop_panel(
     return panel
 
 
+def look_at_teleop(client, panel: TeleopPanel, distance_mm: float = 420.0) -> None:
+    """Point a client's camera at the head and the hand-controller, from the subject's front."""
+    a, b = panel.scene_from_robot[:3, 3], panel.scene_from_master[:3, 3]
+    c = 0.5 * (a + b) - np.array([0.0, 0.0, 30.0])
+    client.camera.up_direction = (0.0, 0.0, 1.0)
+    client.camera.position = c + np.array([0.0, -distance_mm, 40.0])
+    client.camera.look_at = c
+
+
 def main() -> None:  # a stand-alone tele-operation page: python -m app.panels.teleop
     import time
 
     server = viser.ViserServer(host="127.0.0.1", port=8080)
     server.gui.configure_theme(show_share_button=False)
-    add_teleop_panel(server)
+    panel = add_teleop_panel(server, draw_scalp=True)
+    server.on_client_connect(lambda client: look_at_teleop(client, panel))
     print(f"tele-operation on http://127.0.0.1:{server.get_port()}")
     while True:
         time.sleep(1.0)

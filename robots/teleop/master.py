@@ -107,6 +107,22 @@ class HandController:
         return self.clamp(np.array([yaw, pitch, roll, slide]))
 
 
+    def from_tip(self, tip_mm, roll: float = 0.0, grip_length_mm: float = 60.0) -> np.ndarray:
+        """Joints from where the grip's tip is (centre frame) - how a hand moves a grip that
+        pivots about a fixed centre: the direction gives yaw and pitch, the distance the
+        slide; roll is given separately."""
+        p = np.asarray(tip_mm, float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError("the grip tip must be three finite numbers (mm)")
+        r = float(np.linalg.norm(p))
+        if r < 1e-9:
+            raise ValueError("the grip tip cannot sit on the centre of motion")
+        z = p / r
+        pitch = math.asin(max(-1.0, min(1.0, z[0])))
+        yaw = math.atan2(-z[1], z[2])
+        return self.clamp(np.array([yaw, pitch, roll, r - grip_length_mm]))
+
+
 def _rx(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
