@@ -29,7 +29,10 @@ the tracker measurements' timestamps.
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
+import threading
 from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
@@ -38,7 +41,7 @@ from typing import Callable, Iterable, Literal, Protocol
 import numpy as np
 
 from robots.rigid import pose_difference
-from robots.tracking import HEAD, Measurement
+from robots.tracking import HEAD, Measurement, marker_name
 
 
 class State(str, Enum):
@@ -78,6 +81,7 @@ class SafetyLimits:
     head_jump_deg: float = 5.0
     max_head_speed_mm_s: float = 20.0
     head_speed_window_s: float = 0.25  # over 0.25 s, 0.25 mm noise reads as ~1.4 mm/s RMS
+    head_speed_noise_mm: float = 1.5  # ~4x the RMS difference of two 0.25 mm RMS frames
     tracker_timeout_s: float = 0.2
     on_target_mm: float = 1.0
     on_target_deg: float = 2.0
@@ -90,6 +94,7 @@ class SafetyLimits:
 
     def __post_init__(self) -> None:
         positive = ["max_force_n", "head_jump_mm", "head_jump_deg", "max_head_speed_mm_s", "head_speed_window_s",
+                    "head_speed_noise_mm",
                     "tracker_timeout_s", "on_target_mm", "on_target_deg", "max_command_interval_s", "hold_after_s"]
         for name in positive:
             v = getattr(self, name)
@@ -114,6 +119,18 @@ class SupervisorEvent:
 
 
 _TOKEN = object()  # only this module can mint SafeCommands
+
+
+def _locked(method):
+    """One caller at a time: the tracker client's thread, the control loop and the operator's
+    UI may all call the supervisor."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return wrapper
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,6 +181,7 @@ class Supervisor:
         on_event: Callable[[SupervisorEvent], None] | None = None,
     ) -> None:
         self.limits = SafetyLimits() if limits is None else limits
+        self._lock = threading.RLock()
         self.lower = np.array(robot.lower, float)
         self.upper = np.array(robot.upper, float)
         self.max_speed = np.array(robot.max_speed, float)
@@ -174,6 +192,13 @@ class Supervisor:
             raise ValueError("every joint needs finite limits with lower < upper")
         if not (np.all(np.isfinite(self.max_speed)) and np.all(self.max_speed > 0)):
             raise ValueError("every joint needs a finite max_speed > 0")
+        # the hot path works on Python floats: for a handful of joints that beats numpy calls
+        self._lo = self.lower.tolist()
+        self._hi = self.upper.tolist()
+        margin = self.limits.joint_fault_margin * (self.upper - self.lower)
+        self._lo_fault = (self.lower - margin).tolist()
+        self._hi_fault = (self.upper + margin).tolist()
+        self._vlim = (self.max_speed * self.limits.speed_fraction).tolist()
         joints = getattr(robot, "joints", None)
         self.names = [j.name for j in joints] if joints else [f"J{i + 1}" for i in range(n)]
         self.head = head
@@ -188,15 +213,15 @@ class Supervisor:
         self._seq = 0
         self._t_start: float | None = None
         self._t_last: float | None = None
-        self._q_last: np.ndarray | None = None
-        self._q_meas: np.ndarray | None = None
-        self._q_hold: np.ndarray | None = None
+        self._q_last: list[float] | None = None
+        self._q_meas: list[float] | None = None
+        self._q_hold: list[float] | None = None
         self._t_moved = -math.inf
         self._was_clamped = False
         self._was_speed_limited = False
         self._last_valid: dict[str, float] = {}
         self._head_prev: Measurement | None = None
-        self._head_window: deque[tuple[float, np.ndarray]] = deque()
+        self._head_window: deque[tuple[float, float, float, float]] = deque()
         self._on_target_since: float | None = None
         self._force_n: float | None = None
         self._last_error = (math.nan, math.nan)
@@ -222,13 +247,18 @@ class Supervisor:
         self.stop_reason = reason
         self._stop_reasons = {reason}
         q = self._q_meas if self._q_meas is not None else self._q_last
-        self._q_hold = None if q is None else np.clip(q, self.lower, self.upper)
+        self._q_hold = None if q is None else self._clip(q)
         self._on_target_since = None
         self._emit(t, "stop", reason, message, **data)
 
+    def _clip(self, q: list[float]) -> list[float]:
+        return [a if v < a else b if v > b else v for v, a, b in zip(q, self._lo, self._hi)]
+
+    @_locked
     def operator_stop(self, t: float, note: str = "") -> None:
         self._stop(t, StopReason.OPERATOR, "operator stop" + (f": {note}" if note else ""))
 
+    @_locked
     def reset(self, t: float, operator: str) -> None:
         """Leave the stopped state: an explicit operator action, named in the record."""
         if not isinstance(operator, str) or not operator.strip():
@@ -246,11 +276,13 @@ class Supervisor:
         self._head_window.clear()
         self._emit(t, "reset", prev, f"reset by {operator}", operator=operator)
 
+    @_locked
     def require(self, names: Iterable[str]) -> None:
         """Markers whose loss stops the robot (e.g. add the tool marker in closed loop)."""
         self.required = tuple(names)
 
     # --- watchdog and sensors ---------------------------------------------------------
+    @_locked
     def check(self, t: float) -> None:
         """Stop if a required marker has no fresh valid frame (sampled within the timeout)."""
         if self._t_start is None:
@@ -263,40 +295,59 @@ class Supervisor:
                            f"no valid {name} frame for {age * 1000:.0f} ms (limit {self.limits.tracker_timeout_s * 1000:.0f} ms)",
                            marker=name, age_s=age)
 
-    def observe(self, m: Measurement) -> None:
-        """A tracker measurement (sample time in `m.timestamp`)."""
+    @_locked
+    def observe(self, m: Measurement, now: float | None = None) -> None:
+        """A tracker measurement. Its sample time `m.timestamp` must be on the supervisor's
+        clock (re-stamp a real tracker's frames with their local arrival time). A stop it
+        causes is dated `now`, else `m.received`, else the sample time."""
         if m.valid and m.pose is not None:
-            if m.timestamp > self._last_valid.get(m.name, -math.inf):
-                self._last_valid[m.name] = m.timestamp
-            if m.name == self.head:
-                self._observe_head(m)
+            name = marker_name(m.name)  # "HeadMarkerToTracker" (OpenIGTLink) is "HeadMarker"
+            if m.timestamp > self._last_valid.get(name, -math.inf):
+                self._last_valid[name] = m.timestamp
+            if name == self.head:
+                self._observe_head(m, now if now is not None else m.received if m.received is not None else m.timestamp)
 
-    def _observe_head(self, m: Measurement) -> None:
+    def _observe_head(self, m: Measurement, now: float) -> None:
         lim = self.limits
         prev = self._head_prev
         if prev is not None and m.timestamp <= prev.timestamp:
             return  # late or repeated frame: no new information about motion
         t = m.timestamp
-        p = m.pose[:3, 3].copy()
+        p = m.pose[:3, 3].tolist()
         if prev is not None:
             d_mm, d_rad = pose_difference(m.pose, prev.pose)
             if d_mm > lim.head_jump_mm or math.degrees(d_rad) > lim.head_jump_deg:
-                self._stop(t, StopReason.HEAD_JUMP,
+                self._stop(now, StopReason.HEAD_JUMP,
                            f"head moved {d_mm:.1f} mm / {math.degrees(d_rad):.1f} deg between frames "
                            f"(limit {lim.head_jump_mm:g} mm / {lim.head_jump_deg:g} deg)",
-                           moved_mm=d_mm, rotated_deg=math.degrees(d_rad), dt_s=t - prev.timestamp)
+                           moved_mm=d_mm, rotated_deg=math.degrees(d_rad), dt_s=t - prev.timestamp, sampled_at=t)
         self._head_prev = m
+        # Speed against every earlier frame in the window: over half the window or more the
+        # plain average; over shorter spans (right after a start, a reset or a gap) less a
+        # noise allowance, so a jump is caught within a frame or two without the 0.25 mm
+        # tracker noise ever reading as speed.
         w = self._head_window
-        w.append((t, p))
+        x, y, z = p
+        w.append((t, x, y, z))
         while len(w) > 2 and t - w[1][0] >= lim.head_speed_window_s:
             w.popleft()
-        span = t - w[0][0]
-        if span >= 0.5 * lim.head_speed_window_s:
-            speed = float(np.linalg.norm(p - w[0][1])) / span
-            if speed > lim.max_head_speed_mm_s:
-                self._stop(t, StopReason.HEAD_SPEED,
-                           f"head speed {speed:.1f} mm/s (limit {lim.max_head_speed_mm_s:g} mm/s)", speed_mm_s=speed)
+        half = 0.5 * lim.head_speed_window_s
+        worst = 0.0
+        # the oldest frame and the 8 newest (at 60 Hz that is all of them; a faster tracker
+        # must not make this loop long)
+        for ts, px, py, pz in (w[0], *itertools.islice(reversed(w), 8)):
+            span = t - ts
+            if span <= 1e-6:
+                continue
+            d = math.sqrt((x - px) ** 2 + (y - py) ** 2 + (z - pz) ** 2)
+            v = d / span if span >= half else (d - lim.head_speed_noise_mm) / span
+            worst = max(worst, v)
+        if worst > lim.max_head_speed_mm_s:
+            self._stop(now, StopReason.HEAD_SPEED,
+                       f"head speed {worst:.1f} mm/s (limit {lim.max_head_speed_mm_s:g} mm/s)",
+                       speed_mm_s=worst, sampled_at=t)
 
+    @_locked
     def observe_force(self, t: float, force_n: float) -> None:
         """The contact force along the tool's approach axis (N, pressing positive)."""
         f = float(force_n)
@@ -308,30 +359,32 @@ class Supervisor:
                        force_n=f)
 
     # --- the joint command filter -----------------------------------------------------
+    @_locked
     def start(self, t: float, q_measured: np.ndarray) -> None:
         """Where the joints are when supervision begins (also done by the first command)."""
-        q = self._vector(q_measured, "q_measured")
-        if not np.all(np.isfinite(q)):
+        q = self._list(q_measured, "q_measured")
+        if not math.isfinite(sum(q)):
             raise ValueError("q_measured must be finite to start supervision")
         self._q_meas = q
-        self._q_last = np.clip(q, self.lower, self.upper)
+        self._q_last = self._clip(q)
         self._t_last = t
         self._t_start = t
 
-    def _vector(self, q, what: str) -> np.ndarray:
-        q = np.array(q, float)
-        if q.shape != self.lower.shape:
-            raise ValueError(f"{what} has {q.size} values; the robot has {self.lower.size} joints ({', '.join(self.names)})")
-        return q
+    def _list(self, q, what: str) -> list[float]:
+        a = q if type(q) is np.ndarray and q.dtype == np.float64 else np.asarray(q, dtype=float)
+        if a.shape != self.lower.shape:
+            raise ValueError(f"{what} has {a.size} values; the robot has {self.lower.size} joints ({', '.join(self.names)})")
+        return a.tolist()
 
+    @_locked
     def command(self, t: float, q_desired: np.ndarray, q_measured: np.ndarray | None = None) -> SafeCommand:
         """Filter a joint command; returns what may reach the joints (and sends it to the sink)."""
-        qd = self._vector(q_desired, "q_desired")
+        qd = self._list(q_desired, "q_desired")
         if q_measured is None:
             self._q_meas = None  # unknown: a stop holds the last command
         else:
-            qm = self._vector(q_measured, "q_measured")
-            if self._q_last is None and np.all(np.isfinite(qm)):
+            qm = self._list(q_measured, "q_measured")
+            if self._q_last is None and math.isfinite(sum(qm)):
                 self.start(t, qm)
             self._check_measured(t, qm)
         if self._q_last is None:
@@ -339,20 +392,21 @@ class Supervisor:
         self.check(t)
         clamped: tuple[str, ...] = ()
         limited = False
-        if not self.stopped and not np.all(np.isfinite(qd)):
+        if not self.stopped and not math.isfinite(sum(qd)):
             self._stop(t, StopReason.INVALID_COMMAND, "joint command contains NaN or inf")
         if not self.stopped:
-            out = (qd < self.lower) | (qd > self.upper)
-            if out.any():
-                clamped = tuple(n for n, o in zip(self.names, out) if o)
+            lo, hi = self._lo, self._hi
+            out = [i for i, v in enumerate(qd) if v < lo[i] or v > hi[i]]
+            if out:
+                clamped = tuple(self.names[i] for i in out)
                 if self.limits.out_of_limits == "reject":
                     self._stop(t, StopReason.JOINT_LIMIT, f"command outside the limits of {', '.join(clamped)}",
-                               joints=list(clamped), q_desired=qd.tolist())
+                               joints=list(clamped), q_desired=qd)
                 else:
                     if not self._was_clamped:
                         self._emit(t, "clamped", None, f"command clamped to the limits of {', '.join(clamped)}",
-                                   joints=list(clamped), q_desired=qd.tolist())
-                    qd = np.clip(qd, self.lower, self.upper)
+                                   joints=list(clamped), q_desired=qd)
+                    qd = self._clip(qd)
             self._was_clamped = bool(clamped)
         if self.stopped:
             q = self._q_hold if self._q_hold is not None else self._q_last
@@ -361,19 +415,22 @@ class Supervisor:
             self._t_last = t
             return self._issue(t, q, hold=True)
         dt = min(max(t - self._t_last, 0.0), self.limits.max_command_interval_s)
-        step = qd - self._q_last
-        allowed = self.max_speed * self.limits.speed_fraction * dt
-        big = np.abs(step) > allowed
-        if big.any():
-            scale = float(np.min(np.where(big, allowed / np.maximum(np.abs(step), 1e-300), 1.0)))
-            step = step * scale
+        q_last = self._q_last
+        steps = [a - b for a, b in zip(qd, q_last)]
+        scale = 1.0
+        slow: list[str] = []
+        for i, (st, v) in enumerate(zip(steps, self._vlim)):
+            a = v * dt
+            if abs(st) > a:
+                scale = min(scale, a / abs(st))
+                slow.append(self.names[i])
+        if slow:
             limited = True
             if not self._was_speed_limited:
-                self._emit(t, "speed_limited", None, "command slowed to the joint speed limits",
-                           joints=[n for n, b in zip(self.names, big) if b])
+                self._emit(t, "speed_limited", None, "command slowed to the joint speed limits", joints=slow)
         self._was_speed_limited = limited
-        q = np.clip(self._q_last + step, self.lower, self.upper)
-        moved = bool(np.any(np.abs(q - self._q_last) > 1e-9))
+        q = self._clip([b + st * scale for b, st in zip(q_last, steps)])
+        moved = any(abs(a - b) > 1e-9 for a, b in zip(q, q_last))
         if moved:
             self._t_moved = t
         new_state = State.MOVING if moved or t - self._t_moved < self.limits.hold_after_s else State.HOLDING
@@ -384,28 +441,28 @@ class Supervisor:
         self._t_last = t
         return self._issue(t, q, clamped=clamped, speed_limited=limited)
 
-    def _check_measured(self, t: float, qm: np.ndarray) -> None:
-        if not np.all(np.isfinite(qm)):
+    def _check_measured(self, t: float, qm: list[float]) -> None:
+        if not math.isfinite(sum(qm)):
             self._stop(t, StopReason.JOINT_FAULT, "joint encoders read NaN or inf")
             return
         self._q_meas = qm
-        margin = self.limits.joint_fault_margin * (self.upper - self.lower)
-        bad = (qm < self.lower - margin) | (qm > self.upper + margin)
-        if bad.any():
-            names = [n for n, b in zip(self.names, bad) if b]
-            self._stop(t, StopReason.JOINT_FAULT, f"measured joints outside their limits: {', '.join(names)}",
-                       joints=names, q_measured=qm.tolist())
+        lo, hi = self._lo_fault, self._hi_fault
+        bad = [self.names[i] for i, v in enumerate(qm) if v < lo[i] or v > hi[i]]
+        if bad:
+            self._stop(t, StopReason.JOINT_FAULT, f"measured joints outside their limits: {', '.join(bad)}",
+                       joints=bad, q_measured=qm)
 
-    def _issue(self, t: float, q: np.ndarray, **kw) -> SafeCommand:
+    def _issue(self, t: float, q: list[float], **kw) -> SafeCommand:
         self._seq += 1
-        q = q.copy()
-        q.flags.writeable = False
-        cmd = SafeCommand(float(t), q, self._seq, self.state, _token=_TOKEN, **kw)
+        a = np.array(q)
+        a.flags.writeable = False
+        cmd = SafeCommand(float(t), a, self._seq, self.state, _token=_TOKEN, **kw)
         if self.sink is not None:
             self.sink(cmd)
         return cmd
 
     # --- stimulation gate -------------------------------------------------------------
+    @_locked
     def target_error(self, t: float, position_error_mm: float, orientation_error_deg: float) -> bool:
         """Report the tool's current error to its target (each cycle); True if on target."""
         on = (math.isfinite(position_error_mm) and math.isfinite(orientation_error_deg)
@@ -417,6 +474,7 @@ class Supervisor:
         self._last_error = (position_error_mm, orientation_error_deg)
         return on
 
+    @_locked
     def may_stimulate(self, t: float, position_error_mm: float | None = None,
                       orientation_error_deg: float | None = None) -> Gate:
         """May a stimulus fire now? Recorded as an event either way."""

@@ -14,8 +14,9 @@ Error model (defaults), after the seeds:
 - frames at `rate_hz` (default 60 Hz; Zorn's Polaris ran at 30 Hz), each delivered
   `latency_s` after it was sampled, in order (a latency spike delays the frames behind
   it too).
-- occlusion: per marker, a rule of its true pose (default: the tool marker is hidden when
-  its normal turns more than 60 deg away from the camera), plus scheduled dropouts.
+- occlusion: per marker, a rule of its true pose (default: the tool marker, facing the
+  tool's -z, is hidden when it turns more than 60 deg away from the camera), plus
+  scheduled dropouts.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Callable, Iterable, Mapping
 
 import numpy as np
 
-from robots.rigid import exp_so3
+from robots.rigid import exp_so3_many
 from robots.tracking import TOOL, Measurement
 
 OcclusionRule = Callable[[np.ndarray], bool]  # True: the marker is hidden at this true pose
@@ -104,7 +105,10 @@ class LatencySpike:
 
 
 def _default_occlusion() -> dict[str, OcclusionRule]:
-    return {TOOL: FacingAway(60.0)}
+    # The tool's pose is taken to be tracker_from_tool (DESIGN.md: tool z points into the
+    # head), with its marker on the back of the coil or transducer, facing -z. Pass your
+    # own rule when the pose you give is a marker frame with its own normal.
+    return {TOOL: FacingAway(60.0, normal=(0.0, 0.0, -1.0))}
 
 
 @dataclass
@@ -194,23 +198,20 @@ class SimulatedTracker:
         """One frame sampled at time t from the true poses `truth` (name -> tracker_from_marker)."""
         cfg = self.config
         names = list(truth)
-        noise = self.rng.standard_normal((len(names), 6))
-        drift = self.drift_mm(t)
-        sp, sr = cfg.position_sigma_mm, cfg.rotation_sigma_rad
-        out = []
-        for i, name in enumerate(names):
-            T = np.asarray(truth[name], float)
-            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-                raise ValueError(f"true pose of {name!r} must be a finite 4x4 matrix")
-            if not self.visible(t, name, T):
-                out.append(Measurement(t, name, None, False))
-                continue
-            M = np.empty((4, 4))
-            M[:3, :3] = exp_so3(sr * noise[i, 3:]) @ T[:3, :3]
-            M[:3, 3] = T[:3, 3] + sp * noise[i, :3] + drift
-            M[3] = (0.0, 0.0, 0.0, 1.0)
-            out.append(Measurement(t, name, M, True))
-        return out
+        n = len(names)
+        if n == 0:
+            return []
+        Ts = np.array([truth[k] for k in names], dtype=float)
+        if Ts.shape != (n, 4, 4) or not np.isfinite(Ts).all():
+            bad = next(k for k in names if np.shape(truth[k]) != (4, 4) or not np.all(np.isfinite(truth[k])))
+            raise ValueError(f"true pose of {bad!r} must be a finite 4x4 matrix")
+        noise = self.rng.standard_normal((n, 6))
+        M = np.empty((n, 4, 4))
+        M[:, :3, :3] = exp_so3_many(cfg.rotation_sigma_rad * noise[:, 3:]) @ Ts[:, :3, :3]
+        M[:, :3, 3] = Ts[:, :3, 3] + cfg.position_sigma_mm * noise[:, :3] + self.drift_mm(t)
+        M[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        return [Measurement(t, k, M[i], True) if self.visible(t, k, Ts[i]) else Measurement(t, k, None, False)
+                for i, k in enumerate(names)]
 
     # --- the camera running in time ---------------------------------------------------
     def step(
