@@ -41,9 +41,9 @@ all motors, i.e. from [-35, -35, -90, -90] to [35, 35, 90, 90] deg" (Fig. 2-9) f
 +-25 deg yaw/pitch of Table 2-1. With the two-plane closure, the +-25 deg box needs motor
 angles up to 35.05 deg at alpha = 20 deg (exactly 35 deg at alpha = 19.92 deg); the corners
 (+-25, +-25) set the bound, the single axes need only 26.4 deg. The other reading, Eq. 2.2
-alone mapping 25 deg to 35 deg (alpha = 48.2 deg), would need 77 deg at the corners, with
-the probe line within 0.2 deg of an input axis (the pantographs' singularity, Sec. 2.3):
-not a usable design. alpha = 20 deg puts the input shafts (192 mm footprint) 35 mm above O,
+alone mapping 25 deg to 35 deg (alpha = 48.2 deg), would need 77 deg at the corners, the
+probe line coming within 22 deg of an input axis, where that pantograph folds flat (the
+singularity of Sec. 2.3); at alpha = 20 deg the closest approach is 47 deg. alpha = 20 deg puts the input shafts (192 mm footprint) 35 mm above O,
 the remote centre "outside the wrist mechanism" (Sec. 2.1).
 
 The positioning stage (the thesis's 3-DOF SCARA) is modelled as an XYZ carriage that is
@@ -60,7 +60,7 @@ import numpy as np
 import pinocchio as pin
 
 from robots import urdf_draw as ud
-from robots.base import IKResult, IKStatus, Joint, Robot
+from robots.base import IKResult, IKStatus, Joint, Robot, pose_from_point_axis
 
 # alpha: the +-25 deg yaw/pitch box fits the +-35 deg motor range of Fig. 2-9 (module notes)
 ALPHA_DEG_DEFAULT = 20.0
@@ -108,6 +108,15 @@ def _rot(u: np.ndarray, t: float) -> np.ndarray:
         [x * y * v + z * s, y * y * v + c, y * z * v - x * s],
         [x * z * v - y * s, y * z * v + x * s, z * z * v + c],
     ])
+
+
+def _cross(a, b) -> np.ndarray:
+    """3-vector cross product (np.cross costs ~10x more for single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _det3(R) -> float:
+    return float(R[0] @ _cross(R[1], R[2]))
 
 
 def _wrap(a: float) -> float:
@@ -226,7 +235,7 @@ class Najafi2009(Robot):
         lo, hi = self._lo, self._hi
         gmax = abs(self.closure(math.radians(25.0))) + 0.05
         base = (
-            ud.cylinder((0, 0, -hb), 100, 10, material="dark")  # circular frame
+            ud.arc(100, x, y, 0.0, 2 * math.pi, 10, 12, 16, "dark", centre=(0, 0, -hb))  # circular frame
             + ud.box((90, 90, -(hb + self.OQ) / 2), (12, 12, self.OQ - hb), material="dark")
             + ud.box((-90, -90, -(hb + self.OQ) / 2), (12, 12, self.OQ - hb), material="dark")
             + ud.box((0, 0, -self.OQ - 30), (192, 192, 60), material="dark")  # actuator housing
@@ -342,12 +351,12 @@ class Najafi2009(Robot):
         ca = math.cos(self.alpha)
         b1 = math.atan2(ca * math.sin(th1), math.cos(th1))  # Eq. 2.2
         n1, n2 = self.plane_normals(th1, th2)
-        z = np.cross(n1, n2)
-        z /= np.linalg.norm(z)
+        z = _cross(n1, n2)
+        z /= math.sqrt(float(z @ z))
         if z[2] < 0:
             z = -z
         Z1 = np.array([0.0, -math.sin(b1), math.cos(b1)])  # Eq. 2.1 applied to Z0
-        b2 = math.atan2(float(z @ np.cross(n1, Z1)), float(z @ Z1))  # z = Rot(S, b2) Z1, S = n1
+        b2 = math.atan2(float(z @ _cross(n1, Z1)), float(z @ Z1))  # z = Rot(S, b2) Z1, S = n1
         c1, c2 = self._ujoint_angles(z[2])
         t3 = math.atan2(math.sin(th3m) * c1, math.cos(th3m) * c2)  # Eq. 2.9
         th4 = _ujoint(th4m, c1, c2)  # Eq. 2.14
@@ -355,6 +364,21 @@ class Najafi2009(Robot):
         return np.array([b1, b2, t3, r])
 
     # --- inverse kinematics -----------------------------------------------------------------
+    def ik_focus(self, focus_mm, direction, near: np.ndarray | None = None) -> IKResult:
+        """Tip at `focus_mm`, probe axis along `direction` (robot frame); the rotation about
+        the axis is free here, so it is kept at `near`'s roll (0 without a seed)."""
+        T = pose_from_point_axis(np.asarray(focus_mm, float), direction)
+        z = T[:3, 2]
+        if z[2] > 1e-9:  # give the pose the roll asked for; ik() reports any other problem
+            ca, sa = math.cos(self.alpha), math.sin(self.alpha)
+            b1 = math.atan2(-ca * z[1], sa * z[0] + ca * z[2])
+            S = self.S_axis(b1)
+            Z1 = np.array([0.0, -math.sin(b1), math.cos(b1)])
+            b2 = math.atan2(float(z @ _cross(S, Z1)), float(z @ Z1))
+            roll = 0.0 if near is None else float(self._q(near)[2])
+            T[:3, :3] = self.fk_thesis(np.array([b1, b2, roll, 0.0]))[:3, :3]
+        return self.ik(T, near)
+
     def ik(self, robot_from_tool: np.ndarray, near: np.ndarray | None = None) -> IKResult:
         """Joints for a probe-tip pose (robot frame, origin O). The probe axis must pass
         through O; the solution is unique on the reachable hemisphere, so `near` is unused."""
@@ -362,11 +386,12 @@ class Najafi2009(Robot):
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError("the tool pose must be a finite 4x4 matrix")
         R, p = T[:3, :3], T[:3, 3]
-        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or _det3(R) < 0:
             raise ValueError("the tool pose's 3x3 block is not a rotation; orthonormalise it")
         z = R[:, 2]
         r = float(p @ z)
-        miss = float(np.linalg.norm(p - r * z))
+        e = p - r * z
+        miss = math.sqrt(float(e @ e))
         if miss > self.rcm_tol:
             return IKResult(IKStatus.OUT_OF_REACH, message=(
                 f"the probe axis passes {miss:.3g} mm from the remote centre; it must pass through "
@@ -378,7 +403,7 @@ class Najafi2009(Robot):
         b1 = math.atan2(-ca * z[1], sa * z[0] + ca * z[2])  # z in pantograph 1's plane (z . S = 0)
         S = self.S_axis(b1)
         Z1 = np.array([0.0, -math.sin(b1), math.cos(b1)])
-        b2 = math.atan2(float(z @ np.cross(S, Z1)), float(z @ Z1))
+        b2 = math.atan2(float(z @ _cross(S, Z1)), float(z @ Z1))
         M = (_rot(S, b2) @ _rx(b1)).T @ R
         t3 = math.atan2(M[1, 0], M[0, 0])
         q = np.array([b1, b2, t3, r])

@@ -38,9 +38,10 @@ Chosen dimensions (the paper gives none; all are constructor parameters):
   horizontal plane through that centre.
 - rho0 = 150 mm: the retracted coil clears a 103 mm scalp by ~47 mm, and the 80 mm stroke
   reaches 70 mm, inside any adult scalp, so contact is always reachable (force control).
-- arc radii 320/290/260 mm: each link smaller than the one carrying it (Sec. IV-B1b), all
-  outside rho0 + wrist height + 50 mm head motion, so the arm can never touch the head;
-  only the coil reaches the head, along J4, which the force control governs.
+- arc radii 320/290/260 mm: each link smaller than the one carrying it (Sec. IV-B1b); the
+  innermost clears the retracted wrist (rho0 + 95 = 245 mm) and stays > 100 mm off a
+  103 mm scalp even with the head 50 mm off-centre, so the arm never touches the head;
+  only the coil reaches it, along J4, which the force control governs.
 - wrist guides of radius 95 mm (J5) and 80 mm (J6) around the coil centre: beyond the
   60 mm zone where the coil's field disturbs ferromagnetic parts (Sec. III-B).
 
@@ -49,7 +50,12 @@ the horizontal (above the shoulders); J2 +-150 deg (the links may swing over the
 radius of 290 mm, far from the face); J3 +-75 deg keeps 15 deg from the folded/extended RR
 singularities; J4 0..80 mm at <= 6 mm/s (Sec. IV-C1); J5, J6 +-40 deg (coil tangency on a
 non-spherical head with the head centre up to 50 mm off the arm centre, Sec. IV-B3);
-J7 +-180 deg ("any value should be reachable", Sec. III-A).
+J7 +-180 deg ("any value should be reachable", Sec. III-A). Speeds: J4 6 mm/s (paper);
+J1-J3 10 deg/s, J5-J6 15 deg/s, J7 30 deg/s (chosen: "limited for safety", Sec. V-C2).
+
+With J3 held, the arm reaches J4 directions p with |p_y| <= cos(J3) (only J2 and J3 move
+p out of the coronal plane), and J2 = +-90 deg is singular (p in the plane of the J1 and
+J2 axes); `ik` reports both.
 """
 
 from __future__ import annotations
@@ -75,6 +81,7 @@ _R_WRIST0 = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 _TWO_PI = 2.0 * math.pi
 _NONE = np.empty((0, 7))
+_EYE3 = np.eye(3)
 _MARGIN_JOINTS = [0, 1, 2, 4, 5]  # J1, J2, J3, J5, J6
 _COST_WEIGHTS = np.array([1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0])
 
@@ -113,7 +120,9 @@ def check_pose(T: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(T)):
         raise ValueError("the tool pose contains NaN or inf; give finite numbers")
     R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if det < 0 or np.abs(R.T @ R - _EYE3).max() > 1e-6:
         raise ValueError("the tool pose's 3x3 block is not a rotation; orthonormalise it")
     return T
 
@@ -163,6 +172,8 @@ class Zorn2012(Robot):
         ]
         self._lo = self.lower
         self._hi = self.upper
+        self._span = self._hi - self._lo
+        self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
         self.set_j3(math.radians(j3_deg))
         self._urdf = self._build_urdf()
         self.model = pin.buildModelFromXML(self._urdf)
@@ -209,8 +220,8 @@ class Zorn2012(Robot):
         h = math.pi / 2
         body = []
         # base: the J1 circular guide behind the head (a ring in a coronal plane) and its post
-        body.append(ud.link("base", ud.cylinder((0, -R1 - 30, 0), 0.45 * R1, 20, ud.frame_with_z(y), "dark")
-                            + ud.box((0, -R1 - 30, -0.5 * R1 - 300), (80, 40, 600), material="dark")))
+        body.append(ud.link("base", ud.arc(0.45 * R1, x, z, 0.0, 2 * math.pi, 20, 30, 16, "dark", centre=(0, -R1 - 30, 0))
+                            + ud.box((0, -R1 - 30, -0.45 * R1 - 300), (80, 40, 600), material="dark")))
         # link 1: carriage at -y on the guide, 90 deg arc from the J1 axis (-y) to the J2 axis (z)
         body.append(ud.link("link1", ud.arc(R1, -y, z, 0.0, h, 60, 20, 8)
                             + ud.box((0, -R1 - 15, 0), (70, 30, 70), material="dark")))
@@ -309,16 +320,27 @@ class Zorn2012(Robot):
                 f"{math.degrees(math.asin(min(1.0, abs(py)))):.1f} deg"
             )
         a = math.asin(max(-1.0, min(1.0, s2)))
-        R = T[:3, :3]
+        R = T[:3, :3].tolist()
         out = np.empty((4, 7))
         for k, q2 in enumerate((a, _wrap(math.pi - a))):
-            ux, uz = -c3 * math.cos(q2), s3
+            c2, s2_ = math.cos(q2), math.sin(q2)
+            ux, uz = -c3 * c2, s3
             q1 = _wrap(math.atan2(px, pz) - math.atan2(ux, uz))
-            # W = (Ry(q1) Rz(q2) Ry(q3) R_WRIST0)^T R, written out to keep the call cheap
-            W = _R_WRIST0.T @ (_ry(q3).T @ (_rz(q2).T @ (_ry(q1).T @ R)))
-            q6 = math.asin(max(-1.0, min(1.0, W[0, 2])))
-            q5 = math.atan2(-W[1, 2], W[2, 2])
-            q7 = math.atan2(-W[0, 1], W[0, 0])
+            c1, s1 = math.cos(q1), math.sin(q1)
+            # F3 = Ry(q1) Rz(q2) Ry(q3), written out; the wrist rotation is
+            # W = (F3 R_WRIST0)^T R, whose rows are rows 1, 2, 0 of A = F3^T R.
+            F = (
+                (c1 * c2 * c3 - s1 * s3, -c1 * s2_, c1 * c2 * s3 + s1 * c3),
+                (s2_ * c3, c2, s2_ * s3),
+                (-s1 * c2 * c3 - c1 * s3, s1 * s2_, -s1 * c2 * s3 + c1 * c3),
+            )
+
+            def A(i, j):
+                return F[0][i] * R[0][j] + F[1][i] * R[1][j] + F[2][i] * R[2][j]
+
+            q6 = math.asin(max(-1.0, min(1.0, A(1, 2))))  # W[0, 2]
+            q5 = math.atan2(-A(2, 2), A(0, 2))  # -W[1, 2], W[2, 2]
+            q7 = math.atan2(-A(1, 1), A(1, 0))  # -W[0, 1], W[0, 0]
             out[2 * k] = (q1, q2, q3, d, q5, q6, q7)
             # the other wrist branch (|J6| > 90 deg): outside the limits, kept for the reason
             out[2 * k + 1] = (q1, q2, q3, d, _wrap(q5 + math.pi), _wrap(math.pi - q6), _wrap(q7 + math.pi))
@@ -337,27 +359,31 @@ class Zorn2012(Robot):
     def _pick(self, sols: np.ndarray, near: np.ndarray | None, reason: str) -> IKResult:
         if len(sols) == 0:
             return IKResult(IKStatus.JOINT_LIMIT if "J3 at" in reason else IKStatus.OUT_OF_REACH, message=reason)
-        inside = sols[np.all((sols >= self._lo - 1e-9) & (sols <= self._hi + 1e-9), axis=1)]
-        if len(inside) == 0:
+        lo, hi = self._lo_list, self._hi_list
+        rows = sols.tolist()
+        inside = [r for r in rows if all(l - 1e-9 <= v <= u + 1e-9 for v, l, u in zip(r, lo, hi))]
+        if not inside:
             # name the joints the least-bad solution breaks
             excess = np.sum(np.maximum(self._lo - sols, 0) + np.maximum(sols - self._hi, 0), axis=1)
             best = sols[int(np.argmin(excess))]
             bad = [
                 f"{j.name}={v / j.scale:.1f} {j.unit} (limits {j.lower:g}..{j.upper:g})"
-                for j, v, lo, hi in zip(self.joints, best, self._lo, self._hi)
-                if v < lo - 1e-9 or v > hi + 1e-9
+                for j, v, lo_, hi_ in zip(self.joints, best, self._lo, self._hi)
+                if v < lo_ - 1e-9 or v > hi_ + 1e-9
             ]
             return IKResult(IKStatus.JOINT_LIMIT, message="every solution breaks a joint limit: " + ", ".join(bad))
-        regular = inside[self._sigmas(inside) > 1e-3]
-        if len(regular) == 0:
-            return IKResult(IKStatus.SINGULAR, q=inside[0].copy(), message=(
+        regular = [r for r in inside if abs(math.cos(r[1]) * math.cos(r[2])) > 1e-3]
+        if not regular:
+            return IKResult(IKStatus.SINGULAR, q=np.array(inside[0]), message=(
                 "the J4 line lies in the plane of the J1 and J2 axes (J2 = +-90 deg): singular"))
-        if near is not None:
-            key = np.sum(((regular - near) / (self._hi - self._lo)) ** 2, axis=1)
+        S = np.array(regular)
+        if len(regular) == 1:
+            order = [0]
+        elif near is not None:
+            order = np.argsort(np.sum(((S - near) / self._span) ** 2, axis=1), kind="stable")
         else:
-            key = -self._margins(regular)
-        order = np.argsort(key, kind="stable")
-        sols_sorted = [regular[i].copy() for i in order]
+            order = np.argsort(-self._margins(S), kind="stable")
+        sols_sorted = [S[i] for i in order]
         return IKResult(IKStatus.OK, q=sols_sorted[0], solutions=sols_sorted)
 
     def ik(self, robot_from_tool: np.ndarray, near: np.ndarray | None = None,
@@ -408,7 +434,7 @@ class Zorn2012(Robot):
         if near is not None:
             q = self._best_fixed(T, float(np.clip(near[2], lo3, hi3)), near)
         if q is None:
-            sweep = np.r_[np.linspace(lo3, hi3, 16), self.j3_fixed]
+            sweep = np.r_[np.linspace(lo3, hi3, 11), self.j3_fixed]
             cands = []
             for t in sweep:
                 S, _ = self._solve_fixed(T, float(t))
@@ -428,7 +454,10 @@ class Zorn2012(Robot):
             if abs(n[2]) < 1e-9:  # the self-motion does not move J3 (arm degenerate): stop
                 break
             g, hdiag = self._limit_cost_grad(q)
-            dq3 = -float(n @ g) / float(n @ (hdiag * n)) * n[2]
+            slope, curv = float(n @ g), float(n @ (hdiag * n))
+            dq3 = -slope / curv * n[2]
+            if 0.5 * slope * slope / curv < 1e-12 or abs(dq3) < 1e-8:
+                break  # at the optimum along the self-motion (to ~1e-12 in H)
             H = self.limit_cost(q)
             q_new = None
             for _ in range(8):  # backtrack: stay feasible and make H fall
@@ -450,9 +479,10 @@ class Zorn2012(Robot):
         return IKResult(IKStatus.OK, q=q, solutions=[q])
 
     # --- the plan's J3 ---------------------------------------------------------------------
-    def choose_j3(self, poses, step_deg: float = 2.0) -> J3Choice:
+    def choose_j3(self, poses, step_deg: float = 2.0, apply: bool = False) -> J3Choice:
         """The J3 value (fixed_j3 mode) that reaches the most of `poses` (robot_from_tool
-        4x4s) and, among those, keeps the joints farthest from their limits (Sec. V-B2)."""
+        4x4s) and, among those, keeps the joints farthest from their limits (Sec. V-B2).
+        With `apply`, the robot then holds J3 there."""
         poses = [check_pose(T) for T in poses]
         if not poses:
             raise ValueError("choose_j3 needs at least one pose")
@@ -469,4 +499,6 @@ class Zorn2012(Robot):
             if best is None or key > best[0]:
                 best = (key, float(q3), ok)
         (_, margin), q3, ok = best
+        if apply:
+            self.set_j3(q3)
         return J3Choice(j3=q3, margin=float(margin) if ok.any() else 0.0, reachable=ok)

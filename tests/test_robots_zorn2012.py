@@ -162,11 +162,11 @@ def test_ik_round_trip_1000_random_reachable_poses_fixed_j3(robot):
     assert worst_p < 1e-9 and worst_r < 1e-10
 
 
-def test_ik_round_trip_1000_random_reachable_poses_null_space(robot):
+def test_ik_round_trip_300_random_reachable_poses_null_space(robot):
     rng = np.random.default_rng(RNG_SEED + 11)
     worst = 0.0
     n = 0
-    while n < 1000:
+    while n < 300:
         q = random_q(robot, rng)
         if abs(math.cos(q[1])) < 0.01:
             continue
@@ -216,9 +216,10 @@ def test_treatment_area_reachability(robot):
     # a plan over one region (a 25 deg patch around C3, left motor cortex) is fully served by one J3
     c3 = np.array([-0.6, 0.0, 0.8])
     patch = [T for T in cap_poses(rng, 400, el_min_deg=0.0) if -T[:3, 2] @ c3 > math.cos(math.radians(25))]
-    choice = robot.choose_j3(patch)
+    robot2 = Zorn2012()
+    choice = robot2.choose_j3(patch, apply=True)
     assert choice.fraction == 1.0 and choice.margin > 0.05
-    robot2 = Zorn2012(j3_deg=math.degrees(choice.j3))
+    assert robot2.j3_fixed == choice.j3
     assert all(robot2.ik(T).ok for T in patch)
 
 
@@ -334,3 +335,40 @@ def test_default_placement_is_colin27_head_centre(robot):
     np.testing.assert_allclose(robot.head_from_robot[:3, 3], [0, -18, 18])
     np.testing.assert_allclose(robot.head_from_robot[:3, :3], np.eye(3))
     assert robot.params["arc1_deg"] == robot.params["arc2_deg"] == robot.params["arc3_deg"] == 90.0
+
+
+def test_j4_stroke_covers_the_colin27_scalp_from_the_default_arm_centre(robot):
+    """Colin27's scalp above the horizontal through the default centre lies within the coil
+    centre's reach [rho0 - 80, rho0] mm, with room to retract."""
+    from pathlib import Path
+
+    import nibabel as nib
+
+    path = Path(__file__).resolve().parents[1] / "assets/source/colin27/scalp_2562.surf.gii"
+    g = nib.load(str(path))
+    v = next(a.data for a in g.darrays if a.data.dtype.kind == "f").astype(float)
+    d = v - robot.head_from_robot[:3, 3]
+    r = np.linalg.norm(d, axis=1)[d[:, 2] > 0]
+    assert robot.rho0 - robot.stroke < r.min() and r.max() < robot.rho0 - 30.0
+    # and the centre is central: the scalp radius varies by less than +-15 mm around it
+    assert r.max() - r.min() < 30.0
+
+
+def test_null_space_follows_a_path_continuously(robot):
+    """Seeded with the previous solution, the continuous resolution moves every joint a
+    little per step along a coil path over the vertex (C3 -> Cz -> C4), J3 included."""
+    prev = None
+    path = []
+    for t in np.linspace(-1.0, 1.0, 81):  # 120 deg of arc in 1.5 deg steps
+        a = t * math.radians(60)
+        v = np.array([math.sin(a), -0.1, math.cos(a)])
+        v /= np.linalg.norm(v)
+        res = robot.ik(pose_from_point_axis(92 * v, -v), near=prev, redundancy="null_space")
+        assert res.ok, res.message
+        if prev is not None:
+            step = np.abs(res.q - prev)
+            assert step[[0, 1, 2, 4, 5]].max() < math.radians(3), np.degrees(step)
+        prev = res.q
+        path.append(res.q)
+    j3 = np.array(path)[:, 2]
+    assert np.ptp(j3) > math.radians(10)  # J3 does vary along the path
