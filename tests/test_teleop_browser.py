@@ -122,6 +122,7 @@ def test_dragging_the_handle_moves_the_wrist_and_the_gauge_feels_the_scalp(teleo
             time.sleep(0.02)  # the server hears the drag through the handle's pose updates
         moved = np.asarray(panel.handle.position, float) - p0
         dragged = panel.live.state().intent[3] - slide0
+        print(f"\ngrab at {frac:.2f} of the arrow: slide +{dragged:.1f} mm")
         if dragged >= 3.0:
             # the drag moved the handle along its slide axis only
             assert np.linalg.norm(moved - np.dot(moved, axis) * axis) < 0.5

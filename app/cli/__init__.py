@@ -17,6 +17,10 @@ from typing import Any, Sequence
 # Modules under app.cli that contribute subcommands, in the order `--help` lists them.
 SUBCOMMAND_MODULES = [
     "subject",
+    "register",
+    "plan",
+    "export",
+    "robot",
     "teleop",
 ]
 

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from robots.teleop.link import BYE, COMMAND, LinkImpairment, Packet, UdpEndpoint
+from robots.teleop.link import BYE, Packet, UdpEndpoint
 from robots.teleop.loop import MasterSide, SlaveSide, TeleopConfig, TeleopRun, master_from_wrist, wrist_from_master
 from robots.teleop.master import script as make_script
 
