@@ -105,7 +105,8 @@ def main() -> None:
     print("step (speed-limited by the supervisor), steady-state error: " + ", ".join(
         f"{d} {next(v for k, v in e.items() if k.startswith('steady')):.3f}" for d, e in ms["tracking_error"].items()))
 
-    print("tracking error vs round-trip delay (sinusoid script, 10 ms jitter, 5 % loss): RMS yaw/pitch/roll deg, palpation mm")
+    print("tracking error vs round-trip delay (sinusoid script, model-mediated reflection, 10 ms jitter, 5 % loss): "
+          "RMS yaw/pitch/roll deg, palpation mm")
     print(f"{'delay ms':>8} {'yaw':>7} {'pitch':>7} {'roll':>7} {'palp':>7} {'maxF N':>7} {'stable':>7} {'excess mJ':>9}")
     rows = []
     for d in (0, 50, 100, 200):
@@ -115,14 +116,19 @@ def main() -> None:
         print(f"{d:>8} " + " ".join(f"{v:>7.3f}" for v in rms) +
               f" {r['max_force_n']:>7.2f} {str(r['stable']):>7} {r['stability']['max_channel_excess_mj']:>9.2f}")
 
-    print("force scale n and the passivity controllers (press script, 200 ms, 5 % loss):")
-    print(f"{'n':>3} {'PC':>5} {'stable':>7} {'slide p-p mm':>12} {'palp err mm':>11} {'excess mJ':>9}")
-    for n in (1.0, 3.0):
-        for pc in (False, True):
-            r = run_simulated("press", TeleopConfig(delay_ms=200, loss=0.05, force_scale=n, passivity=pc), wrist=wrist).metrics()
+    print("force reflection schemes (press script, 10 ms jitter, 5 % loss): felt/contact = transparency at the final hold")
+    print(f"{'reflection':>10} {'PC':>5} {'n':>3} {'RTT ms':>6} {'stable':>7} {'slide p-p mm':>12} {'palp ss mm':>10} "
+          f"{'felt/contact':>12} {'excess mJ':>9}")
+    for mode, pc in (("direct", False), ("direct", True), ("model", False)):
+        for n, d in ((1.0, 200), (3.0, 100), (3.0, 200), (6.0, 200), (3.0, 400)):
+            run = run_simulated("press", TeleopConfig(delay_ms=d, jitter_ms=10, loss=0.05, force_scale=n, passivity=pc,
+                                                      reflection=mode), wrist=wrist)
+            r = run.metrics()
             st = r["stability"]
-            print(f"{n:>3g} {str(pc):>5} {str(r['stable']):>7} {st['final_hold_peak_to_peak']['slide_mm']:>12.2f} "
-                  f"{r['tracking_error']['palpation']['steady_state_mm']:>11.2f} {st['max_channel_excess_mj']:>9.2f}")
+            hold = run.t > run.t[-1] - 0.5
+            ratio = run.force_display_n[hold].mean() / max(n * run.force_true_n[hold].mean(), 1e-9)
+            print(f"{mode:>10} {str(pc):>5} {n:>3g} {d:>6} {str(r['stable']):>7} {st['final_hold_peak_to_peak']['slide_mm']:>12.2f} "
+                  f"{r['tracking_error']['palpation']['steady_state_mm']:>10.2f} {ratio:>12.2f} {st['max_channel_excess_mj']:>9.2f}")
 
     if have_mpl:
         plot_joints(kid, out / "teleop_kidney_scan.png", "kidney-scan, no delay (cf. Najafi 2009 Figs. 4-7..4-11)")

@@ -142,13 +142,36 @@ def test_bad_config():
         TeleopConfig(delay_ms=-1)
     with pytest.raises(ValueError, match="force scale"):
         TeleopConfig(force_scale=-1)
+    with pytest.raises(ValueError, match="reflection"):
+        TeleopConfig(reflection="wave")
 
 
 def test_high_force_scale_with_delay_is_caught_as_unstable(wrist):
-    # n = 6 at 200 ms: loop gain well above one - a sustained oscillation, which the stability
+    # direct reflection, n = 6 at 200 ms: loop gain well above one - a sustained oscillation, which the stability
     # criterion must report and the passivity observer must see as energy made by the channel
-    bad = run_simulated("press", TeleopConfig(delay_ms=200, force_scale=6.0), wrist=wrist).metrics()
-    good = run_simulated("press", TeleopConfig(delay_ms=200, force_scale=1.0), wrist=wrist).metrics()
+    bad = run_simulated("press", TeleopConfig(delay_ms=200, force_scale=6.0, reflection="direct"), wrist=wrist).metrics()
+    good = run_simulated("press", TeleopConfig(delay_ms=200, force_scale=1.0, reflection="direct"), wrist=wrist).metrics()
     assert not bad["stable"] and good["stable"]
     assert bad["stability"]["final_hold_peak_to_peak"]["slide_mm"] > 1.0
     assert bad["stability"]["max_channel_excess_mj"] > 20 * good["stability"]["max_channel_excess_mj"]
+
+
+@pytest.mark.parametrize("n, delay_ms", [(3.0, 200), (6.0, 200), (3.0, 400)])
+def test_model_mediated_reflection_stays_stable_where_direct_does_not(wrist, n, delay_ms):
+    cfg = dict(delay_ms=delay_ms, jitter_ms=10, loss=0.05, force_scale=n)
+    direct = run_simulated("press", TeleopConfig(reflection="direct", **cfg), wrist=wrist)
+    model = run_simulated("press", TeleopConfig(reflection="model", **cfg), wrist=wrist)
+    assert not direct.metrics()["stable"]
+    m = model.metrics()
+    assert m["stable"] and m["max_force_n"] < 7.0
+    # transparent at steady state: the hand feels n times the contact force
+    hold = model.t > model.t[-1] - 0.5
+    felt, contact = np.mean(model.force_display_n[hold]), np.mean(model.force_true_n[hold])
+    assert felt == pytest.approx(n * contact, rel=0.1)
+
+
+def test_direct_reflection_as_in_the_thesis_is_stable_with_n_1(wrist):
+    for d in (0, 200):
+        m = run_simulated("sinusoid", TeleopConfig(delay_ms=d, jitter_ms=10, loss=0.05, reflection="direct"),
+                          wrist=wrist).metrics()
+        assert m["stable"] and m["max_force_n"] < 7.0, (d, m["stability"])

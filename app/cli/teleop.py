@@ -22,6 +22,8 @@ def add_parser(sub) -> None:
     p.add_argument("--jitter-ms", type=float, default=0.0, metavar="J", help="round-trip jitter in ms (uniform)")
     p.add_argument("--loss", type=float, default=0.0, metavar="P", help="packet-loss probability per datagram, 0 <= P < 1")
     p.add_argument("--force-scale", type=float, default=1.0, metavar="N", help="reflected force scale n (thesis: 1)")
+    p.add_argument("--reflection", choices=("model", "direct"), default="model",
+                   help="model: model-mediated force reflection (delay-robust, default); direct: the measured force (thesis)")
     p.add_argument("--virtual-surface", action="store_true", help="render Sec. 3.7's 5 N/mm, 0.06 Ns/mm surface at the scalp")
     p.add_argument("--passivity", action="store_true", help="enable the two-port passivity controllers")
     p.add_argument("--link", choices=("sim", "udp"), default="sim",
@@ -46,7 +48,8 @@ def cmd_teleop(args) -> int:
     from robots.teleop.loop import TeleopConfig, run_simulated
 
     cfg = TeleopConfig(delay_ms=args.delay_ms, jitter_ms=args.jitter_ms, loss=args.loss, force_scale=args.force_scale,
-                       virtual_surface=args.virtual_surface, passivity=args.passivity, seed=args.seed)
+                       virtual_surface=args.virtual_surface, passivity=args.passivity, seed=args.seed,
+                       reflection=args.reflection)
     if args.link == "udp":
         from robots.teleop.udp import run_udp
 
@@ -61,7 +64,7 @@ def cmd_teleop(args) -> int:
         print_json(m)
         return 0
     print(f"teleop {m['script']}: {m['duration_s']:.1f} s, round trip {cfg.delay_ms:g} ms, jitter {cfg.jitter_ms:g} ms, "
-          f"loss {cfg.loss * 100:g} %, n = {cfg.force_scale:g}, link {args.link}")
+          f"loss {cfg.loss * 100:g} %, n = {cfg.force_scale:g}, {cfg.reflection} reflection, link {args.link}")
     print(f"{'DOF':<10} {'RMS':>8} {'max':>8} {'steady':>8}")
     for dof, e in m["tracking_error"].items():
         unit = "deg" if dof != "palpation" else "mm"

@@ -146,6 +146,8 @@ def add_teleop_panel(
         loss = gui.add_slider("Loss (%)", 0, 20, 1, 0)
         roll = gui.add_slider("Roll (deg)", -30.0, 30.0, 1.0, 0.0)
         scale = gui.add_slider("Force scale n", 0.0, 3.0, 0.1, 1.0)
+        reflection = gui.add_dropdown("Force reflection", ("model-mediated", "direct (thesis)"),
+                                      initial_value="model-mediated" if live.cfg.reflection == "model" else "direct (thesis)")
         home = gui.add_button("Hand-controller to home")
         reset = gui.add_button("Reset stop", color="red")
 
@@ -158,6 +160,7 @@ def add_teleop_panel(
     for s in (delay, jitter, loss):
         s.on_update(_link)
     scale.on_update(lambda _: live.set_force_scale(float(scale.value)))
+    reflection.on_update(lambda _: live.set_reflection("model" if reflection.value.startswith("model") else "direct"))
 
     def _roll(_):
         panel.roll_deg = float(roll.value)

@@ -70,6 +70,12 @@ class LiveTeleop:
             self.cfg = cfg
             self.master.cfg = cfg
 
+    def set_reflection(self, mode: str) -> None:
+        cfg = replace(self.cfg, reflection=mode)  # validates
+        with self._lock:
+            self.cfg = cfg
+            self.master.cfg = cfg
+
     def reset_stop(self, operator: str) -> None:
         with self._lock:
             self.slave.supervisor.reset(self._t, operator)

@@ -5,7 +5,7 @@ one-to-one; the probe's contact force, measured by the load cell, is reflected t
 operator's hand along the grip's axis, scaled by n (n = 1 in the thesis), at 1 kHz.
 
 Delay-robust scheme (the thesis left delay, stability and transparency open, Sec. 4.2):
-rate limiting with stale-packet hold, plus a passivity observer on the force channel.
+stale-packet hold and rate limiting on the commands, model-mediated force reflection.
 
 * Yaw, pitch and roll carry no force back (Sec. 3.5: force reflection only along the grip),
   so they are a one-way position servo: a delay cannot make them unstable, only late.
@@ -14,25 +14,35 @@ rate limiting with stale-packet hold, plus a passivity observer on the force cha
   the wrist where it is when no fresh command has arrived for `hold_after_s` (a lost link,
   a long burst of loss), and resumes when commands return; the supervisor limits every
   joint's speed, so a jump in the command after a gap becomes a ramp.
-* The palpation axis closes a force loop through the network twice. Its loop gain is the
-  force scale n times the scalp's stiffness over the operator's hand stiffness; with the
-  thesis' n = 1, a soft scalp and the load cell's 1 Hz low-pass (Sec. 2.4) it stays below
-  one and the loop is stable with 0-200 ms round trips and 5 % loss (tests, benchmark).
+* The palpation axis is where a force loop would cross the network twice. Reflected
+  directly (`reflection="direct"`, the thesis' open-loop force feedback, Fig. 4-4), its loop
+  gain is n x the scalp's stiffness over the operator's hand stiffness: with n = 1, a soft
+  scalp and the load cell's 1 Hz low-pass it stays stable through 200 ms and 20 % loss, but
+  with n = 3 at 200 ms (or n = 6 at 100 ms) it settles into a limit cycle. The default,
+  `reflection="model"` (model-mediated teleoperation, Mitra & Niemeyer 2008), renders the
+  scalp locally on the hand-controller at 1 kHz - a spring from where contact begins (with
+  the RCM on the entry point, at palpation 0) with Sec. 3.7's damping, the virtual surface
+  of the thesis - and uses the slave's delayed force only to tune the spring's stiffness.
+  The force loop then never crosses the network: delay and loss cost accuracy (a stiffness
+  estimate one round trip old), not stability, as long as n x stiffness stays within the
+  device's stable 5 N/mm (Sec. 3.7), which the rendering enforces. Measured here: stable
+  for n = 6 at 200 ms and n = 3 at 400 ms, and at steady state the felt force is n times the
+  contact force.
 * A two-port time-domain passivity observer (Ryu & Preusche 2007; `passivity.py`) always
   runs: each side counts the energy at its port and sends its input energy with every
   datagram, so the master knows whether the channel has ever given the operator more
   energy than the patient's side took in (`max_channel_excess_mj`: > 0 means the delay made
   the channel active). Its controllers (`passivity=True`: a variable damper on the
   displayed force, a hold on the palpation reference) are opt-in, because measured here
-  they are not a free lunch: the slave's hold makes the palpation drift behind the master
-  (millimetres after a press, the well-known TDPA position drift), the master's damper
-  chatters, and with n >= 3 at 200 ms neither removes the limit cycle - the device cannot
-  render enough damping (Sec. 3.7: 0.1 Ns/mm). Wave variables (Niemeyer & Slotine 1998)
-  were not chosen: they turn the thesis' one-to-one position mapping into velocity-force,
-  drift under packet loss and echo unless impedance-matched.
-* The virtual surface (Sec. 3.7) is rendered locally on the hand-controller where the probe
-  meets the scalp (with the RCM on the entry point, contact begins at palpation 0), so the
-  operator feels contact without the round trip; it is passive on its own.
+  they do not pay: the slave's hold makes the palpation drift behind the master (the
+  well-known TDPA position drift), the master's damper chatters, and with n >= 3 at 200 ms
+  they do not remove the limit cycle - the device cannot render enough damping (Sec. 3.7:
+  0.1 Ns/mm). Wave variables (Niemeyer & Slotine 1998) were not chosen: they turn the
+  thesis' one-to-one position mapping into velocity-force, drift under packet loss and echo
+  unless impedance-matched.
+* The optional extra virtual surface (`virtual_surface=True`, Sec. 3.7's 5 N/mm and
+  0.06 Ns/mm at the scalp) adds a stiff local wall where contact begins, to help keep light
+  contact; it is passive on its own.
 * Limits - joint range, speed, the contact-force limit - are the supervisor's
   (`robots.supervisor`): every joint target goes through `Supervisor.command`, every force
   reading through `observe_force`.
@@ -66,6 +76,7 @@ class TeleopConfig:
     force_scale: float = 1.0  # n of Fig. 4-4
     passivity: bool = False  # the two-port passivity controllers (the observer always runs)
     virtual_surface: bool = False
+    reflection: str = "model"  # "model": model-mediated (delay-robust); "direct": the measured force (thesis)
     vs_stiffness_n_mm: float = 5.0
     vs_damping_ns_mm: float = 0.06
     max_force_n: float = 7.0  # the supervisor's hard limit
@@ -85,6 +96,8 @@ class TeleopConfig:
             raise ValueError("hold_after_s must be a positive number of seconds")
         if not (0 < self.dt <= 0.01):
             raise ValueError("dt must be in (0, 0.01] s")
+        if self.reflection not in ("direct", "model"):
+            raise ValueError(f"reflection {self.reflection!r}: use 'direct' (the measured force) or 'model' (model-mediated)")
         # validated where they are used: delays/loss (LinkImpairment), surface (VirtualSurface)
         self.impairments()
         VirtualSurface(self.vs_stiffness_n_mm, self.vs_damping_ns_mm)
@@ -126,6 +139,10 @@ class SlaveSide:
         q0 = np.array(q0, float)
         self.servo = WristServo(q0, dt=config.dt)
         self.sensor = ForceSensor(config.sensor_noise_n, config.sensor_cutoff_hz, config.dt, seed=config.seed + 7)
+        # the palpation command (the master's slide, as received) through the same 1 Hz filter,
+        # so the force and the depth the operator asked for line up in time
+        self.palpation_filter = ForceSensor(0.0, config.sensor_cutoff_hz, config.dt)
+        self.palpation_filter.filtered = float(q0[3])
         self.supervisor = Supervisor(wrist, SafetyLimits(max_force_n=config.max_force_n), required=())
         self.receiver = Receiver()
         self.pc = SlavePassivityController(config.dt, enabled=config.passivity)
@@ -176,11 +193,12 @@ class SlaveSide:
         self.supervisor.observe_force(t, self.sensor.raw)
         # the channel carries the filtered force: that is what its energy is counted with
         self.pc.account(measured, self.servo.qd[3])
+        r_filtered = self.palpation_filter.read(float(self.q_desired[3]))
 
         self.seq += 1
         q = self.servo.q
         flags = (1.0 if self.holding else 0.0) + (2.0 if self.supervisor.stopped else 0.0)
-        return Packet(FEEDBACK, self.seq, t, (measured, q[0], q[1], q[2], q[3], flags, self.pc.port.e_in))
+        return Packet(FEEDBACK, self.seq, t, (measured, q[0], q[1], q[2], q[3], flags, self.pc.port.e_in, r_filtered))
 
 
 class MasterSide:
@@ -195,6 +213,7 @@ class MasterSide:
         self.hand = OperatorHand(config.hand_stiffness_n_mm, config.hand_damping_ns_mm)
         self.pc = MasterPassivityController(config.dt, enabled=config.passivity)
         self.surface = VirtualSurface(config.vs_stiffness_n_mm, config.vs_damping_ns_mm) if config.virtual_surface else None
+        self.stiffness_estimate_n_mm = 0.0  # model-mediated reflection: the scalp as the slave sees it
         self.contact_slide_mm = -wrist.lower[3]  # slide at which the wrist's tip is on the RCM
         self.receiver = Receiver()
         self.q = self.device.clamp(np.zeros(4) if q0 is None else q0)
@@ -206,11 +225,33 @@ class MasterSide:
         self.slave_flags = 1
         self.seq = 0
 
+    # --- model-mediated reflection (Mitra & Niemeyer 2008) ---------------------------------
+    # The hand feels a local model of the scalp - a spring from where contact begins, with
+    # Sec. 3.7's damping - rendered at 1 kHz without the round trip; the slave's (delayed,
+    # filtered) force and indentation only tune the model's stiffness. The force loop then
+    # never crosses the network, so delay and loss cost accuracy, not stability, as long as
+    # n times the stiffness stays within the device's stable 5 N/mm (Sec. 3.7).
+    def _update_model(self, force_n: float, palpation_mm: float) -> None:
+        depth = palpation_mm - (self.contact_slide_mm + self.wrist.lower[3])
+        # secant stiffness of tissue and wrist servo in series, as the hand-controller sees it
+        if depth > 0.3 and force_n > 0.05:
+            k = force_n / depth
+            self.stiffness_estimate_n_mm += 0.02 * (k - self.stiffness_estimate_n_mm)
+
+    def _model_force(self, x: float, v: float) -> float:
+        depth = x - self.contact_slide_mm
+        if depth <= 0.0:
+            return 0.0
+        k = min(self.cfg.force_scale * self.stiffness_estimate_n_mm, self.cfg.vs_stiffness_n_mm)
+        b = self.cfg.vs_damping_ns_mm if v > 0.0 else 0.0  # beta of Sec. 3.7
+        return k * depth + b * v
+
     def step(self, t: float, intent: np.ndarray, packets: list[Packet]) -> Packet:
         """`intent`: where the operator's hand wants the grip (4 DOF, clamped to the device)."""
         dt = self.cfg.dt
         for p in packets:
-            if p.kind == FEEDBACK and len(p.values) == 7 and self.receiver.accept(p, t):
+            if p.kind == FEEDBACK and len(p.values) == 8 and self.receiver.accept(p, t):
+                self._update_model(p.values[0], p.values[7])
                 self.force_remote_n = self.cfg.force_scale * p.values[0]
                 self.slave_q = master_from_wrist(np.array(p.values[1:5]), self.wrist)
                 self.slave_flags = int(p.values[5])
@@ -220,7 +261,11 @@ class MasterSide:
         self._intent_prev = intent
 
         x, v = self.q[SLIDE], self.v_slide
-        f_remote = self.pc.apply(max(self.force_remote_n, 0.0), v)
+        if self.cfg.reflection == "model":
+            f_remote = self._model_force(x, v)
+            self.pc.port.add(f_remote, v)
+        else:
+            f_remote = self.pc.apply(max(self.force_remote_n, 0.0), v)
         f_local = self.surface.force(x, v, self.contact_slide_mm) if self.surface else 0.0
         self.force_display_n = f_remote + f_local
         f_hand = self.hand.force(intent[SLIDE], v_intent, x, v)
@@ -334,6 +379,8 @@ def teleop_metrics(run: TeleopRun) -> dict:
         "delay_ms": run.config.delay_ms,
         "jitter_ms": run.config.jitter_ms,
         "loss": run.config.loss,
+        "force_scale": run.config.force_scale,
+        "reflection": run.config.reflection,
         "duration_s": float(t_end),
         "tracking_error": te,
         "max_force_n": float(np.max(run.force_true_n)),
