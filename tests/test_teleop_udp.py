@@ -9,7 +9,8 @@ from robots.teleop.udp import run_udp
 
 
 def test_udp_two_processes_with_delay_and_loss():
-    cfg = TeleopConfig(delay_ms=100, jitter_ms=10, loss=0.05, seed=5)
+    # direct reflection: the felt force is the measured one, carried back by the datagrams
+    cfg = TeleopConfig(delay_ms=100, jitter_ms=10, loss=0.05, seed=5, reflection="direct")
     run = run_udp("press", cfg)  # 4.5 s of real time plus the child's start
     m = run.metrics()
     link = run.link
