@@ -130,6 +130,19 @@ def main() -> None:
             print(f"{mode:>10} {str(pc):>5} {n:>3g} {d:>6} {str(r['stable']):>7} {st['final_hold_peak_to_peak']['slide_mm']:>12.2f} "
                   f"{r['tracking_error']['palpation']['steady_state_mm']:>10.2f} {ratio:>12.2f} {st['max_channel_excess_mj']:>9.2f}")
 
+    from robots.teleop.udp import run_udp
+
+    for d in (200,):
+        t = time.perf_counter()
+        run = run_udp("press", TeleopConfig(delay_ms=d, jitter_ms=10, loss=0.05))
+        wall = time.perf_counter() - t
+        r, link = run.metrics(), run.link
+        print(f"UDP on 127.0.0.1, two processes, {d} ms round trip + 10 ms jitter + 5 % loss: {wall:.1f} s wall for "
+              f"{run.t[-1]:.1f} s; datagrams master->slave {link['sent'][0]} sent, {link['received'][1]} received, "
+              f"{link['stale'][1]} stale; one way measured {link['one_way_ms_mean'][0]:.1f} / "
+              f"{link['one_way_ms_mean'][1]:.1f} ms mean, {link['one_way_ms_max'][0]:.1f} / {link['one_way_ms_max'][1]:.1f} "
+              f"ms max; stable {r['stable']}, max force {r['max_force_n']:.2f} N")
+
     if have_mpl:
         plot_joints(kid, out / "teleop_kidney_scan.png", "kidney-scan, no delay (cf. Najafi 2009 Figs. 4-7..4-11)")
         plot_joints(kid200, out / "teleop_kidney_scan_200ms.png", "kidney-scan, 200 ms round trip, 5 % loss")

@@ -175,3 +175,16 @@ def test_direct_reflection_as_in_the_thesis_is_stable_with_n_1(wrist):
         m = run_simulated("sinusoid", TeleopConfig(delay_ms=d, jitter_ms=10, loss=0.05, reflection="direct"),
                           wrist=wrist).metrics()
         assert m["stable"] and m["max_force_n"] < 7.0, (d, m["stability"])
+
+
+def test_virtual_surface_keeps_the_contact_light_and_stable(wrist):
+    cfg = dict(delay_ms=100, jitter_ms=10, loss=0.05)
+    plain = run_simulated("press", TeleopConfig(**cfg), wrist=wrist)
+    wall = run_simulated("press", TeleopConfig(virtual_surface=True, **cfg), wrist=wrist)
+    m = wall.metrics()
+    assert m["stable"]
+    # Sec. 3.7's 5 N/mm wall at the scalp holds the hand near first contact: in contact, but
+    # pressing less than without it
+    assert 0.05 < wall.force_true_n[-1] < 0.6 * plain.force_true_n[-1]
+    contact = -wrist.lower[3]  # slide at which the tip reaches the RCM, i.e. the scalp
+    assert wall.master[-1, 3] - contact < 0.5 * (plain.master[-1, 3] - contact)

@@ -20,6 +20,11 @@ def test_udp_two_processes_with_delay_and_loss():
     assert link["received"][0] > 0.5 * link["sent"][1] and link["received"][1] > 0.5 * link["sent"][0]
     assert 0.02 < link["dropped"][0] / link["sent"][0] < 0.09
     assert sum(link["stale"]) > 0
+    # measured on the datagrams' timestamps: each way takes about half the round trip plus
+    # jitter (up to 5 ms), the socket and the polling; a busy machine that makes a loop fall
+    # behind and catch up skews single readings, so the bounds are wide
+    for mean in link["one_way_ms_mean"]:
+        assert 35.0 <= mean < 120.0, link
     # the wrist followed the hand-controller onto the scalp, and the operator felt it
     assert run.wrist[-1, 3] > 16.3 and abs(run.wrist[-1, 3] - run.master[-1, 3]) < 1.0
     assert m["max_force_n"] > 0.2 and run.force_display_n[-1] > 0.1

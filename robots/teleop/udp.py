@@ -57,6 +57,8 @@ def _slave_main(cfg_dict: dict, master_port: int, epoch: float, t_end: float, q0
         "stop_reason": sup.stop_reason.value if sup.stop_reason else None,
         "hold_events": slave.hold_events,
         "received": slave.receiver.received,
+        "mean_age_ms": 1000 * slave.receiver.mean_age_s,
+        "max_age_ms": 1000 * slave.receiver.age_max,
         "stale": slave.receiver.stale,
         "sent": ep.sent,
         "dropped": ep.dropped,
@@ -146,5 +148,7 @@ def run_udp(master_script: str, config: TeleopConfig | None = None, *, duration_
                      m[:, 9], s[:, 3].astype(bool), s[:, 2], res["stop_reason"], res["hold_events"],
                      {"transport": "udp", "master_port": master_port, "slave_port": port, "sent": [ep.sent, res["sent"]],
                       "dropped": [ep.dropped, res["dropped"]], "stale": [master.receiver.stale, res["stale"]],
-                      "received": [master.receiver.received, res["received"]]},
+                      "received": [master.receiver.received, res["received"]],
+                      "one_way_ms_mean": [res["mean_age_ms"], 1000 * master.receiver.mean_age_s],
+                      "one_way_ms_max": [res["max_age_ms"], 1000 * master.receiver.age_max]},
                      master.pc.dissipated_mj, excess)
