@@ -188,3 +188,18 @@ def test_virtual_surface_keeps_the_contact_light_and_stable(wrist):
     assert 0.05 < wall.force_true_n[-1] < 0.6 * plain.force_true_n[-1]
     contact = -wrist.lower[3]  # slide at which the tip reaches the RCM, i.e. the scalp
     assert wall.master[-1, 3] - contact < 0.5 * (plain.master[-1, 3] - contact)
+
+
+def test_wrist_at_entry_puts_the_rcm_on_the_scalp_point():
+    from robots.teleop.live import wrist_at_entry
+
+    entry, inward = np.array([-40.0, -10.0, 80.0]), np.array([0.45, 0.1, -0.9])
+    w = wrist_at_entry(entry, inward)
+    n = inward / np.linalg.norm(inward)
+    for q in ([0, 0, 0, 0.0], [0.3, -0.2, 0.5, 0.0], [0.0, 0.0, 0.0, 5.0]):
+        head_from_tool = w.head_from_robot @ w.fk(np.array(q))
+        p, z = head_from_tool[:3, 3], head_from_tool[:3, 2]
+        d = p - entry
+        assert np.linalg.norm(d - np.dot(d, z) * z) < 1e-9  # the probe axis passes through the entry point
+    home = w.head_from_robot @ w.fk(np.array([0, 0, 0, 5.0]))
+    assert np.allclose(home[:3, 2], n) and np.allclose(home[:3, 3], entry + 5.0 * n)

@@ -92,7 +92,9 @@ def add_teleop_panel(
     draw_scalp: bool = False,
 ) -> TeleopPanel:
     """Add the tele-operation panel. `wrist`: a najafi2009 model placed with its RCM on the
-    scalp entry point (default: Najafi2009() at Colin27's vertex); `scene_from_robot`: where
+    scalp entry point and its home axis along the inward normal
+    (`robots.teleop.live.wrist_at_entry(entry_mm, inward)`; default: Najafi2009() at Colin27's
+    vertex, pointing down); `scene_from_robot`: where
     its robot frame is in the scene (default the wrist's `head_from_robot`, for a scene drawn
     in head/image mm); the hand-controller sits `master_offset_mm` from the entry point, with
     its axes parallel to the wrist's (same motion, same direction, Sec. 4.2). `draw_scalp`
