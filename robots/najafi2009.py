@@ -172,10 +172,12 @@ class Najafi2009(Robot):
         self.pitch_mm, self.starts = float(screw_pitch_mm), int(screw_starts)
         self.rcm_tol = float(rcm_tol_mm)
         self.joints = [
-            Joint("yaw", "revolute", -25.0, 25.0, 5.0),  # ranges: Table 2-1
-            Joint("pitch", "revolute", -25.0, 25.0, 5.0),  # speeds: full range in 10 s (Fig. 2-9)
-            Joint("roll", "revolute", -90.0, 90.0, 18.0),
-            Joint("palpation", "prismatic", float(palpation_mm[0]), float(palpation_mm[1]), 3.2),
+            # Ranges: Table 2-1. Speeds: the probe's maximum velocities during examination
+            # (abstract and Sec. 5.1: pitch 27, yaw 32, rotation 68 deg/s, palpation 3 mm/s).
+            Joint("yaw", "revolute", -25.0, 25.0, 32.0),
+            Joint("pitch", "revolute", -25.0, 25.0, 27.0),
+            Joint("roll", "revolute", -90.0, 90.0, 68.0),
+            Joint("palpation", "prismatic", float(palpation_mm[0]), float(palpation_mm[1]), 3.0),
         ]
         self._lo, self._hi = self.lower, self.upper
         ca, sa = math.cos(self.alpha), math.sin(self.alpha)
