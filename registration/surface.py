@@ -12,6 +12,17 @@ bound (on_exceed="clip", reported in the result).
 
 Each step is Gauss-Newton on sum_i w_i (n_i . (p_i + w x (p_i - c) + t - q_i))^2 (Chen &
 Medioni 1992; linearised small rotation, Low 2004), about the points' centroid c.
+
+With `landmarks` (the image/tracker pairs of the landmark fit) the same step minimises one
+weighted least-squares over everything the operator acquired (Gauss-Markov weights, each
+residual by the inverse of its variance):
+
+    sum_k |l_k + w x (l_k - c) + t - a_k|^2 / s_l^2  +  sum_i w_i (n_i . (...))^2 / s_p^2
+
+with s_l^2 = FLE^2 / 3 and s_p^2 = noise^2 / 3, the per-axis variances of isotropic errors
+of 3-D RMS `fle_mm` (landmarks) and `point_noise_mm` (scalp points).  On a near-spherical
+head the scalp fixes translation well and rotation weakly, the landmarks the reverse, so
+the joint fit is better than either alone.
 """
 
 from __future__ import annotations
@@ -25,10 +36,12 @@ import trimesh
 from registration import frames
 from registration.errors import RegistrationWarning, SurfaceRefinementError
 from registration.skin_index import SkinIndex, skin_index
+from registration.tre import DEFAULT_FLE_MM
 
 TUKEY_C = 4.685  # 95 % efficiency at Gaussian noise
 MIN_SCALE_MM = 0.3  # floor on the robust scale so noise-free points do not reject each other
 MIN_POINTS = 6
+DEFAULT_POINT_NOISE_MM = 1.0  # 3-D RMS scatter of pointer points on the scalp
 # Directions of the 6-DoF correction whose curvature (eigenvalue of J^T W J) is below this
 # fraction of the largest are left unmoved and reported.  A head gives ~0.02, a sphere 0.
 WEAK_RATIO = 1e-3
@@ -52,6 +65,9 @@ class SurfaceRefinement:
     centre_mm: np.ndarray  # image-space centroid of the scalp points (the change is about it)
     covariance: np.ndarray  # 6x6 of the final correction (rotation vector rad, translation mm)
     warnings: tuple[str, ...] = field(default=())
+    # RMS landmark residual |T l_k - a_k| (mm) before/after; NaN when no landmarks were given
+    landmark_rms_before_mm: float = float("nan")
+    landmark_rms_after_mm: float = float("nan")
 
     def predicted_tre(self, targets_image) -> np.ndarray:
         """Predicted RMS error (mm) of the refined transform at image target(s) from scalp noise.
@@ -75,8 +91,13 @@ class SurfaceRefinement:
 def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
                       max_translation_mm: float = 10.0, max_rotation_deg: float = 10.0,
                       on_exceed: str = "raise", max_iterations: int = 60,
-                      tolerance_mm: float = 1e-3) -> SurfaceRefinement:
-    """Refine a landmark registration with scalp points.  skin: trimesh.Trimesh or SkinIndex."""
+                      tolerance_mm: float = 1e-3, landmarks=None, fle_mm: float = DEFAULT_FLE_MM,
+                      point_noise_mm: float = DEFAULT_POINT_NOISE_MM) -> SurfaceRefinement:
+    """Refine a landmark registration with scalp points.  skin: trimesh.Trimesh or SkinIndex.
+
+    landmarks: None (scalp points only), or (image (K, 3), tracker (K, 3)) matched landmark
+    pairs, fitted jointly with the points, weighted by fle_mm and point_noise_mm (both 3-D RMS).
+    """
     initial = np.asarray(image_from_tracker, dtype=float)
     if not frames.is_rigid(initial, 1e-6):
         raise SurfaceRefinementError("initial image_from_tracker is not a rigid 4x4 transform")
@@ -90,6 +111,11 @@ def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
     if on_exceed not in ("raise", "clip"):
         raise ValueError(f"on_exceed must be 'raise' or 'clip', got {on_exceed!r}")
     index = skin if isinstance(skin, SkinIndex) else skin_index(_as_mesh(skin))
+    lm_image, lm0 = _landmark_pairs(landmarks, initial)
+    for name, v in (("fle_mm", fle_mm), ("point_noise_mm", point_noise_mm)):
+        if not np.isfinite(v) or v <= 0:
+            raise SurfaceRefinementError(f"{name} must be a positive number of mm, got {v}")
+    var_l, var_p = fle_mm**2 / 3.0, point_noise_mm**2 / 3.0
 
     p0 = frames.apply(initial, p)  # scalp points in image space under the landmark fit
     c = p0.mean(axis=0)
@@ -107,8 +133,13 @@ def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
         w = _tukey(r)
         jac = np.hstack([np.cross(x - c, n) / radius, n])  # rotation scaled to mm at `radius`
         jw = jac * w[:, None]
-        h = jw.T @ jac
-        g = jw.T @ r
+        h = jw.T @ jac / var_p
+        g = jw.T @ r / var_p
+        if lm0 is not None:
+            xl = frames.apply(delta, lm0)
+            jl = _landmark_jacobian(xl - c) / np.array([radius] * 3 + [1.0] * 3)
+            h = h + jl.T @ jl / var_l
+            g = g + jl.T @ (xl - lm_image).ravel() / var_l
         # Truncated solve: no motion along directions the points do not constrain (a sphere
         # leaves rotation about its centre free; drifting there would only add error).
         step = -np.linalg.lstsq(h, g, rcond=WEAK_RATIO)[0]
@@ -148,7 +179,11 @@ def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
     q, n, _ = index.nearest(x)
     after = np.einsum("ij,ij->i", x - q, n)
     keep = _tukey(after) > 0
-    cov = _covariance(x, n, c, after)
+    lm_info = None
+    if lm0 is not None:
+        jl = _landmark_jacobian(frames.apply(delta, lm0) - c)
+        lm_info = jl.T @ jl / var_l
+    cov = _covariance(x, n, c, after, lm_info)
     return SurfaceRefinement(
         initial=initial,
         refined=delta @ initial,
@@ -164,6 +199,8 @@ def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
         centre_mm=c,
         covariance=cov,
         warnings=tuple(notes),
+        landmark_rms_before_mm=_landmark_rms(np.eye(4), lm0, lm_image),
+        landmark_rms_after_mm=_landmark_rms(delta, lm0, lm_image),
     )
 
 
@@ -171,6 +208,33 @@ def _as_mesh(skin) -> trimesh.Trimesh:
     if isinstance(skin, trimesh.Trimesh):
         return skin
     raise SurfaceRefinementError(f"skin must be a trimesh.Trimesh or SkinIndex, got {type(skin).__name__}")
+
+
+def _landmark_pairs(landmarks, initial):
+    """(image (K, 3), tracker landmarks mapped by the initial fit (K, 3)), or (None, None)."""
+    if landmarks is None:
+        return None, None
+    try:
+        a, b = (np.asarray(x, dtype=float) for x in landmarks)
+    except (TypeError, ValueError):
+        raise SurfaceRefinementError("landmarks must be a pair (image (K, 3), tracker (K, 3)) of mm arrays") from None
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape != b.shape or len(a) == 0:
+        raise SurfaceRefinementError(
+            f"landmarks must be matched (K, 3) image and tracker arrays, got shapes {a.shape} and {b.shape}")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise SurfaceRefinementError("NaN or infinite landmark coordinates: remove those landmarks")
+    return a, frames.apply(initial, b)
+
+
+def _landmark_jacobian(d: np.ndarray) -> np.ndarray:
+    """(3K, 6) derivative of the landmark residuals w x d + t by (w in rad, t in mm)."""
+    return np.vstack([np.hstack([-_skew(v), np.eye(3)]) for v in d])
+
+
+def _landmark_rms(delta, lm0, lm_image) -> float:
+    if lm0 is None:
+        return float("nan")
+    return float(np.sqrt(np.mean(((frames.apply(delta, lm0) - lm_image) ** 2).sum(axis=1))))
 
 
 def _tukey(r: np.ndarray) -> np.ndarray:
@@ -203,13 +267,15 @@ def _clip(delta, c, max_mm, max_deg) -> np.ndarray:
     return _about(rot, s * shift, c)
 
 
-def _covariance(x, n, c, r) -> np.ndarray:
+def _covariance(x, n, c, r, extra_info=None) -> np.ndarray:
     """Covariance of the Tukey M-estimate of the 6-DoF correction (rad, mm).
 
     Huber's approximation (Huber 1981, Sec. 7.6, Eq. 6.5) over the m points inside the
     biweight's support:  Cov = [sum psi^2 / (m - 6)] / [mean psi']^2 * (J^T J)^-1, with
     psi(r) = w(r) r.  Unlike the full sandwich, (J^T J)^-1 stays positive definite when some
     psi' < 0; unlike IRLS's sigma^2 (J^T W J)^-1 it is not ~15 % optimistic for Tukey weights.
+    extra_info: the landmarks' information matrix J_l^T J_l / s_l^2, added to the surface's
+    (the inverse of the covariance above) when the fit was joint.
     """
     scale = max(1.4826 * np.median(np.abs(r)), MIN_SCALE_MM)
     u = r / (TUKEY_C * scale)
@@ -224,7 +290,9 @@ def _covariance(x, n, c, r) -> np.ndarray:
         return np.full((6, 6), np.inf)
     jac = np.hstack([np.cross(x[inside] - c, n[inside]), n[inside]])  # rotation in rad here
     factor = (psi**2).sum() / (m - 6) / dpsi.mean() ** 2
-    return factor * np.linalg.pinv(jac.T @ jac)
+    if extra_info is None or factor == 0:
+        return factor * np.linalg.pinv(jac.T @ jac)
+    return np.linalg.pinv(jac.T @ jac / factor + extra_info)
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
