@@ -1,8 +1,8 @@
 """Accuracy of surface refinement on the built-in head, per trial (issue 3).
 
-    python benchmarks/bench_surface_accuracy.py [TRIALS]   (default 100)
+    python benchmarks/bench_surface_accuracy.py [TRIALS [POINTS]]   (default 100 trials, 40 points)
 
-Seeded trials on the colin27 skin, 40 scalp points, for two point distributions (the even
+Seeded trials on the colin27 skin, 40 scalp points (or POINTS), for two point distributions (the even
 upper-cap sweep the first tests used, and `digitisation.protocol_points`, the regions
 navigators have operators trace) and two readings of "1 mm noise" (3-D RMS 1 mm, i.e.
 per-axis SD 0.577 mm; and per-axis SD 1 mm, i.e. 3-D RMS 1.73 mm).  Scenarios:
@@ -66,7 +66,7 @@ def err(truth, est, centre, m1):
             float(frames.displacement_at(truth, est, frames.apply(t_inv, m1))))
 
 
-def run(sampler, per_axis_sd, trials, subject, m1):
+def run(sampler, per_axis_sd, trials, subject, m1, n_points=40):
     skin, lm = subject.skin, subject.landmarks
     centre = skin.vertices.mean(axis=0)
     img_lm = np.array([lm[k] for k in LANDMARKS])
@@ -78,7 +78,7 @@ def run(sampler, per_axis_sd, trials, subject, m1):
         truth = frames.make(frames.axis_angle(rng.normal(size=3), rng.uniform(0, np.pi)),
                             rng.normal(scale=500, size=3))
         t_inv = frames.invert(truth)
-        pts = frames.apply(t_inv, sampler(skin, lm, 40, rng))
+        pts = frames.apply(t_inv, sampler(skin, lm, n_points, rng))
         pts += rng.normal(scale=per_axis_sd, size=pts.shape)
         trk_lm = frames.apply(t_inv, img_lm) + rng.normal(scale=FLE_MM / np.sqrt(3), size=img_lm.shape)
         start = perturb(truth, centre, rng)
@@ -106,14 +106,15 @@ def summary(label, e):
 
 def main():
     trials = int(sys.argv[1]) if len(sys.argv) > 1 else 100
+    n_points = int(sys.argv[2]) if len(sys.argv) > 2 else 40
     subject = load_subject("colin27")
     cortex = subject.cortex.vertices
     m1 = cortex[np.argmin(np.linalg.norm(cortex - M1_MNI, axis=1))]
-    print(f"{trials} trials, 40 points, colin27; left-M1 target {np.round(m1, 1)} mm")
+    print(f"{trials} trials, {n_points} points, colin27; left-M1 target {np.round(m1, 1)} mm")
     for name, sampler in (("upper cap", upper_cap_points), ("protocol", protocol_points)):
         for sd, noise_label in ((1 / np.sqrt(3), "3-D RMS 1 mm (per-axis 0.577)"),
                                 (1.0, "per-axis SD 1 mm (3-D RMS 1.73)")):
-            res, gap = run(sampler, sd, trials, subject, m1)
+            res, gap = run(sampler, sd, trials, subject, m1, n_points)
             print(f"\n{name} points, noise {noise_label}")
             for k, e in res.items():
                 summary(k, e)

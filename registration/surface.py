@@ -39,6 +39,7 @@ from registration.skin_index import SkinIndex, skin_index
 from registration.tre import DEFAULT_FLE_MM
 
 TUKEY_C = 4.685  # 95 % efficiency at Gaussian noise
+TUKEY_EFFICIENCY = 0.95
 MIN_SCALE_MM = 0.3  # floor on the robust scale so noise-free points do not reject each other
 MIN_POINTS = 6
 DEFAULT_POINT_NOISE_MM = 1.0  # 3-D RMS scatter of pointer points on the scalp
@@ -179,11 +180,11 @@ def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
     q, n, _ = index.nearest(x)
     after = np.einsum("ij,ij->i", x - q, n)
     keep = _tukey(after) > 0
-    lm_info = None
+    joint = None
     if lm0 is not None:
         jl = _landmark_jacobian(frames.apply(delta, lm0) - c)
-        lm_info = jl.T @ jl / var_l
-    cov = _covariance(x, n, c, after, lm_info)
+        joint = (jl.T @ jl / var_l, var_p)
+    cov = _covariance(x, n, c, after, joint)
     return SurfaceRefinement(
         initial=initial,
         refined=delta @ initial,
@@ -267,15 +268,18 @@ def _clip(delta, c, max_mm, max_deg) -> np.ndarray:
     return _about(rot, s * shift, c)
 
 
-def _covariance(x, n, c, r, extra_info=None) -> np.ndarray:
+def _covariance(x, n, c, r, joint=None) -> np.ndarray:
     """Covariance of the Tukey M-estimate of the 6-DoF correction (rad, mm).
 
     Huber's approximation (Huber 1981, Sec. 7.6, Eq. 6.5) over the m points inside the
     biweight's support:  Cov = [sum psi^2 / (m - 6)] / [mean psi']^2 * (J^T J)^-1, with
     psi(r) = w(r) r.  Unlike the full sandwich, (J^T J)^-1 stays positive definite when some
     psi' < 0; unlike IRLS's sigma^2 (J^T W J)^-1 it is not ~15 % optimistic for Tukey weights.
-    extra_info: the landmarks' information matrix J_l^T J_l / s_l^2, added to the surface's
-    (the inverse of the covariance above) when the fit was joint.
+    joint: (landmark information J_l^T J_l / s_l^2, s_p^2) when the fit was joint.  Its
+    covariance is then Gauss-Markov with the stated variances, the weights the fit used:
+    (0.95 J^T J / s_p^2 + J_l^T J_l / s_l^2)^-1, 0.95 being the biweight's efficiency.  The
+    residual scatter is no estimate of s_p there: the joint optimum trades surface residual
+    for landmark residual, so the points' scatter grows exactly when the landmarks help.
     """
     scale = max(1.4826 * np.median(np.abs(r)), MIN_SCALE_MM)
     u = r / (TUKEY_C * scale)
@@ -289,10 +293,11 @@ def _covariance(x, n, c, r, extra_info=None) -> np.ndarray:
     if dpsi.mean() <= 0:
         return np.full((6, 6), np.inf)
     jac = np.hstack([np.cross(x[inside] - c, n[inside]), n[inside]])  # rotation in rad here
+    if joint is not None:
+        lm_info, var_p = joint
+        return np.linalg.pinv(TUKEY_EFFICIENCY * jac.T @ jac / var_p + lm_info)
     factor = (psi**2).sum() / (m - 6) / dpsi.mean() ** 2
-    if extra_info is None or factor == 0:
-        return factor * np.linalg.pinv(jac.T @ jac)
-    return np.linalg.pinv(jac.T @ jac / factor + extra_info)
+    return factor * np.linalg.pinv(jac.T @ jac)
 
 
 def _skew(v: np.ndarray) -> np.ndarray:

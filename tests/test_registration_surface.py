@@ -10,11 +10,14 @@ import trimesh
 
 from planning.subject import load_subject
 from registration import frames
+from registration.digitisation import PROTOCOL, head_frame, protocol_points
 from registration.errors import RegistrationWarning, SurfaceRefinementError
 from registration.points import fit_points
 from registration.skin_index import SkinIndex, skin_index
 from registration.surface import refine_on_surface
 from registration.tre import predicted_tre
+
+LANDMARKS = ("nasion", "lpa", "rpa")
 
 M1_MNI = np.array([-37.0, -21.0, 58.0])  # left M1 hand knob (MNI); projected onto the cortex below
 
@@ -242,3 +245,102 @@ def test_weakly_constrained_points_warn():
         res = refine_on_surface(np.eye(4), pts, sphere)
     assert res.warnings
     assert res.change_deg < 0.1  # it does not wander along the free rotation
+
+
+def test_protocol_points_lie_on_the_traced_regions_off_the_fov_cuts():
+    subject = load_subject("colin27")
+    skin, lm = subject.skin, subject.landmarks
+    pts = protocol_points(skin, lm, 40, 0)
+    assert pts.shape == (40, 3) and len(np.unique(pts, axis=0)) == 40
+    _, dist, _ = trimesh.proximity.closest_point(skin, pts)
+    assert dist.max() < 1e-6
+    lo, hi = skin.bounds  # colin27: face cut at y = 87 mm, ears at |x| = 87 mm, neck at z = -69 mm
+    assert np.all(pts > lo + 2.0) and np.all(pts < hi - 2.0)
+    hp = frames.apply(head_frame(lm), pts)
+    assert np.all(np.abs(frames.apply(head_frame(lm), np.array([lm["lpa"], lm["rpa"]]))[:, 1:]) < 1e-9)
+    nas_h = frames.apply(head_frame(lm), lm["nasion"])
+    assert (np.linalg.norm(hp - nas_h, axis=1) < 15).sum() == 4  # nose bridge
+    ears = (np.abs(hp[:, 0]) > 60) & (hp[:, 2] < 30)
+    assert (ears & (hp[:, 0] < 0)).sum() == 5 and (ears & (hp[:, 0] > 0)).sum() == 5
+    assert (hp[:, 2] > 115).sum() >= 5  # top of the head
+    assert sum(r.share for r in PROTOCOL) == pytest.approx(1.0)
+    assert not np.allclose(pts, protocol_points(skin, lm, 40, 1))  # the seed changes the set
+    with pytest.raises(ValueError, match="inion"):
+        protocol_points(skin, {k: lm[k] for k in LANDMARKS}, 40, 0)
+
+
+def clinical(seed: int, n: int = 40, noise_mm: float = 1.0, fle_mm: float = 2.0):
+    """Truth; nasion/LPA/RPA (image, noisy tracker) and their Arun fit; n noisy protocol points.
+
+    noise_mm and fle_mm are 3-D RMS (per-axis sigma / sqrt 3).
+    """
+    subject = load_subject("colin27")
+    rng = np.random.default_rng(seed)
+    truth = frames.make(frames.axis_angle(rng.normal(size=3), rng.uniform(0, np.pi)),
+                        rng.normal(scale=500, size=3))
+    img = np.array([subject.landmarks[k] for k in LANDMARKS])
+    trk = frames.apply(frames.invert(truth), img) + rng.normal(scale=fle_mm / np.sqrt(3), size=img.shape)
+    fit = fit_points((LANDMARKS, img), (LANDMARKS, trk)).a_from_b
+    pts = frames.apply(frames.invert(truth), protocol_points(subject.skin, subject.landmarks, n, rng))
+    pts += rng.normal(scale=noise_mm / np.sqrt(3), size=pts.shape)
+    return truth, (img, trk), fit, pts, rng
+
+
+def test_joint_fit_without_noise_recovers_the_truth_from_five_mm_five_deg_off():
+    skin, m1 = head()
+    truth, pairs, _, pts, rng = clinical(11, noise_mm=1e-9, fle_mm=1e-9)
+    start = perturb(truth, skin.vertices.mean(axis=0), rng)
+    res = refine_on_surface(start, pts, skin, landmarks=pairs)
+    ang, mm = errors(truth, res.refined, m1)
+    assert ang < 0.05 and mm < 0.05
+    assert res.landmark_rms_after_mm < 0.05 < 5 < res.landmark_rms_before_mm
+    assert np.isnan(refine_on_surface(start, pts, skin).landmark_rms_after_mm)
+
+
+def test_joint_fit_beats_landmark_only_and_surface_only():
+    """Nasion/LPA/RPA with FLE 2 mm plus 40 protocol points at 1 mm (both 3-D RMS), 12 trials.
+
+    The landmarks fix rotation where the near-spherical scalp is weak, the scalp fixes
+    translation: the weighted joint fit is better than either in rotation and at left M1,
+    reaches the same optimum from 5 mm / 5 deg off, and its predicted rotation SD is right.
+    """
+    skin, m1 = head()
+    centre = skin.vertices.mean(axis=0)
+    rot = {k: [] for k in ("landmarks", "surface", "joint")}
+    tre = {k: [] for k in rot}
+    pred = []
+    for seed in range(12):
+        truth, pairs, fit, pts, rng = clinical(300 + seed)
+        surface = refine_on_surface(fit, pts, skin)
+        joint = refine_on_surface(fit, pts, skin, landmarks=pairs, fle_mm=2.0, point_noise_mm=1.0)
+        far = refine_on_surface(perturb(truth, centre, rng), pts, skin, landmarks=pairs)
+        assert np.degrees(frames.rotation_between(joint.refined, far.refined)) < 0.05
+        assert float(frames.displacement_at(joint.refined, far.refined, pts.mean(axis=0))) < 0.05
+        for k, t in (("landmarks", fit), ("surface", surface.refined), ("joint", joint.refined)):
+            ang, mm = errors(truth, t, m1)
+            rot[k].append(ang)
+            tre[k].append(mm)
+        pred.append(joint.rotation_sd_deg())
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in rot.items()}
+    rms_tre = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in tre.items()}
+    assert rms["joint"] < rms["surface"] < rms["landmarks"]
+    assert rms_tre["joint"] < rms_tre["surface"] < 0.6 * rms_tre["landmarks"]
+    assert rms["joint"] == pytest.approx(np.sqrt(np.mean(np.square(pred))), rel=0.3)
+    print(f"\nrotation RMS (deg) landmark-only {rms['landmarks']:.2f}, surface {rms['surface']:.2f}, "
+          f"joint {rms['joint']:.2f}; left-M1 TRE RMS (mm) {rms_tre['landmarks']:.2f} / "
+          f"{rms_tre['surface']:.2f} / {rms_tre['joint']:.2f}")
+
+
+def test_bad_joint_input():
+    skin, _, truth, start, pts = scenario(7)
+    img = np.zeros((3, 3))
+    with pytest.raises(SurfaceRefinementError, match="matched"):
+        refine_on_surface(start, pts, skin, landmarks=(img, img[:2]))
+    with pytest.raises(SurfaceRefinementError, match="NaN"):
+        refine_on_surface(start, pts, skin, landmarks=(img, np.full((3, 3), np.nan)))
+    with pytest.raises(SurfaceRefinementError, match="pair"):
+        refine_on_surface(start, pts, skin, landmarks=img)
+    with pytest.raises(SurfaceRefinementError, match="fle_mm"):
+        refine_on_surface(start, pts, skin, landmarks=(img, img), fle_mm=0.0)
+    with pytest.raises(SurfaceRefinementError, match="point_noise_mm"):
+        refine_on_surface(start, pts, skin, point_noise_mm=-1.0)
