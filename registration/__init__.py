@@ -2,7 +2,8 @@
 
 - `points.fit_points`: landmark fit (Arun/Umeyama) by name, residuals, FRE, degenerate-input checks
 - `tre`: predicted TRE (Fitzpatrick, West & Maurer 1998, Eq. 46), FLE from FRE, Monte-Carlo check
-- `surface.refine_on_surface`: robust, bounded point-to-plane ICP of scalp points onto the skin
+- `surface.refine_on_surface`: robust, bounded point-to-plane ICP of scalp points onto the skin, optionally jointly with the landmark pairs
+- `digitisation.protocol_points`: where operators digitise scalp points (forehead, nasion, orbit rims, top, back, behind the ears), as a sampler
 - `skin_index`: cached KD-tree over a dense oriented sample of a skin mesh
 - `frames`: compose/invert named 4x4s, differences between transforms, robot-tracker hand-eye
 - `svd_fit`: the bare least-squares kernel (single or batched); `errors`: the error classes

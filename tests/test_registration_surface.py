@@ -344,3 +344,27 @@ def test_bad_joint_input():
         refine_on_surface(start, pts, skin, landmarks=(img, img), fle_mm=0.0)
     with pytest.raises(SurfaceRefinementError, match="point_noise_mm"):
         refine_on_surface(start, pts, skin, point_noise_mm=-1.0)
+
+
+def test_per_trial_within_1_mm_1_deg_with_80_protocol_points():
+    """The issue's per-trial claim, with the point count it needs.
+
+    With 40 points at 1 mm (3-D RMS) it does not hold in every trial: the solver reaches
+    the first-order optimum (ICP from the truth lands on the same answer), and the data
+    leave ~0.6 deg RMS rotation (surface only; ~0.5 deg jointly with nasion/LPA/RPA at FLE
+    2 mm), so ~7 % (2 %) of trials end over 1 deg (benchmarks/bench_surface_accuracy.py, 100
+    trials).  With 80 protocol points every one of 100 trials was within 1 mm at the head
+    centre and 1 deg (worst 0.73 deg, 0.66 mm).  Here: 20 other seeded trials, start 5 mm / 5 deg
+    off (the landmark-only fit), surface points only and jointly with the landmarks.
+    """
+    skin, m1 = head()
+    centre = skin.vertices.mean(axis=0)
+    for seed in range(20):
+        truth, pairs, _, pts, rng = clinical(500 + seed, n=80)
+        start = perturb(truth, centre, rng)
+        ang0, m1_0 = errors(truth, start, m1)
+        for res in (refine_on_surface(start, pts, skin),
+                    refine_on_surface(start, pts, skin, landmarks=pairs)):
+            ang, mm = errors(truth, res.refined, centre)
+            assert ang < 1.0 and mm < 1.0
+            assert ang < ang0 and errors(truth, res.refined, m1)[1] < m1_0
