@@ -229,7 +229,13 @@ def _landmark_pairs(landmarks, initial):
 
 def _landmark_jacobian(d: np.ndarray) -> np.ndarray:
     """(3K, 6) derivative of the landmark residuals w x d + t by (w in rad, t in mm)."""
-    return np.vstack([np.hstack([-_skew(v), np.eye(3)]) for v in d])
+    j = np.zeros((len(d), 3, 6))
+    # -[d]x, row by row: w x d = -d x w
+    j[:, 0, 1], j[:, 0, 2] = d[:, 2], -d[:, 1]
+    j[:, 1, 0], j[:, 1, 2] = -d[:, 2], d[:, 0]
+    j[:, 2, 0], j[:, 2, 1] = d[:, 1], -d[:, 0]
+    j[:, :, 3:] = np.eye(3)
+    return j.reshape(-1, 6)
 
 
 def _landmark_rms(delta, lm0, lm_image) -> float:
