@@ -93,6 +93,34 @@ def test_head_points_refine(tmp_path):
     assert np.allclose(r2.json()["refined"]["image_from_tracker"], ref["image_from_tracker"])
 
 
+def test_head_points_joint_with_the_landmarks(tmp_path):
+    """--joint: the landmarks and the head points in one weighted fit, as the Python API does."""
+    from registration.digitisation import protocol_points
+    from registration.surface import refine_on_surface
+
+    subject = load_subject("colin27")
+    rng = np.random.default_rng(8)
+    names = ["rpa", "nasion", "lpa"]  # tracker file in another order than the image file
+    img = np.array([subject.landmarks[n] for n in names])
+    trk = frames.apply(frames.invert(TRUTH), img) + rng.normal(scale=2 / np.sqrt(3), size=img.shape)
+    image = write(tmp_path / "image.csv", "name,x,y,z", [[n, *p] for n, p in zip(names[::-1], img[::-1])])
+    tracker = write(tmp_path / "tracker.csv", "name,x,y,z", [[n, *p] for n, p in zip(names, trk)])
+    pts = frames.apply(frames.invert(TRUTH), protocol_points(subject.skin, subject.landmarks, 40, rng))
+    pts += rng.normal(scale=1 / np.sqrt(3), size=pts.shape)
+    head = write(tmp_path / "head.csv", "x,y,z", pts.tolist())
+    args = ["register", "--image", image, "--tracker", tracker, "--head-points", head, "--subject", "colin27", "--json"]
+    plain, joint = run_cli(*args).json(), run_cli(*args, "--joint", "--point-noise-mm", "1.0").json()
+    assert not plain["refined"]["joint"] and joint["refined"]["joint"]
+    api = refine_on_surface(np.array(joint["image_from_tracker"]), pts, subject.skin, landmarks=(img, trk),
+                            fle_mm=2.0, point_noise_mm=1.0)
+    assert np.abs(np.array(joint["refined"]["image_from_tracker"]) - api.refined).max() < 1e-9
+    assert joint["refined"]["landmark_rms_after_mm"] == pytest.approx(api.landmark_rms_after_mm)
+    m1 = frames.apply(frames.invert(TRUTH), [-37, -21, 58])
+    err = {k: frames.displacement_at(TRUTH, np.array(v), m1) for k, v in (
+        ("landmarks", joint["image_from_tracker"]), ("joint", joint["refined"]["image_from_tracker"]))}
+    assert err["joint"] < err["landmarks"]
+
+
 def _bad_cases(tmp_path):
     image, tracker, names, img, trk = landmark_files(tmp_path, noise=0.5)
     w = lambda name, header, rows: write(tmp_path / name, header, rows)  # noqa: E731
@@ -137,6 +165,9 @@ def _bad_cases(tmp_path):
         (base + [tracker, "--head-points", head_few, "--subject", "no_such_subject"], ["no_such_subject"]),
         (base + [tracker, "--targets", dup], ["twice"]),
         (base + [tracker, "--max-change-mm", "0"], ["--max-change-mm"]),
+        (base + [tracker, "--joint"], ["--joint", "--head-points"]),
+        (base + [tracker, "--head-points", far_pts, "--subject", "colin27", "--joint", "--point-noise-mm", "0"],
+         ["--point-noise-mm"]),
     ]
 
 

@@ -31,6 +31,10 @@ def add_parser(sub) -> None:
     p.add_argument("--max-change-mm", type=float, default=10.0, help="bound on the surface correction at the head (default 10)")
     p.add_argument("--max-change-deg", type=float, default=10.0, help="bound on the surface correction's rotation (default 10)")
     p.add_argument("--clip", action="store_true", help="clip a surface correction beyond the bound instead of refusing it")
+    p.add_argument("--joint", action="store_true",
+                   help="refine with the landmarks and the head points together (weighted by --fle-mm and --point-noise-mm)")
+    p.add_argument("--point-noise-mm", type=float, default=1.0, metavar="MM",
+                   help="RMS 3-D scatter of the head points about the skin, for --joint (default 1.0)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=cmd_register)
 
@@ -88,7 +92,10 @@ def cmd_register(args: argparse.Namespace) -> int:
         raise CliError("--head-points needs --subject (the skin to fit them to), e.g. --subject colin27")
     if args.subject and not args.head_points:
         raise CliError("--subject is only used with --head-points (scalp points to refine with)")
-    for flag, v in (("--max-change-mm", args.max_change_mm), ("--max-change-deg", args.max_change_deg)):
+    if args.joint and not args.head_points:
+        raise CliError("--joint needs --head-points and --subject (scalp points to fit with the landmarks)")
+    for flag, v in (("--max-change-mm", args.max_change_mm), ("--max-change-deg", args.max_change_deg),
+                    ("--point-noise-mm", args.point_noise_mm)):
         if not math.isfinite(v) or v <= 0:
             raise CliError(f"{flag} must be a positive number, got {v}")
 
@@ -119,7 +126,13 @@ def cmd_register(args: argparse.Namespace) -> int:
         out["tre_mm"] = dict(zip(targets[0], map(_finite, tre)))
 
     if head is not None:
-        out["refined"] = _refine(args, fit.a_from_b, np.array(head[1]), targets)
+        joint = None
+        if args.joint:
+            if not fle_used > 0:
+                raise CliError("--joint needs a positive FLE: the FRE is 0, give --fle-mm")
+            order = {n: i for i, n in enumerate(tracker[0])}
+            joint = (fit.fiducials_a, np.array(tracker[1])[[order[n] for n in fit.names]], fle_used)
+        out["refined"] = _refine(args, fit.a_from_b, np.array(head[1]), targets, joint)
         out["warnings"] += out["refined"].pop("warnings")
 
     if args.json:
@@ -141,18 +154,19 @@ def _check_targets(targets) -> None:
             raise CliError(f"targets: {n!r} has a NaN or infinite coordinate")
 
 
-def _refine(args, image_from_tracker, points, targets) -> dict:
+def _refine(args, image_from_tracker, points, targets, joint=None) -> dict:
     import numpy as np
 
     from planning.subject import load_subject
     from registration.surface import refine_on_surface
 
     skin = load_subject(args.subject).skin
+    extra = {} if joint is None else dict(landmarks=joint[:2], fle_mm=joint[2], point_noise_mm=args.point_noise_mm)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = refine_on_surface(image_from_tracker, points, skin,
                                 max_translation_mm=args.max_change_mm, max_rotation_deg=args.max_change_deg,
-                                on_exceed="clip" if args.clip else "raise")
+                                on_exceed="clip" if args.clip else "raise", **extra)
     block = {
         "image_from_tracker": res.refined,
         "surface_rms_before_mm": res.rms_before_mm,
@@ -166,7 +180,11 @@ def _refine(args, image_from_tracker, points, targets) -> dict:
         "iterations": res.iterations,
         "rotation_sd_deg": _finite(res.rotation_sd_deg()),
         "warnings": list(res.warnings),
+        "joint": joint is not None,
     }
+    if joint is not None:
+        block["landmark_rms_before_mm"] = res.landmark_rms_before_mm
+        block["landmark_rms_after_mm"] = res.landmark_rms_after_mm
     if targets is not None:
         tre = res.predicted_tre(np.array(targets[1]))
         block["surface_tre_mm"] = dict(zip(targets[0], map(_finite, tre)))
@@ -196,14 +214,17 @@ def _print_text(out: dict) -> None:
             print(f"  {n:<16} {_fmt(t)}")
     if "refined" in out:
         r = out["refined"]
-        print("surface-refined image_from_tracker")
+        print("surface-refined image_from_tracker" + (" (joint fit with the landmarks)" if r["joint"] else ""))
         matrix(r["image_from_tracker"])
+        if r["joint"]:
+            print(f"landmark RMS {r['landmark_rms_before_mm']:.2f} -> {r['landmark_rms_after_mm']:.2f} mm")
         print(f"surface RMS {r['surface_rms_before_mm']:.2f} -> {r['surface_rms_after_mm']:.2f} mm; "
               f"change {r['change_mm']:.2f} mm / {r['change_deg']:.2f} deg"
               + (" (clipped to the bound)" if r["clipped"] else "")
               + (f"; outliers {r['outliers']}" if r["outliers"] else ""))
         if "surface_tre_mm" in r:
-            print("predicted RMS error from scalp-point scatter at targets (mm)")
+            print("predicted RMS error from " + ("scalp-point scatter and FLE" if r["joint"] else "scalp-point scatter")
+                  + " at targets (mm)")
             for n, t in r["surface_tre_mm"].items():
                 print(f"  {n:<16} {_fmt(t)}")
     for w in out["warnings"]:
