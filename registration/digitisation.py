@@ -3,9 +3,10 @@
 Navigators (Localite, Brainsight, the InVesalius/SimNIBS guides) have the operator trace the
 forehead, the nose bridge around the nasion, the upper rims of the orbits, over the top and
 the back of the head and behind the ears.  Those features curve in different directions,
-which is what pins rotation on an otherwise near-spherical head: an even sweep over the
-scalp cap alone leaves ~0.85 deg RMS rotation error with 40 points at 1 mm, the traced
-regions ~0.5 deg (first-order prediction on the built-in colin27 skin).
+which is what pins rotation on an otherwise near-spherical head.  On the built-in colin27
+skin, 40 points at 1 mm (3-D RMS) leave 0.91 deg RMS rotation error when swept evenly over
+the scalp cap above the nasion, 0.61 deg over the traced regions (100 trials,
+benchmarks/bench_surface_accuracy.py; the first-order predictions are 0.85 and 0.60 deg).
 
 `protocol_points` draws such a set from a skin mesh (image mm, RAS) and its nasion, LPA, RPA
 and inion: a quota of points per region, spread within each region the way a stroke of the

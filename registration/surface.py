@@ -43,6 +43,10 @@ TUKEY_EFFICIENCY = 0.95
 MIN_SCALE_MM = 0.3  # floor on the robust scale so noise-free points do not reject each other
 MIN_POINTS = 6
 DEFAULT_POINT_NOISE_MM = 1.0  # 3-D RMS scatter of pointer points on the scalp
+# A landmark this many FLE (3-D RMS) from the joint fit is probably mis-touched: with
+# Gaussian FLE a 3-D error beyond 2.5 FLE has probability 3e-4 per landmark (chi, 3 dof), and
+# a residual after the fit is smaller still.
+LANDMARK_WARN_FLE = 2.5
 # Directions of the 6-DoF correction whose curvature (eigenvalue of J^T W J) is below this
 # fraction of the largest are left unmoved and reported.  A head gives ~0.02, a sphere 0.
 WEAK_RATIO = 1e-3
@@ -173,6 +177,12 @@ def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
         notes.append(f"surface refinement was clipped to the bound {max_translation_mm:g} mm / {max_rotation_deg:g} deg")
     if not converged:
         notes.append(f"ICP did not converge in {max_iterations} iterations")
+    if lm0 is not None:
+        off = np.linalg.norm(frames.apply(delta, lm0) - lm_image, axis=1)
+        if off.max() > LANDMARK_WARN_FLE * fle_mm:
+            k = int(np.argmax(off))
+            notes.append(f"landmark {k} is {off[k]:.1f} mm from the joint fit, more than {LANDMARK_WARN_FLE:g} x FLE "
+                         f"{fle_mm:g} mm: it pulls the fit; touch it again, or refine without the landmarks")
     for note in notes:
         warnings.warn(note, RegistrationWarning, stacklevel=2)
 

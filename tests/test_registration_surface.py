@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from functools import lru_cache
 
 import numpy as np
@@ -368,3 +369,16 @@ def test_per_trial_within_1_mm_1_deg_with_80_protocol_points():
             ang, mm = errors(truth, res.refined, centre)
             assert ang < 1.0 and mm < 1.0
             assert ang < ang0 and errors(truth, res.refined, m1)[1] < m1_0
+
+
+def test_joint_fit_warns_about_a_mis_touched_landmark():
+    skin, _ = head()
+    truth, (img, trk), fit, pts, rng = clinical(21)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the clean set raises no warning
+        refine_on_surface(fit, pts, skin, landmarks=(img, trk))
+    bad = trk.copy()
+    bad[1] += [0.0, 12.0, 0.0]  # LPA touched 12 mm off
+    with pytest.warns(RegistrationWarning, match="landmark 1 is .* from the joint fit"):
+        res = refine_on_surface(fit, pts, skin, landmarks=(img, bad))
+    assert res.landmark_rms_after_mm > 4
