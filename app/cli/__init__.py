@@ -21,6 +21,7 @@ SUBCOMMAND_MODULES = [
     "plan",
     "export",
     "robot",
+    "teleop",
     "simulate",
 ]
 
