@@ -2,7 +2,12 @@
 
 - `kim2016_fig9`: Kim & Lee 2016 Sec. IV-B / Fig. 9 (seed 000): four targets in the
   somatosensory strip, the beam toward the SPM centre, visited in turn `repetitions` times,
-  open loop vs closed loop (Eq. 30). Paper: 6.3 mm / 6.9 deg -> 0.1 mm / 0.1 deg.
+  open loop vs closed loop (Eq. 30). Paper: 6.3 mm / 6.9 deg -> 0.1 mm / 0.1 deg. What
+  limits the closed loop here is the tracker: each Eq. 30 step uses the error averaged over
+  n_frames = 90 frames, each frame's error carrying the tool marker's 0.25 mm and the head
+  marker's rotation noise (0.29 deg RMS) times its ~130 mm lever to the focus, about
+  0.36 mm per axis; averaged, 0.04 mm per axis, a mean 3-D error of ~0.06 mm; the beam
+  direction likewise ~0.03 deg. More frames per step lower it as 1/sqrt(n).
 - `zorn2012_table1`: Zorn 2012 Sec. VI-A2 / Table I (seed 001): targets on the scalp, the
   coil brought into contact by J4's force control, error of the point 25 mm below the coil
   split into tangential and normal parts; open loop, closed loop, open loop with

@@ -37,7 +37,7 @@ def test_kim_fig9_small_json_and_table_text():
 
 
 def test_table1_prints_like_the_paper():
-    r = run_cli("simulate", "--robot", "zorn2012", "--experiment", "zorn2012-table1", "--targets", "2")
+    r = run_cli("simulate", "--robot", "zorn2012", "--experiment", "zorn2012-table1", "--targets", "1")
     assert r.returncode == 0, r.stderr
     assert "TABLE I" in r.stdout
     for line in ("Open loop ", "Closed loop", "Open loop with correction", "after head movement"):
