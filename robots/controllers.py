@@ -195,11 +195,24 @@ def target_in_robot(ctx: Context, image_from_target: np.ndarray, n_heads: int = 
     return ctx.robot_from_image(T_head) @ image_from_target
 
 
-def solve_ik(robot, T: np.ndarray, near: np.ndarray):
+def solve_ik(robot, T: np.ndarray, near: np.ndarray, margin: float = 0.03):
+    """The IK solution nearest `near` among those at least `margin` (fraction of each
+    joint's range) inside the limits — a solution on a limit leaves the closed loop and the
+    compensation no room to correct — else the one farthest from the limits."""
     res = robot.ik(T, near=near)
     if not res.ok and res.q is None:
         return None, f"IK failed: {res.status.value}: {res.message}"
-    return res.q, ""
+    sols = [np.asarray(q, float) for q in (res.solutions or [res.q])]
+    lo, hi = robot.lower, robot.upper
+    span = hi - lo
+
+    def room_left(q):
+        return float(np.min(np.minimum(q - lo, hi - q) / span))
+
+    roomy = [q for q in sols if room_left(q) >= margin]
+    if roomy:
+        return min(roomy, key=lambda q: float(np.sum(((q - near) / span) ** 2))), ""
+    return max(sols, key=room_left), ""
 
 
 def open_loop(ctx: Context, image_from_target: np.ndarray, cfg: MoveConfig | None = None,
