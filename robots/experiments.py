@@ -500,12 +500,13 @@ class FaultResult:
     commands: int = 0
     violations: list[str] = field(default_factory=list)
     unexplained: list[str] = field(default_factory=list)
+    missed: list[str] = field(default_factory=list)  # hazards the supervisor did not stop on
     stops: Counter = field(default_factory=Counter)
     injected: Counter = field(default_factory=Counter)
 
     @property
     def ok(self) -> bool:
-        return not (self.violations or self.unexplained)
+        return not (self.violations or self.unexplained or self.missed)
 
 
 def _faulty(task, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, injected: Counter):
@@ -571,6 +572,13 @@ def fault_run(robot: Robot, target: np.ndarray, skin: PlaneSkin, seed: int, dura
         orig(cmd)
 
     room.supervisor.sink = checked
+    fmax = room.supervisor.limits.max_force_n
+
+    def force_watch(rm) -> None:  # every force reading above the hard limit must find the robot stopped
+        if rm.sensor.raw > fmax and not rm.supervisor.stopped:
+            res.missed.append(f"t={rm.t:.3f}: force {rm.sensor.raw:.1f} N above the limit, robot not stopped")
+
+    room.observers.append(force_watch)
     fcfg = C.ForceConfig()
     cfg = C.MoveConfig(n_frames=20, max_iterations=2)
 
@@ -611,5 +619,6 @@ def fault_injection(robot: Robot, target: np.ndarray, skin: PlaneSkin, runs: int
             "commands": sum(r.commands for r in results),
             "violations": sum(len(r.violations) for r in results),
             "unexplained_stops": sum(len(r.unexplained) for r in results),
+            "missed_hazards": sum(len(r.missed) for r in results),
             "runs_not_ok": [r.seed for r in results if not r.ok],
             "injected": dict(injected), "stops_by_reason": dict(stops), "targets": [], "summary": {}}

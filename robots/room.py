@@ -15,7 +15,7 @@ errors from them (`true_image_from_tool`).
 
 The loop advances the servos in closed form up to the next event (a control cycle, every
 `control_period_s`, default 20 ms, 50 Hz; or a tracker frame to sample or deliver) so a session
-runs far faster than real time. Every cycle: force sensor -> supervisor; encoders -> the
+runs far faster than real time. Every cycle: force sensor (raw) -> supervisor, (filtered) -> controller; encoders -> the
 controller's generator, whose joint target goes through `Supervisor.command` to the joints
 (the supervisor's sink is the hardware's `apply`). Tracker frames reach the supervisor and
 the controller at their delivery time.
@@ -359,7 +359,9 @@ class Room:
             ftrue = self._contact()
             self.force_true_n = ftrue
             f = self.sensor.read(t, ftrue)
-            sup.observe_force(t, f)
+            # the hard limit acts on the unfiltered reading: the 1 Hz filter that smooths the
+            # force loop would hide a short spike for a few hundred ms
+            sup.observe_force(t, self.sensor.raw)
             ctx.t = t
             ctx.q = hw.q_measured()
             ctx.force_n = f

@@ -75,6 +75,7 @@ def test_fault_injection_sample():
     assert out["commands"] > 1000
     assert out["violations"] == 0
     assert out["unexplained_stops"] == 0
+    assert out["missed_hazards"] == 0
     assert out["runs_not_ok"] == []
     assert sum(out["stops_by_reason"].values()) > 0  # faults were injected and caught
     assert out["injected"].get("out_of_limit_command", 0) > 0

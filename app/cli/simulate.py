@@ -102,7 +102,8 @@ def _print_table(out: dict) -> None:
         return
     if exp == "fault-injection":
         print(f"{out['runs']} runs, {out['commands']} commands to the joints, {out['violations']} limit violations, "
-              f"{out['unexplained_stops']} stops without a reason")
+              f"{out['unexplained_stops']} stops without a reason, {out['missed_hazards']} force readings above "
+              "the limit with the robot not stopped")
         print("injected:", out["injected"])
         print("stops by reason:", out["stops_by_reason"])
         return
