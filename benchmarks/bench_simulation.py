@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from robots import controllers as C  # noqa: E402
 from robots import experiments as X  # noqa: E402
@@ -78,6 +79,33 @@ def main() -> None:
           f"{room.control_period_s * 1e3:.0f} ms control cycle)")
     print(f"wall-clock cost of the loop: {wall / cycles * 1e6:.0f} us per control cycle (incl. its share of "
           f"frames and servo ticks)")
+
+    # where a simulated second goes: the pieces, per call, and their calls per simulated second
+    from _timing import fmt, per_call
+
+    truth = room._truth()
+    q = room.hw.q_measured()
+    ms = room.tracker.measure(room.t, truth)
+    T = robot.fk(q)
+    space = C.task_space(robot, contact=True)
+    pieces = [
+        ("tracker frame (robots.tracker_sim measure)", lambda: room.tracker.measure(room.t, truth), frames / sim / 2),
+        ("supervisor.observe (per marker)", lambda: room.supervisor.observe(ms[0]), frames / sim),
+        ("supervisor.command", lambda: room.supervisor.command(room.t, q, q), cycles / sim),
+        ("head motion (seated drift) at t", lambda: room.head.tracker_from_head(room.t), frames / sim / 2 + cycles / sim),
+        ("servos: 20 ticks in closed form", lambda: room.hw.servos.advance(20), cycles / sim),
+        ("true FK (Pinocchio)", lambda: room.hw.true.fk(q), frames / sim / 2 + cycles / sim),
+        ("head filter refit", lambda: (setattr(ctx, "_h_fit", None), ctx.head_pose(0.5)), frames / sim / 2),
+        ("compensation Gauss-Newton step", lambda: C.joint_step(robot, q, space, T, T), cycles / sim),
+    ]
+    print("per simulated second (calls x cost):")
+    total = 0.0
+    for name, fn, rate in pieces:
+        c = per_call(fn, 0.2, 3)
+        total += c * rate
+        print(f"  {name:45s} {fmt(c):>10s} x {rate:5.0f}/s = {c * rate * 1e3:6.2f} ms")
+    print(f"  sum {total * 1e3:.2f} ms of the {wall / sim * 1e3:.2f} ms measured; a bare {1 / total:.0f}x bound "
+          f"for these pieces")
 
 
 if __name__ == "__main__":

@@ -77,7 +77,7 @@ def mean_pose(poses) -> np.ndarray:
     return out
 
 
-_HBUF = 256  # head frames kept (4 s at 60 Hz)
+_HBUF = 64  # head frames kept (1 s at 60 Hz: the filter's window is shorter)
 
 
 class Context:
@@ -127,10 +127,14 @@ class Context:
             return None
         key = (self._h_n, window_s)
         if self._h_fit is None or self._h_fit[0] != key:
-            last = self._h_t[(self._h_n - 1) % _HBUF]
-            m = self._h_t >= last - window_s
-            ts = self._h_t[m]
-            T = self._h_T[m]
+            n = self._h_n
+            last = self._h_t[(n - 1) % _HBUF]
+            k = 1
+            while k < min(n, _HBUF) and self._h_t[(n - 1 - k) % _HBUF] >= last - window_s:
+                k += 1
+            idx = [(n - 1 - i) % _HBUF for i in range(k)]
+            ts = self._h_t[idx]
+            T = self._h_T[idx]
             P = T[:, :3, 3]
             R = nearest_rotation(T[:, :3, :3].mean(axis=0))
             tm = float(ts.mean())
