@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robots.rigid import exp_so3, invert, log_so3
-from robots.room import Context, Frame, mean_pose
+from robots.rigid import exp_so3, log_so3
+from robots.room import Context, mean_pose
 
 
 # --- task spaces ----------------------------------------------------------------------

@@ -38,11 +38,11 @@ from robots.base import Robot, pose_from_point_axis
 from robots.hardware import ErrorModel, ForceSensor, PlaneSkin, SimulatedRobot, perturb_pose
 from robots.head_motion import HeadMotion, Jump, Shift, standard_motion
 from robots.record import SessionRecord
-from robots.rigid import exp_so3, invert, make_pose, rotation_angle
+from robots.rigid import invert, make_pose, rotation_angle
 from robots.room import Room
 from robots.supervisor import SafetyLimits, StopReason
 from robots.tracker_sim import Dropout, SimulatedTracker, TrackerConfig, random_faults
-from robots.tracking import HEAD, TOOL
+from robots.tracking import TOOL
 
 STRATEGIES = ("open-loop", "closed-loop", "corrected")
 DEPTH_MM = 25.0  # Zorn 2012 Sec. VI-A: errors of the point 25 mm below the coil
@@ -98,14 +98,12 @@ class Scene:
         hw = SimulatedRobot(robot, self.errors, seed=self.seed)
         reg = perturb_pose(IMAGE_FROM_HEAD, self.registration_mm, self.registration_deg, self.seed + 11)
         tracker = SimulatedTracker(self.tracker or TrackerConfig(), seed=self.seed + 101 + seed_offset)
-        skin = None
-        kw = {}
-        if robot.name == "kim2016":
+        if robot.name == "kim2016":  # worn on the head
             kw = dict(mount="head", head_from_robot=invert(IMAGE_FROM_HEAD) @ robot.head_from_robot)
         else:
             kw = dict(mount="floor", tracker_from_robot=tfi @ robot.head_from_robot)
         room = Room(hw, head_motion, image_from_head=IMAGE_FROM_HEAD, image_from_head_registered=reg, tracker=tracker,
-                    skin=skin, record=self.record, limits=self.limits,
+                    record=self.record, limits=self.limits,
                     sensor=ForceSensor(seed=self.seed + 7 + seed_offset), seed=self.seed, **kw)
         room.contact_enabled = False
         return room

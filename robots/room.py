@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Generator, Literal
 
 import numpy as np
@@ -33,7 +33,7 @@ import numpy as np
 from robots.hardware import DT, ContactModel, ForceSensor, SimulatedRobot, Skin
 from robots.head_motion import HeadMotion
 from robots.record import SessionRecord
-from robots.rigid import exp_so3, invert, log_so3
+from robots.rigid import invert, log_so3
 from robots.supervisor import SafetyLimits, SafeCommand, Supervisor
 from robots.tracker_sim import SimulatedTracker
 from robots.tracking import HEAD, TOOL, Measurement

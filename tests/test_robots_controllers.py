@@ -1,8 +1,6 @@
 """Controllers: Eq. 30 steps, trajectories, corrections, the force loop, open vs closed loop
 in the room, and the stop reaching the joints."""
 
-import math
-
 import numpy as np
 import pytest
 
@@ -10,7 +8,7 @@ from robots import controllers as C
 from robots import experiments as X
 from robots.hardware import ErrorModel, PlaneSkin
 from robots.registry import get_robot
-from robots.rigid import exp_so3, make_pose, pose_difference
+from robots.rigid import exp_so3, make_pose
 
 
 @pytest.mark.parametrize("name,kind", [("zorn2012", "pose"), ("kim2016", "beam"), ("zorn2012", "tangential")])
