@@ -130,6 +130,13 @@ def true_robot(nominal: Robot, errors: ErrorModel, rng: np.random.Generator) -> 
         true = Zorn2012(nominal.head_from_robot, rho0_mm=nominal.rho0 + rng.normal(0.0, ln), stroke_mm=nominal.stroke,
                         arc_radii_mm=nominal.arc_radii, wrist_radii_mm=nominal.wrist_radii,
                         j3_deg=math.degrees(nominal.j3_fixed), redundancy=nominal.redundancy)
+    elif name == "najafi2009":
+        from robots.najafi2009 import Najafi2009
+
+        p = nominal.params
+        # alpha tilts both input axes: an assembly angle; the pantograph arms set no pose
+        true = Najafi2009(nominal.head_from_robot, alpha_deg=p["alpha_deg"] + rng.normal(0.0, ang),
+                          OR_mm=nominal.OR, OQ_mm=nominal.OQ)
     m = _pin_model(true)
     if m is None:
         raise ValueError(f"no error model for robot {name!r}: it exposes no Pinocchio model to perturb")
