@@ -178,6 +178,23 @@ def sphere_targets(n: int, centre=(0.0, -18.0, 18.0), radius_mm: float = 92.0, a
     return poses, skins
 
 
+def self_rotation_mid_range(robot: Robot, targets: list[np.ndarray], joint: int = 6) -> list[np.ndarray]:
+    """The coil poses turned about their normal (tool z) so that the nominal IK puts the
+    self-rotation joint (zorn2012 J7) at 0, the middle of its range: Table I is about
+    position, and a self-rotation near the +-180 deg cable-wrap limit would leave the
+    controllers no room to correct (Zorn 2012 Sec. V-B2 keeps joints far from their limits)."""
+    out = []
+    for T in targets:
+        res = robot.ik(invert(robot.head_from_robot) @ T)
+        if res.q is None:
+            out.append(T)
+            continue
+        a = -float(res.q[joint])
+        Rz = make_pose(np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]]))
+        out.append(T @ Rz)
+    return out
+
+
 # --- one target, one strategy ----------------------------------------------------------
 def _reach_target(room: Room, strategy: str, T_img: np.ndarray, skin: PlaneSkin | None, cfg: C.MoveConfig,
                   fcfg: C.ForceConfig | None, table: C.CorrectionTable | None):

@@ -40,15 +40,15 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=_simulate)
 
 
-def zorn_targets(n: int, seed: int = 0):
+def zorn_targets(n: int, robot=None):
     """n coil poses on the Colin27 scalp around the left central sulcus (image mm), each with
-    the scalp's tangent plane under it."""
+    the scalp's tangent plane under it; for zorn2012 the self-rotation at mid-range J7."""
     import numpy as np
 
     from planning.coil import CoilGeometry, place_coils
     from planning.scalp import surface_of
     from planning.subject import load_subject
-    from robots.experiments import sphere_targets
+    from robots.experiments import self_rotation_mid_range, sphere_targets
     from robots.hardware import PlaneSkin
 
     skin = load_subject("colin27").skin
@@ -58,6 +58,8 @@ def zorn_targets(n: int, seed: int = 0):
     cortex = np.array([centre + 65.0 * (T[:3, 3] - centre) / np.linalg.norm(T[:3, 3] - centre) for T in dirs])
     pl = place_coils(surface, cortex, 0.0, CoilGeometry(radius_mm=25.0))
     poses = [np.array(T) for T in pl.image_from_tool]
+    if robot is not None and robot.name == "zorn2012":
+        poses = self_rotation_mid_range(robot, poses)
     skins = [PlaneSkin(c, nrm) for c, nrm in zip(pl.contact_mm, pl.normal)]
     return poses, skins
 
@@ -172,21 +174,21 @@ def _simulate(args: argparse.Namespace) -> int:
             out = X.kim2016_fig9(robot, repetitions=args.repetitions or 25, seed=args.seed, record=record,
                                  head_motion=args.head_motion or "none")
         elif exp == "zorn2012-table1":
-            poses, skins = zorn_targets(args.targets or 75, args.seed)
+            poses, skins = zorn_targets(args.targets or 75, robot)
             out = X.zorn2012_table1(robot, poses, skins, seed=args.seed, record=record)
         elif exp == "zorn2012-repeatability":
-            poses, _ = zorn_targets(args.targets or 50, args.seed)
+            poses, _ = zorn_targets(args.targets or 50, robot)
             out = X.zorn2012_repeatability(robot, poses, rounds=args.repetitions or 10, seed=args.seed,
                                            strategy=args.strategy or "open-loop", record=record)
         elif exp == "zorn2012-compensation":
-            poses, _ = zorn_targets(1, args.seed)
+            poses, _ = zorn_targets(1, robot)
             out = X.zorn2012_compensation(robot, poses[0], head_motion=args.head_motion or "oscillation",
                                           duration_s=args.duration or 45.0, seed=args.seed, record=record)
         elif exp == "zorn2012-force":
-            poses, skins = zorn_targets(1, args.seed)
+            poses, skins = zorn_targets(1, robot)
             out = X.zorn2012_force(robot, poses[0], skins[0], seed=args.seed, record=record)
         else:  # fault-injection
-            poses, skins = zorn_targets(1, args.seed)
+            poses, skins = zorn_targets(1, robot)
             out = X.fault_injection(robot, poses[0], skins[0], runs=args.repetitions or 20, seed=args.seed)
     finally:
         if record is not None:
