@@ -86,3 +86,14 @@ def test_sphere_targets_are_tangent():
     for T, s in zip(poses, skins):
         assert np.allclose(-T[:3, 2], s.normal)
         assert s.depth(T[:3, 3])[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_self_rotation_mid_range_puts_j7_at_zero():
+    r = get_robot("zorn2012")
+    poses, _ = X.sphere_targets(5)
+    turned = X.self_rotation_mid_range(r, poses)
+    for T, T2 in zip(poses, turned):
+        np.testing.assert_allclose(T2[:3, 3], T[:3, 3])  # same place, same normal
+        np.testing.assert_allclose(T2[:3, 2], T[:3, 2], atol=1e-12)
+        q = r.ik(np.linalg.inv(r.head_from_robot) @ T2).q
+        assert abs(q[6]) < 1e-6
