@@ -181,3 +181,19 @@ def test_bad_truth():
     trk = SimulatedTracker(seed=0)
     with pytest.raises(ValueError, match="HeadMarker"):
         trk.measure(0.0, {HEAD: np.full((4, 4), np.nan)})
+
+
+def test_next_event_lets_a_loop_skip_ticks():
+    import numpy as np
+
+    from robots.tracker_sim import SimulatedTracker, TrackerConfig
+
+    tr = SimulatedTracker(TrackerConfig(rate_hz=50.0, latency_s=0.03), seed=0)
+    assert tr.next_event_s() is None
+    truth = {"HeadMarker": np.eye(4)}
+    assert tr.step(0.0, truth) == []
+    assert abs(tr.next_event_s() - 0.02) < 1e-12  # the next sample comes before the first delivery
+    tr.step(0.02, truth)
+    assert abs(tr.next_event_s() - 0.03) < 1e-12  # now the first frame's delivery
+    got = tr.step(0.03, truth)
+    assert [m.timestamp for m in got] == [0.0]
