@@ -45,7 +45,7 @@ def main() -> None:
     room.contact_enabled = True
     room.run(C.approach(ctx, fcfg, res.q_goal[3], settle_s=2.0))
     room.run(C.closed_loop(ctx, poses[0], C.MoveConfig(), C.task_space(robot, contact=True), skip_open_loop=True))
-    room.head.components.append(SeatedDrift(3))
+    room.head.components.append(X.Delayed(SeatedDrift(3), room.t))  # the drift starts now
     room.invalidate_head()
 
     lat = []

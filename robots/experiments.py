@@ -382,7 +382,7 @@ def zorn2012_compensation(robot: Robot, target: np.ndarray, head_motion: str = "
     side = tfh0[:3, :3] @ np.array([1.0, 0.0, 0.0])
     motion = standard_motion(head_motion, tfh0, seed, start_s=5.0, direction=side, up=up)
     shift_t = t_start
-    room.head = HeadMotion(tfh0, *[_Delayed(c, shift_t) for c in motion.components])
+    room.head = HeadMotion(tfh0, *[Delayed(c, shift_t) for c in motion.components])
     room.invalidate_head()
     samples = []
 
@@ -430,7 +430,7 @@ def zorn2012_compensation(robot: Robot, target: np.ndarray, head_motion: str = "
     return out
 
 
-class _Delayed:
+class Delayed:
     """A head-motion component shifted in time (its t = 0 at `offset`)."""
 
     def __init__(self, inner, offset: float) -> None:
