@@ -95,6 +95,10 @@ class Context:
         self._h_T = np.zeros((_HBUF, 4, 4))
         self._h_n = 0
         self._h_fit: tuple | None = None  # (key, t_ref, p_ref, slope, R)
+        self.head_window_s = 0.5  # the window the running sums cover (head_pose's default)
+        self._hw_rows: deque = deque()
+        self._hw_S = np.zeros(18)
+        self._hw_tref: float | None = None
         self.last_tool_t = -math.inf
         self.q_cmd = self.q.copy()  # the last command that reached the joints
         self.force_loop = None  # a controllers.ForceLoop when engaged (owns its joint)
@@ -118,6 +122,23 @@ class Context:
         self._h_t[i] = t
         self._h_T[i] = pose
         self._h_n += 1
+        # running sums over the last `head_window_s` for the straight-line fit: per frame
+        # (1, tau, tau^2, p, tau p, R) with tau = t - t_ref; re-based now and then so that
+        # the sums stay small and rounding does not accumulate
+        if self._hw_tref is None or self._h_n % 1024 == 0:
+            self._hw_tref = t
+            self._hw_rows = deque((tt, T, self._head_row(tt, T)) for tt, T, _ in self._hw_rows)
+            self._hw_S = np.sum([r for _, _, r in self._hw_rows], axis=0) if self._hw_rows else np.zeros(18)
+        row = self._head_row(t, pose)
+        self._hw_rows.append((t, pose, row))
+        self._hw_S = self._hw_S + row
+        while len(self._hw_rows) > 1 and self._hw_rows[0][0] < t - self.head_window_s:
+            self._hw_S = self._hw_S - self._hw_rows.popleft()[2]
+
+    def _head_row(self, t: float, pose: np.ndarray) -> np.ndarray:
+        tau = t - self._hw_tref
+        p = pose[:3, 3]
+        return np.concatenate(((1.0, tau, tau * tau), p, tau * p, pose[:3, :3].ravel()))
 
     def head_pose(self, window_s: float = 0.5) -> np.ndarray | None:
         """tracker_from_head now: a straight-line fit over the last `window_s` of head frames,
@@ -126,7 +147,15 @@ class Context:
         if self._h_n == 0:
             return None
         key = (self._h_n, window_s)
-        if self._h_fit is None or self._h_fit[0] != key:
+        if window_s == self.head_window_s and (self._h_fit is None or self._h_fit[0] != key):
+            S = self._hw_S
+            n, St, Stt = S[0], S[1], S[2]
+            tm = St / n
+            pm = S[3:6] / n
+            var = Stt - St * tm
+            slope = (S[6:9] - St * pm) / var if n >= 4 and var > 1e-12 else np.zeros(3)
+            self._h_fit = (key, tm + self._hw_tref, pm, slope, nearest_rotation(S[9:].reshape(3, 3) / n))
+        elif self._h_fit is None or self._h_fit[0] != key:
             n = self._h_n
             last = self._h_t[(n - 1) % _HBUF]
             k = 1

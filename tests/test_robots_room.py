@@ -1,0 +1,47 @@
+"""The room's head filter and pose means."""
+
+import numpy as np
+import pytest
+
+from robots import experiments as X
+from robots.registry import get_robot
+from robots.rigid import exp_so3, make_pose, rotation_angle
+from robots.room import mean_pose, nearest_rotation
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    r = get_robot("zorn2012")
+    poses, skins = X.sphere_targets(1)
+    return X.Scene(r, poses, skins).room().ctx
+
+
+def test_head_filter_running_sums_equal_the_direct_fit_and_follow_a_ramp(ctx):
+    rng = np.random.default_rng(0)
+    R0 = exp_so3([0.2, -0.1, 0.3])
+    for k in range(3000):  # 50 s at 60 Hz, moving at 2 mm/s along x, with tracker-like noise
+        t = k / 60 + 3e-4
+        ctx.add_head(t, make_pose(R0 @ exp_so3(rng.normal(0, 0.003, 3)),
+                                  np.array([100 + 2 * t, 5, 1200]) + rng.normal(0, 0.15, 3)))
+    ctx.t = t + 0.02  # evaluated a latency after the last sample: the fit extrapolates
+    fast = ctx.head_pose(0.5)
+    ctx.head_window_s, ctx._h_fit = 0.7, None
+    direct = ctx.head_pose(0.5)
+    ctx.head_window_s = 0.5
+    np.testing.assert_allclose(fast, direct, atol=1e-8)
+    assert abs(fast[0, 3] - (100 + 2 * ctx.t)) < 0.3  # no lag behind the ramp
+    assert np.degrees(rotation_angle(fast[:3, :3].T @ R0)) < 0.1
+
+
+def test_mean_pose_and_nearest_rotation():
+    R = exp_so3([0.3, -0.2, 0.5])
+    rng = np.random.default_rng(1)
+    Ts = [make_pose(R @ exp_so3(rng.normal(0, 0.005, 3)), [1.0, 2.0, 3.0] + rng.normal(0, 0.1, 3)) for _ in range(200)]
+    M = mean_pose(Ts)
+    Q = M[:3, :3]
+    np.testing.assert_allclose(Q.T @ Q, np.eye(3), atol=1e-12)
+    assert np.linalg.det(Q) == pytest.approx(1.0)
+    U, _, Vt = np.linalg.svd(np.mean([T[:3, :3] for T in Ts], axis=0))
+    assert rotation_angle(Q.T @ (U @ Vt)) < 1e-5  # the polar factor, to second order
+    np.testing.assert_allclose(M[:3, 3], np.mean([T[:3, 3] for T in Ts], axis=0))
+    np.testing.assert_allclose(nearest_rotation(R), R, atol=1e-12)
