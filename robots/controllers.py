@@ -199,6 +199,13 @@ def solve_ik(robot, T: np.ndarray, near: np.ndarray, margin: float = 0.03):
     """The IK solution nearest `near` among those at least `margin` (fraction of each
     joint's range) inside the limits — a solution on a limit leaves the closed loop and the
     compensation no room to correct — else the one farthest from the limits."""
+    if hasattr(robot, "place_rcm_at"):
+        # a remote-centre wrist (najafi2009) only reaches poses whose axis passes through its
+        # centre, the robot frame's origin: the measured target (head noise, registration)
+        # never does exactly, so aim along the target's axis through the centre
+        z = T[:3, 2]
+        T = T.copy()
+        T[:3, 3] = float(T[:3, 3] @ z) * z
     res = robot.ik(T, near=near)
     if not res.ok and res.q is None:
         return None, f"IK failed: {res.status.value}: {res.message}"

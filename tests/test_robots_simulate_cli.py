@@ -59,6 +59,23 @@ def test_plan_file_closed_loop(tmp_path):
     assert len(d["targets"]) == 1
 
 
+def test_transducer_plan_on_kim_and_najafi(tmp_path):
+    t = tmp_path / "targets.csv"
+    t.write_text("name,x,y,z,angle_deg\nM1,-38,-20,58,0\n")
+    plan = tmp_path / "plan.json"
+    r = run_cli("plan", "--subject", "colin27", "--targets", t, "--tool", "transducer", "--out", plan)
+    assert r.returncode == 0, r.stderr
+    r = run_cli("simulate", "--robot", "kim2016", "--plan", plan, "--json")
+    assert r.returncode == 0, r.stderr
+    s = r.json()["summary"]["closed-loop"]
+    assert s["failed"] == 0 and s["position_error_mm"]["mean"] < 0.2
+    r = run_cli("simulate", "--robot", "najafi2009", "--plan", plan, "--json")  # open loop by default
+    assert r.returncode == 0, r.stderr
+    assert r.json()["summary"]["open-loop"]["failed"] == 0
+    assert_one_line_error(run_cli("simulate", "--robot", "najafi2009", "--plan", plan, "--strategy", "closed-loop"),
+                          "open-loop")
+
+
 def test_bad_input_is_one_line():
     assert_one_line_error(run_cli("simulate", "--robot", "kim2016", "--experiment", "zorn2012-table1"), "zorn2012")
     assert_one_line_error(run_cli("simulate", "--robot", "nosuch", "--experiment", "zorn2012-force"), "unknown robot")

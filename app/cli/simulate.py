@@ -116,7 +116,8 @@ def _print_table(out: dict) -> None:
             s = v.get(key)
             if s and s.get("mean") is not None:
                 parts.append(f"{key} {s['mean']:.3f} +- {s['sd']:.3f} (max {s['max']:.3f})")
-        print(f"{k}: " + "; ".join(parts))
+        failed = f"; {v['failed']} target(s) not reached" if v.get("failed") else ""
+        print(f"{k}: " + "; ".join(parts) + failed)
         stops = [e for e in v.get("events", []) if e["kind"] == "stop"]
         for e in stops[:5]:
             print(f"  stop at {e['t']:.3f} s: {e['reason']}: {e['message']}")
@@ -156,12 +157,19 @@ def _simulate(args: argparse.Namespace) -> int:
     try:
         if args.plan is not None:
             poses, contacts = _plan_poses(args.plan)
-            strategy = args.strategy or "closed-loop"
+            strategy = args.strategy or ("open-loop" if robot.name == "najafi2009" else "closed-loop")
             if strategy == "corrected":
                 raise CliError("--strategy corrected needs identified corrections: run zorn2012-table1, or use "
                                "open-loop / closed-loop with a plan")
+            if robot.name == "najafi2009" and strategy == "closed-loop":
+                raise CliError("najafi2009 is a 4-DOF remote-centre wrist: the tracker closed loop cannot correct "
+                               "a pose off its remote centre; use --strategy open-loop")
             if robot.name == "najafi2009":
-                robot.place_rcm_at(contacts[0][0])
+                # the wrist's tool is the probe tip on the skin: aim it at each pose's skin entry
+                # along the beam, the remote centre at the first entry, the wrist along its beam
+                for T, (c, _) in zip(poses, contacts):
+                    T[:3, 3] = c
+                robot.head_from_robot = robot.carriage_placement(contacts[0][0], poses[0][:3, :3])
             if robot.name == "zorn2012":
                 robot.choose_j3([np.linalg.inv(robot.head_from_robot) @ T for T in poses], apply=True)
             skins = [PlaneSkin(c, n) for c, n in contacts] if robot.tool == "coil" else None
