@@ -18,6 +18,9 @@ from typing import Any, Sequence
 SUBCOMMAND_MODULES = [
     "subject",
     "register",
+    "plan",
+    "export",
+    "robot",
 ]
 
 EXIT_USAGE = 2
