@@ -17,6 +17,7 @@ from typing import Any, Sequence
 # Modules under app.cli that contribute subcommands, in the order `--help` lists them.
 SUBCOMMAND_MODULES = [
     "subject",
+    "serve",
 ]
 
 EXIT_USAGE = 2

@@ -1,0 +1,9 @@
+"""GUI panels, one module each, in the order a session runs."""
+
+from __future__ import annotations
+
+
+def extra_panels() -> list:
+    """Panel classes beyond header/view/targets, each built only if its rooms are present."""
+    panels: list = []
+    return panels

@@ -1,0 +1,97 @@
+"""Targets: click on the cortex or skin to place a target, click again for the entry point;
+set the coil angle; rename, delete. Hits are computed in Python from the click ray."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.ui import hit_surface
+
+MODES = ("target on cortex", "target on skin", "entry on skin", "off")
+
+
+class TargetsPanel:
+    def __init__(self, ui) -> None:
+        self.ui = ui
+        app = self.app = ui.app
+        gui = ui.gui
+        with gui.add_folder("Targets", expand_by_default=True):
+            self.mode = gui.add_dropdown("Click places", MODES, initial_value=MODES[0])
+            self.table = gui.add_markdown("")
+            self.select = ui.on(gui.add_dropdown("Selected", ("(none)",), initial_value="(none)"), self._select)
+            self.name = gui.add_text("Name", "")
+            self.rename = ui.on(gui.add_button("Rename"), self._rename)
+            self.angle = ui.on(gui.add_slider("Coil angle (deg)", -180.0, 180.0, 1.0, 0.0), self._angle)
+            self.delete = ui.on(gui.add_button("Delete target", color="red"), self._delete)
+
+    # --- clicks -------------------------------------------------------------------------
+    def on_click(self, origin: np.ndarray, direction: np.ndarray) -> None:
+        app = self.app
+        mode = self.mode.value
+        if mode == "off":
+            return
+        role = "cortex" if mode == "target on cortex" else "skin"
+        p = hit_surface(app, role, origin, direction)
+        if p is None:
+            self.ui.notify("Missed", f"the click did not hit the {role}; click on the {role} surface", color="yellow", seconds=4)
+            return
+        if mode == "entry on skin":
+            sel = app.session.state.selected
+            if sel is None:
+                raise ValueError("no target selected: place a target first, then click the entry point")
+            app.session.set_entry(sel, p)
+            self.mode.value = "target on cortex" if app.session.target(sel).surface == "cortex" else "target on skin"
+            self.ui.notify("Entry set", f"{sel}: entry at ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm", seconds=4)
+        else:
+            t = app.session.add_target(p, surface=role)
+            self.mode.value = "entry on skin"
+            self.ui.notify("Target added", f"{t.name} on the {role} at ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm; click the skin for its entry point (optional)", seconds=4)
+        app.targets_changed()
+
+    # --- editing ------------------------------------------------------------------------
+    def _selected(self) -> str:
+        sel = self.app.session.state.selected
+        if sel is None:
+            raise ValueError("no target selected")
+        return sel
+
+    def _select(self, event) -> None:
+        v = self.select.value
+        self.app.session.select(None if v == "(none)" else v)
+        self.app.targets_changed()
+
+    def _rename(self, event) -> None:
+        self.app.session.rename_target(self._selected(), self.name.value)
+        self.app.targets_changed(follow=False)
+
+    def _angle(self, event) -> None:
+        self.app.session.set_angle(self._selected(), float(self.angle.value))
+        self.app.targets_changed(follow=False)
+
+    def _delete(self, event) -> None:
+        self.app.session.delete_target(self._selected())
+        self.app.targets_changed()
+
+    def refresh(self, topics: set[str]) -> None:
+        if not topics & {"all", "targets", "registration", "plan"}:
+            return
+        st = self.app.session.state
+        rows = ["| | name | on | x, y, z (mm) | entry | angle | TRE (mm) |", "|---|---|---|---|---|---|---|"]
+        tre = self.app.predicted_tre()
+        for t in st.targets:
+            p = t.position_mm
+            mark = "▶" if t.name == st.selected else ""
+            e = "yes" if t.entry_mm else "—"
+            tr = f"{tre[t.name]:.2f}" if t.name in tre else "—"
+            rows.append(f"| {mark} | {t.name} | {t.surface} | {p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f} | {e} | {t.angle_deg:.0f}° | {tr} |")
+        if not st.targets:
+            rows.append("| | *no targets yet: click on the head* | | | | | |")
+        self.table.content = "\n".join(rows)
+        names = tuple(t.name for t in st.targets) or ("(none)",)
+        self.select.options = names
+        self.select.value = st.selected if st.selected in names else names[0]
+        if st.selected:
+            t = self.app.session.target(st.selected)
+            self.name.value = t.name
+            self.angle.value = float(np.clip(t.angle_deg, -180, 180))
+        self.rename.disabled = self.delete.disabled = self.angle.disabled = st.selected is None

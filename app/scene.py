@@ -1,0 +1,164 @@
+"""What the 3D view shows: the subject's surfaces, MRI planes, landmarks, targets, the tool.
+
+Everything is drawn in image mm (the scene's world frame is the MRI's RAS frame). Scene
+nodes live in `server.scene`, so every connected browser sees the same scene.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+import viser
+import viser.transforms as vtf
+
+from app.slices import SliceImage
+
+SKIN_RGB = (226, 188, 160)
+CORTEX_RGB = (236, 168, 168)
+SKULL_RGB = (235, 232, 214)
+TARGET_RGB = (230, 30, 30)  # Kim & Lee 2016, Fig. 5c: red target sphere
+ENTRY_RGB = (40, 90, 240)  # blue sphere that fixes the line of stimulation
+LINE_RGB = (30, 200, 60)  # green line of stimulation
+LANDMARK_RGB = (250, 200, 0)
+SELECTED_RGB = (255, 120, 0)
+
+
+def wxyz_of(R: np.ndarray) -> np.ndarray:
+    return vtf.SO3.from_matrix(np.asarray(R, float)[:3, :3]).wxyz
+
+
+def set_pose(handle, T: np.ndarray) -> None:
+    handle.wxyz = wxyz_of(T[:3, :3])
+    handle.position = np.asarray(T[:3, 3], float)
+
+
+def configure_view(server: viser.ViserServer, centre_mm: np.ndarray, environment_map: bool) -> None:
+    """Lighting and the initial camera. Without the environment map the first frame comes
+    in ~2 s in software WebGL instead of ~7+ s (DESIGN.md); it stays an option."""
+    server.gui.configure_theme(show_share_button=False, control_width="large", brand_color=(40, 90, 160))
+    if environment_map:
+        server.scene.configure_environment_map("studio", environment_intensity=0.6)
+    else:
+        server.scene.configure_environment_map(None)
+    server.scene.configure_default_lights(True, cast_shadow=False)
+    server.scene.set_up_direction("+z")
+    cam = server.initial_camera
+    cam.near = 5.0
+    cam.far = 5000.0
+    cam.fov = np.deg2rad(45.0)
+    c = np.asarray(centre_mm, float)
+    cam.position = tuple(c + np.array([-330.0, 380.0, 220.0]))
+    cam.look_at = tuple(c)
+
+
+class SubjectScene:
+    """Surfaces and landmarks of the subject."""
+
+    def __init__(self, server: viser.ViserServer, meshes: dict[str, trimesh.Trimesh], landmarks: dict[str, np.ndarray], skin_opacity: float):
+        self.server = server
+        self.handles: dict[str, viser.MeshHandle] = {}
+        if "cortex" in meshes:
+            m = meshes["cortex"]
+            self.handles["cortex"] = server.scene.add_mesh_simple(
+                "/subject/cortex", m.vertices.astype(np.float32), m.faces.astype(np.uint32), color=CORTEX_RGB, cast_shadow=False, receive_shadow=False
+            )
+        for role in ("inner_skull", "outer_skull"):
+            if role in meshes:
+                m = meshes[role]
+                self.handles[role] = server.scene.add_mesh_simple(
+                    f"/subject/{role}", m.vertices.astype(np.float32), m.faces.astype(np.uint32), color=SKULL_RGB,
+                    opacity=0.35, visible=False, cast_shadow=False, receive_shadow=False,
+                )
+        m = meshes["skin"]
+        self.handles["skin"] = server.scene.add_mesh_simple(
+            "/subject/skin", m.vertices.astype(np.float32), m.faces.astype(np.uint32), color=SKIN_RGB,
+            opacity=skin_opacity if skin_opacity < 0.999 else None, cast_shadow=False, receive_shadow=False,
+        )
+        self.landmark_handles = []
+        for name, p in landmarks.items():
+            self.landmark_handles.append(server.scene.add_icosphere(f"/landmarks/{name}", radius=2.5, color=LANDMARK_RGB, position=p, subdivisions=2))
+            self.landmark_handles.append(
+                server.scene.add_label(f"/landmarks/{name}/label", name, position=(0.0, 0.0, 6.0), font_screen_scale=0.8)
+            )
+
+    def set_opacity(self, role: str, opacity: float) -> None:
+        h = self.handles.get(role)
+        if h is not None:
+            h.opacity = None if opacity >= 0.999 else float(opacity)
+            h.visible = opacity > 0.01
+
+    def set_visible(self, role: str, visible: bool) -> None:
+        h = self.handles.get(role)
+        if h is not None:
+            h.visible = bool(visible)
+
+
+class SliceScene:
+    """The three MRI planes as textured quads in 3D, and a small 3D crosshair."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self.server = server
+        self.handles: dict[str, viser.ImageHandle] = {}
+        self.cross = None
+
+    def show(self, slices: list[SliceImage], point_mm: np.ndarray, visible: dict[str, bool]) -> None:
+        with self.server.atomic():
+            for sl in slices:
+                h = self.handles.get(sl.plane)
+                if h is None or h.render_width != sl.width_mm or h.render_height != sl.height_mm:
+                    if h is not None:
+                        h.remove()
+                    h = self.server.scene.add_image(
+                        f"/slices/{sl.plane}", _rgba(sl.pixels), sl.width_mm, sl.height_mm, format="png",
+                        cast_shadow=False, receive_shadow=False,
+                    )
+                    self.handles[sl.plane] = h
+                else:
+                    h.image = _rgba(sl.pixels)
+                set_pose(h, sl.image_from_plane)
+                h.visible = visible.get(sl.plane, True)
+            p = np.asarray(point_mm, float)
+            L = 12.0
+            pts = np.array([[p - L * e, p + L * e] for e in np.eye(3)], dtype=np.float32)
+            if self.cross is None:
+                self.cross = self.server.scene.add_line_segments("/slices/crosshair", pts, (255, 220, 0), thickness=0.8)
+            else:
+                self.cross.points = pts
+
+
+def _rgba(grey: np.ndarray) -> np.ndarray:
+    """Grey slice to RGBA with the black background transparent, so the planes do not hide
+    the head behind them."""
+    a = np.where(grey > 12, 255, 0).astype(np.uint8)
+    return np.dstack([grey, grey, grey, a])
+
+
+class TargetScene:
+    """Targets: red sphere, blue entry sphere, green line of stimulation, a label."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self.server = server
+        self.nodes: dict[str, list] = {}
+
+    def sync(self, targets, selected: str | None) -> None:
+        with self.server.atomic():
+            for name in list(self.nodes):
+                for h in self.nodes.pop(name):
+                    h.remove()
+            for i, t in enumerate(targets):
+                key = f"/targets/t{i}"
+                p = np.asarray(t.position_mm, float)
+                hs = [
+                    self.server.scene.add_icosphere(
+                        key, radius=3.0 if t.name == selected else 2.2, color=SELECTED_RGB if t.name == selected else TARGET_RGB,
+                        position=p, subdivisions=2,
+                    ),
+                    self.server.scene.add_label(f"{key}/label", t.name, position=(0.0, 0.0, 7.0)),
+                ]
+                if t.entry_mm is not None:
+                    e = np.asarray(t.entry_mm, float)
+                    hs.append(self.server.scene.add_icosphere(f"{key}_entry", radius=2.0, color=ENTRY_RGB, position=e, subdivisions=2))
+                    d = (p - e) / max(np.linalg.norm(p - e), 1e-9)
+                    seg = np.array([[e - 40.0 * d, p]], dtype=np.float32)
+                    hs.append(self.server.scene.add_line_segments(f"{key}_line", seg, LINE_RGB, thickness=1.0))
+                self.nodes[t.name] = hs

@@ -1,0 +1,227 @@
+"""The stimnav web app: one viser server, one shared session, a GUI per browser.
+
+The scene (surfaces, MRI planes, targets, tool) lives in `server.scene` and is the same for
+every browser. The GUI is built per client (`client.gui`) so that each browser shows its own
+control state (only the browser holding control may move the robot) while showing the same
+session; when the session changes, every client's panels are refreshed.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import viser
+
+from app.control import Control
+from app.scene import SliceScene, SubjectScene, TargetScene, configure_view
+from app.session import Session, SessionError
+from app.slices import PLANES, SliceSampler, Window, default_window, with_crosshair
+from planning.subject import load_subject
+
+DEFAULT_ROBOT_FOR_TOOL = {"transducer": "kim2016", "coil": "zorn2012"}
+TOOL_OF_ROBOT = {"kim2016": "transducer", "zorn2012": "coil", "najafi2009": "transducer"}
+
+
+@dataclass
+class AppConfig:
+    subject: str = "colin27"
+    robot: str | None = None
+    tool: str | None = None
+    host: str = "127.0.0.1"
+    port: int = 8080
+    session_dir: str | Path | None = None
+    environment_map: bool = False
+    verbose: bool = False
+
+
+def resolve_robot_tool(robot: str | None, tool: str | None) -> tuple[str, str]:
+    if tool is not None and tool not in DEFAULT_ROBOT_FOR_TOOL:
+        raise ValueError(f"--tool {tool!r}: choose coil or transducer")
+    if robot is None:
+        tool = tool or "transducer"
+        return DEFAULT_ROBOT_FOR_TOOL[tool], tool
+    if robot not in TOOL_OF_ROBOT:
+        raise ValueError(f"--robot {robot!r}: choose one of {', '.join(TOOL_OF_ROBOT)}")
+    return robot, tool or TOOL_OF_ROBOT[robot]
+
+
+@dataclass
+class SliceViewState:
+    point_mm: np.ndarray
+    window: Window
+    visible: dict[str, bool] = field(default_factory=lambda: {p: True for p in PLANES})
+    images: dict[str, np.ndarray] = field(default_factory=dict)  # 2D views with crosshair
+
+
+class StimnavApp:
+    def __init__(self, config: AppConfig | None = None, **kw) -> None:
+        self.config = config = config or AppConfig(**kw)
+        self.robot_name, self.tool = resolve_robot_tool(config.robot, config.tool)
+        self.subject = load_subject(config.subject)
+        session_dir = config.session_dir or Path("sessions") / self.subject.name
+        self.session = Session.open(session_dir, self.subject.name, self.robot_name, self.tool)
+        self.lock = threading.RLock()
+        self._ready = threading.Condition(self.lock)
+        self.control = Control()
+        self.clients: dict[int, "ClientUI"] = {}
+        self._listeners: list[Callable[[set[str]], None]] = []
+
+        meshes = {r: self.subject.mesh(r) for r in ("skin", "cortex", "outer_skull", "inner_skull") if self.subject.has_mesh(r)}
+        self.meshes = meshes
+        vol = self.subject.volume
+        if vol is None:
+            raise SessionError(f"subject {self.subject.name!r} has no MRI volume; build it with `stimnav subject build`")
+        self.sampler = SliceSampler(vol)
+        view = self.session.state.view
+        win = default_window(vol)
+        if view.window_level is not None and view.window_width:
+            win = Window(view.window_level, view.window_width)
+        self.default_window = default_window(vol)
+        point = np.asarray(view.slice_point_mm, float) if view.slice_point_mm else self.sampler.centre()
+        self.slices = SliceViewState(point_mm=point, window=win)
+
+        self.server = viser.ViserServer(host=config.host, port=config.port, verbose=config.verbose)
+        self.server.gui.set_panel_label("stimnav")
+        configure_view(self.server, self.meshes["skin"].bounding_box.centroid, config.environment_map)
+        self.subject_scene = SubjectScene(self.server, meshes, self.subject.landmarks, view.skin_opacity)
+        self.slice_scene = SliceScene(self.server)
+        self.target_scene = TargetScene(self.server)
+        self._update_slices()
+        self.target_scene.sync(self.session.state.targets, self.session.state.selected)
+
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        self.server.scene.on_click()(self._on_click)
+
+    # --- lifecycle ----------------------------------------------------------------------
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        return f"http://{'127.0.0.1' if host in ('localhost', '') else host}:{self.port}/"
+
+    def stop(self) -> None:
+        self.server.stop()
+        self.session.close()
+
+    # --- clients ------------------------------------------------------------------------
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        from app.ui import ClientUI
+
+        ui = ClientUI(self, client)
+        with self.lock:
+            self.clients[client.client_id] = ui
+            self._ready.notify_all()
+        self.session.record("client_connected", client_id=client.client_id)
+
+    def wait_clients(self, n: int, timeout: float = 30.0) -> list["ClientUI"]:
+        """Block until at least n browsers have their panels built (for scripts and tests)."""
+        with self.lock:
+            if not self._ready.wait_for(lambda: len(self.clients) >= n, timeout):
+                raise TimeoutError(f"{len(self.clients)} of {n} browsers connected within {timeout} s")
+            return list(self.clients.values())
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self.lock:
+            self.clients.pop(client.client_id, None)
+        if self.control.release(client.client_id):
+            self.on_controller_lost(client.client_id)
+            self.refresh("control")
+        self.session.record("client_disconnected", client_id=client.client_id)
+
+    def on_controller_lost(self, client_id: int) -> None:
+        """The browser holding control went away (closed, reloaded): nothing may keep
+        moving on its behalf. Robot wiring overrides this to stop the robot."""
+        self.session.record("control_lost", client_id=client_id)
+
+    def refresh(self, *topics: str) -> None:
+        """Tell every browser's panels that part of the session changed."""
+        t = set(topics)
+        with self.lock:
+            uis = list(self.clients.values())
+        for ui in uis:
+            ui.refresh(t)
+        for cb in list(self._listeners):
+            cb(t)
+
+    def notify_all(self, title: str, body: str, color: str = "blue") -> None:
+        for c in self.server.get_clients().values():
+            c.add_notification(title, body, color=color, auto_close_seconds=6.0)
+
+    # --- robot and registration hooks (wired to robots/ and registration/ below) --------
+    def stop_robot(self, reason: str) -> None:
+        """STOP: any browser may stop the robot, whoever holds control."""
+        self.session.record("stop", reason=reason)
+        self.notify_all("Robot stopped", reason, color="red")
+        self.refresh("robot")
+
+    def robot_status(self) -> str:
+        return "robot idle"
+
+    def predicted_tre(self) -> dict[str, float]:
+        """Target name -> predicted TRE (mm) once the head is registered."""
+        return {}
+
+    # --- clicks -------------------------------------------------------------------------
+    def _on_click(self, event) -> None:
+        ui = self.clients.get(event.client_id)
+        if ui is not None:
+            ui.on_scene_click(np.asarray(event.ray_origin, float), np.asarray(event.ray_direction, float))
+
+    # --- slices -------------------------------------------------------------------------
+    def set_slice_point(self, point_mm, save: bool = True) -> None:
+        with self.lock:
+            lo, hi = self.sampler.lo, self.sampler.hi
+            self.slices.point_mm = np.clip(np.asarray(point_mm, float), lo, hi)
+        self._update_slices()
+        if save:
+            with self.session.lock:
+                self.session.state.view.slice_point_mm = [float(x) for x in self.slices.point_mm]
+                self.session.save()
+        self.refresh("slices")
+
+    def set_window(self, level: float, width: float) -> None:
+        with self.lock:
+            self.slices.window = Window(float(level), max(float(width), 1e-6))
+        self._update_slices()
+        with self.session.lock:
+            self.session.state.view.window_level = self.slices.window.level
+            self.session.state.view.window_width = self.slices.window.width
+            self.session.save()
+        self.refresh("slices")
+
+    def set_plane_visible(self, plane: str, visible: bool) -> None:
+        self.slices.visible[plane] = bool(visible)
+        h = self.slice_scene.handles.get(plane)
+        if h is not None:
+            h.visible = bool(visible)
+        self.refresh("slices")
+
+    def _update_slices(self) -> None:
+        with self.lock:
+            p = self.slices.point_mm.copy()
+            win = self.slices.window
+            sls = [self.sampler.plane(name, p, win) for name in PLANES]
+            self.slice_scene.show(sls, p, self.slices.visible)
+            markers = [(np.asarray(t.position_mm), (230, 30, 30)) for t in self.session.state.targets]
+            markers += [(np.asarray(t.entry_mm), (40, 90, 240)) for t in self.session.state.targets if t.entry_mm]
+            self.slices.images = {sl.plane: with_crosshair(sl, self.sampler, p, markers) for sl in sls}
+
+    # --- targets ------------------------------------------------------------------------
+    def targets_changed(self, follow: bool = True) -> None:
+        st = self.session.state
+        self.target_scene.sync(st.targets, st.selected)
+        if follow and st.view.follow == "target" and st.selected:
+            self.set_slice_point(self.session.target(st.selected).position_mm)
+        else:
+            self._update_slices()
+            self.refresh("slices")
+        self.refresh("targets")
+

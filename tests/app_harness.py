@@ -1,0 +1,130 @@
+"""Browser test harness: the app in-process on 127.0.0.1:0, Debian's chromium via Playwright.
+
+Waits are on events (server-side client-ready condition, page selectors, the client's scene
+tree in `window.__viserMutable`), never fixed sleeps. Screenshots go to test-artifacts/.
+Import the fixtures into a test module with `from tests.app_harness import *  # noqa`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+ARTIFACTS = REPO / "test-artifacts"
+CHROMIUM = os.environ.get("STIMNAV_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+VIEWPORT = {"width": 1400, "height": 900}
+
+
+def shot(page, name: str) -> Path:
+    ARTIFACTS.mkdir(exist_ok=True)
+    p = ARTIFACTS / f"{name}.png"
+    page.screenshot(path=str(p))
+    return p
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"no chromium at {CHROMIUM} (apt install chromium, or set STIMNAV_CHROMIUM)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def start_app(tmp_dir: Path, **kw):
+    from app.server import AppConfig, StimnavApp
+
+    return StimnavApp(AppConfig(port=0, session_dir=tmp_dir / "session", **kw))
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    a = start_app(tmp_path_factory.mktemp("app"))
+    yield a
+    a.stop()
+
+
+def open_page(browser, app, n_expected: int, record_ws: bool = False):
+    """A new browser context on the app; returns (page, its ClientUI, websocket frames list).
+    `n_expected` is the number of browsers connected once this one is."""
+    ctx = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+    page = ctx.new_page()
+    frames: list[tuple[float, bytes]] = []
+    if record_ws:
+        page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append((time.perf_counter(), payload))))
+    before = set(app.clients)
+    page.goto(app.url)
+    app.wait_clients(n_expected)
+    new = [ui for cid, ui in app.clients.items() if cid not in before]
+    assert len(new) == 1, f"expected one new browser, got {len(new)}"
+    ui = new[0]
+    wait_scene_node(page, "/subject/skin")
+    page.get_by_text("Targets", exact=True).first.wait_for()
+    return page, ui, frames
+
+
+def wait_scene_node(page, name: str, timeout_ms: float = 30000) -> None:
+    page.wait_for_function(
+        "n => !!(window.__viserMutable && window.__viserMutable.nodeRefFromName[n])", arg=name, timeout=timeout_ms
+    )
+
+
+def wait_frames(page, n: int = 2) -> None:
+    """Let the page draw n animation frames (an event, not a sleep)."""
+    page.evaluate(
+        "n => new Promise(r => { let k = 0; const f = () => (++k >= n ? r() : requestAnimationFrame(f)); requestAnimationFrame(f); })", n
+    )
+
+
+def wait_camera(client, timeout: float = 20.0) -> None:
+    t0 = time.monotonic()
+    while client.camera._state.update_timestamp == 0.0:  # first camera message from the browser
+        if time.monotonic() - t0 > timeout:
+            raise TimeoutError("the browser never reported its camera")
+        time.sleep(0.01)
+
+
+def project(client, point_mm: np.ndarray) -> tuple[float, float]:
+    """Screen (CSS px) of a world point, from the camera the browser reports: pinhole model,
+    OpenCV camera axes (viser's convention: z forward, y down), vertical field of view."""
+    import viser.transforms as vtf
+
+    cam = client.camera
+    R = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()  # world_from_camera rotation
+    pc = R.T @ (np.asarray(point_mm, float) - np.asarray(cam.position))
+    if pc[2] <= 0:
+        raise ValueError("point is behind the camera")
+    W, H = cam.image_width, cam.image_height
+    f = 0.5 * H / math.tan(0.5 * cam.fov)
+    return W / 2 + f * pc[0] / pc[2], H / 2 + f * pc[1] / pc[2]
+
+
+def decode_viser_frame(payload: bytes) -> list[dict]:
+    """The messages in one viser websocket frame (header, zstd msgpack; see viser.infra)."""
+    import msgspec
+    import zstandard
+
+    if not isinstance(payload, (bytes, bytearray)) or len(payload) < 16:
+        return []
+    raw_len, comp_len = struct.unpack("<QQ", payload[:16])
+    inner = zstandard.ZstdDecompressor().decompress(payload[16 : 16 + comp_len], max_output_size=raw_len)
+    return list(msgspec.msgpack.decode(inner).get("messages", []))
