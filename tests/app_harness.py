@@ -128,3 +128,36 @@ def decode_viser_frame(payload: bytes) -> list[dict]:
     raw_len, comp_len = struct.unpack("<QQ", payload[:16])
     inner = zstandard.ZstdDecompressor().decompress(payload[16 : 16 + comp_len], max_output_size=raw_len)
     return list(msgspec.msgpack.decode(inner).get("messages", []))
+
+
+def canvas_rect(page) -> tuple[float, float, float, float]:
+    return tuple(
+        page.evaluate("() => { const r = window.__viserMutable.canvas.getBoundingClientRect(); return [r.left, r.top, r.width, r.height]; }")
+    )
+
+
+def visible_skin_point(app, client, toward_mm) -> np.ndarray:
+    """A skin vertex near `toward_mm` that the camera sees unobstructed: the first skin hit of
+    the ray from the camera to the vertex is the vertex itself (ground truth for a click)."""
+    from app.picking import first_hit
+
+    skin = app.meshes["skin"]
+    cam = np.asarray(client.camera.position)
+    d = np.linalg.norm(skin.vertices - np.asarray(toward_mm), axis=1)
+    for i in np.argsort(d)[:50]:
+        v = skin.vertices[i]
+        n = skin.vertex_normals[i]
+        ray = v - cam
+        if n @ (-ray / np.linalg.norm(ray)) < 0.7:
+            continue
+        hit = first_hit(skin, cam, ray)
+        if hit is not None and np.linalg.norm(hit - v) < 0.1:
+            return v.copy()
+    raise AssertionError(f"no unobstructed skin vertex near {toward_mm}")
+
+
+def select_option(page, label: str, option: str) -> None:
+    """Choose `option` in the viser dropdown labelled `label` (a Mantine select)."""
+    box = page.get_by_label(label, exact=True).first
+    box.click()
+    page.get_by_role("option", name=option, exact=True).click()
