@@ -36,6 +36,8 @@ class AppConfig:
     session_dir: str | Path | None = None
     environment_map: bool = False
     verbose: bool = False
+    max_nifti_mb: float = 400.0
+    max_plan_mb: float = 5.0
 
 
 def resolve_robot_tool(robot: str | None, tool: str | None) -> tuple[str, str]:

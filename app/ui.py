@@ -45,14 +45,16 @@ class ClientUI:
         self.sections: list = []
         self._bind_cbs: list = []
         from app.panels.header import HeaderPanel
+        from app.panels.subject import SubjectPanel
         from app.panels.targets import TargetsPanel
         from app.panels.view import ViewPanel
 
         with client.atomic():
             self.header = HeaderPanel(self)
+            self.subject = SubjectPanel(self)
             self.view = ViewPanel(self)
             self.targets = TargetsPanel(self)
-            self.sections = [self.header, self.view, self.targets]
+            self.sections = [self.header, self.subject, self.view, self.targets]
             for extra in app_extra_panels():
                 self.sections.append(extra(self))
         self.refresh({"all"})

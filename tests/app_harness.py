@@ -161,3 +161,16 @@ def select_option(page, label: str, option: str) -> None:
     box = page.get_by_label(label, exact=True).first
     box.click()
     page.get_by_role("option", name=option, exact=True).click()
+
+
+def upload(page, button_label: str, name: str, content: bytes, mime: str = "application/octet-stream") -> None:
+    """Pick a file for a viser upload button (the browser's file chooser, fed from memory)."""
+    with page.expect_file_chooser() as fc:
+        page.get_by_role("button", name=button_label).click()
+    fc.value.set_files(files=[{"name": name, "mimeType": mime, "buffer": content}])
+
+
+def wait_notification(page, text: str, timeout_ms: float = 20000):
+    loc = page.get_by_text(text).first
+    loc.wait_for(timeout=timeout_ms)
+    return loc

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from tests.app_harness import (  # noqa: F401
-    app, browser, canvas_rect, open_page, project, select_option, shot, visible_skin_point, wait_camera, wait_frames,
+    app, browser, canvas_rect, open_page, project, select_option, shot, upload, visible_skin_point, wait_camera, wait_frames,
+    wait_notification,
 )
 
 pytestmark = pytest.mark.browser
@@ -51,3 +52,69 @@ def test_click_on_scalp_adds_target(app, browser):
     assert t.surface == "skin"
     assert err < 2.0
     page.context.close()
+
+
+def _session_files(app):
+    return sorted(str(p.relative_to(app.session.folder)) for p in app.session.folder.rglob("*") if p.is_file())
+
+
+def test_bad_uploads_are_refused_and_leave_the_session_untouched(app, browser):
+    page, ui, _ = open_page(browser, app, 1)
+    page.get_by_text("Subject", exact=True).first.click()  # open the folder
+    state_before = (app.session.folder / "session.json").read_bytes()
+    files_before = _session_files(app)
+    outside_before = sorted(p.name for p in app.session.folder.parent.iterdir())
+
+    upload(page, "Upload a T1 (NIfTI) and build", "notes.txt", b"hello, not an image\n")
+    try:
+        wait_notification(page, "is not a NIfTI file")
+    finally:
+        shot(page, "03_upload_not_nifti")
+
+    upload(page, "Upload a T1 (NIfTI) and build", "fake.nii.gz", b"\x1f\x8b" + b"\0" * 400)
+    wait_notification(page, "gzip data is damaged")
+
+    app.config.max_nifti_mb = 1.0  # a "huge" file relative to a 1 MB limit, to keep the test fast
+    try:
+        upload(page, "Upload a T1 (NIfTI) and build", "huge.nii", b"\0" * 2_000_000)
+        wait_notification(page, "over the 1 MB limit")
+    finally:
+        app.config.max_nifti_mb = 400.0
+
+    assert (app.session.folder / "session.json").read_bytes() == state_before
+    assert _session_files(app) == files_before  # nothing stored, not even in uploads/
+    assert sorted(p.name for p in app.session.folder.parent.iterdir()) == outside_before
+    rejected = [e for e in app.session.records() if e["kind"] == "upload_rejected"]
+    assert [e["name"] for e in rejected[-3:]] == ["notes.txt", "fake.nii.gz", "huge.nii"]
+    page.context.close()
+
+
+def test_second_browser_sees_targets_but_needs_control(app, browser):
+    p1, ui1, _ = open_page(browser, app, 1)
+    if not app.session.state.targets:
+        app.session.add_target([-40.0, 10.0, 70.0], "skin")
+        app.targets_changed()
+    name = app.session.state.targets[0].name
+    p1.get_by_role("button", name="Take control").click()
+    p1.get_by_text("hold control").first.wait_for()
+    assert app.control.holder == ui1.client_id
+
+    p2, ui2, _ = open_page(browser, app, 2)
+    p2.get_by_text(name, exact=True).first.wait_for()  # the shared session's target is listed
+    p2.get_by_text(f"browser {ui1.client_id} holds control").first.wait_for()
+    take2 = p2.get_by_role("button", name="Take control")
+    assert take2.is_disabled()
+    shot(p2, "04_second_browser_viewing")
+    # Forcing it from the viewer is refused server-side too.
+    assert not app.control.take(ui2.client_id)
+
+    p1.get_by_role("button", name="Release control").click()
+    p2.wait_for_function("() => true")
+    p2.get_by_text("nobody holds control").first.wait_for()
+    p2.get_by_role("button", name="Take control").click()
+    p2.get_by_text("you").first.wait_for()
+    assert app.control.holder == ui2.client_id
+    p1.get_by_text(f"browser {ui2.client_id} holds control").first.wait_for()
+    p2.get_by_role("button", name="Release control").click()
+    p1.context.close()
+    p2.context.close()
