@@ -162,3 +162,64 @@ class TargetScene:
                     seg = np.array([[e - 40.0 * d, p]], dtype=np.float32)
                     hs.append(self.server.scene.add_line_segments(f"{key}_line", seg, LINE_RGB, thickness=1.0))
                 self.nodes[t.name] = hs
+
+
+def coil_mesh() -> trimesh.Trimesh:
+    """A figure-of-eight TMS coil in the tool frame: contact face at z = 0, z into the head,
+    windings side by side along x, handle along -y (the coil angle turns it about z)."""
+    wings = [trimesh.creation.torus(major_radius=30.0, minor_radius=5.0) for _ in range(2)]
+    wings[0].apply_translation([-36.0, 0.0, -6.0])
+    wings[1].apply_translation([36.0, 0.0, -6.0])
+    handle = trimesh.creation.box(extents=[16.0, 110.0, 12.0])
+    handle.apply_translation([0.0, -60.0, -14.0])
+    return trimesh.util.concatenate(wings + [handle])
+
+
+def transducer_meshes(focal_depth_mm: float) -> tuple[trimesh.Trimesh, trimesh.Trimesh, trimesh.Trimesh]:
+    """A focused transducer in the tool frame (origin at the focus, z along the beam): its
+    housing behind the face at z = -focal_depth, the beam cone converging on the focus and
+    an ellipsoidal focal zone (Kim & Lee 2016, Fig. 5c: the red beam cone)."""
+    d = float(focal_depth_mm)
+    housing = trimesh.creation.cylinder(radius=16.0, height=22.0)
+    housing.apply_translation([0.0, 0.0, -d - 11.0])
+    beam = trimesh.creation.cone(radius=14.0, height=d)  # apex at +d from its base
+    beam.apply_translation([0.0, 0.0, -d])
+    focus = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    focus.apply_scale([2.5, 2.5, 8.0])
+    return housing, beam, focus
+
+
+class ToolScene:
+    """The tool at its pose in image mm: where it is (live) and where the plan wants it."""
+
+    def __init__(self, server: viser.ViserServer, tool: str, focal_depth_mm: float = 30.0) -> None:
+        self.server = server
+        self.tool = tool
+        self.live = server.scene.add_frame("/tool", axes_length=15.0, axes_radius=0.8, visible=False)
+        self.planned = server.scene.add_frame("/plan_tool", show_axes=False, visible=False)
+        if tool == "coil":
+            m = coil_mesh()
+            server.scene.add_mesh_simple("/tool/coil", m.vertices.astype(np.float32), m.faces.astype(np.uint32), color=(60, 60, 200), cast_shadow=False, receive_shadow=False)
+            server.scene.add_mesh_simple(
+                "/plan_tool/coil", m.vertices.astype(np.float32), m.faces.astype(np.uint32), color=(40, 200, 90), opacity=0.35, cast_shadow=False, receive_shadow=False
+            )
+        else:
+            housing, beam, focus = transducer_meshes(focal_depth_mm)
+            for parent, opacity in (("/tool", None), ("/plan_tool", 0.35)):
+                server.scene.add_mesh_simple(f"{parent}/housing", housing.vertices.astype(np.float32), housing.faces.astype(np.uint32), color=(70, 70, 90) if opacity is None else (40, 200, 90), opacity=opacity, cast_shadow=False, receive_shadow=False)
+            server.scene.add_mesh_simple("/tool/beam", beam.vertices.astype(np.float32), beam.faces.astype(np.uint32), color=(230, 40, 40), opacity=0.3, cast_shadow=False, receive_shadow=False)
+            server.scene.add_mesh_simple("/tool/focus", focus.vertices.astype(np.float32), focus.faces.astype(np.uint32), color=(255, 90, 0), opacity=0.8, cast_shadow=False, receive_shadow=False)
+
+    def show_live(self, image_from_tool: np.ndarray | None) -> None:
+        if image_from_tool is None:
+            self.live.visible = False
+            return
+        set_pose(self.live, image_from_tool)
+        self.live.visible = True
+
+    def show_planned(self, image_from_tool: np.ndarray | None) -> None:
+        if image_from_tool is None:
+            self.planned.visible = False
+            return
+        set_pose(self.planned, image_from_tool)
+        self.planned.visible = True

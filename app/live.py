@@ -1,0 +1,65 @@
+"""The live loop: steps the room (simulated or real) at a fixed rate and streams what it
+sees to the browsers (tool pose, robot posture, tracked frames), and slower things (plots,
+readouts) at a lower rate. One thread; callbacks register with `every`."""
+
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Callable
+
+
+@dataclass
+class _Task:
+    fn: Callable[[float], None]
+    period_s: float
+    next_t: float = 0.0
+
+
+class LiveLoop:
+    def __init__(self, rate_hz: float = 60.0) -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"live loop rate must be positive (got {rate_hz} Hz)")
+        self.period_s = 1.0 / rate_hz
+        self._tasks: list[_Task] = []
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.ticks = 0
+        self.t0 = time.perf_counter()
+
+    def every(self, period_s: float, fn: Callable[[float], None]) -> None:
+        """Call fn(t) about every period_s seconds (t: seconds since the loop started)."""
+        self._tasks.append(_Task(fn, max(period_s, self.period_s)))
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="stimnav-live", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        # Deadline scheduling (not sleep(period)) so the rate does not sag by the work time.
+        next_tick = time.perf_counter()
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            t = now - self.t0
+            for task in self._tasks:
+                if t >= task.next_t:
+                    task.next_t = t + task.period_s
+                    try:
+                        task.fn(t)
+                    except Exception:
+                        traceback.print_exc()
+            self.ticks += 1
+            next_tick += self.period_s
+            delay = next_tick - time.perf_counter()
+            if delay < -0.25:  # fell far behind (machine busy): skip, don't burst
+                next_tick = time.perf_counter()
+                delay = 0.0
+            self._stop.wait(max(delay, 0.0))
