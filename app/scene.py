@@ -51,6 +51,20 @@ def configure_view(server: viser.ViserServer, centre_mm: np.ndarray, environment
     cam.look_at = tuple(c)
 
 
+DISPLAY_MAX_FACES = 16000
+
+
+def display_mesh(m: trimesh.Trimesh, max_faces: int = DISPLAY_MAX_FACES) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and faces to draw: decimated to `max_faces` (software WebGL draws a 16k-face
+    skin markedly faster than 40k; picking always uses the full-resolution mesh)."""
+    v, f = m.vertices, m.faces
+    if len(f) > max_faces:
+        import fast_simplification
+
+        v, f = fast_simplification.simplify(v.astype(np.float32), f.astype(np.int32), target_reduction=1.0 - max_faces / len(f))
+    return np.asarray(v, np.float32), np.asarray(f, np.uint32)
+
+
 class SubjectScene:
     """Surfaces and landmarks of the subject."""
 
@@ -58,9 +72,9 @@ class SubjectScene:
         self.server = server
         self.handles: dict[str, viser.MeshHandle] = {}
         if "cortex" in meshes:
-            m = meshes["cortex"]
+            v, f = display_mesh(meshes["cortex"])
             self.handles["cortex"] = server.scene.add_mesh_simple(
-                "/subject/cortex", m.vertices.astype(np.float32), m.faces.astype(np.uint32), color=CORTEX_RGB, cast_shadow=False, receive_shadow=False
+                "/subject/cortex", v, f, color=CORTEX_RGB, cast_shadow=False, receive_shadow=False
             )
         for role in ("inner_skull", "outer_skull"):
             if role in meshes:
@@ -69,9 +83,9 @@ class SubjectScene:
                     f"/subject/{role}", m.vertices.astype(np.float32), m.faces.astype(np.uint32), color=SKULL_RGB,
                     opacity=0.35, visible=False, cast_shadow=False, receive_shadow=False,
                 )
-        m = meshes["skin"]
+        v, f = display_mesh(meshes["skin"])
         self.handles["skin"] = server.scene.add_mesh_simple(
-            "/subject/skin", m.vertices.astype(np.float32), m.faces.astype(np.uint32), color=SKIN_RGB,
+            "/subject/skin", v, f, color=SKIN_RGB,
             opacity=skin_opacity if skin_opacity < 0.999 else None, cast_shadow=False, receive_shadow=False,
         )
         self.landmark_handles = []
@@ -166,12 +180,13 @@ class TargetScene:
 
 def coil_mesh() -> trimesh.Trimesh:
     """A figure-of-eight TMS coil in the tool frame: contact face at z = 0, z into the head,
-    windings side by side along x, handle along -y (the coil angle turns it about z)."""
+    the handle along +x (planning.targets' angle convention), the two windings side by side
+    along y."""
     wings = [trimesh.creation.torus(major_radius=30.0, minor_radius=5.0) for _ in range(2)]
-    wings[0].apply_translation([-36.0, 0.0, -6.0])
-    wings[1].apply_translation([36.0, 0.0, -6.0])
-    handle = trimesh.creation.box(extents=[16.0, 110.0, 12.0])
-    handle.apply_translation([0.0, -60.0, -14.0])
+    wings[0].apply_translation([0.0, -36.0, -6.0])
+    wings[1].apply_translation([0.0, 36.0, -6.0])
+    handle = trimesh.creation.box(extents=[110.0, 16.0, 12.0])
+    handle.apply_translation([60.0, 0.0, -14.0])
     return trimesh.util.concatenate(wings + [handle])
 
 

@@ -17,7 +17,8 @@ import numpy as np
 import viser
 
 from app.control import Control
-from app.scene import SliceScene, SubjectScene, TargetScene, configure_view
+from app.live import LiveLoop
+from app.scene import SliceScene, SubjectScene, TargetScene, ToolScene, configure_view
 from app.session import Session, SessionError
 from app.slices import PLANES, SliceSampler, Window, default_window, with_crosshair
 from planning.subject import load_subject
@@ -94,6 +95,14 @@ class StimnavApp:
         self.target_scene = TargetScene(self.server)
         self._update_slices()
         self.target_scene.sync(self.session.state.targets, self.session.state.selected)
+        self.tool_scene = ToolScene(self.server, self.tool)
+
+        # The live stream: whatever drives the tool (the simulated room, a real tracker, a
+        # replay) is a function of time returning image_from_tool, or None when unknown.
+        self.pose_source: Callable[[float], np.ndarray | None] | None = None
+        self.live = LiveLoop(rate_hz=60.0)
+        self.live.every(0.0, self._stream_pose)
+        self.live.start()
 
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -110,8 +119,19 @@ class StimnavApp:
         return f"http://{'127.0.0.1' if host in ('localhost', '') else host}:{self.port}/"
 
     def stop(self) -> None:
+        self.live.stop()
         self.server.stop()
         self.session.close()
+
+    def _stream_pose(self, t: float) -> None:
+        src = self.pose_source
+        if src is not None:
+            T = src(t)
+            with self.server.atomic():  # orientation and position in one websocket frame
+                self.tool_scene.show_live(T)
+            # Send now: viser otherwise windows messages at 60 Hz out of phase with this
+            # loop, which merges ticks and roughly halves the delivered pose rate.
+            self.server.flush()
 
     # --- clients ------------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:

@@ -140,6 +140,8 @@ class Session:
     def record(self, kind: str, **data: Any) -> int:
         """Append one event to the record, fsynced before returning its sequence number."""
         with self.lock:
+            if self._record_file.closed:  # the server is shutting down; nothing to acknowledge
+                return -1
             self._seq += 1
             line = json.dumps({"seq": self._seq, "t": time.time(), "kind": kind, **data}, default=_json_default)
             self._record_file.write(line + "\n")
