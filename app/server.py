@@ -187,6 +187,14 @@ class StimnavApp:
     def robot_status(self) -> str:
         return "robot idle"
 
+    def planning_available(self) -> bool:
+        """True once planning's plan schema is importable (it is another room's module)."""
+        try:
+            import planning.plan  # noqa: F401
+        except ImportError:
+            return False
+        return True
+
     def predicted_tre(self) -> dict[str, float]:
         """Target name -> predicted TRE (mm) once the head is registered."""
         return {}

@@ -57,6 +57,10 @@ class ClientUI:
             self.sections = [self.header, self.subject, self.view, self.targets]
             for extra in app_extra_panels():
                 self.sections.append(extra(self))
+            from app.panels.export import ExportPanel
+
+            self.export = ExportPanel(self)
+            self.sections.append(self.export)
         self.refresh({"all"})
 
     # --- helpers ------------------------------------------------------------------------

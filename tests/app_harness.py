@@ -165,8 +165,10 @@ def select_option(page, label: str, option: str) -> None:
 
 def upload(page, button_label: str, name: str, content: bytes, mime: str = "application/octet-stream") -> None:
     """Pick a file for a viser upload button (the browser's file chooser, fed from memory)."""
+    button = page.get_by_role("button", name=button_label)
+    button.wait_for()
     with page.expect_file_chooser() as fc:
-        page.get_by_role("button", name=button_label).click()
+        button.click()
     fc.value.set_files(files=[{"name": name, "mimeType": mime, "buffer": content}])
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -118,3 +119,18 @@ def test_second_browser_sees_targets_but_needs_control(app, browser):
     p2.get_by_role("button", name="Release control").click()
     p1.context.close()
     p2.context.close()
+
+
+def test_download_the_session_record(app, browser):
+    page, ui, _ = open_page(browser, app, 1)
+    page.get_by_text("Export", exact=True).first.click()
+    with page.expect_download() as dl:
+        page.get_by_role("button", name="Download session record").click()
+    path = dl.value.path()
+    lines = [json.loads(ln) for ln in open(path) if ln.strip()]
+    on_disk = app.session.records()
+    # What the browser saved is the record as it was: same events, in order, append-only.
+    assert lines == on_disk[: len(lines)]
+    assert lines[0]["kind"] == "session_started"
+    assert any(e["kind"] == "target_added" for e in lines)
+    page.context.close()

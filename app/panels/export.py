@@ -1,0 +1,49 @@
+"""Export: download the plan (JSON, CSV, 3D Slicer markups) and the session record; upload a
+plan. Downloads go straight to the browser; an uploaded plan is checked against the schema
+before it replaces anything."""
+
+from __future__ import annotations
+
+from app.uploads import safe_name
+
+
+class ExportPanel:
+    def __init__(self, ui) -> None:
+        self.ui = ui
+        app = self.app = ui.app
+        gui = ui.gui
+        with gui.add_folder("Export", expand_by_default=False):
+            self.plan_buttons = {}
+            if app.planning_available():
+                for fmt, label in (("json", "Download plan (JSON)"), ("csv", "Download plan (CSV)"), ("slicer", "Download plan (Slicer markups)")):
+                    self.plan_buttons[fmt] = ui.on(gui.add_button(label), self._download_plan(fmt))
+                self.upload = ui.on(gui.add_upload_button("Upload a plan (JSON)", mime_type="*/*"), self._upload_plan)
+            self.record = ui.on(gui.add_button("Download session record"), self._download_record)
+            self.info = gui.add_markdown("")
+
+    def _download_record(self, event) -> None:
+        s = self.app.session
+        with s.lock:
+            data = (s.folder / "record.jsonl").read_bytes()
+        self.ui.client.send_file_download(f"{safe_name(s.state.subject)}-record.jsonl", data, save_immediately=True)
+
+    def _download_plan(self, fmt: str):
+        def cb(event) -> None:
+            name, data = self.app.plan_file(fmt)
+            self.ui.client.send_file_download(name, data, save_immediately=True)
+
+        return cb
+
+    def _upload_plan(self, event) -> None:
+        f = self.upload.value
+        self.app.load_plan_upload(f.name, f.content)
+        self.ui.notify("Plan loaded", f"{safe_name(f.name)}: {len(self.app.session.state.targets)} targets", color="green")
+
+    def refresh(self, topics: set[str]) -> None:
+        if not topics & {"all", "plan", "targets"}:
+            return
+        st = self.app.session.state
+        n = len(st.plan.get("poses", [])) if st.plan else 0
+        self.info.content = f"{len(st.targets)} targets, {n} planned tool poses. Session folder: `{self.app.session.folder}`"
+        for b in self.plan_buttons.values():
+            b.disabled = st.plan is None
