@@ -104,6 +104,12 @@ class StimnavApp:
         self.live.every(0.0, self._stream_pose)
         self.live.start()
 
+        from app.registration_ctl import RegistrationController
+        from app.room import SimulatedRoom
+
+        self.room = SimulatedRoom(self.meshes["skin"], seed=0)
+        self.registration = RegistrationController(self)
+
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self.server.scene.on_click()(self._on_click)
@@ -197,7 +203,30 @@ class StimnavApp:
 
     def predicted_tre(self) -> dict[str, float]:
         """Target name -> predicted TRE (mm) once the head is registered."""
-        return {}
+        return self.registration.predicted_tre()
+
+    def true_tre(self) -> dict[str, float]:
+        """Simulation only: target name -> the registration's actual error at the target."""
+        m = self.registration.image_from_head()
+        targets = self.session.state.targets
+        if m is None or not targets or self.room is None:
+            return {}
+        err = self.room.true_tre_mm(m, np.array([t.position_mm for t in targets]))
+        return {t.name: float(e) for t, e in zip(targets, err)}
+
+    # --- the room: pointer, tracker, head --------------------------------------------------
+    def pointer_description(self) -> str:
+        return "simulated pointer (tracker noise from robots.tracker_sim, 1 mm placement error)"
+
+    def pointer_tip_head(self, name: str, point_image_mm) -> np.ndarray:
+        """Touch a landmark: the pointer tip in the head-marker frame, as the tracker reports it."""
+        return self.room.touch(self.registration.now(), point_image_mm)
+
+    def scalp_points_head(self, n: int) -> np.ndarray:
+        return self.room.digitise_scalp(self.registration.now(), n)
+
+    def registration_changed(self) -> None:
+        self.refresh("registration", "targets")
 
     # --- clicks -------------------------------------------------------------------------
     def _on_click(self, event) -> None:

@@ -5,5 +5,7 @@ from __future__ import annotations
 
 def extra_panels() -> list:
     """Panel classes beyond header/view/targets, each built only if its rooms are present."""
-    panels: list = []
+    from app.panels.registration import RegistrationPanel
+
+    panels: list = [RegistrationPanel]
     return panels

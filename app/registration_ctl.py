@@ -1,0 +1,124 @@
+"""Registration as the app runs it: acquire the subject's landmarks with the pointer, fit
+image_from_head (registration.points.fit_points: Arun/Umeyama), report residuals, FRE and
+the predicted TRE at every target (Fitzpatrick), then optionally refine on the scalp
+(registration.surface.refine_on_surface). State lives in the session; this module only
+turns operator actions into registration calls."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+
+class RegistrationController:
+    def __init__(self, app) -> None:
+        self.app = app
+        self.lock = threading.RLock()
+        self.result = None  # registration.points.PointRegistration of the current fit
+        self.refinement = None  # registration.surface.SurfaceRefinement, when refined
+        self.t0 = time.monotonic()
+
+    @property
+    def state(self):
+        return self.app.session.state.registration
+
+    @property
+    def landmarks(self) -> dict[str, np.ndarray]:
+        return self.app.subject.landmarks
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    # --- acquisition ----------------------------------------------------------------------
+    def acquire(self, name: str) -> np.ndarray:
+        lm = self.landmarks
+        if name not in lm:
+            raise ValueError(f"the subject has no landmark {name!r} (it has: {', '.join(lm) or 'none'})")
+        p_head = self.app.pointer_tip_head(name, lm[name])
+        with self.app.session.lock:
+            self.state.acquired_head_mm[name] = [float(x) for x in p_head]
+            self.app.session.update("landmark_acquired", name=name, head_mm=p_head, source=self.state.source)
+        return p_head
+
+    def clear(self) -> None:
+        with self.app.session.lock:
+            st = self.state
+            st.acquired_head_mm.clear()
+            st.image_from_head = None
+            st.fre_mm = None
+            st.residuals_mm.clear()
+            st.head_points_mm.clear()
+            st.refined = False
+            self.result = None
+            self.refinement = None
+            self.app.session.update("registration_cleared")
+
+    # --- fitting -----------------------------------------------------------------------------
+    def fit(self):
+        from registration.points import fit_points
+
+        st = self.state
+        image = {k: v for k, v in self.landmarks.items() if k in st.acquired_head_mm}
+        head = {k: st.acquired_head_mm[k] for k in image}
+        res = fit_points(image, head, labels=("image", "pointer"))
+        with self.app.session.lock:
+            self.result = res
+            self.refinement = None
+            st.image_from_head = res.a_from_b.tolist()
+            st.fre_mm = float(res.fre_mm)
+            st.residuals_mm = {k: float(v) for k, v in res.residuals_mm.items()}
+            st.refined = False
+            self.app.session.update(
+                "registered", fre_mm=res.fre_mm, residuals_mm=res.residuals_mm, image_from_head=res.a_from_b, warnings=list(res.warnings)
+            )
+        return res
+
+    def collect_head_points(self, n: int = 40) -> int:
+        pts = self.app.scalp_points_head(n)
+        with self.app.session.lock:
+            self.state.head_points_mm.extend([[float(x) for x in p] for p in pts])
+            self.app.session.update("head_points_collected", n=len(pts), total=len(self.state.head_points_mm))
+        return len(pts)
+
+    def refine(self):
+        from registration.surface import refine_on_surface
+
+        st = self.state
+        if st.image_from_head is None:
+            raise ValueError("register the landmarks first, then refine on the scalp")
+        if len(st.head_points_mm) < 10:
+            raise ValueError(f"{len(st.head_points_mm)} scalp points; collect at least 10 (press 'Collect scalp points')")
+        ref = refine_on_surface(np.asarray(st.image_from_head), np.asarray(st.head_points_mm), self.app.meshes["skin"])
+        with self.app.session.lock:
+            self.refinement = ref
+            st.image_from_head = np.asarray(ref.refined).tolist()
+            st.refined = True
+            self.app.session.update(
+                "registration_refined", rms_before_mm=ref.rms_before_mm, rms_after_mm=ref.rms_after_mm,
+                change_mm=ref.change_mm, change_deg=ref.change_deg, image_from_head=ref.refined,
+            )
+        return ref
+
+    # --- reporting ---------------------------------------------------------------------------
+    def image_from_head(self) -> np.ndarray | None:
+        m = self.state.image_from_head
+        return None if m is None else np.asarray(m, float)
+
+    def predicted_tre(self) -> dict[str, float]:
+        """Target name -> predicted RMS TRE (mm) from the landmark configuration."""
+        from registration.tre import predicted_tre
+
+        st = self.state
+        targets = self.app.session.state.targets
+        if st.image_from_head is None or not targets:
+            return {}
+        names = [k for k in self.landmarks if k in st.acquired_head_mm]
+        if len(names) < 3:
+            return {}
+        fid = np.array([self.landmarks[k] for k in names])
+        pts = np.array([t.position_mm for t in targets])
+        fle = self.result.fle_mm if self.result is not None else None
+        tre = predicted_tre(fid, pts) if fle is None else predicted_tre(fid, pts, fle)
+        return {t.name: float(v) for t, v in zip(targets, np.atleast_1d(tre))}

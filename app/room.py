@@ -1,0 +1,91 @@
+"""The simulated room as the app drives it: the head (with its marker) in front of the
+tracker, the pointer the operator touches landmarks with, and the ground truth the software
+never sees (where the MRI really sits relative to the head marker), kept only to report
+the true errors next to the estimated ones.
+
+The error models are robots/'s: the tracker's noise, rate and occlusion
+(`robots.tracker_sim`) and the head's motion (`robots.head_motion`). The one error added here
+is the operator's: the pointer tip lands `fle_mm` (RMS, 3-D) from the anatomical landmark.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def _rot(axis, angle_deg: float) -> np.ndarray:
+    from robots.rigid import exp_so3
+
+    a = np.asarray(axis, float)
+    return exp_so3(a / np.linalg.norm(a) * math.radians(angle_deg))
+
+
+class SimulatedRoom:
+    def __init__(self, skin, seed: int = 0, head_motion=None, tracker=None, fle_mm: float = 1.0) -> None:
+        from robots.head_motion import Still
+        from robots.rigid import make_pose
+        from robots.tracker_sim import SimulatedTracker
+
+        if not (np.isfinite(fle_mm) and fle_mm >= 0):
+            raise ValueError(f"pointer FLE must be a non-negative number of mm (got {fle_mm})")
+        self.rng = np.random.default_rng(seed)
+        self.skin = skin
+        self.fle_mm = float(fle_mm)
+        # Truth: the head marker sits on glasses above the nasion, turned a little, so the
+        # image and head frames differ by a non-trivial rigid motion.
+        self.image_from_head_true = make_pose(_rot([0.3, 1.0, 0.2], 12.0), np.array([4.0, 98.0, 42.0]))
+        # The head marker 1.3 m in front of the camera, facing it.
+        self.tracker_from_head_0 = make_pose(_rot([1.0, 0.0, 0.0], 180.0) @ _rot([0.0, 0.0, 1.0], 10.0), np.array([30.0, -80.0, 1300.0]))
+        self.motion = head_motion if head_motion is not None else Still()
+        self.tracker = tracker if tracker is not None else SimulatedTracker(seed=seed)
+
+    # --- truth (the simulator's, never the navigation software's) -------------------------
+    def tracker_from_head(self, t: float) -> np.ndarray:
+        from robots.rigid import exp_so3, make_pose
+
+        p, w = self.motion.at(t)
+        delta = make_pose(exp_so3(np.asarray(w, float)), np.asarray(p, float))
+        return delta @ self.tracker_from_head_0
+
+    def tracker_from_image(self, t: float) -> np.ndarray:
+        from robots.rigid import invert
+
+        return self.tracker_from_head(t) @ invert(self.image_from_head_true)
+
+    # --- what the operator does ------------------------------------------------------------
+    def touch(self, t: float, point_image_mm) -> np.ndarray:
+        """The operator touches an image-space point with the pointer; the tracker reports
+        the head marker and the pointer; returns the tip in the head-marker frame (mm)."""
+        from robots.rigid import invert, make_pose
+        from robots.tracking import HEAD, POINTER
+
+        p = np.asarray(point_image_mm, float)
+        tip_image = p + self.rng.standard_normal(3) * (self.fle_mm / math.sqrt(3.0))
+        T = self.tracker_from_image(t)
+        tip_tracker = T[:3, :3] @ tip_image + T[:3, 3]
+        truth = {HEAD: self.tracker_from_head(t), POINTER: make_pose(np.eye(3), tip_tracker)}
+        frame = {m.name: m for m in self.tracker.measure(t, truth)}
+        if not frame[HEAD].valid:
+            raise ValueError("the head marker is not visible to the tracker; clear the line of sight and acquire again")
+        if not frame[POINTER].valid:
+            raise ValueError("the pointer is not visible to the tracker; turn it towards the camera and acquire again")
+        tip = frame[POINTER].pose[:3, 3]
+        head_from_tracker = invert(frame[HEAD].pose)
+        return head_from_tracker[:3, :3] @ tip + head_from_tracker[:3, 3]
+
+    def digitise_scalp(self, t: float, n: int, above_z_mm: float = -20.0) -> np.ndarray:
+        """n pointer touches spread over the upper scalp (head-marker frame, mm)."""
+        v = np.asarray(self.skin.vertices)
+        pool = v[v[:, 2] > above_z_mm]
+        idx = self.rng.choice(len(pool), size=min(n, len(pool)), replace=False)
+        return np.array([self.touch(t, pool[i]) for i in idx])
+
+    def true_tre_mm(self, image_from_head_estimate: np.ndarray, targets_image: np.ndarray) -> np.ndarray:
+        """|estimated - true| image position of each target seen through the registration."""
+        from robots.rigid import invert
+
+        M = image_from_head_estimate @ invert(self.image_from_head_true)
+        p = np.atleast_2d(targets_image)
+        return np.linalg.norm(p @ M[:3, :3].T + M[:3, 3] - p, axis=1)
