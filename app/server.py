@@ -109,6 +109,10 @@ class StimnavApp:
 
         self.room = SimulatedRoom(self.meshes["skin"], seed=0)
         self.registration = RegistrationController(self)
+        from app.plan_ctl import PlanController
+
+        self.plan = PlanController(self)
+        self._robot_model = None
 
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -193,13 +197,41 @@ class StimnavApp:
     def robot_status(self) -> str:
         return "robot idle"
 
-    def planning_available(self) -> bool:
-        """True once planning's plan schema is importable (it is another room's module)."""
-        try:
-            import planning.plan  # noqa: F401
-        except ImportError:
-            return False
-        return True
+    # --- plan ---------------------------------------------------------------------------
+    def robot_model(self):
+        """The nominal kinematic model of the chosen robot, placed for this head."""
+        if self._robot_model is None:
+            from robots.registry import get_robot
+
+            robot = get_robot(self.robot_name)
+            # Each model's default mounting is designed in the built-in head's image frame;
+            # in the simulated room the robot stands there relative to the real head, so its
+            # mounting on the head marker is head_from_image (truth) @ that design.
+            if self.room is not None:
+                robot.head_from_robot = np.linalg.inv(self.room.image_from_head_true) @ robot.head_from_robot
+            self._robot_model = robot
+        return self._robot_model
+
+    def image_from_head_for_robot(self) -> np.ndarray | None:
+        return self.registration.image_from_head()
+
+    def plan_file(self, fmt: str) -> tuple[str, bytes]:
+        return self.plan.file(fmt)
+
+    def load_plan_upload(self, name: str, content: bytes) -> None:
+        self.plan.load_upload(name, content)
+        self.plan_changed()
+        self.targets_changed()
+
+    def build_plan(self) -> None:
+        self.plan.build()
+        self.plan_changed()
+
+    def plan_changed(self) -> None:
+        sel = self.session.state.selected
+        pose = self.plan.pose_for(sel) if sel else None
+        self.tool_scene.show_planned(None if pose is None else np.asarray(pose.image_from_tool, float))
+        self.refresh("plan")
 
     def predicted_tre(self) -> dict[str, float]:
         """Target name -> predicted TRE (mm) once the head is registered."""
@@ -282,5 +314,6 @@ class StimnavApp:
         else:
             self._update_slices()
             self.refresh("slices")
+        self.plan_changed()
         self.refresh("targets")
 

@@ -14,10 +14,9 @@ class ExportPanel:
         gui = ui.gui
         with gui.add_folder("Export", expand_by_default=False):
             self.plan_buttons = {}
-            if app.planning_available():
-                for fmt, label in (("json", "Download plan (JSON)"), ("csv", "Download plan (CSV)"), ("slicer", "Download plan (Slicer markups)")):
-                    self.plan_buttons[fmt] = ui.on(gui.add_button(label), self._download_plan(fmt))
-                self.upload = ui.on(gui.add_upload_button("Upload a plan (JSON)", mime_type="*/*"), self._upload_plan)
+            for fmt, label in (("json", "Download plan (JSON)"), ("csv", "Download plan (CSV)"), ("slicer", "Download plan (Slicer markups)")):
+                self.plan_buttons[fmt] = ui.on(gui.add_button(label), self._download_plan(fmt))
+            self.upload = ui.on(gui.add_upload_button("Upload a plan (JSON)", mime_type="*/*"), self._upload_plan)
             self.record = ui.on(gui.add_button("Download session record"), self._download_record)
             self.info = gui.add_markdown("")
 

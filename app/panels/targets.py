@@ -23,6 +23,8 @@ class TargetsPanel:
             self.rename = ui.on(gui.add_button("Rename"), self._rename)
             self.angle = ui.on(gui.add_slider("Coil angle (deg)", -180.0, 180.0, 1.0, 0.0), self._angle)
             self.delete = ui.on(gui.add_button("Delete target", color="red"), self._delete)
+            self.plan_button = ui.on(gui.add_button("Plan tool poses", color="green"), self._plan)
+            self.plan_info = gui.add_markdown("")
 
     # --- clicks -------------------------------------------------------------------------
     def on_click(self, origin: np.ndarray, direction: np.ndarray) -> None:
@@ -68,6 +70,13 @@ class TargetsPanel:
         self.app.session.set_angle(self._selected(), float(self.angle.value))
         self.app.targets_changed(follow=False)
 
+    def _plan(self, event) -> None:
+        self.app.build_plan()
+        plan = self.app.plan.plan
+        bad = [p.target for p in plan.poses if p.reach is not None and not p.reach.reachable]
+        msg = f"{len(plan.poses)} tool poses planned" + (f"; unreachable for {self.app.robot_name}: {', '.join(bad)}" if bad else "")
+        self.ui.notify("Plan ready", msg, color="yellow" if bad else "green")
+
     def _delete(self, event) -> None:
         self.app.session.delete_target(self._selected())
         self.app.targets_changed()
@@ -95,3 +104,23 @@ class TargetsPanel:
             self.name.value = t.name
             self.angle.value = float(np.clip(t.angle_deg, -180, 180))
         self.rename.disabled = self.delete.disabled = self.angle.disabled = st.selected is None
+        self.plan_button.disabled = not st.targets
+        self.plan_info.content = self._plan_text(st.selected)
+
+    def _plan_text(self, sel: str | None) -> str:
+        if self.app.session.state.plan is None:
+            return "No plan yet: place targets, then *Plan tool poses*."
+        pose = self.app.plan.pose_for(sel) if sel else None
+        if pose is None:
+            return f"The plan has no pose for {sel}: plan again." if sel else ""
+        r = pose.residuals
+        T = np.asarray(pose.image_from_tool)
+        bits = [f"**{sel}**: tool at ({T[0, 3]:.1f}, {T[1, 3]:.1f}, {T[2, 3]:.1f}) mm, axis ({T[0, 2]:.2f}, {T[1, 2]:.2f}, {T[2, 2]:.2f})"]
+        for label, v in (("depth", r.depth_mm), ("scalp gap", r.scalp_gap_mm), ("normal angle", r.normal_angle_deg), ("standoff", r.standoff_mm),
+                         ("focus to target", r.focus_to_target_mm), ("skin incidence", r.incidence_skin_deg)):
+            if v is not None:
+                bits.append(f"{label} {v:.1f}{'°' if 'angle' in label or 'incidence' in label else ' mm'}")
+        if pose.reach is not None:
+            bits.append(f"{pose.reach.robot}: {'reachable' if pose.reach.reachable else pose.reach.status.replace('_', ' ') + ' — ' + pose.reach.message}")
+        bits += [f"⚠ {w}" for w in pose.warnings]
+        return "; ".join(bits)

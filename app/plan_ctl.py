@@ -1,0 +1,131 @@
+"""The plan as the app runs it: session targets -> planning.build_plan (tool pose per
+target: coil tangent to the scalp, or transducer focus on the target), reachability for the
+chosen robot, exports (JSON, CSV, Slicer markups) and loading an uploaded plan."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from app.uploads import UploadError, check_size, safe_name
+
+
+class PlanController:
+    def __init__(self, app) -> None:
+        self.app = app
+        self._plan = None  # planning.plan.Plan, parsed from the session on first use
+
+    @property
+    def plan(self):
+        from planning.plan import plan_from_dict
+
+        raw = self.app.session.state.plan
+        if raw is None:
+            self._plan = None
+        elif self._plan is None:
+            self._plan = plan_from_dict(raw, "session plan")
+        return self._plan
+
+    def planning_targets(self):
+        from planning.targets import Target
+
+        out = []
+        for t in self.app.session.state.targets:
+            out.append(
+                Target(t.name, np.asarray(t.position_mm), None if t.entry_mm is None else np.asarray(t.entry_mm), t.angle_deg, self.app.tool)
+            )
+        return out
+
+    def build(self):
+        """Plan the tool pose for every target; with a robot, check each pose's reachability."""
+        from planning.planner import add_reachability, build_plan
+
+        targets = self.planning_targets()
+        if not targets:
+            raise ValueError("no targets to plan: click on the head to place one")
+        plan = build_plan(self.app.subject, targets, self.app.tool)
+        robot = self.app.robot_model()
+        if robot is not None:
+            plan = add_reachability(plan, robot, self.app.image_from_head_for_robot())
+        self._set(plan, "plan_built")
+        return plan
+
+    def _set(self, plan, kind: str, **extra) -> None:
+        with self.app.session.lock:
+            self.app.session.state.plan = json.loads(plan.model_dump_json())
+            self._plan = plan
+            self.app.session.update(kind, poses=len(plan.poses), targets=[t.name for t in plan.targets], **extra)
+
+    def pose_for(self, target: str):
+        plan = self.plan
+        if plan is None:
+            return None
+        for p in plan.poses:
+            if p.target == target:
+                return p
+        return None
+
+    # --- files ------------------------------------------------------------------------------
+    def file(self, fmt: str) -> tuple[str, bytes]:
+        """(file name, content) of the plan in `fmt`: json, csv or slicer. Written under
+        <session>/exports/ too, so the session folder keeps what was handed out."""
+        from planning.exports import export
+        from planning.plan import save_plan
+
+        plan = self.plan
+        if plan is None:
+            raise ValueError("no plan yet: press 'Plan tool poses' first")
+        ext = {"json": "plan.json", "csv": "plan.csv", "slicer": "plan.mrk.json"}
+        if fmt not in ext:
+            raise ValueError(f"unknown export format {fmt!r}; use json, csv or slicer")
+        name = f"{safe_name(plan.subject.name)}-{ext[fmt]}"
+        out = self.app.session.folder / "exports" / name
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if fmt == "json":
+            save_plan(plan, out)
+        else:
+            export(plan, fmt, out)
+        self.app.session.record("plan_exported", format=fmt, file=str(out))
+        return name, out.read_bytes()
+
+    def load_upload(self, name: str, content: bytes) -> None:
+        """Replace the session's targets and plan with an uploaded plan, only if it is valid
+        and for this subject; otherwise raise and leave the session as it was."""
+        from planning.plan import PlanError, plan_from_dict
+        from app.session import Target as SessionTarget
+
+        name = safe_name(name)
+        try:
+            check_size(name, content, float(self.app.config.max_plan_mb))
+            try:
+                raw = json.loads(content.decode("utf-8"), parse_constant=_reject_constant)
+            except UnicodeDecodeError:
+                raise UploadError(f"{name} is not a text (JSON) file; upload a plan saved by stimnav") from None
+            except json.JSONDecodeError as e:
+                raise UploadError(f"{name} is not valid JSON (line {e.lineno}: {e.msg}); upload a plan saved by stimnav") from None
+            except ValueError as e:
+                raise UploadError(f"{name}: {e}") from None
+            try:
+                plan = plan_from_dict(raw, name)
+            except PlanError as e:
+                raise UploadError(str(e)) from None
+            if plan.subject.name != self.app.subject.name:
+                raise UploadError(f"{name} is a plan for subject {plan.subject.name!r}, not {self.app.subject.name!r}; open that subject first")
+            if plan.tool.type != self.app.tool:
+                raise UploadError(f"{name} plans a {plan.tool.type}, but this session uses a {self.app.tool}; restart with --tool {plan.tool.type}")
+        except UploadError as e:
+            self.app.session.record("upload_rejected", file_kind="plan", name=name, size_bytes=len(content), reason=str(e))
+            raise
+        targets = [
+            SessionTarget(name=t.name, position_mm=list(t.point_mm), surface="other", entry_mm=None if t.entry_mm is None else list(t.entry_mm), angle_deg=t.angle_deg)
+            for t in plan.targets
+        ]
+        with self.app.session.lock:
+            self.app.session.state.targets = targets
+            self.app.session.state.selected = targets[0].name if targets else None
+            self._set(plan, "plan_uploaded", name=name)
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not a number JSON allows; plans hold finite numbers only")
