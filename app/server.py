@@ -201,8 +201,10 @@ class StimnavApp:
     def robot_model(self):
         """The nominal kinematic model of the chosen robot, placed for this head."""
         if self._robot_model is None:
-            from robots.registry import get_robot
-
+            try:
+                from robots.registry import get_robot
+            except ImportError:  # robots' registry not on this branch yet: plan without reach
+                return None
             robot = get_robot(self.robot_name)
             # Each model's default mounting is designed in the built-in head's image frame;
             # in the simulated room the robot stands there relative to the real head, so its

@@ -171,16 +171,17 @@ class Session:
             i += 1
         return f"T{i}"
 
-    def add_target(self, position_mm, surface: str, name: str | None = None) -> Target:
+    def add_target(self, position_mm, surface: str, name: str | None = None, entry_mm=None) -> Target:
         p = _finite3(position_mm, "target position")
+        e = None if entry_mm is None else _finite3(entry_mm, "entry point")
         with self.lock:
             name = name or self.new_target_name()
             if any(t.name == name for t in self.state.targets):
                 raise SessionError(f"a target named {name!r} exists; choose another name")
-            t = Target(name=name, position_mm=p, surface=surface if surface in ("cortex", "skin") else "other")
+            t = Target(name=name, position_mm=p, surface=surface if surface in ("cortex", "skin") else "other", entry_mm=e)
             self.state.targets.append(t)
             self.state.selected = name
-            self.record("target_added", name=name, position_mm=p, surface=t.surface)
+            self.record("target_added", name=name, position_mm=p, surface=t.surface, entry_mm=e)
             self.save()
             return t
 

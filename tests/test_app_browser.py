@@ -48,10 +48,17 @@ def test_click_on_scalp_adds_target(app, browser):
     shot(page, "02_target_added")
     assert len(app.session.state.targets) == n_before + 1
     t = app.session.state.targets[-1]
-    err = np.linalg.norm(np.asarray(t.position_mm) - truth)
-    print(f"\nclicked target {t.name} lands {err:.2f} mm from the projected scalp point")
+    err = np.linalg.norm(np.asarray(t.entry_mm) - truth)
+    print(f"\nclicked scalp point of {t.name} lands {err:.2f} mm from the projected scalp point")
     assert t.surface == "skin"
     assert err < 2.0
+    # The target is the cortex point nearest that scalp point.
+    cortex = app.meshes["cortex"]
+    depth = float(np.linalg.norm(np.asarray(t.position_mm) - truth))
+    print(f"target {depth:.1f} mm under the scalp")
+    assert cortex.nearest.on_surface(np.asarray([t.position_mm]))[1][0] < 1e-6
+    assert depth <= np.min(np.linalg.norm(cortex.vertices - truth, axis=1)) + 1e-6
+    assert 5.0 < depth < 40.0
     page.context.close()
 
 

@@ -10,6 +10,17 @@ from app.ui import hit_surface
 MODES = ("target on cortex", "target on skin", "entry on skin", "off")
 
 
+def target_under_scalp(app, scalp_mm: np.ndarray) -> np.ndarray:
+    """The cortex point nearest the scalp point (what a coil over that point reaches first;
+    the scalp-to-cortex distance of TMS dosimetry). A ray along the scalp normal is no good
+    here: on the midline it runs down the interhemispheric fissure."""
+    cortex = app.meshes.get("cortex")
+    if cortex is None:
+        raise ValueError(f"subject {app.subject.name!r} has no cortex surface; place targets with 'target on cortex' off, by coordinates")
+    q, _, _ = cortex.nearest.on_surface(np.asarray(scalp_mm, float)[None])
+    return np.asarray(q[0], float)
+
+
 class TargetsPanel:
     def __init__(self, ui) -> None:
         self.ui = ui
@@ -44,6 +55,12 @@ class TargetsPanel:
             app.session.set_entry(sel, p)
             self.mode.value = "target on cortex" if app.session.target(sel).surface == "cortex" else "target on skin"
             self.ui.notify("Entry set", f"{sel}: entry at ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm", seconds=4)
+        elif role == "skin":
+            # A click on the scalp means "stimulate under here": the target is the nearest
+            # cortex below the scalp point, and the scalp point is its entry.
+            q = target_under_scalp(app, p)
+            t = app.session.add_target(q, surface="skin", entry_mm=p)
+            self.ui.notify("Target added", f"{t.name}: cortex at ({q[0]:.1f}, {q[1]:.1f}, {q[2]:.1f}) mm under the scalp point ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm", seconds=4)
         else:
             t = app.session.add_target(p, surface=role)
             self.mode.value = "entry on skin"
