@@ -158,7 +158,8 @@ class TargetScene:
         with self.server.atomic():
             for name in list(self.nodes):
                 for h in self.nodes.pop(name):
-                    h.remove()
+                    if "/label" not in h.name:  # children go with their parent
+                        h.remove()
             for i, t in enumerate(targets):
                 key = f"/targets/t{i}"
                 p = np.asarray(t.position_mm, float)

@@ -141,3 +141,71 @@ def test_download_the_session_record(app, browser):
     assert lines[0]["kind"] == "session_started"
     assert any(e["kind"] == "target_added" for e in lines)
     page.context.close()
+
+
+def test_register_plan_download_and_reject_a_bad_plan(app, browser):
+    import jsonschema
+
+    from planning.plan import plan_from_dict, plan_json_schema
+
+    page, ui, _ = open_page(browser, app, 1)
+    if not app.session.state.targets:
+        app.session.add_target([-40.0, -20.0, 60.0], "cortex")
+        app.targets_changed()
+
+    # Registration: touch every landmark with the simulated pointer, fit, read the FRE.
+    page.get_by_text("Registration", exact=True).first.click()
+    page.get_by_role("button", name="Acquire all landmarks").click()
+    page.get_by_role("button", name="Register").wait_for()
+    page.wait_for_function("() => ![...document.querySelectorAll('button')].find(b => b.textContent.trim() === 'Register').disabled")
+    page.get_by_role("button", name="Register").click()
+    fre = page.get_by_text("FRE").first
+    fre.wait_for()
+    st = app.session.state.registration
+    assert st.fre_mm is not None and 0.05 < st.fre_mm < 3.0  # 1 mm pointer placement + 0.25 mm tracker noise
+    page.get_by_text(f"FRE {st.fre_mm:.2f} mm").first.wait_for()
+    page.get_by_text("Predicted TRE").first.wait_for()
+    # The fit recovers the simulator's true head-marker pose to within the noise.
+    true = app.true_tre()
+    assert true and max(true.values()) < 3.0
+    shot(page, "05_registered")
+
+    # Plan the tool pose of every target.
+    page.get_by_role("button", name="Plan tool poses").click()
+    wait_notification(page, "tool poses planned")
+    plan = app.plan.plan
+    assert plan is not None and len(plan.poses) == len(app.session.state.targets)
+    sel = app.session.state.selected
+    pose = app.plan.pose_for(sel)
+    T = np.asarray(pose.image_from_tool)
+    # Transducer: the focus is on the target.
+    assert np.linalg.norm(T[:3, 3] - np.asarray(app.session.target(sel).position_mm)) < 1.0
+    page.wait_for_function("() => !!window.__viserMutable.nodeRefFromName['/plan_tool']")
+    shot(page, "06_planned")
+
+    # Download the plan as JSON and validate it against the plan schema.
+    page.get_by_text("Export", exact=True).first.click()
+    with page.expect_download() as dl:
+        page.get_by_role("button", name="Download plan (JSON)").click()
+    raw = json.loads(open(dl.value.path()).read())
+    jsonschema.validate(raw, plan_json_schema())
+    assert plan_from_dict(raw).poses[0].target == plan.poses[0].target
+    with page.expect_download() as dl:
+        page.get_by_role("button", name="Download plan (CSV)").click()
+    assert open(dl.value.path()).read().count("\n") >= 1 + len(plan.poses)
+
+    # A malformed plan is refused with a notification; the session stays as it was.
+    state_before = (app.session.folder / "session.json").read_bytes()
+    bad = dict(raw)
+    bad["poses"] = [dict(raw["poses"][0], image_from_tool=[[1, 0], [0, 1]])]
+    upload(page, "Upload a plan (JSON)", "broken-plan.json", json.dumps(bad).encode())
+    wait_notification(page, "broken-plan.json")
+    upload(page, "Upload a plan (JSON)", "notes.json", b"{ this is not json")
+    wait_notification(page, "is not valid JSON")
+    shot(page, "07_bad_plan_refused")
+    assert (app.session.folder / "session.json").read_bytes() == state_before
+    # A good plan round-trips: upload what was downloaded.
+    upload(page, "Upload a plan (JSON)", "good-plan.json", json.dumps(raw).encode())
+    wait_notification(page, "Plan loaded")
+    assert [t.name for t in app.session.state.targets] == [t.name for t in plan.targets]
+    page.context.close()
