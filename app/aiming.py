@@ -23,8 +23,8 @@ import numpy as np
 
 from planning.aiming import AimingErrors, AimingTolerance, aiming_errors
 
-TICK_S = 1.0 / 15.0  # errors, readouts and the bullseye
-RESLICE_EVERY = 3  # ticks per MRI reslice (5 Hz)
+TICK_S = 1.0 / 10.0  # errors, readouts and the bullseye (the 3-D tool pose streams at 60 Hz)
+RESLICE_EVERY = 3  # ticks per MRI reslice (~3 Hz)
 
 
 @dataclass
@@ -89,10 +89,15 @@ class AimingController:
         self.handle = None
         self._axes = {}
         self.app.live.every(TICK_S, self.tick)
+        self.app.server.on_client_disconnect(self._drop_client)
         self.app.pose_source = self.live_pose
 
     def now(self) -> float:
         return time.monotonic() - self.t0
+
+    def _drop_client(self, client) -> None:
+        with self.lock:
+            self.panels = [p for p in self.panels if p.ui.client.client_id != client.client_id]
 
     # --- the plan -------------------------------------------------------------------------
     def set_plan(self, image_from_tool, target_mm) -> None:

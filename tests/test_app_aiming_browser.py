@@ -1,0 +1,137 @@
+"""The aiming view in a real browser: a real mouse drag of the tool's transform handle
+toward the planned pose turns the state to on-target, and the errors shown are those of
+the tracker's measured pose."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from planning.aiming import aiming_errors
+from robots.rigid import exp_so3, invert, make_pose
+from tests.app_harness import browser, canvas_rect, project, shot, start_app, wait_camera, wait_frames  # noqa: F401
+
+pytestmark = pytest.mark.browser
+
+HANDLE_SCALE_MM = 45.0  # app.aiming: the transform handle's arrow length
+
+
+@pytest.fixture(scope="module")
+def aim_app(tmp_path_factory):
+    import app.panels as panels
+
+    base = panels.extra_panels
+
+    def with_aiming():  # the coordinator's one-line wiring, done here for the test
+        from app.panels.aiming import AimingPanel
+
+        return base() + [AimingPanel]
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(panels, "extra_panels", with_aiming)
+    a = start_app(tmp_path_factory.mktemp("aim"))
+    a.session.add_target(np.array([-40.0, -20.0, 60.0]), surface="cortex")
+    a.targets_changed()
+    a.build_plan()
+    yield a
+    a.stop()
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def page_ui(aim_app, browser):
+    ctx = browser.new_context(viewport={"width": 1200, "height": 800})
+    page = ctx.new_page()
+    page.goto(aim_app.url)
+    ui = aim_app.wait_clients(1)[0]
+    page.locator("#aiming-state").wait_for()
+    page.wait_for_function("n => !!(window.__viserMutable && window.__viserMutable.nodeRefFromName[n])", arg="/aiming/hand")
+    wait_camera(ui.client)
+    yield page, ui
+    ctx.close()
+
+
+def _ctl(app):
+    from app.aiming import AimingController
+
+    return AimingController.of(app)
+
+
+def _wait_state(page, state: str, timeout_ms: float = 15000) -> None:
+    page.wait_for_function("s => document.querySelector('#aiming-state')?.dataset.state === s", arg=state, timeout=timeout_ms)
+
+
+def _look_down_the_tool(page, ui, planned: np.ndarray) -> None:
+    """Put the camera 350 mm out along the planned axis, looking at the tool origin, and wait
+    until the browser reports it (an event: the camera message), then for two frames."""
+    o, z = planned[:3, 3], planned[:3, 2]
+    want = o - 350.0 * z + np.array([0.0, 0.0, 1.0])
+    ui.client.camera.position = tuple(want)
+    ui.client.camera.look_at = tuple(o)
+    t0 = time.monotonic()
+    while np.linalg.norm(np.asarray(ui.client.camera.position) - want) > 0.5:
+        if time.monotonic() - t0 > 15:
+            raise TimeoutError("the browser did not take the camera pose")
+        time.sleep(0.02)
+    wait_frames(page, 3)
+
+
+def test_mouse_drag_of_the_handle_brings_the_tool_on_target(aim_app, page_ui):
+    page, ui = page_ui
+    ctl = _ctl(aim_app)
+    planned, _ = ctl.planned()
+    offset = 12.0  # mm along the planned tool x (tangent to the scalp), orientation as planned
+    ctl.move_hand(planned @ make_pose(np.eye(3), np.array([offset, 0.0, 0.0])))
+    t0 = time.perf_counter()
+    _wait_state(page, "off")
+    t1 = time.perf_counter()
+    _look_down_the_tool(page, ui, planned)
+    t2 = time.perf_counter()
+    hand = ctl.hand_pose.copy()
+    # Grab the handle's x arrow near its tip and drag it to where that point must go.
+    grab = hand[:3, 3] + 0.85 * HANDLE_SCALE_MM * hand[:3, 0]
+    dest = grab - offset * hand[:3, 0]
+    left, top, _, _ = canvas_rect(page)
+    u0, v0 = project(ui.client, grab)
+    u1, v1 = project(ui.client, dest)
+    assert np.hypot(u1 - u0, v1 - v0) > 15, "the drag must be long enough on screen to mean something"
+    page.mouse.move(left + u0, top + v0)
+    page.mouse.down()
+    page.mouse.move(left + u1, top + v1, steps=4)
+    page.mouse.up()
+    t3 = time.perf_counter()
+    _wait_state(page, "on")
+    print(f"\nstate off {t1 - t0:.2f} s, camera {t2 - t1:.2f} s, drag {t3 - t2:.2f} s, on-target shown {time.perf_counter() - t3:.2f} s")
+    shot(page, "aiming_on_target")
+    # the drag moved the simulated hand (the truth) to within tolerance of the plan
+    d = invert(planned) @ ctl.hand_pose
+    assert abs(d[0, 3]) < 2.0 and np.linalg.norm(d[:3, 3]) < 2.0, d[:3, 3]
+    assert page.locator("#aiming-state").inner_text().startswith("ON TARGET")
+
+
+def test_errors_shown_match_the_tracker_pose(aim_app, page_ui):
+    page, ui = page_ui
+    ctl = _ctl(aim_app)
+    planned, target = ctl.planned()
+    D = make_pose(exp_so3(np.array([0.0, np.radians(6.0), 0.0])), np.array([-4.0, 3.0, -2.5]))
+    ctl.move_hand(planned @ D)
+    _wait_state(page, "off")
+    page.wait_for_function("() => !!document.querySelector('#aiming-readout td[data-k]')")
+    shown = page.evaluate(
+        """() => { const t = document.querySelector('#aiming-readout');
+                   const v = {}; t.querySelectorAll('td[data-k]').forEach(td => v[td.dataset.k] = parseFloat(td.textContent));
+                   return {seq: parseInt(t.dataset.seq), v}; }"""
+    )
+    f = ctl.frame_by_seq(shown["seq"])
+    assert f is not None, "the frame shown is no longer in the controller's history"
+    # recompute from the tracker's poses of that frame, independently of the view
+    live = f.image_from_head @ invert(f.head_pose) @ f.tool_pose
+    e = aiming_errors(planned, live, target, ctl.tolerance)
+    for k, v in shown["v"].items():
+        assert v == pytest.approx(getattr(e, k), abs=0.006), k
+    assert set(shown["v"]) >= {"scalp_mm", "depth_mm", "tilt_deg", "twist_deg", "line_mm"}
+    # and near the truth (tracker noise ~0.25 mm, ~0.3 deg)
+    assert shown["v"]["tilt_deg"] == pytest.approx(6.0, abs=1.5)
+    assert shown["v"]["depth_mm"] == pytest.approx(-2.5, abs=1.5)
