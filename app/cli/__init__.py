@@ -22,6 +22,7 @@ SUBCOMMAND_MODULES = [
     "export",
     "robot",
     "serve",
+    "simulate",
 ]
 
 EXIT_USAGE = 2
