@@ -90,3 +90,31 @@ def test_run_manual_is_seeded_and_summarised():
     assert "fixing arm" in ASSUMPTIONS and "Fitts" in ASSUMPTIONS
     with pytest.raises(ValueError, match="no targets"):
         run_manual({}, 60.0)
+
+
+def test_cli_prints_manual_vs_open_and_closed_loop_with_assumptions():
+    from tests.conftest import assert_one_line_error, run_cli
+
+    r = run_cli("simulate", "--robot", "kim2016", "--experiment", "kim2016-manual-vs-robot", "--repetitions", "1", "--json")
+    assert r.returncode == 0, r.stderr
+    out = r.json()
+    assert out["experiment"] == "kim2016-manual-vs-robot"
+    conds = {c["condition"]: c for c in out["conditions"]}
+    assert set(conds) == {"manual-60s", "manual-no-limit", "open-loop", "closed-loop"}
+    for c in conds.values():
+        assert c["position_mm"] >= 0 and c["angle_deg"] >= 0 and c["n"] >= 4
+    # the manual means are the means of the manual trials listed
+    for key in ("manual-60s", "manual-no-limit"):
+        trials = out["manual_trials"][key]
+        assert conds[key]["position_mm"] == pytest.approx(np.mean([t["position_mm"] for t in trials]))
+        assert conds[key]["angle_deg"] == pytest.approx(np.mean([t["angle_deg"] for t in trials]))
+        assert all(t["duration_s"] <= 60.0 for t in trials) if key == "manual-60s" else True
+    # the robot rows are the robot experiment's visits of the same four targets
+    for key in ("open-loop", "closed-loop"):
+        rows = [t for t in out["robot_targets"] if t["strategy"] == key]
+        assert conds[key]["position_mm"] == pytest.approx(np.mean([t["position_error_mm"] for t in rows]))
+    assert conds["closed-loop"]["paper_position_mm"] == 0.1 and conds["manual-60s"]["paper_position_mm"] == 7.1
+    assert "operator model" in out["assumptions"].lower() and "time limit" in out["assumptions"]
+    assert out["sensitivity"] and {"lock_shift_mm_deg", "limit_position_mm"} <= set(out["sensitivity"][0])
+    bad = run_cli("simulate", "--robot", "zorn2012", "--experiment", "kim2016-manual-vs-robot", "--json")
+    assert_one_line_error(bad, "kim2016")

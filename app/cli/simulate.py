@@ -17,6 +17,7 @@ from app.cli import CliError, print_json
 
 EXPERIMENTS = ("kim2016-fig9", "zorn2012-table1", "zorn2012-repeatability", "zorn2012-compensation",
                "zorn2012-force", "fault-injection")
+EXPERIMENTS += ("kim2016-manual-vs-robot",)  # robots/manual.py (issue 9: manual vs robot, Fig. 9)
 HEAD_MOTIONS = ("none", "drift", "shift", "jump", "oscillation")
 
 
@@ -167,6 +168,9 @@ def _simulate(args: argparse.Namespace) -> int:
             rows, room = X.run_targets(scene, strategy)
             out = {"experiment": None, "plan": str(args.plan), "robot": robot.name, "seed": args.seed,
                    "targets": rows, "summary": {strategy: X.summarise(rows, X.event_dicts(room))}}
+        elif exp == "kim2016-manual-vs-robot":  # robots/manual.py (issue 9)
+            from robots.manual import kim2016_manual_vs_robot
+            out = kim2016_manual_vs_robot(robot, repetitions=args.repetitions or 2, seed=args.seed)
         elif exp == "kim2016-fig9":
             out = X.kim2016_fig9(robot, repetitions=args.repetitions or 25, seed=args.seed, record=record,
                                  head_motion=args.head_motion or "none")

@@ -120,9 +120,9 @@ class AimingPanel:
 
         def run() -> None:
             try:
-                from robots.manual import run_kim2016_manual_vs_robot
+                from robots.manual import kim2016_manual_vs_robot
 
-                res = run_kim2016_manual_vs_robot()
+                res = kim2016_manual_vs_robot()
                 self.show_comparison(res)
             except Exception as ex:  # shown, not swallowed
                 self.compare_info.content = f"The comparison failed: {html.escape(str(ex))}"
