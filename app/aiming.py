@@ -256,7 +256,7 @@ class AimingController:
             vol = self.app.subject.volume
             win = self.app.slices.window
             for k, ax in (("reslice_x", 0), ("reslice_y", 1)):
-                self.images[k] = reslice_along_axis(vol, f.live, win, ax, target_mm=None if plan is None else plan[1],
+                self.images[k] = reslice_along_axis(vol, f.live, win, ax, spacing_mm=0.5, target_mm=None if plan is None else plan[1],
                                                     planned=None if plan is None else plan[0])
             self.reslice_version += 1
 

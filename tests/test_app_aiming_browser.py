@@ -135,3 +135,70 @@ def test_errors_shown_match_the_tracker_pose(aim_app, page_ui):
     # and near the truth (tracker noise ~0.25 mm, ~0.3 deg)
     assert shown["v"]["tilt_deg"] == pytest.approx(6.0, abs=1.5)
     assert shown["v"]["depth_mm"] == pytest.approx(-2.5, abs=1.5)
+
+
+def test_fig9_bars_show_the_comparison(aim_app, page_ui):
+    from app.panels.aiming import AimingPanel
+
+    page, ui = page_ui
+    panel = next(s for s in ui.sections if isinstance(s, AimingPanel))
+    # what the 'Run the comparison' button shows once robots.manual has run (a constructed
+    # result here, so the test checks the page, not the simulation: that is tested headless)
+    vals = {"manual-60s": (3.2, 2.5), "manual-no-limit": (2.1, 1.9), "open-loop": (6.5, 6.0), "closed-loop": (0.08, 0.04)}
+    labels = {"manual-60s": "manual, ~1 min", "manual-no-limit": "manual, no limit", "open-loop": "robot open loop",
+              "closed-loop": "robot closed loop"}
+    res = {"conditions": [{"condition": k, "label": labels[k], "position_mm": p, "position_sd_mm": 0.1, "angle_deg": a,
+                           "angle_sd_deg": 0.1} for k, (p, a) in vals.items()],
+           "assumptions": "Manual operator model: stated assumptions."}
+    page.get_by_text("Manual vs robot (Kim & Lee 2016, Fig. 9)").click()
+    panel.show_comparison(res)
+    page.locator(".js-plotly-plot .bars path").nth(7).wait_for(timeout=30000)  # 4 bars x 2 panels
+    assert list(panel.chart.figure.data[0].y) == [v[0] for v in vals.values()]
+    assert list(panel.chart.figure.data[2].y) == [v[1] for v in vals.values()]
+    assert list(panel.chart.figure.data[1].y) == [7.1, 4.3, 6.3, 0.1]  # the paper's Fig. 9 markers
+    page.get_by_text("Manual operator model: stated assumptions.").wait_for()
+    shot(page, "aiming_fig9")
+
+
+def test_sound_cue_fires_on_state_change_only_when_enabled(aim_app, page_ui):
+    page, ui = page_ui
+    ctl = _ctl(aim_app)
+    planned, _ = ctl.planned()
+    off = planned @ make_pose(np.eye(3), np.array([6.0, 0.0, 0.0]))
+    ctl.move_hand(off)
+    _wait_state(page, "off")
+    ctl.move_hand(planned)
+    _wait_state(page, "on")
+    assert page.evaluate("() => window.__stimnavBeeps || 0") == 0  # off by default
+    page.get_by_label("Sound cue (on/off target)").check()
+    from app.panels.aiming import AimingPanel
+
+    panel = next(s for s in ui.sections if isinstance(s, AimingPanel))
+    t0 = time.monotonic()
+    while not panel.sound.value:  # the checkbox's update reaches the server
+        assert time.monotonic() - t0 < 10, "the sound checkbox never reached the server"
+        time.sleep(0.02)
+    ctl.move_hand(off)
+    _wait_state(page, "off")
+    page.wait_for_function("() => (window.__stimnavBeeps || 0) >= 1")
+    ctl.move_hand(planned)
+    _wait_state(page, "on")
+    page.wait_for_function("() => (window.__stimnavBeeps || 0) >= 2")
+
+
+def test_trial_buttons_record_time_to_tolerance(aim_app, page_ui):
+    page, ui = page_ui
+    ctl = _ctl(aim_app)
+    planned, _ = ctl.planned()
+    n = len(ctl.trials)
+    page.get_by_role("button", name="Start trial (tool placed roughly)").click()
+    page.get_by_text("Trial started").first.wait_for()
+    _wait_state(page, "off")
+    ctl.move_hand(planned)  # as a drag of the handle would (the drag itself: first test)
+    _wait_state(page, "on")
+    page.get_by_role("button", name="Finish trial (record errors)").click()
+    page.get_by_text("Trial recorded").first.wait_for()
+    assert len(ctl.trials) == n + 1
+    s = ctl.trials[-1].summary()
+    assert s["time_to_tolerance_s"] is not None and s["true"]["position_mm"] < 1e-9
+    page.get_by_text(f"{s['time_to_tolerance_s']:.1f} s", exact=True).first.wait_for()  # the trials table

@@ -66,7 +66,8 @@ class AimingPanel:
                     "reslice_x": gui.add_image(blank, label="tool x-z plane (axis orange, plan green)", format="jpeg", jpeg_quality=85),
                     "reslice_y": gui.add_image(blank, label="tool y-z plane", format="jpeg", jpeg_quality=85),
                 }
-            with gui.add_folder("Manual vs robot (Kim & Lee 2016, Fig. 9)", expand_by_default=False):
+            self.compare_folder = gui.add_folder("Manual vs robot (Kim & Lee 2016, Fig. 9)", expand_by_default=False)
+            with self.compare_folder:
                 self.compare = ui.on(gui.add_button("Run the comparison"), self._compare)
                 self.compare_info = gui.add_markdown("")
                 self.chart = None
@@ -137,7 +138,7 @@ class AimingPanel:
 
         rows = res["conditions"]
         names = [r["label"] for r in rows]
-        fig = make_subplots(rows=1, cols=2, subplot_titles=("position error (mm)", "angle error (deg)"))
+        fig = make_subplots(rows=1, cols=2, subplot_titles=("position (mm)", "angle (deg)"))
         for col, key in ((1, "position_mm"), (2, "angle_deg")):
             fig.add_trace(go.Bar(x=names, y=[r[key] for r in rows], name="simulated" if col == 1 else None, marker_color="#3a6fb0",
                                  showlegend=col == 1, error_y=dict(type="data", array=[r.get(key.replace("_", "_sd_", 1), 0) for r in rows])), 1, col)
@@ -146,7 +147,7 @@ class AimingPanel:
                                      name="Kim & Lee 2016" if col == 1 else None, showlegend=col == 1), 1, col)
         fig.update_layout(height=330, margin=dict(l=30, r=10, t=30, b=80), legend=dict(orientation="h", y=-0.35))
         if self.chart is None:
-            with self.ui.gui.add_folder("Fig. 9: simulated vs paper", expand_by_default=True):
+            with self.compare_folder:
                 self.chart = self.ui.gui.add_plotly(fig, aspect=1.2)
         else:
             self.chart.figure = fig
@@ -206,8 +207,9 @@ def _readout_html(f, tol) -> str:
 def _beep_html(freq: float, n: int) -> str:
     # The HTML element runs no <script>; an image that fails to load runs its onerror once,
     # which is enough for a 150 ms WebAudio tone. `n` makes each cue a new element.
-    js = ("try{const C=window.AudioContext||window.webkitAudioContext;window.__stimnavAudio=window.__stimnavAudio||new C();"
+    js = ("window.__stimnavBeeps=(window.__stimnavBeeps||0)+1;"
+          "try{const C=window.AudioContext||window.webkitAudioContext;window.__stimnavAudio=window.__stimnavAudio||new C();"
           "const c=window.__stimnavAudio,o=c.createOscillator(),g=c.createGain();"
           f"o.frequency.value={freq:.0f};g.gain.value=0.15;o.connect(g);g.connect(c.destination);o.start();o.stop(c.currentTime+0.15);"
-          f"window.__stimnavBeeps=(window.__stimnavBeeps||0)+1;}}catch(e){{}}")
+          "}catch(e){}")
     return f'<img alt="" style="display:none" data-beep="{n}" src="data:image/gif;base64,{n}" onerror="{html.escape(js)}">'
