@@ -195,7 +195,8 @@ class AimingController:
         truth = {HEAD: room.tracker_from_head(t)}
         if hand is not None:
             truth[TOOL] = room.tracker_from_image(t) @ hand
-        meas = {m.name: m for m in self.tracker.measure(t, truth)}
+        with self.lock:  # one camera: frames from the loop and from a button never interleave
+            meas = {m.name: m for m in self.tracker.measure(t, truth)}
         i_from_h, _ = self.image_from_head()
         live = None
         mh, mt = meas.get(HEAD), meas.get(TOOL)
