@@ -23,6 +23,7 @@ SUBCOMMAND_MODULES = [
     "robot",
     "serve",
     "simulate",
+    "teleop",
 ]
 
 EXIT_USAGE = 2
