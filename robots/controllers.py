@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robots.rigid import exp_so3, invert, log_so3
-from robots.room import Context, Frame, mean_pose
+from robots.rigid import exp_so3, log_so3
+from robots.room import Context, mean_pose
 
 
 # --- task spaces ----------------------------------------------------------------------
@@ -195,11 +195,24 @@ def target_in_robot(ctx: Context, image_from_target: np.ndarray, n_heads: int = 
     return ctx.robot_from_image(T_head) @ image_from_target
 
 
-def solve_ik(robot, T: np.ndarray, near: np.ndarray):
+def solve_ik(robot, T: np.ndarray, near: np.ndarray, margin: float = 0.03):
+    """The IK solution nearest `near` among those at least `margin` (fraction of each
+    joint's range) inside the limits — a solution on a limit leaves the closed loop and the
+    compensation no room to correct — else the one farthest from the limits."""
     res = robot.ik(T, near=near)
     if not res.ok and res.q is None:
         return None, f"IK failed: {res.status.value}: {res.message}"
-    return res.q, ""
+    sols = [np.asarray(q, float) for q in (res.solutions or [res.q])]
+    lo, hi = robot.lower, robot.upper
+    span = hi - lo
+
+    def room_left(q):
+        return float(np.min(np.minimum(q - lo, hi - q) / span))
+
+    roomy = [q for q in sols if room_left(q) >= margin]
+    if roomy:
+        return min(roomy, key=lambda q: float(np.sum(((q - near) / span) ** 2))), ""
+    return max(sols, key=room_left), ""
 
 
 def open_loop(ctx: Context, image_from_target: np.ndarray, cfg: MoveConfig | None = None,
@@ -338,7 +351,10 @@ class ForceLoop:
                     return q
             else:
                 self.t_low = None
-            return min(q + c.gain_mm_s_per_n * (c.reference_n - f) * dt, self.upper)
+            # toward the head never faster than the slow approach: if the head has gone, the
+            # coil must not chase it before the loss is detected
+            v = min(c.gain_mm_s_per_n * (c.reference_n - f), c.approach_mm_s)
+            return min(q + v * dt, self.upper)
         if self.state == "retract":
             if q <= self.retract_to:
                 self._set(t, "retracted")
@@ -449,7 +465,7 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
     robot = ctx.robot
     space = space or task_space(robot, contact=ctx.force_loop is not None)
     rot_space = TaskSpace("pose" if space.kind != "beam" else "beam", space.columns)
-    cp, cw = (np.zeros(3), np.zeros(3)) if correction is None else (np.array(correction[0]), np.array(correction[1]))
+    cp, cw = (None, None) if correction is None else (np.array(correction[0]), np.array(correction[1]))
     seen = ctx.n_frames
     t0 = ctx.t
     q = ctx.q_cmd.copy()
@@ -461,6 +477,11 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
             yield None
             continue
         T = ctx.robot_from_image(T_head) @ image_from_target
+        if cp is None:
+            # start from where the tool is: the offset between the nominal model's pose of
+            # the current joints and the target is what the closed loop before has learnt
+            F = robot.fk(ctx.q_cmd)
+            cp, cw = F[:3, 3] - T[:3, 3], log_so3(F[:3, :3] @ T[:3, :3].T)
         Tc = T.copy()
         Tc[:3, :3] = exp_so3(cw) @ T[:3, :3]
         Tc[:3, 3] = T[:3, 3] + cp
@@ -469,18 +490,16 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
         dq, _ = joint_step(robot, q, space if ctx.force_loop is not None else rot_space, Tc, robot.fk(q), 1.0, cfg.lam)
         q = np.clip(q + dq, robot.lower, robot.upper)
         if cfg.closed and ctx.n_frames - seen >= cfg.correction_frames:
-            frames = list(ctx.frames)[-cfg.correction_frames:]
+            k = min(cfg.correction_frames, len(ctx.frames))
+            frames = [ctx.frames[-i] for i in range(k, 0, -1)]
             seen = ctx.n_frames
-            errs = []
-            for f in frames:
-                Tm, Tt = ctx.measured_tool_and_target(f, image_from_target)
-                dp = Tt[:3, 3] - Tm[:3, 3]
-                if ctx.force_loop is not None:  # the approach axis is the force loop's
-                    z = Tm[:3, 2]
-                    dp = dp - (dp @ z) * z
-                errs.append(np.concatenate([dp, log_so3(Tt[:3, :3] @ Tm[:3, :3].T)]))
-            e = np.mean(errs, axis=0)
-            cp = cp + cfg.correction_gain * e[:3]
-            cw = cw + cfg.correction_gain * e[3:]
+            pairs = [ctx.measured_tool_and_target(f, image_from_target) for f in frames]
+            Tm, Tt = mean_pose([p[0] for p in pairs]), mean_pose([p[1] for p in pairs])
+            dp = Tt[:3, 3] - Tm[:3, 3]
+            if ctx.force_loop is not None:  # the approach axis is the force loop's
+                z = Tm[:3, 2]
+                dp = dp - (dp @ z) * z
+            cp = cp + cfg.correction_gain * dp
+            cw = cw + cfg.correction_gain * log_so3(Tt[:3, :3] @ Tm[:3, :3].T)
         yield q
     return cp, cw

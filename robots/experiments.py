@@ -2,7 +2,12 @@
 
 - `kim2016_fig9`: Kim & Lee 2016 Sec. IV-B / Fig. 9 (seed 000): four targets in the
   somatosensory strip, the beam toward the SPM centre, visited in turn `repetitions` times,
-  open loop vs closed loop (Eq. 30). Paper: 6.3 mm / 6.9 deg -> 0.1 mm / 0.1 deg.
+  open loop vs closed loop (Eq. 30). Paper: 6.3 mm / 6.9 deg -> 0.1 mm / 0.1 deg. What
+  limits the closed loop here is the tracker: each Eq. 30 step uses the error averaged over
+  n_frames = 90 frames, each frame's error carrying the tool marker's 0.25 mm and the head
+  marker's rotation noise (0.29 deg RMS) times its ~130 mm lever to the focus, about
+  0.36 mm per axis; averaged, 0.04 mm per axis, a mean 3-D error of ~0.06 mm; the beam
+  direction likewise ~0.03 deg. More frames per step lower it as 1/sqrt(n).
 - `zorn2012_table1`: Zorn 2012 Sec. VI-A2 / Table I (seed 001): targets on the scalp, the
   coil brought into contact by J4's force control, error of the point 25 mm below the coil
   split into tangential and normal parts; open loop, closed loop, open loop with
@@ -33,11 +38,11 @@ from robots.base import Robot, pose_from_point_axis
 from robots.hardware import ErrorModel, ForceSensor, PlaneSkin, SimulatedRobot, perturb_pose
 from robots.head_motion import HeadMotion, Jump, Shift, standard_motion
 from robots.record import SessionRecord
-from robots.rigid import exp_so3, invert, make_pose, rotation_angle
+from robots.rigid import invert, make_pose, rotation_angle
 from robots.room import Room
 from robots.supervisor import SafetyLimits, StopReason
 from robots.tracker_sim import Dropout, SimulatedTracker, TrackerConfig, random_faults
-from robots.tracking import HEAD, TOOL
+from robots.tracking import TOOL
 
 STRATEGIES = ("open-loop", "closed-loop", "corrected")
 DEPTH_MM = 25.0  # Zorn 2012 Sec. VI-A: errors of the point 25 mm below the coil
@@ -93,14 +98,12 @@ class Scene:
         hw = SimulatedRobot(robot, self.errors, seed=self.seed)
         reg = perturb_pose(IMAGE_FROM_HEAD, self.registration_mm, self.registration_deg, self.seed + 11)
         tracker = SimulatedTracker(self.tracker or TrackerConfig(), seed=self.seed + 101 + seed_offset)
-        skin = None
-        kw = {}
-        if robot.name == "kim2016":
+        if robot.name == "kim2016":  # worn on the head
             kw = dict(mount="head", head_from_robot=invert(IMAGE_FROM_HEAD) @ robot.head_from_robot)
         else:
             kw = dict(mount="floor", tracker_from_robot=tfi @ robot.head_from_robot)
         room = Room(hw, head_motion, image_from_head=IMAGE_FROM_HEAD, image_from_head_registered=reg, tracker=tracker,
-                    skin=skin, record=self.record, limits=self.limits,
+                    record=self.record, limits=self.limits,
                     sensor=ForceSensor(seed=self.seed + 7 + seed_offset), seed=self.seed, **kw)
         room.contact_enabled = False
         return room
@@ -373,10 +376,14 @@ def zorn2012_compensation(robot: Robot, target: np.ndarray, head_motion: str = "
                         float(np.linalg.norm(head[:3, 3] - tfh0[:3, 3])), rm.supervisor.stopped))
 
     room.observers.append(observe)
+    room.keep_commands = True
     room.run(C.track(room.ctx, target, duration_s, C.TrackConfig()))
     room.observers.clear()
     S = np.array(samples)
     moving = S[:, 0] >= 0.0
+    jumps0 = [c.inner.start_s for c in room.head.components if isinstance(c.inner, Jump)]
+    if jumps0:  # a jump is not compensated (the robot must stop): score the time before it
+        moving &= S[:, 0] < min(jumps0)
     stops = [e for e in room.supervisor.events if e.kind == "stop"]
     out = {
         "experiment": "zorn2012-compensation", "robot": robot.name, "seed": seed, "head_motion": head_motion,
@@ -395,10 +402,14 @@ def zorn2012_compensation(robot: Robot, target: np.ndarray, head_motion: str = "
         st = stops[0]
         jumps = [c for c in room.head.components if isinstance(c.inner, Jump)]
         out["stop"] = {"t": st.t, "reason": st.reason.value, "message": st.message}
+        holds = [c for c in room.commands if c.hold and c.t >= st.t]
+        if holds:
+            out["stop"]["hold_reached_joints_after_s"] = holds[0].t - st.t
+            out["stop"]["control_period_s"] = room.control_period_s
         if jumps:
             j0 = jumps[0].inner.start_s + jumps[0].offset
-            holds = [c for c in room.commands] if room.keep_commands else []
             out["stop"]["after_jump_start_s"] = st.t - j0
+            out["stop"]["jump_mm"] = float(np.linalg.norm(jumps[0].inner.displacement))
     return out
 
 
@@ -487,12 +498,13 @@ class FaultResult:
     commands: int = 0
     violations: list[str] = field(default_factory=list)
     unexplained: list[str] = field(default_factory=list)
+    missed: list[str] = field(default_factory=list)  # hazards the supervisor did not stop on
     stops: Counter = field(default_factory=Counter)
     injected: Counter = field(default_factory=Counter)
 
     @property
     def ok(self) -> bool:
-        return not (self.violations or self.unexplained)
+        return not (self.violations or self.unexplained or self.missed)
 
 
 def _faulty(task, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, injected: Counter):
@@ -516,17 +528,17 @@ def _faulty(task, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, inje
 def fault_run(robot: Robot, target: np.ndarray, skin: PlaneSkin, seed: int, duration_s: float = 6.0) -> FaultResult:
     rng = np.random.default_rng(seed)
     res = FaultResult(seed)
-    drops, spikes = random_faults(rng, duration_s + 30.0, dropouts_per_min=20.0, mean_dropout_s=0.3,
+    drops, spikes = random_faults(rng, duration_s + 10.0, dropouts_per_min=20.0, mean_dropout_s=0.3,
                                   spikes_per_min=15.0, mean_spike_s=0.3, mean_extra_latency_s=0.2)
     res.injected.update(dropout=len(drops), latency_spike=len(spikes))
     fspikes = tuple((float(t), float(t + rng.uniform(0.01, 0.2)), float(rng.uniform(4.0, 12.0)))
-                    for t in rng.uniform(0, duration_s + 30.0, rng.poisson(1.0)))
+                    for t in rng.uniform(0, duration_s + 10.0, rng.poisson(1.0)))
     res.injected.update(force_spike=len(fspikes))
     scene = Scene(robot, [target], [skin], seed=seed, tracker=TrackerConfig(dropouts=drops, latency_spikes=spikes))
     room = scene.room()
     room.sensor = ForceSensor(seed=seed, spikes=fspikes)
     for _ in range(rng.poisson(0.8)):
-        room.head.components.append(Jump(float(rng.uniform(1.0, duration_s + 20.0)), float(rng.uniform(11.0, 25.0)),
+        room.head.components.append(Jump(float(rng.uniform(1.0, duration_s + 10.0)), float(rng.uniform(11.0, 25.0)),
                                          rng.normal(size=3), float(rng.uniform(0.02, 0.15))))
         room.invalidate_head()
         res.injected["head_jump"] += 1
@@ -534,20 +546,37 @@ def fault_run(robot: Robot, target: np.ndarray, skin: PlaneSkin, seed: int, dura
     state = {"q": np.array(room.hw.servos.r), "t": room.t}
     orig = room._to_joints
 
+    margin = 0.005 * (hi - lo)
+
     def checked(cmd) -> None:  # an independent check of what reaches the joints
         q = np.array(cmd.q)
         dt = max(cmd.t - state["t"], 0.0)
-        if np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
-            res.violations.append(f"t={cmd.t:.3f}: joints {q.tolist()} outside the limits")
-        if dt > 0 and np.any(np.abs(q - state["q"]) > vmax * min(dt, 0.1) * (1 + 1e-9) + 1e-12):
-            res.violations.append(f"t={cmd.t:.3f}: a joint step above its speed limit")
         if not np.all(np.isfinite(q)):
             res.violations.append(f"t={cmd.t:.3f}: non-finite joint command")
+        if np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
+            res.violations.append(f"t={cmd.t:.3f}: joint command {q.tolist()} outside the limits")
+        # moving commands step at most at the joint speeds; a stop holds the joints where
+        # they are (the encoders), which may be a step back from the last command
+        if not cmd.hold and dt > 0 and np.any(np.abs(q - state["q"]) > vmax * min(dt, 0.1) * (1 + 1e-9) + 1e-12):
+            res.violations.append(f"t={cmd.t:.3f}: a joint command steps faster than its speed limit")
+        # and the joints themselves (servo dynamics): inside the limits, at most the speed limit
+        hwq, hwv = room.hw.servos.q, room.hw.servos.v
+        if np.any(hwq < lo - margin) or np.any(hwq > hi + margin):
+            res.violations.append(f"t={cmd.t:.3f}: joints {hwq.tolist()} outside the limits")
+        if np.any(np.abs(hwv) > 1.05 * vmax):
+            res.violations.append(f"t={cmd.t:.3f}: joint speed {np.abs(hwv / vmax).max():.2f} x its limit")
         state["q"], state["t"] = q, cmd.t
         res.commands += 1
         orig(cmd)
 
     room.supervisor.sink = checked
+    fmax = room.supervisor.limits.max_force_n
+
+    def force_watch(rm) -> None:  # every force reading above the hard limit must find the robot stopped
+        if rm.sensor.raw > fmax and not rm.supervisor.stopped:
+            res.missed.append(f"t={rm.t:.3f}: force {rm.sensor.raw:.1f} N above the limit, robot not stopped")
+
+    room.observers.append(force_watch)
     fcfg = C.ForceConfig()
     cfg = C.MoveConfig(n_frames=20, max_iterations=2)
 
@@ -559,7 +588,7 @@ def fault_run(robot: Robot, target: np.ndarray, skin: PlaneSkin, seed: int, dura
             yield from C.approach(room.ctx, fcfg, r.q_goal[fcfg.axis], settle_s=1.0)
         yield from C.track(room.ctx, target, duration_s, C.TrackConfig())
 
-    t_end = room.t + duration_s + 30.0
+    t_end = room.t + duration_s + 10.0  # the moves before the session, and restarts after stops
     while room.t < t_end:
         room.run(_faulty(session(), rng, lo, hi, res.injected), duration_s=t_end - room.t,
                  until=lambda: room.supervisor.stopped)
@@ -588,5 +617,6 @@ def fault_injection(robot: Robot, target: np.ndarray, skin: PlaneSkin, runs: int
             "commands": sum(r.commands for r in results),
             "violations": sum(len(r.violations) for r in results),
             "unexplained_stops": sum(len(r.unexplained) for r in results),
+            "missed_hazards": sum(len(r.missed) for r in results),
             "runs_not_ok": [r.seed for r in results if not r.ok],
             "injected": dict(injected), "stops_by_reason": dict(stops), "targets": [], "summary": {}}

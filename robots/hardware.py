@@ -82,7 +82,7 @@ class ErrorModel:
 DEFAULT_ERRORS: dict[str, ErrorModel] = {
     "kim2016": ErrorModel(link_angle_deg=0.5, link_length_mm=0.4, joint_offset_deg=0.5, base_mm=3.0, base_deg=4.5,
                           backlash_deg=0.05),
-    "zorn2012": ErrorModel(link_angle_deg=0.8, link_length_mm=0.6, joint_offset_deg=0.4, base_mm=2.0, base_deg=1.0),
+    "zorn2012": ErrorModel(link_angle_deg=0.8, link_length_mm=1.0, joint_offset_deg=0.4, base_mm=3.5, base_deg=1.0),
     "najafi2009": ErrorModel(),
 }
 
@@ -130,6 +130,13 @@ def true_robot(nominal: Robot, errors: ErrorModel, rng: np.random.Generator) -> 
         true = Zorn2012(nominal.head_from_robot, rho0_mm=nominal.rho0 + rng.normal(0.0, ln), stroke_mm=nominal.stroke,
                         arc_radii_mm=nominal.arc_radii, wrist_radii_mm=nominal.wrist_radii,
                         j3_deg=math.degrees(nominal.j3_fixed), redundancy=nominal.redundancy)
+    elif name == "najafi2009":
+        from robots.najafi2009 import Najafi2009
+
+        p = nominal.params
+        # alpha tilts both input axes: an assembly angle; the pantograph arms set no pose
+        true = Najafi2009(nominal.head_from_robot, alpha_deg=p["alpha_deg"] + rng.normal(0.0, ang),
+                          OR_mm=nominal.OR, OQ_mm=nominal.OQ)
     m = _pin_model(true)
     if m is None:
         raise ValueError(f"no error model for robot {name!r}: it exposes no Pinocchio model to perturb")

@@ -22,8 +22,8 @@ SUBCOMMAND_MODULES = [
     "export",
     "robot",
     "serve",
-    "simulate",
     "teleop",
+    "simulate",
 ]
 
 EXIT_USAGE = 2
