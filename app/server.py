@@ -113,6 +113,10 @@ class StimnavApp:
 
         self.plan = PlanController(self)
         self._robot_model = None
+        from app.robot_ctl import RobotController
+
+        self.robot = RobotController(self)
+        self.robot.draw()
 
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -201,10 +205,8 @@ class StimnavApp:
     def robot_model(self):
         """The nominal kinematic model of the chosen robot, placed for this head."""
         if self._robot_model is None:
-            try:
-                from robots.registry import get_robot
-            except ImportError:  # robots' registry not on this branch yet: plan without reach
-                return None
+            from robots.registry import get_robot
+
             robot = get_robot(self.robot_name)
             # Each model's default mounting is designed in the built-in head's image frame;
             # in the simulated room the robot stands there relative to the real head, so its
@@ -213,6 +215,29 @@ class StimnavApp:
                 robot.head_from_robot = np.linalg.inv(self.room.image_from_head_true) @ robot.head_from_robot
             self._robot_model = robot
         return self._robot_model
+
+    def set_robot(self, name: str) -> None:
+        """Switch to another robot for the same tool; the plan's reachability is redone."""
+        from robots.registry import ROBOTS
+
+        if name == self.robot_name:
+            return
+        if name not in ROBOTS:
+            raise ValueError(f"unknown robot {name!r}")
+        if ROBOTS[name].tool != self.tool:
+            raise ValueError(f"{name} carries a {ROBOTS[name].tool}, this session a {self.tool}; restart with --tool {ROBOTS[name].tool}")
+        self.stop_robot(reason=f"robot changed to {name}")
+        self.robot.forget()
+        self.robot_name = name
+        self._robot_model = None
+        with self.session.lock:
+            self.session.state.robot = name
+            self.session.update("robot_chosen", robot=name)
+        self.robot.draw()
+        if self.session.state.plan is not None:
+            self.plan.build()
+            self.plan_changed()
+        self.refresh("robot")
 
     def image_from_head_for_robot(self) -> np.ndarray | None:
         return self.registration.image_from_head()
@@ -260,7 +285,8 @@ class StimnavApp:
         return self.room.digitise_scalp(self.registration.now(), n)
 
     def registration_changed(self) -> None:
-        self.refresh("registration", "targets")
+        self.robot.draw(self.robot.q)  # the robot's place in the image follows the registration
+        self.refresh("registration", "targets", "robot")
 
     # --- clicks -------------------------------------------------------------------------
     def _on_click(self, event) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 def extra_panels() -> list:
     """Panel classes beyond header/view/targets, each built only if its rooms are present."""
     from app.panels.registration import RegistrationPanel
+    from app.panels.robot import RobotPanel
 
-    panels: list = [RegistrationPanel]
+    panels: list = [RegistrationPanel, RobotPanel]
     return panels

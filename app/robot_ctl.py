@@ -1,0 +1,74 @@
+"""The robot as the app shows and commands it: the chosen model (robots.registry), where it
+stands in the image (its mounting on the head through the registration), its posture for
+each planned pose (IK), drawn live from its URDF."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from app.robot_view import RobotView
+
+
+class RobotController:
+    def __init__(self, app) -> None:
+        self.app = app
+        self.lock = threading.RLock()
+        self.view: RobotView | None = None
+        self.q: np.ndarray | None = None  # what is drawn (internal units)
+        self.status = "idle"
+        self.last_stop: str | None = None
+
+    @property
+    def model(self):
+        return self.app.robot_model()
+
+    def image_from_robot(self) -> np.ndarray:
+        """Where the software believes the robot base is in the image: the registration
+        (image_from_head) times the robot's mounting on the head marker. Before registration
+        the design placement (in the built-in head's image frame) is drawn."""
+        r = self.model
+        m = self.app.registration.image_from_head()
+        if m is None:
+            m = self.app.room.image_from_head_true if self.app.room is not None else np.eye(4)
+        return m @ r.head_from_robot
+
+    def robot_from_image(self) -> np.ndarray:
+        return np.linalg.inv(self.image_from_robot())
+
+    def draw(self, q: np.ndarray | None = None) -> None:
+        r = self.model
+        with self.lock:
+            if self.view is None:
+                self.view = RobotView(self.app.server, r, self.image_from_robot())
+            else:
+                self.view.place(self.image_from_robot())
+            self.q = np.asarray(r.home() if q is None else q, float)
+            self.view.show(self.q)
+
+    def ik_for(self, image_from_tool: np.ndarray, near: np.ndarray | None = None):
+        r = self.model
+        T = self.robot_from_image() @ np.asarray(image_from_tool, float)
+        if r.task == "focus_beam":
+            return r.ik_focus(T[:3, 3], T[:3, 2], near)
+        return r.ik(T, near)
+
+    def preview(self, target: str) -> str:
+        """Draw the robot in its IK posture for the target's planned pose; return a status."""
+        pose = self.app.plan.pose_for(target)
+        if pose is None:
+            raise ValueError(f"no planned pose for {target!r}: press 'Plan tool poses' first")
+        res = self.ik_for(np.asarray(pose.image_from_tool), self.q)
+        if not res.ok:
+            return f"{self.model.name} cannot reach {target}: {res.status.value.replace('_', ' ')} — {res.message}"
+        self.draw(res.q)
+        qu = self.model.to_user(res.q)
+        joints = ", ".join(f"{j.name} {v:.1f} {j.unit}" for j, v in zip(self.model.joints, qu))
+        return f"{target}: {joints}"
+
+    def forget(self) -> None:
+        with self.lock:
+            if self.view is not None:
+                self.view.remove()
+                self.view = None
