@@ -93,6 +93,7 @@ class Session:
     """Thread-safe session state (viser runs callbacks on a thread pool)."""
 
     def __init__(self, folder: Path, state: SessionState, resumed: bool) -> None:
+        self._lock_file = _lock_folder(folder)
         self.folder = folder
         self.state = state
         self.resumed = resumed
@@ -156,6 +157,8 @@ class Session:
     def close(self) -> None:
         with self.lock:
             self._record_file.close()
+            if not self._lock_file.closed:
+                self._lock_file.close()  # releases the flock
 
     # --- targets ------------------------------------------------------------------------
     def target(self, name: str) -> Target:
@@ -240,6 +243,20 @@ class Session:
         with self.lock:
             self.record(kind, **data)
             self.save()
+
+
+def _lock_folder(folder: Path):
+    """Hold an exclusive lock on the folder for this process: two servers writing one
+    session would interleave its state."""
+    import fcntl
+
+    f = open(folder / ".lock", "a+")
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise SessionError(f"session {folder} is open in another stimnav server; stop it or give another --session") from None
+    return f
 
 
 def read_state(path: Path) -> SessionState:

@@ -1,0 +1,134 @@
+"""The app's workflow without a browser: registration with the simulated pointer, planning,
+exports, plan upload checks, robot posture. Ground truth is the simulated room's."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.server import AppConfig, StimnavApp
+from app.uploads import UploadError
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    a = StimnavApp(AppConfig(port=0, session_dir=tmp_path_factory.mktemp("wf") / "session"))
+    yield a
+    a.stop()
+
+
+def test_registration_recovers_the_true_head_pose(app):
+    ctl = app.registration
+    ctl.clear()
+    with pytest.raises(ValueError, match="at least 3"):
+        for name in list(app.subject.landmarks)[:2]:
+            ctl.acquire(name)
+        ctl.fit()
+    for name in app.subject.landmarks:
+        ctl.acquire(name)
+    res = ctl.fit()
+    # 1 mm RMS pointer placement + 0.25 mm tracker noise over 5 landmarks: FRE of that order.
+    assert 0.1 < res.fre_mm < 2.5
+    true = app.room.image_from_head_true
+    est = ctl.image_from_head()
+    assert np.linalg.norm(est[:3, 3] - true[:3, 3]) < 5.0
+    app.session.state.targets = []
+    app.session.add_target([-40.0, -20.0, 60.0], "cortex")
+    pred, real = app.predicted_tre(), app.true_tre()
+    assert set(pred) == set(real) == {"T1"}
+    assert 0.2 < pred["T1"] < 3.0 and real["T1"] < 3.0
+    assert app.session.state.registration.fre_mm == pytest.approx(res.fre_mm)
+    kinds = [e["kind"] for e in app.session.records()]
+    assert kinds.count("landmark_acquired") >= 5 and "registered" in kinds
+
+
+def test_scalp_refinement_changes_the_registration_by_a_bounded_amount(app):
+    ctl = app.registration
+    with pytest.raises(ValueError, match="at least 10"):
+        ctl.refine()
+    ctl.collect_head_points(40)
+    before = ctl.image_from_head()
+    ref = ctl.refine()
+    after = ctl.image_from_head()
+    assert app.session.state.registration.refined
+    assert ref.rms_after_mm <= ref.rms_before_mm + 1e-9
+    assert np.linalg.norm(after[:3, 3] - before[:3, 3]) < 10.0
+
+
+def test_plan_exports_and_robot_posture(app, tmp_path):
+    from planning.plan import plan_from_dict
+
+    app.build_plan()
+    plan = app.plan.plan
+    pose = plan.poses[0]
+    T = np.asarray(pose.image_from_tool)
+    assert np.linalg.norm(T[:3, 3] - [-40.0, -20.0, 60.0]) < 1.0  # transducer focus on target
+    assert pose.reach is not None and pose.reach.robot == app.robot_name
+    name, data = app.plan_file("json")
+    assert name.endswith("plan.json") and plan_from_dict(json.loads(data)).poses[0].target == "T1"
+    assert (app.session.folder / "exports" / name).read_bytes() == data
+    assert app.plan_file("csv")[1].decode().count("\n") >= 2
+    assert json.loads(app.plan_file("slicer")[1])["markups"]
+    if pose.reach.reachable:
+        text = app.robot.preview("T1")
+        assert "theta1" in text
+        # The drawn posture puts the model's tool on the planned pose (through the registration).
+        r = app.robot_model()
+        Tr = app.robot.image_from_robot() @ r.fk(app.robot.q)
+        assert np.linalg.norm(Tr[:3, 3] - T[:3, 3]) < 1e-3
+        assert np.degrees(np.arccos(np.clip(Tr[:3, 2] @ T[:3, 2], -1, 1))) < 1e-3
+
+
+@pytest.mark.parametrize(
+    "content,words",
+    [
+        (b"\xff\xfe\x00garbage", "not a text"),
+        (b"{not json", "not valid JSON"),
+        (b'{"format": "something-else"}', "not a stimnav plan"),
+        (b'{"x": NaN}', "NaN"),
+        (b"[1, 2]", "JSON object"),
+    ],
+)
+def test_bad_plan_uploads_are_refused_and_change_nothing(app, content, words):
+    state = app.session.state.model_dump_json()
+    with pytest.raises(UploadError, match=words):
+        app.load_plan_upload("p.json", content)
+    assert app.session.state.model_dump_json() == state
+
+
+def test_plan_for_another_subject_or_too_big_is_refused(app):
+    app.build_plan()
+    raw = json.loads(app.plan_file("json")[1])
+    raw["subject"]["name"] = "fsaverage"
+    with pytest.raises(UploadError, match="subject 'fsaverage'"):
+        app.load_plan_upload("p.json", json.dumps(raw).encode())
+    with pytest.raises(UploadError, match="limit"):
+        app.load_plan_upload("p.json", b" " * int(app.config.max_plan_mb * 1e6 + 10))
+
+
+def test_restart_resumes_targets_registration_and_plan(tmp_path):
+    from app.session import SessionError
+
+    a = StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s"))
+    try:
+        for name in a.subject.landmarks:
+            a.registration.acquire(name)
+        a.registration.fit()
+        a.session.add_target([-40.0, -20.0, 60.0], "cortex")
+        a.build_plan()
+        st = a.session.state.model_copy(deep=True)
+        with pytest.raises(SessionError, match="another stimnav"):
+            StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s"))
+    finally:
+        a.stop()
+    b = StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s"))
+    try:
+        assert b.session.resumed
+        assert b.session.state.targets == st.targets
+        assert b.session.state.registration.image_from_head == st.registration.image_from_head
+        assert b.plan.plan.poses[0].target == "T1"
+        assert b.predicted_tre().keys() == {"T1"}
+    finally:
+        b.stop()
