@@ -102,6 +102,8 @@ class StimnavApp:
         self.pose_source: Callable[[float], np.ndarray | None] | None = None
         self.live = LiveLoop(rate_hz=60.0)
         self.live.every(0.0, self._stream_pose)
+        self.live.every(0.25, self._follow_tool)
+        self._live_tool: np.ndarray | None = None
         self.live.start()
 
         from app.registration_ctl import RegistrationController
@@ -141,11 +143,20 @@ class StimnavApp:
         src = self.pose_source
         if src is not None:
             T = src(t)
+            self._live_tool = T
             with self.server.atomic():  # orientation and position in one websocket frame
                 self.tool_scene.show_live(T)
             # Send now: viser otherwise windows messages at 60 Hz out of phase with this
             # loop, which merges ticks and roughly halves the delivered pose rate.
             self.server.flush()
+
+    def _follow_tool(self, t: float) -> None:
+        """Crosshair on the tool's focus (or coil centre) when the operator chose to follow it."""
+        T = self._live_tool
+        if T is None or self.session.state.view.follow != "tool":
+            return
+        if np.linalg.norm(T[:3, 3] - self.slices.point_mm) > 0.5:
+            self.set_slice_point(T[:3, 3], save=False)
 
     # --- clients ------------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:

@@ -176,3 +176,20 @@ def wait_notification(page, text: str, timeout_ms: float = 20000):
     loc = page.get_by_text(text).first
     loc.wait_for(timeout=timeout_ms)
     return loc
+
+
+# Timestamps every message batch the page's viser client hands to the scene: the client reads
+# the websocket in a worker (decoding there), which posts each received frame to the page.
+# A test can wait for "n more" as an event and measure delivery in the browser itself.
+WS_CLOCK_JS = """
+(() => {
+  window.__wsTimes = [];
+  const Orig = window.Worker;
+  window.Worker = function (...args) {
+    const w = new Orig(...args);
+    w.addEventListener('message', () => window.__wsTimes.push(performance.now()));
+    return w;
+  };
+  window.Worker.prototype = Orig.prototype;
+})();
+"""

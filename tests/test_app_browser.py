@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from tests.app_harness import (  # noqa: F401
+    VIEWPORT, WS_CLOCK_JS, decode_viser_frame, wait_scene_node,
     app, browser, canvas_rect, open_page, project, select_option, shot, upload, visible_skin_point, wait_camera, wait_frames,
     wait_notification,
 )
@@ -209,3 +210,41 @@ def test_register_plan_download_and_reject_a_bad_plan(app, browser):
     wait_notification(page, "Plan loaded")
     assert [t.name for t in app.session.state.targets] == [t.name for t in plan.targets]
     page.context.close()
+
+
+def test_live_tool_pose_stream_reaches_the_browser(app, browser):
+    """The app streams the tool pose at 60 Hz; the browser receives it (counted at the page)
+    and draws the tool where the stream says."""
+    ctx = browser.new_context(viewport=VIEWPORT)
+    ctx.add_init_script(WS_CLOCK_JS)
+    page = ctx.new_page()
+    frames: list[tuple[float, bytes]] = []
+    page.on("websocket", lambda ws: ws.on("framereceived", lambda p: frames.append((time.perf_counter(), p))))
+    page.goto(app.url)
+    wait_scene_node(page, "/subject/skin")
+
+    def circle(t: float) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, 3] = [60.0 * np.cos(t), 60.0 * np.sin(t), 130.0]
+        return T
+
+    app.pose_source = circle
+    try:
+        page.wait_for_function("() => !!window.__viserMutable.nodeRefFromName['/tool']")
+        n0 = page.evaluate("() => window.__wsTimes.length")
+        k0 = len(frames)
+        page.wait_for_function(f"() => window.__wsTimes.length >= {n0 + 120}", timeout=30000)
+        times = page.evaluate(f"() => window.__wsTimes.slice({n0})")
+        got = frames[k0:]
+        app.pose_source = None
+        # Where the browser drew the tool is a pose from the stream (on the circle, z = 130).
+        p = page.evaluate("() => window.__viserMutable.nodeRefFromName['/tool'].position.toArray()")
+    finally:
+        app.pose_source = None
+    assert abs(np.hypot(p[0], p[1]) - 60.0) < 1e-3 and abs(p[2] - 130.0) < 1e-3
+    with_tool = [ts for ts, pl in got if any(m.get("name") == "/tool" for m in decode_viser_frame(pl))]
+    assert len(with_tool) >= 0.8 * len(got)  # the stream is what the page received
+    rate = (len(times) - 1) / ((times[-1] - times[0]) / 1000.0)
+    print(f"\npose stream: {rate:.1f} messages/s received by the page (streamed at 60 Hz)")
+    shot(page, "08_live_tool")
+    ctx.close()
