@@ -67,6 +67,20 @@ class RobotController:
         joints = ", ".join(f"{j.name} {v:.1f} {j.unit}" for j, v in zip(self.model.joints, qu))
         return f"{target}: {joints}"
 
+    def stop(self, reason: str) -> bool:
+        """Stop any motion now; True if something was moving."""
+        with self.lock:
+            moving = self.status not in ("idle", "stopped")
+            if moving:
+                self.status = "stopped"
+                self.last_stop = reason
+            return moving
+
+    def status_text(self) -> str:
+        if self.status == "stopped" and self.last_stop:
+            return f"robot **stopped**: {self.last_stop}"
+        return f"robot {self.status}"
+
     def forget(self) -> None:
         with self.lock:
             if self.view is not None:

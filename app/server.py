@@ -185,8 +185,9 @@ class StimnavApp:
 
     def on_controller_lost(self, client_id: int) -> None:
         """The browser holding control went away (closed, reloaded): nothing may keep
-        moving on its behalf. Robot wiring overrides this to stop the robot."""
+        moving on its behalf: the robot is stopped and every page says why."""
         self.session.record("control_lost", client_id=client_id)
+        self.stop_robot(reason=f"the browser holding control ({client_id}) disconnected or reloaded")
 
     def refresh(self, *topics: str) -> None:
         """Tell every browser's panels that part of the session changed."""
@@ -205,12 +206,14 @@ class StimnavApp:
     # --- robot and registration hooks (wired to robots/ and registration/ below) --------
     def stop_robot(self, reason: str) -> None:
         """STOP: any browser may stop the robot, whoever holds control."""
-        self.session.record("stop", reason=reason)
-        self.notify_all("Robot stopped", reason, color="red")
+        was_moving = self.robot.stop(reason)
+        self.session.record("stop", reason=reason, was_moving=was_moving)
+        if was_moving:
+            self.notify_all("Robot stopped", reason, color="red")
         self.refresh("robot")
 
     def robot_status(self) -> str:
-        return "robot idle"
+        return self.robot.status_text()
 
     # --- plan ---------------------------------------------------------------------------
     def robot_model(self):
