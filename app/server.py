@@ -111,6 +111,9 @@ class StimnavApp:
 
         self.room = SimulatedRoom(self.meshes["skin"], seed=0)
         self.registration = RegistrationController(self)
+        from app.pointer import SimulatedPointer
+
+        self.pointer = SimulatedPointer(self.room, self.registration.now)
         from app.plan_ctl import PlanController
 
         self.plan = PlanController(self)
@@ -136,6 +139,7 @@ class StimnavApp:
 
     def stop(self) -> None:
         self.live.stop()
+        self.pointer.close()
         self.server.stop()
         self.session.close()
 
@@ -289,14 +293,34 @@ class StimnavApp:
 
     # --- the room: pointer, tracker, head --------------------------------------------------
     def pointer_description(self) -> str:
-        return "simulated pointer (tracker noise from robots.tracker_sim, 1 mm placement error)"
+        return self.pointer.describe()
+
+    def use_pointer(self, source: str, address: str = "127.0.0.1:18944") -> None:
+        """Take landmark touches from the simulated room or from a tracker over OpenIGTLink."""
+        from app.pointer import IgtlPointer, SimulatedPointer
+
+        if source == "simulated":
+            new = SimulatedPointer(self.room, self.registration.now)
+        elif source == "openigtlink":
+            host, sep, port = address.strip().rpartition(":")
+            if not sep or not port.isdigit():
+                raise ValueError(f"tracker address {address!r}: write HOST:PORT, e.g. 127.0.0.1:18944")
+            new = IgtlPointer(host or "127.0.0.1", int(port))
+        else:
+            raise ValueError(f"pointer source {source!r}: use simulated or openigtlink")
+        old, self.pointer = self.pointer, new
+        old.close()
+        with self.session.lock:
+            self.session.state.registration.source = new.kind
+            self.session.update("pointer_source", source=new.kind, description=new.describe())
+        self.refresh("registration")
 
     def pointer_tip_head(self, name: str, point_image_mm) -> np.ndarray:
         """Touch a landmark: the pointer tip in the head-marker frame, as the tracker reports it."""
-        return self.room.touch(self.registration.now(), point_image_mm)
+        return self.pointer.touch(point_image_mm)
 
     def scalp_points_head(self, n: int) -> np.ndarray:
-        return self.room.digitise_scalp(self.registration.now(), n)
+        return self.pointer.scalp_points(n)
 
     def registration_changed(self) -> None:
         self.robot.draw(self.robot.q)  # the robot's place in the image follows the registration

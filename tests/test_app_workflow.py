@@ -4,6 +4,7 @@ exports, plan upload checks, robot posture. Ground truth is the simulated room's
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -132,3 +133,37 @@ def test_restart_resumes_targets_registration_and_plan(tmp_path):
         assert b.predicted_tre().keys() == {"T1"}
     finally:
         b.stop()
+
+
+def test_landmarks_from_a_live_openigtlink_tracker(app):
+    """A tracker streaming over OpenIGTLink (robots.igtl publisher on loopback) drives the
+    same registration: the pointer held on each landmark, the fit recovers the truth."""
+    from robots.igtl import TrackerPublisher
+    from robots.rigid import invert, make_pose
+    from robots.tracking import HEAD, POINTER, device_name
+
+    tracker_from_head = make_pose(np.eye(3), np.array([10.0, 20.0, 1200.0]))
+    head_from_image = invert(app.room.image_from_head_true)
+    with TrackerPublisher(port=0) as pub:
+        app.use_pointer("openigtlink", f"127.0.0.1:{pub.port}")
+        try:
+            assert "OpenIGTLink" in app.pointer_description()
+            app.registration.clear()
+            for name, p in app.subject.landmarks.items():
+                tip = tracker_from_head @ head_from_image @ np.append(p, 1.0)
+                t = time.time()
+                pub.publish_pose(device_name(HEAD), tracker_from_head, t)
+                pub.publish_pose(device_name(POINTER), make_pose(np.eye(3), tip[:3]), t)
+                app.pointer.client.wait_for(device_name(POINTER), 5.0, where=lambda m: m.timestamp >= t - 1e-6)
+                app.registration.acquire(name)
+            res = app.registration.fit()
+            assert res.fre_mm < 1e-3  # noise-free poses: exact
+            assert np.allclose(app.registration.image_from_head(), app.room.image_from_head_true, atol=1e-3)
+            # A marker that stops streaming is refused, not silently reused.
+            pub.publish_pose(device_name(POINTER), None, time.time(), valid=False)
+            app.pointer.client.wait_for(device_name(POINTER), 5.0, where=lambda m: not m.valid)
+            with pytest.raises(ValueError, match="no fresh PointerToTracker"):
+                app.registration.acquire("nasion")
+        finally:
+            app.use_pointer("simulated")
+    assert app.session.state.registration.source == "simulated"

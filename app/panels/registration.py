@@ -13,6 +13,9 @@ class RegistrationPanel:
         names = tuple(app.subject.landmarks) or ("(none)",)
         with gui.add_folder("Registration", expand_by_default=False):
             self.source = gui.add_markdown("")
+            self.source_kind = gui.add_dropdown("Pointer source", ("simulated", "openigtlink"), initial_value=app.pointer.kind)
+            self.address = gui.add_text("Tracker (host:port)", "127.0.0.1:18944")
+            self.connect = ui.on(gui.add_button("Use this pointer source"), self._connect)
             self.table = gui.add_markdown("")
             self.landmark = gui.add_dropdown("Landmark", names, initial_value=names[0])
             self.acquire = ui.on(gui.add_button("Acquire landmark"), self._acquire)
@@ -26,6 +29,10 @@ class RegistrationPanel:
     @property
     def ctl(self):
         return self.app.registration
+
+    def _connect(self, event) -> None:
+        self.app.use_pointer(self.source_kind.value, self.address.value)
+        self.ui.notify("Pointer", self.app.pointer_description(), color="green", seconds=4)
 
     def _acquire(self, event) -> None:
         name = self.landmark.value
@@ -67,6 +74,7 @@ class RegistrationPanel:
         app = self.app
         st = app.session.state.registration
         self.source.content = f"Pointer: **{app.pointer_description()}**"
+        self.source_kind.value = app.pointer.kind
         rows = ["| landmark | image x, y, z (mm) | acquired | residual (mm) |", "|---|---|---|---|"]
         for name, p in app.subject.landmarks.items():
             got = "yes" if name in st.acquired_head_mm else "—"

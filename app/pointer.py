@@ -1,0 +1,79 @@
+"""Where pointer touches come from: the simulated room, or a real tracker over OpenIGTLink
+(PLUS Server, 3D Slicer's OpenIGTLinkIF, or stimnav's own publisher) through
+robots.igtl.TrackerClient. Both return the pointer tip in the head-marker frame (mm)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+MAX_AGE_S = 0.5  # a touch needs poses at most this old
+
+
+class SimulatedPointer:
+    kind = "simulated"
+
+    def __init__(self, room, clock) -> None:
+        self.room = room
+        self.clock = clock
+
+    def describe(self) -> str:
+        return f"simulated pointer (tracker noise from robots.tracker_sim, {self.room.fle_mm:g} mm placement error)"
+
+    def touch(self, point_image_mm) -> np.ndarray:
+        return self.room.touch(self.clock(), point_image_mm)
+
+    def scalp_points(self, n: int) -> np.ndarray:
+        return self.room.digitise_scalp(self.clock(), n)
+
+    def close(self) -> None:
+        pass
+
+
+class IgtlPointer:
+    """A live tracker: the operator holds the pointer on the landmark and presses Acquire;
+    the newest head-marker and pointer poses give the tip in the head frame."""
+
+    kind = "openigtlink"
+
+    def __init__(self, host: str, port: int, connect_timeout_s: float = 3.0) -> None:
+        from robots.igtl import TrackerClient
+
+        self.host, self.port = host, int(port)
+        self.client = TrackerClient(host, self.port)
+        if not self.client.wait_connected(connect_timeout_s):
+            self.client.close()
+            raise ValueError(f"no OpenIGTLink server at {host}:{port}; start PLUS Server (or the tracker) and connect again")
+
+    def describe(self) -> str:
+        state = "connected" if self.client.connected else "reconnecting"
+        return f"OpenIGTLink tracker at {self.host}:{self.port} ({state})"
+
+    def _pose(self, marker: str) -> np.ndarray:
+        from robots.tracking import device_name
+
+        dev = device_name(marker)
+        m = self.client.latest(dev)
+        if m is None or not m.valid or m.pose is None or self.client.is_stale(dev, MAX_AGE_S):
+            raise ValueError(f"the tracker has no fresh {dev} pose (is the {marker} in view?); acquire again")
+        return np.asarray(m.pose, float)
+
+    def touch(self, point_image_mm=None) -> np.ndarray:
+        from robots.tracking import HEAD, POINTER
+
+        head = self._pose(HEAD)
+        tip = self._pose(POINTER)[:3, 3]
+        inv = np.linalg.inv(head)
+        return inv[:3, :3] @ tip + inv[:3, 3]
+
+    def scalp_points(self, n: int, rate_hz: float = 10.0) -> np.ndarray:
+        """Sample the pointer n times at rate_hz while the operator strokes the scalp."""
+        out = []
+        for _ in range(n):
+            out.append(self.touch())
+            time.sleep(1.0 / rate_hz)  # the operator moves the pointer between samples
+        return np.array(out)
+
+    def close(self) -> None:
+        self.client.close()
