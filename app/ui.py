@@ -29,7 +29,9 @@ def from_user(fn: Callable) -> Callable:
         try:
             fn(event)
         except (ValueError, PermissionError) as e:
-            ui.notify("Cannot do that", str(e), color="red")
+            from app.uploads import UploadError
+
+            ui.notify("Upload refused" if isinstance(e, UploadError) else "Cannot do that", str(e), color="red")
         except Exception as e:  # a bug: say so in the page, keep the server alive
             traceback.print_exc()
             ui.notify("Internal error", f"{type(e).__name__}: {e}", color="red")
