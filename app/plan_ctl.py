@@ -37,14 +37,15 @@ class PlanController:
             )
         return out
 
-    def build(self):
-        """Plan the tool pose for every target; with a robot, check each pose's reachability."""
+    def build(self, grid=None, path=None):
+        """Plan the tool pose for every target (and a grid around the selected target, or a
+        path through the targets, when asked); with a robot, check each pose's reach."""
         from planning.planner import add_reachability, build_plan
 
         targets = self.planning_targets()
         if not targets:
             raise ValueError("no targets to plan: click on the head to place one")
-        plan = build_plan(self.app.subject, targets, self.app.tool)
+        plan = build_plan(self.app.subject, targets, self.app.tool, grid=grid, path=path)
         robot = self.app.robot_model()
         if robot is not None:
             plan = add_reachability(plan, robot, self.app.image_from_head_for_robot())

@@ -153,6 +153,26 @@ class TargetScene:
     def __init__(self, server: viser.ViserServer) -> None:
         self.server = server
         self.nodes: dict[str, list] = {}
+        self.extras: list = []
+
+    def show_plan_extras(self, plan) -> None:
+        """Grid nodes (small green spheres at the coil contacts) and the path (a polyline
+        through the path samples' contacts), from the plan (Zorn 2012, Fig. 16)."""
+        with self.server.atomic():
+            for h in self.extras:
+                h.remove()
+            self.extras = []
+            if plan is None:
+                return
+            grid = [np.asarray(p.contact_mm, float) for p in plan.poses if p.source == "grid"]
+            if grid:
+                pts = np.array(grid, dtype=np.float32)
+                self.extras.append(self.server.scene.add_point_cloud("/plan/grid", pts, colors=(40, 200, 90), point_size=4.0, point_shape="circle"))
+            path = [np.asarray(p.contact_mm, float) for p in plan.poses if p.source == "path"]
+            if len(path) > 1:
+                pts = np.array(path, dtype=np.float32)
+                seg = np.stack([pts[:-1], pts[1:]], axis=1)
+                self.extras.append(self.server.scene.add_line_segments("/plan/path", seg, (255, 160, 0), thickness=1.5))
 
     def sync(self, targets, selected: str | None) -> None:
         with self.server.atomic():

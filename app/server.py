@@ -268,14 +268,15 @@ class StimnavApp:
         self.plan_changed()
         self.targets_changed()
 
-    def build_plan(self) -> None:
-        self.plan.build()
+    def build_plan(self, grid=None, path=None) -> None:
+        self.plan.build(grid=grid, path=path)
         self.plan_changed()
 
     def plan_changed(self) -> None:
         sel = self.session.state.selected
         pose = self.plan.pose_for(sel) if sel else None
         self.tool_scene.show_planned(None if pose is None else np.asarray(pose.image_from_tool, float))
+        self.target_scene.show_plan_extras(self.plan.plan)
         self.refresh("plan")
 
     def predicted_tre(self) -> dict[str, float]:

@@ -36,6 +36,15 @@ class TargetsPanel:
             self.delete = ui.on(gui.add_button("Delete target", color="red"), self._delete)
             self.plan_button = ui.on(gui.add_button("Plan tool poses", color="green"), self._plan)
             self.plan_info = gui.add_markdown("")
+        with gui.add_folder("Grid and path", expand_by_default=False):
+            self.grid_rows = gui.add_number("Grid rows", 3, min=1, max=15, step=1)
+            self.grid_cols = gui.add_number("Grid columns", 3, min=1, max=15, step=1)
+            self.grid_spacing = gui.add_number("Grid spacing (mm)", 10.0, min=1.0, max=40.0, step=0.5)
+            self.grid_button = ui.on(gui.add_button("Plan a grid around the selected target"), self._grid)
+            self.path_spacing = gui.add_number("Path spacing (mm)", 5.0, min=0.5, max=40.0, step=0.5)
+            self.path_freq = gui.add_number("Pulse frequency (Hz)", 1.0, min=0.01, max=100.0, step=0.1)
+            self.path_pulses = gui.add_number("Pulses per point", 1, min=1, max=1000, step=1)
+            self.path_button = ui.on(gui.add_button("Plan a path through the targets (coil)", disabled=app.tool != "coil"), self._path)
 
     # --- clicks -------------------------------------------------------------------------
     def on_click(self, origin: np.ndarray, direction: np.ndarray) -> None:
@@ -93,6 +102,23 @@ class TargetsPanel:
         bad = [p.target for p in plan.poses if p.reach is not None and not p.reach.reachable]
         msg = f"{len(plan.poses)} tool poses planned" + (f"; unreachable for {self.app.robot_name}: {', '.join(bad)}" if bad else "")
         self.ui.notify("Plan ready", msg, color="yellow" if bad else "green")
+
+    def _grid(self, event) -> None:
+        from planning.planner import GridRequest
+
+        sel = self._selected()
+        g = GridRequest(int(self.grid_rows.value), int(self.grid_cols.value), float(self.grid_spacing.value), seed=sel)
+        self.app.build_plan(grid=g)
+        n = sum(1 for p in self.app.plan.plan.poses if p.source == "grid")
+        self.ui.notify("Grid planned", f"{n} grid poses around {sel}", color="green")
+
+    def _path(self, event) -> None:
+        from planning.planner import PathRequest
+
+        p = PathRequest(float(self.path_spacing.value), float(self.path_freq.value), int(self.path_pulses.value))
+        self.app.build_plan(path=p)
+        spec = self.app.plan.plan.path
+        self.ui.notify("Path planned", f"{spec.length_mm:.0f} mm at {spec.speed_mm_s:.2f} mm/s, {spec.duration_s:.0f} s", color="green")
 
     def _delete(self, event) -> None:
         self.app.session.delete_target(self._selected())
