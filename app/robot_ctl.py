@@ -67,19 +67,34 @@ class RobotController:
         joints = ", ".join(f"{j.name} {v:.1f} {j.unit}" for j, v in zip(self.model.joints, qu))
         return f"{target}: {joints}"
 
-    def stop(self, reason: str) -> bool:
-        """Stop any motion now; True if something was moving."""
+    def show_live(self, q: np.ndarray, image_from_robot: np.ndarray) -> None:
+        """The robot as its encoders report it, where the navigation places its base."""
         with self.lock:
-            moving = self.status not in ("idle", "stopped")
-            if moving:
-                self.status = "stopped"
+            if self.view is None:
+                self.view = RobotView(self.app.server, self.model, image_from_robot)
+            else:
+                self.view.place(image_from_robot)
+            self.q = np.asarray(q, float)
+            self.view.show(self.q)
+
+    def stop(self, reason: str) -> bool:
+        """Stop any motion now (the supervisor holds the joints); True if something moved."""
+        moving = self.app.run.stop(reason)
+        with self.lock:
+            if self.app.run.room is not None:
                 self.last_stop = reason
-            return moving
+        return moving
 
     def status_text(self) -> str:
-        if self.status == "stopped" and self.last_stop:
-            return f"robot **stopped**: {self.last_stop}"
-        return f"robot {self.status}"
+        st = self.app.run.state()
+        if st is None:
+            return "robot idle (simulated room not started)"
+        if st["state"] == "stopped":
+            why = self.last_stop or st["stop_reason"]
+            return f"robot **STOPPED** ({st['stop_reason']}): {why}"
+        if st["busy"]:
+            return f"robot {st['state']}: {st['move']} to {st['target']}"
+        return f"robot {st['state']}"
 
     def forget(self) -> None:
         with self.lock:

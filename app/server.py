@@ -39,6 +39,8 @@ class AppConfig:
     verbose: bool = False
     max_nifti_mb: float = 400.0
     max_plan_mb: float = 5.0
+    sim_speed: float = 1.0  # simulated seconds per wall second for robot runs
+    sim_seed: int = 0
 
 
 def resolve_robot_tool(robot: str | None, tool: str | None) -> tuple[str, str]:
@@ -103,8 +105,8 @@ class StimnavApp:
         self.live = LiveLoop(rate_hz=60.0)
         self.live.every(0.0, self._stream_pose)
         self.live.every(0.25, self._follow_tool)
+        self.live.every(0.25, self._publish_run)
         self._live_tool: np.ndarray | None = None
-        self.live.start()
 
         from app.registration_ctl import RegistrationController
         from app.room import SimulatedRoom
@@ -122,7 +124,13 @@ class StimnavApp:
 
         self.robot = RobotController(self)
         self.robot.draw()
+        from app.run import RobotRun
 
+        self.sim_seed = config.sim_seed
+        self.run = RobotRun(self, sim_speed=config.sim_speed)
+        self._last_draw = self._last_plot = 0.0
+
+        self.live.start()
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self.server.scene.on_click()(self._on_click)
@@ -139,11 +147,23 @@ class StimnavApp:
 
     def stop(self) -> None:
         self.live.stop()
+        self.run.close()
         self.pointer.close()
         self.server.stop()
         self.session.close()
 
     def _stream_pose(self, t: float) -> None:
+        if getattr(self, "run", None) is not None and self.run.step():
+            st = self.run.state()
+            T = st["tool"]
+            self._live_tool = T
+            with self.server.atomic():
+                self.tool_scene.show_live(T)
+                if t - self._last_draw > 1.0 / 30.0:  # the robot's links at 30 Hz
+                    self._last_draw = t
+                    self.robot.show_live(st["q"], st["image_from_robot"])
+            self.server.flush()
+            return
         src = self.pose_source
         if src is not None:
             T = src(t)
@@ -153,6 +173,25 @@ class StimnavApp:
             # Send now: viser otherwise windows messages at 60 Hz out of phase with this
             # loop, which merges ticks and roughly halves the delivered pose rate.
             self.server.flush()
+
+    def _publish_run(self, t: float) -> None:
+        if self.run.room is not None:
+            self.refresh("run")
+
+    def on_move_finished(self, row: dict) -> None:
+        ok = "done" if row.get("ok") else f"failed: {row.get('message', '')}"
+        self.notify_all(f"{row['move'].capitalize()} {ok}", self.run_text(row), color="green" if row.get("ok") else "red")
+        self.refresh("run", "robot")
+
+    def run_text(self, e: dict) -> str:
+        def f(v, unit):
+            return "—" if v is None else f"{v:.2f} {unit}"
+
+        return (
+            f"positioning error {f(e.get('positioning_mm'), 'mm')}, {f(e.get('positioning_deg'), '°')}; "
+            f"measured by the tracker {f(e.get('measured_mm'), 'mm')}; "
+            f"true (with the registration's error) {f(e.get('true_mm'), 'mm')}"
+        )
 
     def _follow_tool(self, t: float) -> None:
         """Crosshair on the tool's focus (or coil centre) when the operator chose to follow it."""

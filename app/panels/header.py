@@ -29,7 +29,7 @@ class HeaderPanel:
         self.app.refresh("control")
 
     def refresh(self, topics: set[str]) -> None:
-        if not topics & {"all", "control", "robot"}:
+        if not topics & {"all", "control", "robot", "run"}:
             return
         app = self.app
         holder = app.control.holder

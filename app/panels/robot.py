@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 
 class RobotPanel:
     def __init__(self, ui) -> None:
@@ -18,6 +20,54 @@ class RobotPanel:
             self.reach = gui.add_markdown("")
             self.posture = ui.on(gui.add_button("Show posture for the selected target"), self._posture)
             self.posture_text = gui.add_markdown("")
+            self.open_loop = ui.on(gui.add_button("Move open loop", color="blue"), self._move("open_loop"))
+            self.closed_loop = ui.on(gui.add_button("Correct closed loop", color="green"), self._move("closed_loop"))
+            self.follow = ui.on(gui.add_button("Follow the head"), self._move("follow_head"))
+            self.head_motion = gui.add_dropdown("Simulated head motion", ("none", "drift", "shift", "jump", "oscillation"), initial_value="none")
+            self.apply_motion = ui.on(gui.add_button("Start this head motion"), self._head_motion)
+            self.reset = ui.on(gui.add_button("Reset stop", color="orange"), self._reset)
+            self.live = gui.add_markdown("")
+            self.plot = gui.add_uplot(
+                data=(np.zeros(1), np.zeros(1), np.zeros(1)),
+                series=(
+                    {"label": "t (s)"},
+                    {"label": "position error (mm)", "stroke": "#d62728", "width": 2, "scale": "mm"},
+                    {"label": "angle error (deg)", "stroke": "#1f77b4", "width": 2, "scale": "deg"},
+                ),
+                scales={"x": {"time": False}, "mm": {"auto": True}, "deg": {"auto": True}},
+                axes=({}, {"scale": "mm", "label": "mm"}, {"scale": "deg", "side": 1, "label": "deg", "grid": {"show": False}}),
+                title="Positioning error",
+                aspect=1.6,
+            )
+            self.force_plot = gui.add_uplot(
+                data=(np.zeros(1), np.zeros(1)),
+                series=({"label": "t (s)"}, {"label": "force (N)", "stroke": "#2ca02c", "width": 2}),
+                scales={"x": {"time": False}},
+                title="Contact force",
+                aspect=2.5,
+                visible=False,
+            )
+            self.compare = gui.add_markdown("")
+
+    def _move(self, kind: str):
+        def cb(event) -> None:
+            self.app.control.require(self.ui.client_id)
+            sel = self.app.session.state.selected
+            if sel is None:
+                raise ValueError("no target selected")
+            self.app.run.start(kind, sel)
+            self.app.refresh("run", "robot")
+
+        return cb
+
+    def _head_motion(self, event) -> None:
+        self.app.control.require(self.ui.client_id)
+        self.app.run.set_head_motion(self.head_motion.value)
+
+    def _reset(self, event) -> None:
+        self.app.control.require(self.ui.client_id)
+        self.app.run.reset(f"browser {self.ui.client_id}")
+        self.app.refresh("run", "robot")
 
     def _choose(self, event) -> None:
         self.app.set_robot(self.choice.value)
@@ -28,7 +78,51 @@ class RobotPanel:
             raise ValueError("no target selected")
         self.posture_text.content = self.app.robot.preview(sel)
 
+    def _refresh_run(self) -> None:
+        app = self.app
+        holds = app.control.holds(self.ui.client_id)
+        st = app.run.state()
+        busy = st is not None and st["busy"]
+        for b in (self.open_loop, self.closed_loop, self.follow, self.apply_motion, self.reset):
+            b.disabled = not holds
+        self.open_loop.disabled = self.closed_loop.disabled = self.follow.disabled = (not holds) or busy
+        if not holds:
+            self.live.content = "*View only: take control (top of the panel) to move the robot.*"
+        if st is None:
+            if holds:
+                self.live.content = "Ready: select a planned target and move."
+            return
+        e = app.run.last
+        lines = [f"t = {st['t']:.1f} s · supervisor **{st['state']}**" + (f" ({st['stop_reason']})" if st["stop_reason"] else "")]
+        if st["busy"]:
+            lines.append(f"{st['move']} → {st['target']}")
+        if e:
+            lines.append(f"**positioning error {e['positioning_mm']:.2f} mm**, {e['positioning_deg']:.2f}° (true tool vs target through the registration)")
+            if e.get("measured_mm") is not None:
+                lines.append(f"measured by the tracker (30-frame mean): {e['measured_mm']:.2f} mm, {e['measured_deg']:.2f}°")
+            lines.append(f"true error incl. registration: {e['true_mm']:.2f} mm · force {e['force_n']:.2f} N")
+        self.live.content = "\n\n".join(lines) if holds else self.live.content + "\n\n" + "\n\n".join(lines)
+        a = app.run.series.arrays()
+        if len(a["t"]) > 1:
+            self.plot.data = (a["t"], a["position_mm"], a["angle_deg"])
+            has_force = np.isfinite(a["force_n"]).any()
+            self.force_plot.visible = bool(has_force)
+            if has_force:
+                self.force_plot.data = (a["t"], np.nan_to_num(a["force_n"]))
+        rows = app.run.summary
+        if rows:
+            out = ["| move | target | positioning (mm) | angle (°) | measured (mm) | true (mm) |", "|---|---|---|---|---|---|"]
+            for r in rows[-8:]:
+                m = r.get("measured_mm")
+                out.append(
+                    f"| {r['move']}{'' if r['ok'] else ' (failed)'} | {r['target']} | {r.get('positioning_mm', float('nan')):.2f} | "
+                    f"{r.get('positioning_deg', float('nan')):.2f} | {'—' if m is None else f'{m:.2f}'} | {r.get('true_mm', float('nan')):.2f} |"
+                )
+            self.compare.content = "**Open vs closed loop** (final errors of each move)\n\n" + "\n".join(out)
+
     def refresh(self, topics: set[str]) -> None:
+        if topics & {"all", "run", "control", "robot"}:
+            self._refresh_run()
         if not topics & {"all", "robot", "plan", "targets", "registration"}:
             return
         app = self.app

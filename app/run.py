@@ -1,0 +1,296 @@
+"""Robot runs in the browser: robots.room.Room (simulated hardware, tracker, head, supervisor,
+record) advanced in real time by the app's live loop, driving robots.controllers (open loop,
+closed loop, head-motion compensation, contact) on the planned poses.
+
+Which errors the page shows, and why three:
+- measured: the tool-to-target error as the tracker sees it (the controller's own estimate,
+  averaged over the last 30 frames: single frames carry the tracker's 0.25 mm noise);
+- positioning: the true tool against the target placed through the *registration*, i.e.
+  what the robot and its controller achieve (the seeds' figure: Kim & Lee 2016 Fig. 9,
+  Zorn 2012 Table I); only the simulator knows it;
+- true: the true tool against the true target, positioning plus the registration's own
+  error (the TRE); only the simulator knows it.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.plots import RunSeries
+
+
+@dataclass
+class Errors:
+    position_mm: float
+    angle_deg: float
+
+
+def tool_errors(task: str, T: np.ndarray, T_target: np.ndarray) -> Errors:
+    """Position of the tool origin and angle of the tool axis (focus_beam: the beam only,
+    its roll is free) or of the whole rotation (pose)."""
+    pe = float(np.linalg.norm(T[:3, 3] - T_target[:3, 3]))
+    if task == "focus_beam":
+        c = float(np.clip(T[:3, 2] @ T_target[:3, 2], -1.0, 1.0))
+        return Errors(pe, math.degrees(math.acos(c)))
+    R = T[:3, :3].T @ T_target[:3, :3]
+    return Errors(pe, math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))))
+
+
+class RobotRun:
+    """One simulated room for the session's robot runs (rebuilt when the robot or the
+    registration changes). Thread-safe: the live loop steps it, GUI callbacks command it."""
+
+    def __init__(self, app, sim_speed: float = 1.0) -> None:
+        self.app = app
+        self.lock = threading.RLock()
+        self.room = None
+        self.task = None
+        self.task_name = ""
+        self.target_name: str | None = None
+        self.T_target: np.ndarray | None = None
+        self.result = None
+        self.done = True
+        self.sim_speed = float(sim_speed)
+        self.series = RunSeries()
+        self.summary: list[dict] = []  # one row per finished move: the open vs closed comparison
+        self.last: dict = {}
+        self._wall = None
+        self._built_for = None
+        self.record = None
+        self.reg: np.ndarray | None = None
+
+    # --- the room -------------------------------------------------------------------------
+    def _build(self, T_target: np.ndarray) -> None:
+        """A room whose camera faces the first target (the operator places the tracker so it
+        sees the tool there); the head marker's registration is independent of the camera."""
+        from robots.experiments import tracker_from_image_facing
+        from robots.hardware import SimulatedRobot
+        from robots.head_motion import HeadMotion
+        from robots.record import SessionRecord
+        from robots.registry import get_robot
+        from robots.room import Room
+        from robots.tracker_sim import SimulatedTracker
+
+        app = self.app
+        reg = app.registration.image_from_head()
+        if reg is None:
+            raise ValueError("register the head first (Registration panel): the robot places targets through it")
+        truth = app.room.image_from_head_true
+        nominal = get_robot(app.robot_name)
+        design = nominal.head_from_robot  # in the built-in head's image frame
+        tfi = tracker_from_image_facing(-T_target[:3, 2], T_target[:3, 3])
+        head = HeadMotion(tfi @ truth)
+        if self.record is not None:
+            self.record.close(self.room.t if self.room is not None else None)
+        runs = app.session.folder / "runs"
+        runs.mkdir(exist_ok=True)
+        path = runs / f"run-{time.strftime('%Y%m%d-%H%M%S')}-{len(list(runs.glob('run-*.jsonl'))) + 1}.jsonl"
+        self.record = SessionRecord(path, meta={"robot": app.robot_name, "subject": app.subject.name, "tool": app.tool})
+        hw = SimulatedRobot(nominal, seed=app.sim_seed)
+        if nominal.name == "kim2016":  # worn: strapped to the head, calibrated on the head marker
+            kw = dict(mount="head", head_from_robot=np.linalg.inv(truth) @ design)
+        else:  # on the floor, calibrated to the tracker
+            kw = dict(mount="floor", tracker_from_robot=tfi @ design)
+        self.room = Room(
+            hw, head, image_from_head=truth, image_from_head_registered=reg, tracker=SimulatedTracker(seed=app.sim_seed + 101),
+            record=self.record, record_every_cycle=False, seed=app.sim_seed, **kw,
+        )
+        self.room.contact_enabled = False
+        self.reg = reg
+        self._built_for = (app.robot_name, tuple(np.round(reg, 9).ravel()))
+        app.session.record("room_built", robot=app.robot_name, record=str(path), mount=kw["mount"])
+
+    def _needs_build(self) -> bool:
+        reg = self.app.registration.image_from_head()
+        key = (self.app.robot_name, None if reg is None else tuple(np.round(reg, 9).ravel()))
+        return self.room is None or key != self._built_for
+
+    # --- commands (GUI threads) ---------------------------------------------------------------
+    def start(self, kind: str, target: str) -> None:
+        from robots import controllers as C
+
+        pose = self.app.plan.pose_for(target)
+        if pose is None:
+            raise ValueError(f"no planned pose for {target!r}: press 'Plan tool poses' first")
+        if pose.reach is not None and not pose.reach.reachable:
+            raise ValueError(f"{self.app.robot_name} cannot reach {target}: {pose.reach.message}")
+        T = np.asarray(pose.image_from_tool, float)
+        with self.lock:
+            if not self.done:
+                raise ValueError(f"the robot is busy ({self.task_name}); wait, or press STOP")
+            if self._needs_build():
+                self._build(T)
+            room = self.room
+            if room.supervisor.stopped:
+                raise ValueError(f"the robot is stopped ({room.supervisor.stop_reason.value}); press 'Reset stop' first")
+            ctx = room.ctx
+            if kind == "open_loop":
+                gen = C.open_loop(ctx, T)
+            elif kind == "closed_loop":
+                gen = C.closed_loop(ctx, T, skip_open_loop=self.target_name == target)
+            elif kind == "follow_head":
+                gen = C.track(ctx, T, 3600.0)
+            else:
+                raise ValueError(f"unknown move {kind!r}")
+            self.task = self._wrap(gen)
+            self.task_name = kind.replace("_", " ")
+            self.target_name = target
+            self.T_target = T
+            self.done = False
+            self.result = None
+            self._t_start = room.t
+            self.app.session.record("move_started", move=kind, target=target, t=room.t)
+
+    def _wrap(self, gen):
+        res = yield from gen
+        self.result = res
+        self.done = True
+        return res
+
+    def stop(self, reason: str) -> bool:
+        with self.lock:
+            if self.room is None:
+                return False
+            moving = not self.done
+            self.room.supervisor.operator_stop(self.room.t, reason)
+            self.task = None
+            self.done = True
+            return moving
+
+    def reset(self, who: str) -> None:
+        with self.lock:
+            if self.room is None or not self.room.supervisor.stopped:
+                return
+            self.room.supervisor.reset(self.room.t, operator=who)
+            self.app.session.record("stop_reset", by=who, t=self.room.t)
+
+    def set_head_motion(self, name: str) -> None:
+        """Let the simulated head move (drift, shift, jump, oscillation) from now on."""
+        from robots.head_motion import HeadMotion, standard_motion
+
+        with self.lock:
+            if self.room is None:
+                raise ValueError("move the robot to a target first; the head moves in the room of a run")
+            r = self.room
+            T0 = r.true_tracker_from_head()
+            up = T0[:3, :3] @ np.linalg.inv(self.app.room.image_from_head_true)[:3, :3] @ np.array([0.0, 0.0, 1.0])
+            m = standard_motion(name, T0, self.app.sim_seed, start_s=1.0, direction=T0[:3, :3] @ np.array([1.0, 0.0, 0.0]), up=up)
+            t0 = r.t
+            r.head = HeadMotion(T0, *[_Shifted(c, t0) for c in m.components])
+            self.app.session.record("head_motion", motion=name, t=t0)
+
+    # --- the live loop (one thread) ------------------------------------------------------------
+    def step(self) -> bool:
+        """Advance the room by the wall time since the last call (times sim_speed); publish."""
+        now = time.perf_counter()
+        with self.lock:
+            if self.room is None:
+                self._wall = now
+                return False
+            dt = 0.0 if self._wall is None else min(now - self._wall, 0.05) * self.sim_speed
+            self._wall = now
+            if dt <= 0:
+                return False
+            task = self.task
+            self.room.run(task, duration_s=dt) if task is not None else self.room.run(None, duration_s=dt)
+            if self.done and task is not None:
+                self.task = None
+                self._finished()
+            self._sample()
+            return True
+
+    def _finished(self) -> None:
+        res = self.result
+        ok = bool(getattr(res, "ok", False))
+        row = {"move": self.task_name, "target": self.target_name, "ok": ok, "t": self.room.t, **self.last}
+        if res is not None and getattr(res, "history", None):
+            row["measured_mm"] = res.history[-1][0]
+            row["iterations"] = res.iterations
+        if not ok and res is not None:
+            row["message"] = res.message
+        self.summary.append(row)
+        self.record.error(self.room.t, **{k: v for k, v in row.items() if k.endswith(("_mm", "_deg"))}, move=self.task_name, target=self.target_name)
+        self.app.session.record("move_finished", **row)
+        self.app.on_move_finished(row)
+
+    def _sample(self) -> None:
+        r = self.room
+        T_target = self.T_target
+        if T_target is None:
+            return
+        robot = r.ctx.robot
+        reg = self.reg
+        T_true = r.true_image_from_tool()
+        T_nav = reg @ np.linalg.inv(r.true_tracker_from_head()) @ r.true_tracker_from_tool()
+        pos = tool_errors(robot.task, T_nav, T_target)
+        tru = tool_errors(robot.task, T_true, T_target)
+        meas = self._measured(T_target)
+        self.last = {
+            "positioning_mm": pos.position_mm, "positioning_deg": pos.angle_deg,
+            "true_mm": tru.position_mm, "true_deg": tru.angle_deg,
+            "measured_mm": None if meas is None else meas.position_mm, "measured_deg": None if meas is None else meas.angle_deg,
+            "force_n": float(r.ctx.force_n),
+        }
+        self.series.add(r.t, pos.position_mm, pos.angle_deg, float(r.ctx.force_n) if r.contact_enabled else None)
+
+    def _measured(self, T_target: np.ndarray, n: int = 30) -> Errors | None:
+        ctx = self.room.ctx
+        frames = list(ctx.frames)[-n:]
+        if len(frames) < 3 or ctx.t - frames[-1].t > 0.5:
+            return None
+        from robots.room import mean_pose
+
+        tools, targets = zip(*(ctx.measured_tool_and_target(f, T_target) for f in frames))
+        return tool_errors(ctx.robot.task, mean_pose(list(tools)), mean_pose(list(targets)))
+
+    # --- for drawing ---------------------------------------------------------------------------
+    def state(self) -> dict | None:
+        """Encoder joints, the tracked tool in the image (None if unseen), supervisor state."""
+        with self.lock:
+            r = self.room
+            if r is None:
+                return None
+            ctx = r.ctx
+            tool = None
+            if ctx.frames and ctx.t - ctx.frames[-1].t < 0.2:
+                f = ctx.frames[-1]
+                reg = self.reg
+                tool = reg @ np.linalg.inv(f.tracker_from_head) @ f.tracker_from_tool
+            sup = r.supervisor
+            return {
+                "q": ctx.q.copy(), "tool": tool, "t": r.t, "state": sup.state.value,
+                "stop_reason": None if sup.stop_reason is None else sup.stop_reason.value,
+                "busy": not self.done, "move": self.task_name, "target": self.target_name,
+                "image_from_robot": self._image_from_robot(),
+            }
+
+    def _image_from_robot(self) -> np.ndarray:
+        """Where the robot base is drawn: through the registration and the calibration, as
+        the navigation software places it (the true base differs by the hardware's error)."""
+        r = self.room
+        if r.mount == "head":
+            return self.reg @ r.head_from_robot
+        head = r.ctx.heads[-1][1] if r.ctx.heads else r.true_tracker_from_head()  # as last measured
+        return self.reg @ np.linalg.inv(head) @ r.tracker_from_robot
+
+    def close(self) -> None:
+        with self.lock:
+            if self.record is not None:
+                self.record.close(self.room.t if self.room is not None else None)
+                self.record = None
+
+
+class _Shifted:
+    """A head-motion component started at `t0` on the room's clock (it was defined from 0)."""
+
+    def __init__(self, inner, t0: float) -> None:
+        self.inner = inner
+        self.t0 = t0
+
+    def at(self, t):
+        return self.inner.at(t - self.t0)
