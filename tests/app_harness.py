@@ -58,7 +58,8 @@ def start_app(tmp_dir: Path, **kw):
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    a = start_app(tmp_path_factory.mktemp("app"))
+    # Robot runs at 3x real time: a closed loop (~7 simulated seconds) takes ~2.5 s here.
+    a = start_app(tmp_path_factory.mktemp("app"), sim_speed=3.0)
     yield a
     a.stop()
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import time
 
 import numpy as np
@@ -113,16 +114,27 @@ def test_second_browser_sees_targets_but_needs_control(app, browser):
     p2.get_by_text(f"browser {ui1.client_id} holds control").first.wait_for()
     take2 = p2.get_by_role("button", name="Take control")
     assert take2.is_disabled()
+    p2.get_by_text("Robot", exact=True).first.click()
+    move2 = p2.get_by_role("button", name="Move open loop")
+    move2.wait_for()
+    assert move2.is_disabled()
+    p2.get_by_text("View only: take control").first.wait_for()
     shot(p2, "04_second_browser_viewing")
     # Forcing it from the viewer is refused server-side too.
     assert not app.control.take(ui2.client_id)
+    from app.control import ControlError
+
+    robot_panel = next(x for x in ui2.sections if type(x).__name__ == "RobotPanel")
+    with pytest.raises(ControlError):
+        robot_panel._move("open_loop")(None)  # what the button would do, called from the viewer
 
     p1.get_by_role("button", name="Release control").click()
     p2.wait_for_function("() => true")
     p2.get_by_text("nobody holds control").first.wait_for()
     p2.get_by_role("button", name="Take control").click()
-    p2.get_by_text("you").first.wait_for()
+    p2.get_by_role("button", name="Release control").wait_for()
     assert app.control.holder == ui2.client_id
+    p2.wait_for_function("() => { const b = [...document.querySelectorAll('button')].find(b => b.textContent.trim() === 'Move open loop'); return b && !b.disabled; }")
     p1.get_by_text(f"browser {ui2.client_id} holds control").first.wait_for()
     p2.get_by_role("button", name="Release control").click()
     p1.context.close()
@@ -160,8 +172,7 @@ def test_register_plan_download_and_reject_a_bad_plan(app, browser):
     page.get_by_role("button", name="Register").wait_for()
     page.wait_for_function("() => ![...document.querySelectorAll('button')].find(b => b.textContent.trim() === 'Register').disabled")
     page.get_by_role("button", name="Register").click()
-    fre = page.get_by_text("FRE").first
-    fre.wait_for()
+    page.get_by_text(re.compile(r"FRE \d+\.\d\d mm")).first.wait_for()
     st = app.session.state.registration
     assert st.fre_mm is not None and 0.05 < st.fre_mm < 3.0  # 1 mm pointer placement + 0.25 mm tracker noise
     page.get_by_text(f"FRE {st.fre_mm:.2f} mm").first.wait_for()
@@ -248,3 +259,77 @@ def test_live_tool_pose_stream_reaches_the_browser(app, browser):
     print(f"\npose stream: {rate:.1f} messages/s received by the page (streamed at 60 Hz)")
     shot(page, "08_live_tool")
     ctx.close()
+
+
+def _ensure_registered_and_planned(app) -> str:
+    if app.session.state.registration.image_from_head is None:
+        for name in app.subject.landmarks:
+            app.registration.acquire(name)
+        app.registration.fit()
+    if not app.session.state.targets:
+        app.session.add_target([-40.0, -20.0, 60.0], "cortex")
+    if app.session.state.plan is None or app.plan.pose_for(app.session.state.selected) is None:
+        app.build_plan()
+    app.targets_changed()
+    return app.session.state.selected
+
+
+def _notification_number(page, title: str, label: str) -> float:
+    import re
+
+    loc = page.get_by_text(title).last
+    loc.wait_for(timeout=60000)
+    text = page.locator("body").inner_text()
+    m = re.findall(rf"{label} ([0-9.]+) mm", text)
+    assert m, text[-2000:]
+    return float(m[-1])
+
+
+def test_open_loop_then_closed_loop_brings_the_error_below_0p2_mm(app, browser):
+    pytest.importorskip("robots.controllers", reason="robots' controllers are not on this branch yet")
+    target = _ensure_registered_and_planned(app)
+    page, ui, _ = open_page(browser, app, 1)
+    page.get_by_text("Robot", exact=True).first.click()
+    page.get_by_role("button", name="Take control").click()
+    page.get_by_role("button", name="Release control").wait_for()
+
+    page.get_by_role("button", name="Move open loop").click()
+    open_mm = _notification_number(page, "Open loop done", "positioning error")
+    shot(page, "09_open_loop")
+    page.get_by_role("button", name="Correct closed loop").click()
+    closed_mm = _notification_number(page, "Closed loop done", "positioning error")
+    page.get_by_text("Open vs closed loop").first.wait_for()
+    shot(page, "10_closed_loop")
+    print(f"\nopen loop {open_mm:.2f} mm -> closed loop {closed_mm:.2f} mm (shown in the page)")
+    # The page shows the simulator's truth for the last moves of this target.
+    rows = [r for r in app.run.summary if r["target"] == target]
+    assert rows[-2]["move"] == "open loop" and rows[-1]["move"] == "closed loop"
+    assert abs(rows[-1]["positioning_mm"] - closed_mm) < 0.006
+    assert open_mm > 1.0  # the simulated robot's model and calibration errors, open loop
+    assert closed_mm < 0.2
+    assert rows[-1]["measured_mm"] < 0.3
+
+    # Reload during a run: the robot is stopped and every page says why; nothing acknowledged is lost.
+    n_records = len(app.session.records())
+    page.get_by_role("button", name="Follow the head").click()
+    page.wait_for_function("() => true")
+    assert _wait(lambda: not app.run.done)
+    page.reload()
+    app.wait_clients(1)
+    page.get_by_text("STOPPED").first.wait_for(timeout=30000)
+    shot(page, "11_reload_stopped")
+    st = app.run.state()
+    assert st["state"] == "stopped" and not st["busy"]
+    kinds = [e["kind"] for e in app.session.records()[n_records:]]
+    assert "control_lost" in kinds and "stop" in kinds
+    assert app.control.holder is None
+    page.context.close()
+
+
+def _wait(pred, timeout: float = 10.0) -> bool:
+    t0 = time.monotonic()
+    while not pred():
+        if time.monotonic() - t0 > timeout:
+            return False
+        time.sleep(0.02)
+    return True
