@@ -15,6 +15,11 @@ class PlanController:
     def __init__(self, app) -> None:
         self.app = app
         self._plan = None  # planning.plan.Plan, parsed from the session on first use
+        self._last_request = (None, None)  # the grid / path requests of the last build
+
+    def rebuild(self):
+        """Plan again with the same requests (after the registration or the robot changed)."""
+        return self.build(*self._last_request)
 
     @property
     def plan(self):
@@ -46,9 +51,11 @@ class PlanController:
         if not targets:
             raise ValueError("no targets to plan: click on the head to place one")
         plan = build_plan(self.app.subject, targets, self.app.tool, grid=grid, path=path)
-        robot = self.app.robot_model()
-        if robot is not None:
-            plan = add_reachability(plan, robot, self.app.image_from_head_for_robot())
+        self._last_request = (grid, path)
+        # Reach depends on where the head is relative to the robot: known once registered.
+        reg = self.app.image_from_head_for_robot()
+        if reg is not None:
+            plan = add_reachability(plan, self.app.robot_model(), reg)
         self._set(plan, "plan_built")
         return plan
 

@@ -55,6 +55,7 @@ class RobotRun:
         self.T_target: np.ndarray | None = None
         self.result = None
         self.done = True
+        self._task_done = True
         self.sim_speed = float(sim_speed)
         self.series = RunSeries()
         self.summary: list[dict] = []  # one row per finished move: the open vs closed comparison
@@ -117,6 +118,8 @@ class RobotRun:
         pose = self.app.plan.pose_for(target)
         if pose is None:
             raise ValueError(f"no planned pose for {target!r}: press 'Plan tool poses' first")
+        if self.app.registration.image_from_head() is None:
+            raise ValueError("register the head first (Registration panel): the robot places targets through it")
         if pose.reach is not None and not pose.reach.reachable:
             raise ValueError(f"{self.app.robot_name} cannot reach {target}: {pose.reach.message}")
         T = np.asarray(pose.image_from_tool, float)
@@ -142,6 +145,7 @@ class RobotRun:
             self.target_name = target
             self.T_target = T
             self.done = False
+            self._task_done = False
             self.result = None
             self._t_start = room.t
             self.app.session.record("move_started", move=kind, target=target, t=room.t)
@@ -149,7 +153,7 @@ class RobotRun:
     def _wrap(self, gen):
         res = yield from gen
         self.result = res
-        self.done = True
+        self._task_done = True  # `done` is set once the result is recorded (in step)
         return res
 
     def stop(self, reason: str) -> bool:
@@ -197,11 +201,12 @@ class RobotRun:
             if dt <= 0:
                 return False
             task = self.task
-            self.room.run(task, duration_s=dt) if task is not None else self.room.run(None, duration_s=dt)
-            if self.done and task is not None:
+            self.room.run(task, duration_s=dt)
+            self._sample()
+            if task is not None and self._task_done:
                 self.task = None
                 self._finished()
-            self._sample()
+                self.done = True
             return True
 
     def _finished(self) -> None:

@@ -291,8 +291,8 @@ class StimnavApp:
             self.session.state.robot = name
             self.session.update("robot_chosen", robot=name)
         self.robot.draw()
-        if self.session.state.plan is not None:
-            self.plan.build()
+        if self.session.state.plan is not None and self.session.state.targets:
+            self.plan.rebuild()
             self.plan_changed()
         self.refresh("robot")
 
@@ -363,6 +363,9 @@ class StimnavApp:
         return self.pointer.scalp_points(n)
 
     def registration_changed(self) -> None:
+        if self.session.state.plan is not None and self.session.state.targets:
+            self.plan.rebuild()  # reachability is relative to the registered head
+            self.plan_changed()
         self.robot.draw(self.robot.q)  # the robot's place in the image follows the registration
         self.refresh("registration", "targets", "robot")
 

@@ -167,3 +167,60 @@ def test_landmarks_from_a_live_openigtlink_tracker(app):
         finally:
             app.use_pointer("simulated")
     assert app.session.state.registration.source == "simulated"
+
+
+def _until(pred, timeout: float = 30.0) -> None:
+    t0 = time.monotonic()
+    while not pred():
+        assert time.monotonic() - t0 < timeout, "timed out"
+        time.sleep(0.01)
+
+
+def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
+    pytest.importorskip("robots.controllers", reason="robots' controllers are not on this branch yet")
+    a = StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s", sim_speed=20.0))
+    try:
+        with pytest.raises(ValueError, match="Plan tool poses"):
+            a.run.start("open_loop", "T1")
+        a.session.add_target([-40.0, -20.0, 60.0], "cortex")
+        a.build_plan()
+        with pytest.raises(ValueError, match="register the head"):
+            a.run.start("open_loop", "T1")
+        for name in a.subject.landmarks:
+            a.registration.acquire(name)
+        a.registration.fit()
+        a.run.start("open_loop", "T1")
+        with pytest.raises(ValueError, match="busy"):
+            a.run.start("closed_loop", "T1")
+        _until(lambda: a.run.done)
+        opened = a.run.summary[-1]
+        a.run.start("closed_loop", "T1")
+        _until(lambda: a.run.done)
+        closed = a.run.summary[-1]
+        # Kim & Lee 2016 Fig. 9 in kind: millimetres open loop, the tracker's noise floor closed loop.
+        assert opened["ok"] and opened["positioning_mm"] > 1.0
+        assert closed["ok"] and closed["positioning_mm"] < 0.2 and closed["positioning_deg"] < 0.5
+        # The true error adds the registration's own error at the target (the TRE), no more.
+        assert abs(closed["true_mm"] - a.true_tre()["T1"]) < 0.3
+        # The drawn tool (tracked) and robot follow the run.
+        st = a.run.state()
+        assert st["tool"] is not None and np.linalg.norm(st["tool"][:3, 3] - [-40.0, -20.0, 60.0]) < 1.5
+        # STOP from anyone: the supervisor holds; nothing moves until reset.
+        a.run.start("follow_head", "T1")
+        _until(lambda: a.run.room.t > closed["t"] + 0.5)
+        a.stop_robot("test stop")
+        assert a.run.state()["state"] == "stopped" and a.run.done
+        with pytest.raises(ValueError, match="Reset stop"):
+            a.run.start("open_loop", "T1")
+        a.run.reset("test")
+        assert a.run.state()["state"] != "stopped"
+        runs = list((a.session.folder / "runs").glob("run-*.jsonl"))
+        assert len(runs) == 1
+        kinds = [e["kind"] for e in a.session.records()]
+        assert kinds.count("move_finished") == 2 and "stop" in kinds and "stop_reset" in kinds
+    finally:
+        a.stop()
+    from robots.record import read_record
+
+    rec = read_record(runs[0])
+    assert {"command", "supervisor"} <= set(rec.kinds())

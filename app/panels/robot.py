@@ -136,7 +136,7 @@ class RobotPanel:
         rows = ["| pose | reachable | why |", "|---|---|---|"]
         for p in plan.poses:
             if p.reach is None:
-                rows.append(f"| {p.target} | — | not checked |")
+                rows.append(f"| {p.target} | — | register the head first |")
             else:
                 why = "" if p.reach.reachable else f"{p.reach.status.replace('_', ' ')}: {p.reach.message}"
                 rows.append(f"| {p.target} | {'yes' if p.reach.reachable else '**no**'} ({p.reach.robot}) | {why} |")
