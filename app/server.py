@@ -130,6 +130,13 @@ class StimnavApp:
         self.run = RobotRun(self, sim_speed=config.sim_speed)
         self._last_draw = self._last_plot = 0.0
 
+        # najafi2009 is the tele-operated ultrasound wrist (Najafi 2009): its hand-controller
+        # panel (app/panels/teleop.py, robots.teleop) is shared by every browser.
+        self.teleop = None
+        if self.robot_name == "najafi2009":
+            from app.panels.teleop import add_teleop_panel
+
+            self.teleop = add_teleop_panel(self.server)
         self.live.start()
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -146,6 +153,8 @@ class StimnavApp:
         return f"http://{'127.0.0.1' if host in ('localhost', '') else host}:{self.port}/"
 
     def stop(self) -> None:
+        if self.teleop is not None:
+            self.teleop.close()
         self.live.stop()
         self.run.close()
         self.pointer.close()
