@@ -185,7 +185,7 @@ class StimnavApp:
 
     def _publish_run(self, t: float) -> None:
         if self.run.room is not None:
-            self.refresh("run")
+            self.refresh("run", "tool")
 
     def on_move_finished(self, row: dict) -> None:
         ok = "done" if row.get("ok") else f"failed: {row.get('message', '')}"
@@ -201,6 +201,20 @@ class StimnavApp:
             f"measured by the tracker {f(e.get('measured_mm'), 'mm')}; "
             f"true (with the registration's error) {f(e.get('true_mm'), 'mm')}"
         )
+
+    def along_tool_image(self) -> np.ndarray | None:
+        """Reslice along the tool axis (Kim & Lee 2016 Fig. 5c's fourth view): through the live
+        tool if tracked, else the selected target's planned pose; the axis runs down the middle."""
+        from app.slices import oblique, with_axis_marks
+
+        T = self._live_tool
+        if T is None:
+            sel = self.session.state.selected
+            pose = self.plan.pose_for(sel) if sel else None
+            if pose is None:
+                return None
+            T = np.asarray(pose.image_from_tool, float)
+        return with_axis_marks(oblique(self.sampler, T[:3, 3], T[:3, 0], -T[:3, 2], self.slices.window), self.sampler.spacing_mm)
 
     def _follow_tool(self, t: float) -> None:
         """Crosshair on the tool's focus (or coil centre) when the operator chose to follow it."""

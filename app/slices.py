@@ -155,3 +155,30 @@ def with_crosshair(
         k = 2 * scale
         rgb[max(ri - k, 0) : max(min(ri + k + 1, h), 0), max(ci - k, 0) : max(min(ci + k + 1, w), 0)] = colour
     return rgb
+
+
+def oblique(sampler: SliceSampler, origin_mm, u, v, window: Window, half_size_mm: float = 70.0) -> np.ndarray:
+    """A square reslice through `origin_mm` spanned by unit vectors u (columns, left to right)
+    and v (rows, bottom to top), e.g. along a tool's axis: u = tool x, v = -tool z, so the
+    beam or coil axis runs down the middle column from the top. Returns (H, W) uint8."""
+    u = np.asarray(u, float) / np.linalg.norm(u)
+    v = np.asarray(v, float) / np.linalg.norm(v)
+    s = sampler.spacing_mm
+    r = np.arange(-half_size_mm + 0.5 * s, half_size_mm, s)
+    uu, vv = np.meshgrid(r, r[::-1])
+    pts = np.asarray(origin_mm, float) + uu[..., None] * u + vv[..., None] * v
+    return window.apply(sampler.volume.sample(pts.reshape(-1, 3)).reshape(uu.shape))
+
+
+def with_axis_marks(grey: np.ndarray, spacing_mm: float, scale: int = 2) -> np.ndarray:
+    """RGB of a tool-axis reslice: the axis as a green line down the middle column, the tool
+    origin (focus or coil centre) as an orange cross at the image centre."""
+    g = np.repeat(np.repeat(grey, scale, axis=0), scale, axis=1)
+    rgb = np.stack([g] * 3, axis=-1)
+    h, w = g.shape
+    c, r = w // 2, h // 2
+    rgb[:r, c] = (40, 220, 80)
+    k = int(round(3.0 / spacing_mm)) * scale
+    rgb[r, max(c - k, 0) : c + k + 1] = (255, 120, 0)
+    rgb[max(r - k, 0) : r + k + 1, c] = (255, 120, 0)
+    return rgb

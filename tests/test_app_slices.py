@@ -66,3 +66,24 @@ def test_pick_returns_the_first_hit_of_the_click_ray():
     assert hit is not None and abs(hit[0] - 50.0) < 0.5
     assert first_hit(sphere, [0.0, 0.0, 200.0], [0.0, 0.0, 1.0]) is None
     assert first_hit(sphere, [0.0, 0.0, 200.0], [0.0, 0.0, 0.0]) is None
+
+
+def test_reslice_along_a_tool_axis_samples_the_right_points():
+    from app.slices import oblique, with_axis_marks
+
+    vol = ramp_volume()
+    s = SliceSampler(vol, spacing_mm=1.0)
+    win = Window(level=0.0, width=1000.0)
+    origin = np.array([2.0, -5.0, 10.0])
+    u = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)  # an oblique plane
+    v = np.array([0.0, 0.0, 1.0])
+    img = oblique(s, origin, u, v, win, half_size_mm=10.0)
+    H, W = img.shape
+    assert (H, W) == (20, 20)
+    for row, col in [(0, 0), (9, 10), (19, 5)]:
+        du = -10.0 + 0.5 + col
+        dv = 10.0 - 0.5 - row
+        p = origin + du * u + dv * v
+        assert abs(int(img[row, col]) - int(win.apply(np.array([p @ [1.0, 2.0, 3.0]]))[0])) <= 1
+    rgb = with_axis_marks(img, 1.0)
+    assert tuple(rgb[0, rgb.shape[1] // 2]) == (40, 220, 80)

@@ -43,6 +43,7 @@ class ViewPanel:
             self.width = ui.on(gui.add_slider("Window width", step, 2 * vmax, step, float(np.clip(w.width, step, 2 * vmax))), self._window)
             self.reset = ui.on(gui.add_button("Reset window"), self._reset_window)
             self.images = {pl: gui.add_image(app.slices.images[pl], label=pl, format="jpeg", jpeg_quality=85) for pl in PLANES}
+            self.along = gui.add_image(np.zeros((8, 8), np.uint8), label="along the tool axis (planned or live)", format="jpeg", visible=False)
             self.show = {pl: ui.on(gui.add_checkbox(f"Show {pl} plane in 3D", True), self._show(pl)) for pl in PLANES}
         self.panel.dock_left()
         gui.main_panel.dock_right()
@@ -94,5 +95,10 @@ class ViewPanel:
             for pl, img in self.images.items():
                 img.image = app.slices.images[pl]
                 self.show[pl].value = app.slices.visible[pl]
+        if topics & {"all", "slices", "plan", "tool"}:
+            img = app.along_tool_image()
+            self.along.visible = img is not None
+            if img is not None:
+                self.along.image = img
             val = float(app.sampler.volume.sample(p[None])[0])
             self.readout.content = f"Crosshair at ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm, intensity {val:.3g}. Axial and coronal: subject's right on the right."
