@@ -138,6 +138,14 @@ class RobotRun:
                 gen = C.closed_loop(ctx, T, skip_open_loop=self.target_name == target)
             elif kind == "follow_head":
                 gen = C.track(ctx, T, 3600.0)
+            elif kind == "contact":
+                if self.app.robot_name not in self.FORCE_ROBOTS:
+                    raise ValueError(f"{self.app.robot_name} has no force-controlled approach joint; contact is for zorn2012")
+                gen = self._contact(ctx, T, pose)
+            elif kind == "release":
+                if ctx.force_loop is None:
+                    raise ValueError("the coil is not in contact")
+                gen = self._release(ctx)
             else:
                 raise ValueError(f"unknown move {kind!r}")
             self.task = self._wrap(gen)
@@ -149,6 +157,37 @@ class RobotRun:
             self.result = None
             self._t_start = room.t
             self.app.session.record("move_started", move=kind, target=target, t=room.t)
+
+    FORCE_ROBOTS = ("zorn2012",)  # robots with a force-controlled approach joint (Zorn's J4)
+
+    def _contact(self, ctx, T: np.ndarray, pose):
+        """Zorn 2012's sequence: open loop with the approach joint held back, approach under
+        force control to 4 N on the scalp (its tangent plane at the planned contact), then
+        the closed loop on the tangential and rotation errors (generator)."""
+        from robots import controllers as C
+        from robots.hardware import PlaneSkin
+
+        if self.app.robot_name not in self.FORCE_ROBOTS:
+            raise ValueError(f"{self.app.robot_name} has no force-controlled approach joint; contact is for zorn2012")
+        fcfg = C.ForceConfig()
+        res = yield from C.open_loop(ctx, T, approach_axis=fcfg.axis)
+        if not res.ok:
+            return res
+        room = ctx.room
+        room.skin = PlaneSkin(np.asarray(pose.contact_mm, float), -T[:3, 2])
+        room.contact_enabled = True
+        loop = yield from C.approach(ctx, fcfg, res.q_goal[fcfg.axis], settle_s=2.0)
+        if loop.state != "force":
+            return C.MoveResult(False, message=f"no contact (force loop {loop.state})")
+        r2 = yield from C.closed_loop(ctx, T, None, C.task_space(ctx.robot, contact=True), skip_open_loop=True)
+        return r2
+
+    def _release(self, ctx):
+        from robots import controllers as C
+
+        yield from C.release(ctx, C.ForceConfig(), 15.0)
+        ctx.room.contact_enabled = False
+        return C.MoveResult(True, message="released")
 
     def _wrap(self, gen):
         res = yield from gen

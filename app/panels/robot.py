@@ -23,6 +23,8 @@ class RobotPanel:
             self.open_loop = ui.on(gui.add_button("Move open loop", color="blue"), self._move("open_loop"))
             self.closed_loop = ui.on(gui.add_button("Correct closed loop", color="green"), self._move("closed_loop"))
             self.follow = ui.on(gui.add_button("Follow the head"), self._move("follow_head"))
+            self.contact = ui.on(gui.add_button("Make contact (force control)", visible=app.tool == "coil"), self._move("contact"))
+            self.release_contact = ui.on(gui.add_button("Release contact", visible=app.tool == "coil"), self._move("release"))
             self.head_motion = gui.add_dropdown("Simulated head motion", ("none", "drift", "shift", "jump", "oscillation"), initial_value="none")
             self.apply_motion = ui.on(gui.add_button("Start this head motion"), self._head_motion)
             self.reset = ui.on(gui.add_button("Reset stop", color="orange"), self._reset)
@@ -83,9 +85,10 @@ class RobotPanel:
         holds = app.control.holds(self.ui.client_id)
         st = app.run.state()
         busy = st is not None and st["busy"]
-        for b in (self.open_loop, self.closed_loop, self.follow, self.apply_motion, self.reset):
+        for b in (self.open_loop, self.closed_loop, self.follow, self.contact, self.release_contact, self.apply_motion, self.reset):
             b.disabled = not holds
-        self.open_loop.disabled = self.closed_loop.disabled = self.follow.disabled = (not holds) or busy
+        for b in (self.open_loop, self.closed_loop, self.follow, self.contact, self.release_contact):
+            b.disabled = (not holds) or busy
         if not holds:
             self.live.content = "*View only: take control (top of the panel) to move the robot.*"
         if st is None:
