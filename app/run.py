@@ -64,6 +64,7 @@ class RobotRun:
         self._built_for = None
         self.record = None
         self.reg: np.ndarray | None = None
+        self._meas = None
 
     # --- the room -------------------------------------------------------------------------
     def _build(self, T_target: np.ndarray) -> None:
@@ -273,7 +274,11 @@ class RobotRun:
         T_nav = reg @ np.linalg.inv(r.true_tracker_from_head()) @ r.true_tracker_from_tool()
         pos = tool_errors(robot.task, T_nav, T_target)
         tru = tool_errors(robot.task, T_true, T_target)
-        meas = self._measured(T_target)
+        # The tracker-measured error (a 30-frame pose mean) at 10 Hz: it is a display figure.
+        if r.t - getattr(self, "_t_meas", -1.0) >= 0.1 or self._task_done:
+            self._t_meas = r.t
+            self._meas = self._measured(T_target)
+        meas = self._meas
         self.last = {
             "positioning_mm": pos.position_mm, "positioning_deg": pos.angle_deg,
             "true_mm": tru.position_mm, "true_deg": tru.angle_deg,

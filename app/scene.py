@@ -24,7 +24,25 @@ SELECTED_RGB = (255, 120, 0)
 
 
 def wxyz_of(R: np.ndarray) -> np.ndarray:
-    return vtf.SO3.from_matrix(np.asarray(R, float)[:3, :3]).wxyz
+    """Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method: the largest of
+    the four candidates keeps it well conditioned). ~10x faster than viser's SO3 path, which
+    matters on the 60 Hz live loop."""
+    m = np.asarray(R, float)[:3, :3]
+    t = m[0, 0] + m[1, 1] + m[2, 2]
+    if t > 0.0:
+        s = 2.0 * np.sqrt(t + 1.0)
+        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
+    q = np.array(q)
+    return q / np.linalg.norm(q)
 
 
 def set_pose(handle, T: np.ndarray) -> None:

@@ -168,7 +168,7 @@ class StimnavApp:
             self._live_tool = T
             with self.server.atomic():
                 self.tool_scene.show_live(T)
-                if t - self._last_draw > 1.0 / 30.0:  # the robot's links at 30 Hz
+                if t - self._last_draw > 1.0 / 15.0:  # the robot's links at 15 Hz: the tool pose gets the bandwidth
                     self._last_draw = t
                     self.robot.show_live(st["q"], st["image_from_robot"])
             self.server.flush()

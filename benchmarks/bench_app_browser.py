@@ -66,6 +66,32 @@ def stream_rate(browser, app, seconds: float = 5.0) -> float:
     return rate, ticks_hz
 
 
+def run_stream_rate(browser, app, seconds: float = 5.0):
+    """Pose delivery while a real simulated robot run (closed loop, then following the head)
+    drives the tool: frames carrying /tool per second at the browser."""
+    for name in app.subject.landmarks:
+        app.registration.acquire(name)
+    app.registration.fit()
+    app.session.add_target([-40.0, -20.0, 60.0], "cortex")
+    app.build_plan()
+    ctx = browser.new_context(viewport=VIEWPORT)
+    page = ctx.new_page()
+    frames: list[tuple[float, bytes]] = []
+    page.on("websocket", lambda ws: ws.on("framereceived", lambda p: frames.append((time.perf_counter(), p))))
+    page.goto(app.url)
+    wait_scene_node(page, "/subject/skin", 60000)
+    app.run.start("follow_head", app.session.state.selected)
+    n0 = len(frames)
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        page.wait_for_timeout(100)
+    app.stop_robot("benchmark done")
+    got = frames[n0:]
+    ctx.close()
+    hits = [ts for ts, p in got if any(m.get("name") == "/tool" for m in decode_viser_frame(p))]
+    return (len(hits) - 1) / (hits[-1] - hits[0]) if len(hits) > 1 else 0.0
+
+
 def main() -> None:
     from playwright.sync_api import sync_playwright
 
@@ -79,6 +105,12 @@ def main() -> None:
                 if not env:
                     r, ticks = stream_rate(browser, app)
                     print(f"pose stream delivered to the browser: {r:.1f} Hz (live loop ran at {ticks:.1f} Hz, target 60 Hz)")
+                    try:
+                        import robots.controllers  # noqa: F401
+                    except ImportError:
+                        print("robot-run stream: skipped (robots.controllers not available)")
+                    else:
+                        print(f"pose stream during a robot run (following the head): {run_stream_rate(browser, app):.1f} Hz")
             finally:
                 app.stop()
         browser.close()
