@@ -311,7 +311,10 @@ class RobotRun:
                 reg = self.reg
                 tool = reg @ np.linalg.inv(f.tracker_from_head) @ f.tracker_from_tool
             sup = r.supervisor
+            head = ctx.heads[-1][1] if ctx.heads else None
+            image_from_tracker = None if head is None else self.reg @ np.linalg.inv(head)
             return {
+                "image_from_tracker": image_from_tracker, "image_from_head": self.reg,
                 "q": ctx.q.copy(), "tool": tool, "t": r.t, "state": sup.state.value,
                 "stop_reason": None if sup.stop_reason is None else sup.stop_reason.value,
                 "busy": not self.done, "move": self.task_name, "target": self.target_name,

@@ -277,3 +277,20 @@ class ToolScene:
             return
         set_pose(self.planned, image_from_tool)
         self.planned.visible = True
+
+
+class TrackedFrames:
+    """The tracker (a camera frustum) and the head marker, where the navigation places them."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self.camera = server.scene.add_camera_frustum("/tracked/tracker", fov=0.9, aspect=1.3, scale=60.0, color=(90, 90, 90), visible=False)
+        self.head = server.scene.add_frame("/tracked/head_marker", axes_length=25.0, axes_radius=1.0, visible=False)
+        server.scene.add_label("/tracked/head_marker/label", "head marker", position=(0.0, 0.0, 10.0))
+
+    def show(self, image_from_tracker: np.ndarray | None, image_from_head: np.ndarray | None) -> None:
+        for h, T in ((self.camera, image_from_tracker), (self.head, image_from_head)):
+            if T is None:
+                h.visible = False
+            else:
+                set_pose(h, T)
+                h.visible = True

@@ -18,7 +18,7 @@ import viser
 
 from app.control import Control
 from app.live import LiveLoop
-from app.scene import SliceScene, SubjectScene, TargetScene, ToolScene, configure_view
+from app.scene import SliceScene, SubjectScene, TargetScene, ToolScene, TrackedFrames, configure_view
 from app.session import Session, SessionError
 from app.slices import PLANES, SliceSampler, Window, default_window, with_crosshair
 from planning.subject import load_subject
@@ -98,6 +98,7 @@ class StimnavApp:
         self._update_slices()
         self.target_scene.sync(self.session.state.targets, self.session.state.selected)
         self.tool_scene = ToolScene(self.server, self.tool)
+        self.tracked = TrackedFrames(self.server)
 
         # The live stream: whatever drives the tool (the simulated room, a real tracker, a
         # replay) is a function of time returning image_from_tool, or None when unknown.
@@ -184,7 +185,9 @@ class StimnavApp:
             self.server.flush()
 
     def _publish_run(self, t: float) -> None:
-        if self.run.room is not None:
+        st = self.run.state()
+        if st is not None:
+            self.tracked.show(st["image_from_tracker"], st["image_from_head"])
             self.refresh("run", "tool")
 
     def on_move_finished(self, row: dict) -> None:

@@ -18,6 +18,7 @@ class ExportPanel:
                 self.plan_buttons[fmt] = ui.on(gui.add_button(label), self._download_plan(fmt))
             self.upload = ui.on(gui.add_upload_button("Upload a plan (JSON)", mime_type="*/*"), self._upload_plan)
             self.record = ui.on(gui.add_button("Download session record"), self._download_record)
+            self.run_record = ui.on(gui.add_button("Download the last robot run's record"), self._download_run)
             self.info = gui.add_markdown("")
 
     def _download_record(self, event) -> None:
@@ -25,6 +26,12 @@ class ExportPanel:
         with s.lock:
             data = (s.folder / "record.jsonl").read_bytes()
         self.ui.client.send_file_download(f"{safe_name(s.state.subject)}-record.jsonl", data, save_immediately=True)
+
+    def _download_run(self, event) -> None:
+        runs = sorted((self.app.session.folder / "runs").glob("run-*.jsonl"), key=lambda p: p.stat().st_mtime)
+        if not runs:
+            raise ValueError("no robot run yet: move the robot first (Robot panel)")
+        self.ui.client.send_file_download(runs[-1].name, runs[-1].read_bytes(), save_immediately=True)
 
     def _download_plan(self, fmt: str):
         def cb(event) -> None:
