@@ -19,7 +19,7 @@ class _Task:
 
 
 class LiveLoop:
-    def __init__(self, rate_hz: float = 60.0) -> None:
+    def __init__(self, rate_hz: float = 60.0, errors: list | None = None) -> None:
         if not rate_hz > 0:
             raise ValueError(f"live loop rate must be positive (got {rate_hz} Hz)")
         self.period_s = 1.0 / rate_hz
@@ -27,6 +27,7 @@ class LiveLoop:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.ticks = 0
+        self.errors = errors if errors is not None else []  # bugs caught in tasks, for tests
         self.t0 = time.perf_counter()
 
     def every(self, period_s: float, fn: Callable[[float], None]) -> None:
@@ -54,8 +55,9 @@ class LiveLoop:
                     task.next_t = t + task.period_s
                     try:
                         task.fn(t)
-                    except Exception:
+                    except Exception as e:
                         traceback.print_exc()
+                        self.errors.append(f"{getattr(task.fn, '__name__', 'task')}: {type(e).__name__}: {e}")
             self.ticks += 1
             next_tick += self.period_s
             delay = next_tick - time.perf_counter()

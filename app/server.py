@@ -69,6 +69,7 @@ class StimnavApp:
         self.subject = load_subject(config.subject)
         session_dir = config.session_dir or Path("sessions") / self.subject.name
         self.session = Session.open(session_dir, self.subject.name, self.robot_name, self.tool)
+        self.internal_errors: list[str] = []  # bugs caught to keep the server up (tests check it stays empty)
         self.lock = threading.RLock()
         self._ready = threading.Condition(self.lock)
         self.control = Control()
@@ -103,7 +104,7 @@ class StimnavApp:
         # The live stream: whatever drives the tool (the simulated room, a real tracker, a
         # replay) is a function of time returning image_from_tool, or None when unknown.
         self.pose_source: Callable[[float], np.ndarray | None] | None = None
-        self.live = LiveLoop(rate_hz=60.0)
+        self.live = LiveLoop(rate_hz=60.0, errors=self.internal_errors)
         self.live.every(0.0, self._stream_pose)
         self.live.every(0.25, self._follow_tool)
         self.live.every(0.25, self._publish_run)

@@ -34,6 +34,7 @@ def from_user(fn: Callable) -> Callable:
             ui.notify("Upload refused" if isinstance(e, UploadError) else "Cannot do that", str(e), color="red")
         except Exception as e:  # a bug: say so in the page, keep the server alive
             traceback.print_exc()
+            ui.app.internal_errors.append(f"{type(e).__name__}: {e}")
             ui.notify("Internal error", f"{type(e).__name__}: {e}", color="red")
 
     return cb
@@ -89,8 +90,9 @@ class ClientUI:
         for s in self.sections:
             try:
                 s.refresh(topics)
-            except Exception:
+            except Exception as e:  # a bug in a panel must not take the others down
                 traceback.print_exc()
+                self.app.internal_errors.append(f"{type(s).__name__}.refresh: {type(e).__name__}: {e}")
 
     def on_scene_click(self, origin: np.ndarray, direction: np.ndarray) -> None:
         try:

@@ -62,6 +62,7 @@ def app(tmp_path_factory):
     a = start_app(tmp_path_factory.mktemp("app"), sim_speed=3.0)
     yield a
     a.stop()
+    assert a.internal_errors == [], a.internal_errors  # no bug was papered over during the tests
 
 
 def open_page(browser, app, n_expected: int, record_ws: bool = False):

@@ -18,6 +18,7 @@ def app(tmp_path_factory):
     a = StimnavApp(AppConfig(port=0, session_dir=tmp_path_factory.mktemp("wf") / "session"))
     yield a
     a.stop()
+    assert a.internal_errors == [], a.internal_errors
 
 
 def test_registration_recovers_the_true_head_pose(app):

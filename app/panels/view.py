@@ -95,10 +95,10 @@ class ViewPanel:
             for pl, img in self.images.items():
                 img.image = app.slices.images[pl]
                 self.show[pl].value = app.slices.visible[pl]
+            val = float(app.sampler.volume.sample(p[None])[0])
+            self.readout.content = f"Crosshair at ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm, intensity {val:.3g}. Axial and coronal: subject's right on the right."
         if topics & {"all", "slices", "plan", "tool"}:
             img = app.along_tool_image()
             self.along.visible = img is not None
             if img is not None:
                 self.along.image = img
-            val = float(app.sampler.volume.sample(p[None])[0])
-            self.readout.content = f"Crosshair at ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm, intensity {val:.3g}. Axial and coronal: subject's right on the right."
