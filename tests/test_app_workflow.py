@@ -219,6 +219,7 @@ def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
         assert len(runs) == 1
         kinds = [e["kind"] for e in a.session.records()]
         assert kinds.count("move_finished") == 2 and "stop" in kinds and "stop_reset" in kinds
+        assert a.internal_errors == [], a.internal_errors
     finally:
         a.stop()
     from robots.record import read_record
