@@ -24,7 +24,25 @@ SELECTED_RGB = (255, 120, 0)
 
 
 def wxyz_of(R: np.ndarray) -> np.ndarray:
-    return vtf.SO3.from_matrix(np.asarray(R, float)[:3, :3]).wxyz
+    """Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method: the largest of
+    the four candidates keeps it well conditioned). ~10x faster than viser's SO3 path, which
+    matters on the 60 Hz live loop."""
+    m = np.asarray(R, float)[:3, :3]
+    t = m[0, 0] + m[1, 1] + m[2, 2]
+    if t > 0.0:
+        s = 2.0 * np.sqrt(t + 1.0)
+        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
+    q = np.array(q)
+    return q / np.linalg.norm(q)
 
 
 def set_pose(handle, T: np.ndarray) -> None:
@@ -153,6 +171,26 @@ class TargetScene:
     def __init__(self, server: viser.ViserServer) -> None:
         self.server = server
         self.nodes: dict[str, list] = {}
+        self.extras: list = []
+
+    def show_plan_extras(self, plan) -> None:
+        """Grid nodes (small green spheres at the coil contacts) and the path (a polyline
+        through the path samples' contacts), from the plan (Zorn 2012, Fig. 16)."""
+        with self.server.atomic():
+            for h in self.extras:
+                h.remove()
+            self.extras = []
+            if plan is None:
+                return
+            grid = [np.asarray(p.contact_mm, float) for p in plan.poses if p.source == "grid"]
+            if grid:
+                pts = np.array(grid, dtype=np.float32)
+                self.extras.append(self.server.scene.add_point_cloud("/plan/grid", pts, colors=(40, 200, 90), point_size=4.0, point_shape="circle"))
+            path = [np.asarray(p.contact_mm, float) for p in plan.poses if p.source == "path"]
+            if len(path) > 1:
+                pts = np.array(path, dtype=np.float32)
+                seg = np.stack([pts[:-1], pts[1:]], axis=1)
+                self.extras.append(self.server.scene.add_line_segments("/plan/path", seg, (255, 160, 0), thickness=1.5))
 
     def sync(self, targets, selected: str | None) -> None:
         with self.server.atomic():
@@ -239,3 +277,20 @@ class ToolScene:
             return
         set_pose(self.planned, image_from_tool)
         self.planned.visible = True
+
+
+class TrackedFrames:
+    """The tracker (a camera frustum) and the head marker, where the navigation places them."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self.camera = server.scene.add_camera_frustum("/tracked/tracker", fov=0.9, aspect=1.3, scale=60.0, color=(90, 90, 90), visible=False)
+        self.head = server.scene.add_frame("/tracked/head_marker", axes_length=25.0, axes_radius=1.0, visible=False)
+        server.scene.add_label("/tracked/head_marker/label", "head marker", position=(0.0, 0.0, 10.0))
+
+    def show(self, image_from_tracker: np.ndarray | None, image_from_head: np.ndarray | None) -> None:
+        for h, T in ((self.camera, image_from_tracker), (self.head, image_from_head)):
+            if T is None:
+                h.visible = False
+            else:
+                set_pose(h, T)
+                h.visible = True

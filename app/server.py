@@ -18,7 +18,7 @@ import viser
 
 from app.control import Control
 from app.live import LiveLoop
-from app.scene import SliceScene, SubjectScene, TargetScene, ToolScene, configure_view
+from app.scene import SliceScene, SubjectScene, TargetScene, ToolScene, TrackedFrames, configure_view
 from app.session import Session, SessionError
 from app.slices import PLANES, SliceSampler, Window, default_window, with_crosshair
 from planning.subject import load_subject
@@ -39,6 +39,8 @@ class AppConfig:
     verbose: bool = False
     max_nifti_mb: float = 400.0
     max_plan_mb: float = 5.0
+    sim_speed: float = 1.0  # simulated seconds per wall second for robot runs
+    sim_seed: int = 0
 
 
 def resolve_robot_tool(robot: str | None, tool: str | None) -> tuple[str, str]:
@@ -67,6 +69,7 @@ class StimnavApp:
         self.subject = load_subject(config.subject)
         session_dir = config.session_dir or Path("sessions") / self.subject.name
         self.session = Session.open(session_dir, self.subject.name, self.robot_name, self.tool)
+        self.internal_errors: list[str] = []  # bugs caught to keep the server up (tests check it stays empty)
         self.lock = threading.RLock()
         self._ready = threading.Condition(self.lock)
         self.control = Control()
@@ -96,24 +99,47 @@ class StimnavApp:
         self._update_slices()
         self.target_scene.sync(self.session.state.targets, self.session.state.selected)
         self.tool_scene = ToolScene(self.server, self.tool)
+        self.tracked = TrackedFrames(self.server)
 
         # The live stream: whatever drives the tool (the simulated room, a real tracker, a
         # replay) is a function of time returning image_from_tool, or None when unknown.
         self.pose_source: Callable[[float], np.ndarray | None] | None = None
-        self.live = LiveLoop(rate_hz=60.0)
+        self.live = LiveLoop(rate_hz=60.0, errors=self.internal_errors)
         self.live.every(0.0, self._stream_pose)
-        self.live.start()
+        self.live.every(0.25, self._follow_tool)
+        self.live.every(0.25, self._publish_run)
+        self._live_tool: np.ndarray | None = None
 
         from app.registration_ctl import RegistrationController
         from app.room import SimulatedRoom
 
         self.room = SimulatedRoom(self.meshes["skin"], seed=0)
         self.registration = RegistrationController(self)
+        from app.pointer import SimulatedPointer
+
+        self.pointer = SimulatedPointer(self.room, self.registration.now)
         from app.plan_ctl import PlanController
 
         self.plan = PlanController(self)
         self._robot_model = None
+        from app.robot_ctl import RobotController
 
+        self.robot = RobotController(self)
+        self.robot.draw()
+        from app.run import RobotRun
+
+        self.sim_seed = config.sim_seed
+        self.run = RobotRun(self, sim_speed=config.sim_speed)
+        self._last_draw = self._last_plot = 0.0
+
+        # najafi2009 is the tele-operated ultrasound wrist (Najafi 2009): its hand-controller
+        # panel (app/panels/teleop.py, robots.teleop) is shared by every browser.
+        self.teleop = None
+        if self.robot_name == "najafi2009":
+            from app.panels.teleop import add_teleop_panel
+
+            self.teleop = add_teleop_panel(self.server)
+        self.live.start()
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self.server.scene.on_click()(self._on_click)
@@ -129,19 +155,78 @@ class StimnavApp:
         return f"http://{'127.0.0.1' if host in ('localhost', '') else host}:{self.port}/"
 
     def stop(self) -> None:
+        if self.teleop is not None:
+            self.teleop.close()
         self.live.stop()
+        self.run.close()
+        self.pointer.close()
         self.server.stop()
         self.session.close()
 
     def _stream_pose(self, t: float) -> None:
+        if getattr(self, "run", None) is not None and self.run.step():
+            st = self.run.state()
+            T = st["tool"]
+            self._live_tool = T
+            with self.server.atomic():
+                self.tool_scene.show_live(T)
+                if t - self._last_draw > 1.0 / 15.0:  # the robot's links at 15 Hz: the tool pose gets the bandwidth
+                    self._last_draw = t
+                    self.robot.show_live(st["q"], st["image_from_robot"])
+            self.server.flush()
+            return
         src = self.pose_source
         if src is not None:
             T = src(t)
+            self._live_tool = T
             with self.server.atomic():  # orientation and position in one websocket frame
                 self.tool_scene.show_live(T)
             # Send now: viser otherwise windows messages at 60 Hz out of phase with this
             # loop, which merges ticks and roughly halves the delivered pose rate.
             self.server.flush()
+
+    def _publish_run(self, t: float) -> None:
+        st = self.run.state()
+        if st is not None:
+            self.tracked.show(st["image_from_tracker"], st["image_from_head"])
+            self.refresh("run", "tool")
+
+    def on_move_finished(self, row: dict) -> None:
+        ok = "done" if row.get("ok") else f"failed: {row.get('message', '')}"
+        self.notify_all(f"{row['move'].capitalize()} {ok}", self.run_text(row), color="green" if row.get("ok") else "red")
+        self.refresh("run", "robot")
+
+    def run_text(self, e: dict) -> str:
+        def f(v, unit):
+            return "—" if v is None else f"{v:.2f} {unit}"
+
+        return (
+            f"positioning error {f(e.get('positioning_mm'), 'mm')}, {f(e.get('positioning_deg'), '°')}; "
+            f"measured by the tracker {f(e.get('measured_mm'), 'mm')}; "
+            f"true (with the registration's error) {f(e.get('true_mm'), 'mm')}"
+        )
+
+    def along_tool_image(self) -> np.ndarray | None:
+        """Reslice along the tool axis (Kim & Lee 2016 Fig. 5c's fourth view): through the live
+        tool if tracked, else the selected target's planned pose; the axis runs down the middle."""
+        from app.slices import oblique, with_axis_marks
+
+        T = self._live_tool
+        if T is None:
+            sel = self.session.state.selected
+            pose = self.plan.pose_for(sel) if sel else None
+            if pose is None:
+                return None
+            T = np.asarray(pose.image_from_tool, float)
+        return with_axis_marks(oblique(self.sampler, T[:3, 3], T[:3, 0], -T[:3, 2], self.slices.window), self.sampler.spacing_mm)
+
+    def _follow_tool(self, t: float) -> None:
+        """Crosshair on the tool's focus (or coil centre) when the operator chose to follow it."""
+        T = self._live_tool
+        if T is None or self.session.state.view.follow != "tool":
+            return
+        if np.linalg.norm(T[:3, 3] - self.slices.point_mm) > 0.5:
+            self.set_slice_point(T[:3, 3], save=False)
 
     # --- clients ------------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
@@ -170,8 +255,9 @@ class StimnavApp:
 
     def on_controller_lost(self, client_id: int) -> None:
         """The browser holding control went away (closed, reloaded): nothing may keep
-        moving on its behalf. Robot wiring overrides this to stop the robot."""
+        moving on its behalf: the robot is stopped and every page says why."""
         self.session.record("control_lost", client_id=client_id)
+        self.stop_robot(reason=f"the browser holding control ({client_id}) disconnected or reloaded")
 
     def refresh(self, *topics: str) -> None:
         """Tell every browser's panels that part of the session changed."""
@@ -190,21 +276,21 @@ class StimnavApp:
     # --- robot and registration hooks (wired to robots/ and registration/ below) --------
     def stop_robot(self, reason: str) -> None:
         """STOP: any browser may stop the robot, whoever holds control."""
-        self.session.record("stop", reason=reason)
-        self.notify_all("Robot stopped", reason, color="red")
+        was_moving = self.robot.stop(reason)
+        self.session.record("stop", reason=reason, was_moving=was_moving)
+        if was_moving:
+            self.notify_all("Robot stopped", reason, color="red")
         self.refresh("robot")
 
     def robot_status(self) -> str:
-        return "robot idle"
+        return self.robot.status_text()
 
     # --- plan ---------------------------------------------------------------------------
     def robot_model(self):
         """The nominal kinematic model of the chosen robot, placed for this head."""
         if self._robot_model is None:
-            try:
-                from robots.registry import get_robot
-            except ImportError:  # robots' registry not on this branch yet: plan without reach
-                return None
+            from robots.registry import get_robot
+
             robot = get_robot(self.robot_name)
             # Each model's default mounting is designed in the built-in head's image frame;
             # in the simulated room the robot stands there relative to the real head, so its
@@ -213,6 +299,29 @@ class StimnavApp:
                 robot.head_from_robot = np.linalg.inv(self.room.image_from_head_true) @ robot.head_from_robot
             self._robot_model = robot
         return self._robot_model
+
+    def set_robot(self, name: str) -> None:
+        """Switch to another robot for the same tool; the plan's reachability is redone."""
+        from robots.registry import ROBOTS
+
+        if name == self.robot_name:
+            return
+        if name not in ROBOTS:
+            raise ValueError(f"unknown robot {name!r}")
+        if ROBOTS[name].tool != self.tool:
+            raise ValueError(f"{name} carries a {ROBOTS[name].tool}, this session a {self.tool}; restart with --tool {ROBOTS[name].tool}")
+        self.stop_robot(reason=f"robot changed to {name}")
+        self.robot.forget()
+        self.robot_name = name
+        self._robot_model = None
+        with self.session.lock:
+            self.session.state.robot = name
+            self.session.update("robot_chosen", robot=name)
+        self.robot.draw()
+        if self.session.state.plan is not None and self.session.state.targets:
+            self.plan.rebuild()
+            self.plan_changed()
+        self.refresh("robot")
 
     def image_from_head_for_robot(self) -> np.ndarray | None:
         return self.registration.image_from_head()
@@ -225,14 +334,15 @@ class StimnavApp:
         self.plan_changed()
         self.targets_changed()
 
-    def build_plan(self) -> None:
-        self.plan.build()
+    def build_plan(self, grid=None, path=None) -> None:
+        self.plan.build(grid=grid, path=path)
         self.plan_changed()
 
     def plan_changed(self) -> None:
         sel = self.session.state.selected
         pose = self.plan.pose_for(sel) if sel else None
         self.tool_scene.show_planned(None if pose is None else np.asarray(pose.image_from_tool, float))
+        self.target_scene.show_plan_extras(self.plan.plan)
         self.refresh("plan")
 
     def predicted_tre(self) -> dict[str, float]:
@@ -250,17 +360,41 @@ class StimnavApp:
 
     # --- the room: pointer, tracker, head --------------------------------------------------
     def pointer_description(self) -> str:
-        return "simulated pointer (tracker noise from robots.tracker_sim, 1 mm placement error)"
+        return self.pointer.describe()
+
+    def use_pointer(self, source: str, address: str = "127.0.0.1:18944") -> None:
+        """Take landmark touches from the simulated room or from a tracker over OpenIGTLink."""
+        from app.pointer import IgtlPointer, SimulatedPointer
+
+        if source == "simulated":
+            new = SimulatedPointer(self.room, self.registration.now)
+        elif source == "openigtlink":
+            host, sep, port = address.strip().rpartition(":")
+            if not sep or not port.isdigit():
+                raise ValueError(f"tracker address {address!r}: write HOST:PORT, e.g. 127.0.0.1:18944")
+            new = IgtlPointer(host or "127.0.0.1", int(port))
+        else:
+            raise ValueError(f"pointer source {source!r}: use simulated or openigtlink")
+        old, self.pointer = self.pointer, new
+        old.close()
+        with self.session.lock:
+            self.session.state.registration.source = new.kind
+            self.session.update("pointer_source", source=new.kind, description=new.describe())
+        self.refresh("registration")
 
     def pointer_tip_head(self, name: str, point_image_mm) -> np.ndarray:
         """Touch a landmark: the pointer tip in the head-marker frame, as the tracker reports it."""
-        return self.room.touch(self.registration.now(), point_image_mm)
+        return self.pointer.touch(point_image_mm)
 
     def scalp_points_head(self, n: int) -> np.ndarray:
-        return self.room.digitise_scalp(self.registration.now(), n)
+        return self.pointer.scalp_points(n)
 
     def registration_changed(self) -> None:
-        self.refresh("registration", "targets")
+        if self.session.state.plan is not None and self.session.state.targets:
+            self.plan.rebuild()  # reachability is relative to the registered head
+            self.plan_changed()
+        self.robot.draw(self.robot.q)  # the robot's place in the image follows the registration
+        self.refresh("registration", "targets", "robot")
 
     # --- clicks -------------------------------------------------------------------------
     def _on_click(self, event) -> None:

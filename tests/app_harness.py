@@ -58,9 +58,11 @@ def start_app(tmp_dir: Path, **kw):
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    a = start_app(tmp_path_factory.mktemp("app"))
+    # Robot runs at 3x real time: a closed loop (~7 simulated seconds) takes ~2.5 s here.
+    a = start_app(tmp_path_factory.mktemp("app"), sim_speed=3.0)
     yield a
     a.stop()
+    assert a.internal_errors == [], a.internal_errors  # no bug was papered over during the tests
 
 
 def open_page(browser, app, n_expected: int, record_ws: bool = False):
@@ -176,3 +178,20 @@ def wait_notification(page, text: str, timeout_ms: float = 20000):
     loc = page.get_by_text(text).first
     loc.wait_for(timeout=timeout_ms)
     return loc
+
+
+# Timestamps every message batch the page's viser client hands to the scene: the client reads
+# the websocket in a worker (decoding there), which posts each received frame to the page.
+# A test can wait for "n more" as an event and measure delivery in the browser itself.
+WS_CLOCK_JS = """
+(() => {
+  window.__wsTimes = [];
+  const Orig = window.Worker;
+  window.Worker = function (...args) {
+    const w = new Orig(...args);
+    w.addEventListener('message', () => window.__wsTimes.push(performance.now()));
+    return w;
+  };
+  window.Worker.prototype = Orig.prototype;
+})();
+"""

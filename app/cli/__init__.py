@@ -21,8 +21,8 @@ SUBCOMMAND_MODULES = [
     "plan",
     "export",
     "robot",
-    "serve",
     "teleop",
+    "serve",
     "simulate",
 ]
 
