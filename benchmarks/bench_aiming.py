@@ -41,8 +41,8 @@ def main() -> None:
     op = Operator(seed=0)
     print(f"one manual trial (60 s):    {fmt(per_call(lambda: op.run(P, time_limit_s=60.0)))}")
     t = time.perf_counter()
-    out = kim2016_manual_vs_robot(repetitions=2, operators=5)
-    print(f"kim2016-manual-vs-robot (2 robot visits/target/strategy, 5 operators): {time.perf_counter() - t:.1f} s")
+    out = kim2016_manual_vs_robot(repetitions=5, operators=5)
+    print(f"kim2016-manual-vs-robot (5 robot visits/target/strategy, 5 operators): {time.perf_counter() - t:.1f} s")
     for c in out["conditions"]:
         print(f"  {c['label']:20s} {c['position_mm']:6.2f} mm {c['angle_deg']:6.2f} deg   "
               f"(paper {c['paper_position_mm']} mm / {c['paper_angle_deg']} deg, n = {c['n']})")

@@ -31,6 +31,15 @@ assumptions, and `ASSUMPTIONS` states them in words for the experiment's output)
 - The registration is taken as exact and the head as still (the same for the robot runs),
   so the comparison isolates positioning.
 
+What it gives (seed 0, 5 operators x 4 targets; `python benchmarks/bench_aiming.py`): with
+these defaults the operator reaches the tolerance in every trial, in 24 s on average, so
+the 60 s limit does not bind: 1.6 mm / 1.7 deg, far better than the paper's people, and
+between the open-loop (6.9 mm / 5.4 deg) and closed-loop (0.07 mm / 0.04 deg) robot. The
+paper's pattern (worse with a time limit than without, both several mm and deg) appears
+when the fixing arm shifts the tool by ~4.5 mm / 4.5 deg on tightening and an adjustment
+takes ~6 s (8.5 mm / 5.0 deg at 60 s, 4.3 mm / 3.1 deg without a limit): the experiment
+prints that sweep (`sensitivity`) instead of tuning the defaults to the paper.
+
 Pure numpy (robots/ does not import planning/): the error split below mirrors
 `planning.aiming.aiming_errors` and is tested against it.
 """
@@ -341,7 +350,7 @@ LABELS = {"manual-60s": "manual, ~1 min", "manual-no-limit": "manual, no limit",
           "closed-loop": "robot closed loop"}
 
 
-def kim2016_manual_vs_robot(robot=None, repetitions: int = 2, operators: int = 5, seed: int = 0,
+def kim2016_manual_vs_robot(robot=None, repetitions: int = 5, operators: int = 5, seed: int = 0,
                             time_limit_s: float = 60.0, model: OperatorModel | None = None) -> dict:
     """Manual positioning (the operator model above, with a time limit and without) against
     the kim2016 robot in open loop and closed loop (`robots.experiments.kim2016_fig9`, the
@@ -393,7 +402,20 @@ def kim2016_manual_vs_robot(robot=None, repetitions: int = 2, operators: int = 5
         "manual_trials": {k: [t.summary() for t in v] for k, v in manual.items()},
         "robot_targets": robot_out["targets"],
         "sensitivity": manual_sensitivity(targets, model, seed, operators, time_limit_s),
+        "note": _note(summary, time_limit_s),
     }
+
+
+def _note(summary: dict, time_limit_s: float) -> str:
+    m = summary["manual-60s"]
+    tt = m["time_to_tolerance_s"]
+    reach = f"{m['reached_tolerance_fraction']:.0%} of the trials"
+    when = "" if tt["mean"] is None else f" (mean time to tolerance {tt['mean']:.0f} s)"
+    return (f"The modelled operator reached the navigator's tolerance within {time_limit_s:g} s in {reach}{when}; "
+            f"Kim & Lee's operators ended at 7.1 mm / 6.0 deg (~1 min) and 4.3 mm / 5.5 deg (no limit). "
+            "'sensitivity' shows the manual errors as the fixing arm's shift on tightening and the time per "
+            "adjustment grow: those two, not the tremor or the tracker, decide how far manual positioning falls "
+            "behind the closed-loop robot.")
 
 
 def manual_sensitivity(targets: Mapping[str, np.ndarray], model: OperatorModel | None = None, seed: int = 0,

@@ -171,7 +171,7 @@ def _simulate(args: argparse.Namespace) -> int:
                    "targets": rows, "summary": {strategy: X.summarise(rows, X.event_dicts(room))}}
         elif exp == "kim2016-manual-vs-robot":  # robots/manual.py (issue 9)
             from robots.manual import kim2016_manual_vs_robot
-            out = kim2016_manual_vs_robot(robot, repetitions=args.repetitions or 2, seed=args.seed)
+            out = kim2016_manual_vs_robot(robot, repetitions=args.repetitions or 5, seed=args.seed)
         elif exp == "kim2016-fig9":
             out = X.kim2016_fig9(robot, repetitions=args.repetitions or 25, seed=args.seed, record=record,
                                  head_motion=args.head_motion or "none")
