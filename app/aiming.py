@@ -43,7 +43,7 @@ class Frame:
 @dataclass
 class Trial:
     started_s: float
-    start_pose: np.ndarray
+    start_pose: np.ndarray | None
     time_to_tolerance_s: float | None = None
     finished_s: float | None = None
     final: dict = field(default_factory=dict)
@@ -84,6 +84,8 @@ class AimingController:
         self.panels: list = []
         self.images: dict[str, np.ndarray] = {}
         self._override: tuple[np.ndarray, np.ndarray] | None = None
+        self.client = None  # robots.igtl.TrackerClient when a real tracker (PLUS) drives the view
+        self.max_age_s = 0.2
         self._ticks = 0
         self.reslice_version = 0
         self.handle = None
@@ -174,6 +176,32 @@ class AimingController:
 
                 set_pose(self.handle, T)
 
+    # --- a real tracker over OpenIGTLink -------------------------------------------------------
+    def use_tracker_client(self, client, max_age_s: float = 0.2) -> None:
+        """Measure the tool and head markers from an OpenIGTLink source (PLUS Server's
+        `ToolToTracker` and `HeadMarkerToTracker`, i.e. tracker_from_tool with the tool's
+        calibration applied by the server) instead of the simulated hand; None: back to the
+        simulation. Poses older than `max_age_s` count as not seen."""
+        if not (max_age_s > 0):
+            raise ValueError(f"max_age_s must be positive (got {max_age_s})")
+        with self.lock:
+            old, self.client, self.max_age_s = self.client, client, float(max_age_s)
+            if self.handle is not None:
+                self.handle.visible = client is None  # nothing to drag when a real tool is tracked
+        if old is not None and old is not client:
+            old.close()
+
+    def _measure_client(self, t: float):
+        from robots.tracking import HEAD, TOOL, device_name
+
+        out = {}
+        for name in (HEAD, TOOL):
+            dev = device_name(name)
+            m = self.client.latest(dev)
+            if m is not None and m.valid and not self.client.is_stale(dev, self.max_age_s):
+                out[name] = m
+        return out
+
     # --- measuring ------------------------------------------------------------------------
     def image_from_head(self) -> tuple[np.ndarray, bool]:
         """(image_from_head, registered?): the registration's, else the simulator's truth."""
@@ -191,12 +219,15 @@ class AimingController:
         with self.lock:
             hand = None if self.hand_pose is None else self.hand_pose.copy()
             plan = self.planned()
-        room = self.app.room
-        truth = {HEAD: room.tracker_from_head(t)}
-        if hand is not None:
-            truth[TOOL] = room.tracker_from_image(t) @ hand
-        with self.lock:  # one camera: frames from the loop and from a button never interleave
-            meas = {m.name: m for m in self.tracker.measure(t, truth)}
+        if self.client is not None:
+            meas = self._measure_client(t)
+        else:
+            room = self.app.room
+            truth = {HEAD: room.tracker_from_head(t)}
+            if hand is not None:
+                truth[TOOL] = room.tracker_from_image(t) @ hand
+            with self.lock:  # one camera: frames from the loop and from a button never interleave
+                meas = {m.name: m for m in self.tracker.measure(t, truth)}
         i_from_h, _ = self.image_from_head()
         live = None
         mh, mt = meas.get(HEAD), meas.get(TOOL)
@@ -283,8 +314,12 @@ class AimingController:
         if plan is None:
             raise ValueError("no planned pose: select a target and plan tool poses first")
         self.ensure_handle()
-        start = self._start_pose(plan[0])
-        self.move_hand(start)
+        if self.client is None:  # simulation: the tool starts roughly placed
+            start = self._start_pose(plan[0])
+            self.move_hand(start)
+        else:  # a real tool is wherever the operator holds it
+            f = self.frame
+            start = None if f is None else f.live
         with self.lock:
             self.trial = Trial(started_s=self.now(), start_pose=start)
         self.app.session.record("aiming_trial_started", start_image_from_tool=start, image_from_tool=plan[0])
@@ -299,11 +334,11 @@ class AimingController:
         plan = self.planned()
         if plan is None or f.errors is None:
             raise ValueError("the tool is not measured against a plan now; cannot finish the trial")
-        truth = aiming_errors(plan[0], self.hand_pose, plan[1], self.tolerance)
         tr.finished_s = f.t
         tr.final = {
             "measured": _rounded(f.errors),
-            "true": _rounded(truth),  # simulation only: the hand's real pose, never shown while aiming
+            # simulation only: the hand's real pose, never shown while aiming
+            "true": None if self.client is not None else _rounded(aiming_errors(plan[0], self.hand_pose, plan[1], self.tolerance)),
         }
         with self.lock:
             self.trial = None

@@ -113,3 +113,51 @@ def test_bullseye_colour_follows_on_target():
     assert tuple(off[c + 4, int(round(c + 8 * s))]) == (40, 90, 240)
     assert tuple(on[c + 4, c]) == (40, 90, 240)
     assert tuple(off[c + 4, c]) != (40, 90, 240)
+
+
+def test_openigtlink_source_drives_the_errors(app, ctl):
+    """A PLUS-like server publishes ToolToTracker and HeadMarkerToTracker: the view measures
+    those poses (not the simulated hand)."""
+    import time as _time
+
+    from robots.igtl import TrackerClient, TrackerPublisher
+    from robots.tracking import HEAD, TOOL, Measurement
+
+    P, target = ctl.planned()
+    i_from_h, _ = ctl.image_from_head()
+    tracker_from_head = make_pose(exp_so3(np.array([3.0, 0.1, 0.0])), np.array([20.0, -50.0, 1200.0]))
+    live = P @ make_pose(exp_so3(np.array([0.0, math.radians(5.0), 0.0])), np.array([2.0, -1.0, 0.5]))
+    tracker_from_tool = tracker_from_head @ invert(i_from_h) @ live
+    with TrackerPublisher(port=0) as pub:
+        client = TrackerClient(port=pub.port)
+        try:
+            ctl.use_tracker_client(client, max_age_s=5.0)
+            assert pub.wait_for_clients(1, 5.0)
+            ctl.move_hand(P)  # the simulated hand is on target, but it is not what is measured now
+            pub.publish([Measurement(1.0, HEAD, tracker_from_head, True), Measurement(1.0, TOOL, tracker_from_tool, True)])
+            assert client.wait_for("ToolToTracker", 5.0) is not None and client.wait_for("HeadMarkerToTracker", 5.0) is not None
+            f = ctl.measure()
+            want = aiming_errors(P, live, target, ctl.tolerance)
+            assert f.errors is not None
+            assert f.errors.tilt_deg == pytest.approx(want.tilt_deg, abs=1e-4)
+            assert f.errors.scalp_x_mm == pytest.approx(2.0, abs=1e-3) and f.errors.depth_mm == pytest.approx(0.5, abs=1e-3)
+            # the tool marker goes away: not measured, no errors shown
+            pub.publish([Measurement(2.0, TOOL, None, False)])
+            t0 = _time.monotonic()
+            while ctl.measure().errors is not None:
+                assert _time.monotonic() - t0 < 5.0, "an invalid tool pose still shows errors"
+                _time.sleep(0.01)
+        finally:
+            ctl.use_tracker_client(None)
+    assert ctl.client is None
+
+
+def test_host_port_parsing():
+    from app.panels.aiming import parse_host_port
+
+    assert parse_host_port("10.0.0.2:18944") == ("10.0.0.2", 18944)
+    assert parse_host_port("18945") == ("127.0.0.1", 18945)
+    with pytest.raises(ValueError, match="host:port"):
+        parse_host_port("plus-server")
+    with pytest.raises(ValueError, match="TCP port"):
+        parse_host_port("localhost:70000")

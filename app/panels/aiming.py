@@ -60,6 +60,11 @@ class AimingPanel:
             self.start = ui.on(gui.add_button("Start trial (tool placed roughly)"), self._start)
             self.finish = ui.on(gui.add_button("Finish trial (record errors)", color="green"), self._finish)
             self.trials = gui.add_markdown("")
+            with gui.add_folder("Tracker source", expand_by_default=False):
+                self.source = gui.add_markdown("")
+                self.igtl = gui.add_text("OpenIGTLink server", "127.0.0.1:18944", hint="PLUS Server / 3D Slicer: ToolToTracker and HeadMarkerToTracker")
+                self.connect = ui.on(gui.add_button("Connect tracker (OpenIGTLink)"), self._connect)
+                self.simulate = ui.on(gui.add_button("Use the simulated hand", color="gray"), self._simulate)
             with gui.add_folder("MRI along the tool axis", expand_by_default=True):
                 blank = np.zeros((101, 101, 3), np.uint8)
                 self.reslice = {
@@ -113,6 +118,18 @@ class AimingPanel:
         tt = s["time_to_tolerance_s"]
         self.ui.notify("Trial recorded", f"{'reached tolerance in %.1f s' % tt if tt is not None else 'tolerance not reached'}; "
                        f"final (measured) {s['measured']['position_mm']:.1f} mm / {s['measured']['angle_deg']:.1f}°", color="green")
+        self.app.refresh("aiming")
+
+    def _connect(self, event) -> None:
+        from robots.igtl import TrackerClient
+
+        host, port = parse_host_port(self.igtl.value)
+        self.ctl.use_tracker_client(TrackerClient(host, port))
+        self.ui.notify("Tracker", f"reading OpenIGTLink from {host}:{port}; the view follows ToolToTracker once it arrives", seconds=5)
+        self.app.refresh("aiming")
+
+    def _simulate(self, event) -> None:
+        self.ctl.use_tracker_client(None)
         self.app.refresh("aiming")
 
     def _compare(self, event) -> None:
@@ -169,9 +186,26 @@ class AimingPanel:
                 s = tr.summary()
                 tt = "—" if s["time_to_tolerance_s"] is None else f"{s['time_to_tolerance_s']:.1f} s"
                 m, t = s["measured"], s["true"]
-                lines.append(f"| {i} | {tt} | {m['position_mm']:.1f} mm / {m['angle_deg']:.1f}° | {t['position_mm']:.1f} mm / {t['angle_deg']:.1f}° |")
+                true = "—" if t is None else f"{t['position_mm']:.1f} mm / {t['angle_deg']:.1f}°"
+                lines.append(f"| {i} | {tt} | {m['position_mm']:.1f} mm / {m['angle_deg']:.1f}° | {true} |")
             self.trials.content = "\n".join(lines)
         self.finish.disabled = False
+        c = self.ctl.client
+        self.source.content = ("Simulated hand: drag the handle in the 3D view; the simulated tracker (0.25 mm RMS) measures it."
+                               if c is None else f"OpenIGTLink {c.host}:{c.port} ({'connected' if c.connected else 'not connected yet'}).")
+
+
+def parse_host_port(text: str) -> tuple[str, int]:
+    """'host:port' (or just a port) to (host, port); bad input raises ValueError naming the fix."""
+    t = text.strip()
+    host, _, port = t.rpartition(":") if ":" in t else ("127.0.0.1", "", t)
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"{text!r} is not host:port (e.g. 127.0.0.1:18944, PLUS Server's default)") from None
+    if not 0 < p < 65536:
+        raise ValueError(f"port {p} is not a TCP port (1-65535)")
+    return host or "127.0.0.1", p
 
 
 def _state_html(e, registered: bool, measured: bool = False, planned: bool = False) -> str:
