@@ -46,6 +46,7 @@ def page_ui(aim_app, browser):
     page = ctx.new_page()
     page.goto(aim_app.url)
     ui = aim_app.wait_clients(1)[0]
+    page.get_by_role("tab", name="Aiming").click()  # next to the MRI slices, in the left panel
     page.locator("#aiming-state").wait_for()
     page.wait_for_function("n => !!(window.__viserMutable && window.__viserMutable.nodeRefFromName[n])", arg="/aiming/hand")
     wait_camera(ui.client)
@@ -61,6 +62,16 @@ def _ctl(app):
 
 def _wait_state(page, state: str, timeout_ms: float = 15000) -> None:
     page.wait_for_function("s => document.querySelector('#aiming-state')?.dataset.state === s", arg=state, timeout=timeout_ms)
+
+
+def _screen(page, ui, point_mm) -> tuple[float, float]:
+    """Page coordinates (CSS px) of a world point. The camera reports its render size, which
+    viser lowers below the canvas's CSS size when frames are slow (adaptive resolution), so
+    the projection is scaled to the canvas as laid out."""
+    left, top, w, h = canvas_rect(page)
+    u, v = project(ui.client, point_mm)
+    cam = ui.client.camera
+    return left + u * w / cam.image_width, top + v * h / cam.image_height
 
 
 def _look_down_the_tool(page, ui, planned: np.ndarray) -> None:
@@ -93,13 +104,12 @@ def test_mouse_drag_of_the_handle_brings_the_tool_on_target(aim_app, page_ui):
     # Grab the handle's x arrow near its tip and drag it to where that point must go.
     grab = hand[:3, 3] + 0.85 * HANDLE_SCALE_MM * hand[:3, 0]
     dest = grab - offset * hand[:3, 0]
-    left, top, _, _ = canvas_rect(page)
-    u0, v0 = project(ui.client, grab)
-    u1, v1 = project(ui.client, dest)
+    u0, v0 = _screen(page, ui, grab)
+    u1, v1 = _screen(page, ui, dest)
     assert np.hypot(u1 - u0, v1 - v0) > 15, "the drag must be long enough on screen to mean something"
-    page.mouse.move(left + u0, top + v0)
+    page.mouse.move(u0, v0)
     page.mouse.down()
-    page.mouse.move(left + u1, top + v1, steps=4)
+    page.mouse.move(u1, v1, steps=4)
     page.mouse.up()
     t3 = time.perf_counter()
     _wait_state(page, "on")

@@ -50,7 +50,11 @@ class AimingPanel:
         self.ctl = AimingController.of(app)
         self._last_state: bool | None = None
         self._beeps = 0
-        with gui.add_folder("Aiming (hand-held tool)", expand_by_default=True):
+        # A tab next to the MRI slices in the left 2-D panel, so the bullseye and the 3-D view
+        # are seen together; without that panel, a folder in the main panel.
+        host = getattr(getattr(ui, "view", None), "panel", None)
+        where = host.add_tab("Aiming") if host is not None else gui.add_folder("Aiming (hand-held tool)", expand_by_default=True)
+        with where:
             self.state = gui.add_html(_state_html(None, False))
             self.readout = gui.add_html("")
             img = self.ctl.images.get("bullseye")
