@@ -32,6 +32,7 @@ class RunSeries:
     def __len__(self) -> int:
         return len(self._data["t"])
 
-    def arrays(self) -> dict[str, np.ndarray]:
+    def arrays(self, last: int = 1500) -> dict[str, np.ndarray]:
+        """The newest `last` samples (2.5 min at 10 Hz): what the page plots."""
         with self.lock:
-            return {k: np.asarray(v, float) for k, v in self._data.items()}
+            return {k: np.asarray(v[-last:], float) for k, v in self._data.items()}

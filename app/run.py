@@ -285,7 +285,9 @@ class RobotRun:
             "measured_mm": None if meas is None else meas.position_mm, "measured_deg": None if meas is None else meas.angle_deg,
             "force_n": float(r.ctx.force_n),
         }
-        self.series.add(r.t, pos.position_mm, pos.angle_deg, float(r.ctx.force_n) if r.contact_enabled else None)
+        if r.t - getattr(self, "_t_series", -1.0) >= 0.1:  # 10 Hz is plenty for the plots
+            self._t_series = r.t
+            self.series.add(r.t, pos.position_mm, pos.angle_deg, float(r.ctx.force_n) if r.contact_enabled else None)
 
     def _measured(self, T_target: np.ndarray, n: int = 30) -> Errors | None:
         ctx = self.room.ctx
