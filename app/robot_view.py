@@ -30,5 +30,4 @@ class RobotView:
         self.view.update_cfg(np.array([cfg.get(n, 0.0) for n in self._names]))
 
     def remove(self) -> None:
-        self.view.remove()
-        self.root.remove()
+        self.root.remove()  # takes every link node under /robot with it

@@ -226,3 +226,22 @@ def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
 
     rec = read_record(runs[0])
     assert {"command", "supervisor"} <= set(rec.kinds())
+
+
+def test_switching_robot_keeps_the_tool_and_redoes_reach(tmp_path):
+    a = StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s"))
+    try:
+        for name in a.subject.landmarks:
+            a.registration.acquire(name)
+        a.registration.fit()
+        a.session.add_target([-40.0, -20.0, 60.0], "cortex")
+        a.build_plan()
+        assert a.plan.plan.poses[0].reach.robot == "kim2016"
+        with pytest.raises(ValueError, match="carries a coil"):
+            a.set_robot("zorn2012")
+        a.set_robot("najafi2009")
+        assert a.robot_name == "najafi2009" and a.session.state.robot == "najafi2009"
+        assert a.plan.plan.poses[0].reach.robot == "najafi2009"
+        assert a.internal_errors == []
+    finally:
+        a.stop()
