@@ -22,6 +22,7 @@ SUBCOMMAND_MODULES = [
     "export",
     "robot",
     "teleop",
+    "simulate",
     "serve",
 ]
 
