@@ -22,8 +22,8 @@ SUBCOMMAND_MODULES = [
     "export",
     "robot",
     "teleop",
-    "serve",
     "simulate",
+    "serve",
 ]
 
 EXIT_USAGE = 2
