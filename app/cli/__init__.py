@@ -23,6 +23,7 @@ SUBCOMMAND_MODULES = [
     "robot",
     "teleop",
     "simulate",
+    "serve",
 ]
 
 EXIT_USAGE = 2
