@@ -114,3 +114,17 @@ def test_record_survives_sigkill(tmp_path):
     assert np.asarray(cmds[-1]["data"]["q"]).shape == (7,)
     ts = [e["t"] for e in r.entries if e["kind"] == "state"]
     assert ts == sorted(ts)
+
+
+def test_robot_defaults_to_the_experiments_or_the_plans(tmp_path):
+    # The experiment names its robot; a plan's tool picks the robot that suits it.
+    r = run_cli("simulate", "--experiment", "zorn2012-table1", "--targets", "1", "--json")
+    assert r.returncode == 0, r.stderr
+    assert r.json()["robot"] == "zorn2012"
+    t = tmp_path / "targets.csv"
+    t.write_text("name,x,y,z\nM1,-38,-20,58\n")
+    plan = tmp_path / "plan.json"
+    assert run_cli("plan", "--subject", "colin27", "--targets", t, "--tool", "transducer", "--out", plan).returncode == 0
+    r = run_cli("simulate", "--plan", plan, "--json")
+    assert r.returncode == 0, r.stderr
+    assert r.json()["robot"] == "kim2016"

@@ -24,7 +24,8 @@ HEAD_MOTIONS = ("none", "drift", "shift", "jump", "oscillation")
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("simulate", help="run a plan or a seed experiment in the simulated room",
                               description=__doc__.splitlines()[0])
-    p.add_argument("--robot", required=True, help="robot name (kim2016, zorn2012, najafi2009)")
+    p.add_argument("--robot", help="robot name (kim2016, zorn2012, najafi2009); default: the experiment's "
+                   "robot, or for a plan the robot that suits its tool (coil: zorn2012, transducer: kim2016)")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--plan", type=Path, help="plan file (JSON) whose poses to visit")
     src.add_argument("--experiment", choices=EXPERIMENTS)
@@ -126,6 +127,15 @@ def _print_table(out: dict) -> None:
         print(f"stop: {out['stop']}")
 
 
+def _default_robot(args: argparse.Namespace) -> str:
+    exp = args.experiment
+    if exp is not None:
+        return "kim2016" if exp.startswith("kim2016") else "zorn2012"
+    from planning.plan import load_plan
+
+    return {"coil": "zorn2012", "transducer": "kim2016"}[load_plan(args.plan).tool.type]
+
+
 def _simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -134,7 +144,7 @@ def _simulate(args: argparse.Namespace) -> int:
     from robots.record import SessionRecord
     from robots.registry import get_robot
 
-    robot = get_robot(args.robot)
+    robot = get_robot(args.robot or _default_robot(args))
     for name in ("targets", "repetitions"):
         v = getattr(args, name)
         if v is not None and v < 1:
