@@ -105,12 +105,7 @@ def main() -> None:
                 if not env:
                     r, ticks = stream_rate(browser, app)
                     print(f"pose stream delivered to the browser: {r:.1f} Hz (live loop ran at {ticks:.1f} Hz, target 60 Hz)")
-                    try:
-                        import robots.controllers  # noqa: F401
-                    except ImportError:
-                        print("robot-run stream: skipped (robots.controllers not available)")
-                    else:
-                        print(f"pose stream during a robot run (following the head): {run_stream_rate(browser, app):.1f} Hz")
+                    print(f"pose stream during a robot run (following the head): {run_stream_rate(browser, app):.1f} Hz")
             finally:
                 app.stop()
         browser.close()

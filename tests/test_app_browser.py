@@ -286,7 +286,6 @@ def _notification_number(page, title: str, label: str) -> float:
 
 
 def test_open_loop_then_closed_loop_brings_the_error_below_0p2_mm(app, browser):
-    pytest.importorskip("robots.controllers", reason="robots' controllers are not on this branch yet")
     target = _ensure_registered_and_planned(app)
     page, ui, _ = open_page(browser, app, 1)
     page.get_by_text("Robot", exact=True).first.click()

@@ -178,7 +178,6 @@ def _until(pred, timeout: float = 30.0) -> None:
 
 
 def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
-    pytest.importorskip("robots.controllers", reason="robots' controllers are not on this branch yet")
     a = StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s", sim_speed=20.0))
     try:
         with pytest.raises(ValueError, match="Plan tool poses"):
