@@ -190,8 +190,6 @@ def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
             a.registration.acquire(name)
         a.registration.fit()
         a.run.start("open_loop", "T1")
-        with pytest.raises(ValueError, match="busy"):
-            a.run.start("closed_loop", "T1")
         _until(lambda: a.run.done)
         opened = a.run.summary[-1]
         a.run.start("closed_loop", "T1")
@@ -207,6 +205,8 @@ def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
         assert st["tool"] is not None and np.linalg.norm(st["tool"][:3, 3] - [-40.0, -20.0, 60.0]) < 1.5
         # STOP from anyone: the supervisor holds; nothing moves until reset.
         a.run.start("follow_head", "T1")
+        with pytest.raises(ValueError, match="busy"):  # following never ends by itself
+            a.run.start("closed_loop", "T1")
         _until(lambda: a.run.room.t > closed["t"] + 0.5)
         a.stop_robot("test stop")
         assert a.run.state()["state"] == "stopped" and a.run.done
