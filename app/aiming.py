@@ -25,6 +25,8 @@ from planning.aiming import AimingErrors, AimingTolerance, aiming_errors
 
 TICK_S = 1.0 / 10.0  # errors, readouts and the bullseye (the 3-D tool pose streams at 60 Hz)
 RESLICE_EVERY = 3  # ticks per MRI reslice (~3 Hz)
+IDLE_AFTER_S = 5.0  # the view updates at full rate this long after the tool last moved
+IDLE_EVERY = 10  # ticks per update while idle (1 Hz)
 
 
 @dataclass
@@ -87,12 +89,14 @@ class AimingController:
         self.client = None  # robots.igtl.TrackerClient when a real tracker (PLUS) drives the view
         self.max_age_s = 0.2
         self._ticks = 0
+        self._last_move = -1e9
         self.reslice_version = 0
         self.handle = None
         self._axes = {}
         self.app.live.every(TICK_S, self.tick)
         self.app.server.on_client_disconnect(self._drop_client)
-        self.app.pose_source = self.live_pose
+        if self.app.pose_source is None:  # the hand-held tool is the live tool unless a script drives it
+            self.app.pose_source = self.live_pose
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -171,6 +175,7 @@ class AimingController:
             raise ValueError("the hand pose must be a finite 4x4 matrix")
         with self.lock:
             self.hand_pose = T.copy()
+            self._last_move = time.monotonic()
             if not from_user and self.handle is not None:
                 from app.scene import set_pose
 
@@ -263,9 +268,14 @@ class AimingController:
             panels = list(self.panels)
         if not panels:
             return
+        self._ticks += 1
+        # Idle (nobody moving the tool, no trial, no real tracker): refresh at 1 Hz so the view
+        # stays current without taking the live loop's time from the robot and pose streams.
+        busy = self.trial is not None or self.client is not None or time.monotonic() - self._last_move < IDLE_AFTER_S
+        if not busy and self._ticks % IDLE_EVERY != 1:
+            return
         self.ensure_handle()
         f = self.measure()
-        self._ticks += 1
         self._draw(f, reslice=(self._ticks % RESLICE_EVERY == 1) or "reslice_x" not in self.images)
         for p in panels:
             try:

@@ -20,24 +20,12 @@ HANDLE_SCALE_MM = 45.0  # app.aiming: the transform handle's arrow length
 
 @pytest.fixture(scope="module")
 def aim_app(tmp_path_factory):
-    import app.panels as panels
-
-    base = panels.extra_panels
-
-    def with_aiming():  # the coordinator's one-line wiring, done here for the test
-        from app.panels.aiming import AimingPanel
-
-        return base() + [AimingPanel]
-
-    mp = pytest.MonkeyPatch()
-    mp.setattr(panels, "extra_panels", with_aiming)
     a = start_app(tmp_path_factory.mktemp("aim"))
     a.session.add_target(np.array([-40.0, -20.0, 60.0]), surface="cortex")
     a.targets_changed()
     a.build_plan()
     yield a
     a.stop()
-    mp.undo()
 
 
 @pytest.fixture(scope="module")

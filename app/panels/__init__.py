@@ -6,7 +6,8 @@ from __future__ import annotations
 def extra_panels() -> list:
     """Panel classes beyond header/view/targets, each built only if its rooms are present."""
     from app.panels.registration import RegistrationPanel
+    from app.panels.aiming import AimingPanel
     from app.panels.robot import RobotPanel
 
-    panels: list = [RegistrationPanel, RobotPanel]
+    panels: list = [RegistrationPanel, RobotPanel, AimingPanel]
     return panels
