@@ -10,6 +10,8 @@ restart on the same folder resumes the session.
 
 from __future__ import annotations
 
+from app.jsonio import json_default
+
 import json
 import os
 import threading
@@ -144,7 +146,7 @@ class Session:
             if self._record_file.closed:  # the server is shutting down; nothing to acknowledge
                 return -1
             self._seq += 1
-            line = json.dumps({"seq": self._seq, "t": time.time(), "kind": kind, **data}, default=_json_default)
+            line = json.dumps({"seq": self._seq, "t": time.time(), "kind": kind, **data}, default=json_default)
             self._record_file.write(line + "\n")
             self._record_file.flush()
             os.fsync(self._record_file.fileno())
@@ -281,11 +283,3 @@ def _finite3(p, what: str) -> list[float]:
     return [float(x) for x in a]
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    if hasattr(o, "model_dump"):
-        return o.model_dump(mode="json")
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

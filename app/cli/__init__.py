@@ -7,6 +7,8 @@ code 2, never a traceback.
 
 from __future__ import annotations
 
+from app.jsonio import json_default
+
 import argparse
 import importlib
 import json
@@ -49,19 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def print_json(obj: Any) -> None:
     """One JSON object on stdout (numpy arrays and scalars become lists and numbers)."""
-    sys.stdout.write(json.dumps(obj, default=_json_default) + "\n")
+    sys.stdout.write(json.dumps(obj, default=json_default) + "\n")
 
 
-def _json_default(o: Any) -> Any:
-    import numpy as np
-
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    if hasattr(o, "model_dump"):
-        return o.model_dump(mode="json")
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
