@@ -48,9 +48,18 @@ class Component(ABC):
         """(translation in mm, rotation vector in rad), both in the tracker frame."""
 
 
+def _frozen_zeros() -> np.ndarray:
+    z = np.zeros(3)
+    z.flags.writeable = False  # shared by every call: a caller must not add into it
+    return z
+
+
+_ZERO = _frozen_zeros()
+
+
 class Still(Component):
     def at(self, t):
-        return np.zeros(3), np.zeros(3)
+        return _ZERO, _ZERO
 
 
 class SeatedDrift(Component):
@@ -84,9 +93,10 @@ class SeatedDrift(Component):
         self.phase = rng.uniform(0.0, 2.0 * math.pi, (n_components, 6))
         self.scale = np.array([position_sd_mm] * 3 + [math.radians(rotation_sd_deg)] * 3)
         self._at_zero = self.weights @ np.cos(self.phase)
+        self._omega_col = self.omega[:, None]
 
     def at(self, t):
-        v = self.scale * (self.weights @ np.cos(np.multiply.outer(self.omega, t)[:, None] + self.phase) - self._at_zero)
+        v = self.scale * (self.weights @ np.cos(self._omega_col * t + self.phase) - self._at_zero)
         return v[:3], v[3:]
 
 
@@ -165,23 +175,42 @@ class HeadMotion:
         self.tracker_from_head0 = T0
         self.components = list(components) or [Still()]
         self.pivot_tracker = (T0 @ np.append(np.asarray(pivot_head_mm, float), 1.0))[:3]
+        self._p0_from_pivot = T0[:3, 3] - self.pivot_tracker
+
+    def _sum(self, t: float) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(sum of the translations, product of the rotations), None for none (a still head
+        or no rotation: the common cases skip the matrix work)."""
+        d = R = None
+        for c in self.components:
+            dc, rc = c.at(t)
+            if dc.any():
+                d = dc if d is None else d + dc
+            if rc.any():
+                R = exp_so3(rc) if R is None else exp_so3(rc) @ R
+        return d, R
 
     def motion(self, t: float) -> np.ndarray:
         """The rigid motion (tracker frame) that takes the head from its t = 0 pose to t."""
-        d = np.zeros(3)
-        R = np.eye(3)
-        for c in self.components:
-            dc, rc = c.at(t)
-            d = d + dc
-            if rc.any():
-                R = exp_so3(rc) @ R
+        d, R = self._sum(t)
         M = np.eye(4)
-        M[:3, :3] = R
-        M[:3, 3] = self.pivot_tracker - R @ self.pivot_tracker + d
+        if R is not None:
+            M[:3, :3] = R
+            M[:3, 3] = self.pivot_tracker - R @ self.pivot_tracker
+        if d is not None:
+            M[:3, 3] += d
         return M
 
     def tracker_from_head(self, t: float) -> np.ndarray:
-        return self.motion(t) @ self.tracker_from_head0
+        # motion(t) @ tracker_from_head0 written out: [R R0, R (p0 - c) + c + d]
+        d, R = self._sum(t)
+        T0 = self.tracker_from_head0
+        out = T0.copy()
+        if R is not None:
+            out[:3, :3] = R @ T0[:3, :3]
+            out[:3, 3] = R @ self._p0_from_pivot + self.pivot_tracker
+        if d is not None:
+            out[:3, 3] += d
+        return out
 
     __call__ = tracker_from_head
 

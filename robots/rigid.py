@@ -34,10 +34,10 @@ def exp_so3(w) -> np.ndarray:
     ])
 
 
-def exp_so3_many(w: np.ndarray) -> np.ndarray:
+def exp_so3_many(w: np.ndarray, vectorised: bool = False) -> np.ndarray:
     """`exp_so3` of each row of an (n, 3) array: (n, 3, 3)."""
     w = np.asarray(w, float)
-    if len(w) <= 8:  # a few markers per frame: the float formula per row beats ~25 numpy calls
+    if len(w) <= 8 and not vectorised:  # a few markers per frame: the float formula per row beats ~25 numpy calls
         return np.array([exp_so3(x) for x in w]).reshape(len(w), 3, 3)
     th2 = np.einsum("ij,ij->i", w, w)
     small = th2 < 1e-12

@@ -170,8 +170,17 @@ class SimulatedTracker:
 
     def __init__(self, config: TrackerConfig | None = None, seed: int | np.random.Generator = 0) -> None:
         self.config = TrackerConfig() if config is None else config
+        # A generator of our own is drawn from in blocks (the same stream as frame by frame); a
+        # generator the caller shares with other models is drawn from per frame, so that the
+        # interleaving with its other users stays what it was.
+        self._own_rng = not isinstance(seed, np.random.Generator)
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         u = self.rng.standard_normal(3)
+        self._z = np.empty((0, 6))  # a block of standard normals, one row per marker and frame
+        self._zi = 0
+        self._zkey: tuple[float, float] | None = None  # the sigmas _zR, _zP were made with
+        self._zR = np.empty((0, 3, 3))
+        self._zP = np.empty((0, 3))
         self.drift_direction = u / np.linalg.norm(u)
         self._period = 1.0 / self.config.rate_hz
         self._next_sample: float | None = None
@@ -189,10 +198,31 @@ class SimulatedTracker:
         return self.config.latency_s + extra
 
     def visible(self, t: float, name: str, tracker_from_marker: np.ndarray) -> bool:
-        if any(d.covers(t, name) for d in self.config.dropouts):
+        drops = self.config.dropouts
+        if drops and any(d.covers(t, name) for d in drops):
             return False
         rule = self.config.occlusion.get(name)
         return rule is None or not rule(tracker_from_marker)
+
+    _BLOCK = 512  # rows of noise drawn at once (256 frames of two markers)
+
+    def _noise(self, n: int, sig_p: float, sig_r: float) -> tuple[np.ndarray, np.ndarray]:
+        """The next n rows of noise as (rotations (n, 3, 3), position offsets (n, 3))."""
+        if not self._own_rng:
+            z = self.rng.standard_normal((n, 6))
+            return exp_so3_many(sig_r * z[:, 3:]), sig_p * z[:, :3]
+        i = self._zi
+        if i + n > len(self._z):
+            self._z = np.concatenate([self._z[i:], self.rng.standard_normal((max(self._BLOCK, n), 6))])
+            self._zkey = None
+            i = 0
+        if self._zkey != (sig_p, sig_r):
+            # the rotations of the whole block in one vectorised pass
+            self._zR = exp_so3_many(sig_r * self._z[:, 3:], vectorised=True)
+            self._zP = sig_p * self._z[:, :3]
+            self._zkey = (sig_p, sig_r)
+        self._zi = i + n
+        return self._zR[i:i + n], self._zP[i:i + n]
 
     def measure(self, t: float, truth: Mapping[str, np.ndarray]) -> list[Measurement]:
         """One frame sampled at time t from the true poses `truth` (name -> tracker_from_marker)."""
@@ -205,12 +235,13 @@ class SimulatedTracker:
         if Ts.shape != (n, 4, 4) or not np.isfinite(Ts).all():
             bad = next(k for k in names if np.shape(truth[k]) != (4, 4) or not np.all(np.isfinite(truth[k])))
             raise ValueError(f"true pose of {bad!r} must be a finite 4x4 matrix")
-        noise = self.rng.standard_normal((n, 6))
-        M = np.empty((n, 4, 4))
-        M[:, :3, :3] = exp_so3_many(cfg.rotation_sigma_rad * noise[:, 3:]) @ Ts[:, :3, :3]
-        M[:, :3, 3] = Ts[:, :3, 3] + cfg.position_sigma_mm * noise[:, :3] + self.drift_mm(t)
+        seen = [self.visible(t, k, Ts[i]) for i, k in enumerate(names)]
+        Rn, Pn = self._noise(n, cfg.position_sigma_mm, cfg.rotation_sigma_rad)
+        M = Ts  # a fresh array: fill it in place
+        M[:, :3, :3] = Rn @ Ts[:, :3, :3]
+        M[:, :3, 3] += Pn + self.drift_mm(t)
         M[:, 3] = (0.0, 0.0, 0.0, 1.0)
-        return [Measurement(t, k, M[i], True) if self.visible(t, k, Ts[i]) else Measurement(t, k, None, False)
+        return [Measurement(t, k, M[i], True) if seen[i] else Measurement(t, k, None, False)
                 for i, k in enumerate(names)]
 
     # --- the camera running in time ---------------------------------------------------
