@@ -96,13 +96,51 @@ def damped_pinv(J: np.ndarray, lam: float = 1e-3) -> np.ndarray:
     return J.T @ np.linalg.inv(J @ J.T + (lam * lam) * np.eye(J.shape[0]))
 
 
+_COLS: dict[tuple[int, ...], np.ndarray] = {}
+
+try:  # numpy's own LAPACK gufunc without np.linalg.solve's wrapper (~4 us a call here)
+    from numpy.linalg._umath_linalg import solve1 as _solve1
+except ImportError:  # pragma: no cover - a numpy without it
+    _solve1 = None
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A^-1 b for a small well-posed system; a failed fast solve is redone by np.linalg.solve,
+    which raises LinAlgError as before."""
+    if _solve1 is not None:
+        x = _solve1(A, b)
+        if math.isfinite(float(x @ x)):
+            return x
+    return np.linalg.solve(A, b)
+
+
 def joint_step(robot, q: np.ndarray, space: TaskSpace, T_target: np.ndarray, T_meas: np.ndarray,
                gain: float = 1.0, lam: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 30's K J^-1 dx on the task's rows and joints; returns (dq, error rows)."""
-    e, M = task_error(space.kind, T_target, T_meas)
-    J = (M @ robot.jacobian(q))[:, list(space.columns)]
+    """Eq. 30's K J^-1 dx on the task's rows and joints; returns (dq, error rows).
+
+    The same as `damped_pinv(M J) @ task_error(...)` with the row map applied by slicing
+    and the pseudo-inverse as one linear solve (this runs every control cycle)."""
+    kind = space.kind
+    Jf = robot.jacobian(q)
+    if kind == "pose" or kind == "tangential":
+        dp = T_target[:3, 3] - T_meas[:3, 3]
+        dw = log_so3(T_target[:3, :3] @ T_meas[:3, :3].T)
+        if kind == "pose":
+            e, Jr = np.concatenate((dp, dw)), Jf
+        else:
+            X = T_meas[:3, :2].T  # the tool's x and y: the tangential rows
+            e, Jr = np.concatenate((X @ dp, dw)), np.concatenate((X @ Jf[:3], Jf[3:]))
+    else:
+        e, M = task_error(kind, T_target, T_meas)
+        Jr = M @ Jf
+    cols = _COLS.get(space.columns)
+    if cols is None:
+        cols = _COLS[space.columns] = np.array(space.columns, dtype=np.intp)
+    J = Jr[:, cols]
+    A = J @ J.T
+    A.flat[:: len(A) + 1] += lam * lam
     dq = np.zeros(robot.dof)
-    dq[list(space.columns)] = gain * (damped_pinv(J, lam) @ e)
+    dq[cols] = gain * (J.T @ _solve(A, e))
     return dq, e
 
 
@@ -476,11 +514,14 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
     seen = ctx.n_frames
     t0 = ctx.t
     q = ctx.q_cmd.copy()
+    floor = ctx.room.mount == "floor"
+    lo, hi = robot.lower, robot.upper  # (properties that build arrays: once, not per cycle)
+    Rc = None  # exp_so3(cw), recomputed when the correction changes
     while ctx.t - t0 < duration_s:
         if ctx.stopped:
             return cp, cw
-        T_head = ctx.head_pose(cfg.head_window_s) if ctx.room.mount == "floor" else None
-        if ctx.room.mount == "floor" and T_head is None:
+        T_head = ctx.head_pose(cfg.head_window_s) if floor else None
+        if floor and T_head is None:
             yield None
             continue
         T = ctx.robot_from_image(T_head) @ image_from_target
@@ -489,24 +530,27 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
             # the current joints and the target is what the closed loop before has learnt
             F = robot.fk(ctx.q_cmd)
             cp, cw = F[:3, 3] - T[:3, 3], log_so3(F[:3, :3] @ T[:3, :3].T)
+        if Rc is None:
+            Rc = exp_so3(cw)
         Tc = T.copy()
-        Tc[:3, :3] = exp_so3(cw) @ T[:3, :3]
-        Tc[:3, 3] = T[:3, 3] + cp
+        Tc[:3, :3] = Rc @ T[:3, :3]
+        Tc[:3, 3] += cp
         # x* = x0* + dx*: one Gauss-Newton step of the nominal model toward the moved target
         q = ctx.q_cmd.copy()
         dq, _ = joint_step(robot, q, space if ctx.force_loop is not None else rot_space, Tc, robot.fk(q), 1.0, cfg.lam)
-        q = np.clip(q + dq, robot.lower, robot.upper)
+        q = np.minimum(np.maximum(q + dq, lo), hi)
         if cfg.closed and ctx.n_frames - seen >= cfg.correction_frames:
             k = min(cfg.correction_frames, len(ctx.frames))
             frames = [ctx.frames[-i] for i in range(k, 0, -1)]
             seen = ctx.n_frames
-            pairs = [ctx.measured_tool_and_target(f, image_from_target) for f in frames]
-            Tm, Tt = mean_pose([p[0] for p in pairs]), mean_pose([p[1] for p in pairs])
+            tools, targets = ctx.measured_tools_and_targets(frames, image_from_target)
+            Tm, Tt = mean_pose(tools), mean_pose(targets)
             dp = Tt[:3, 3] - Tm[:3, 3]
             if ctx.force_loop is not None:  # the approach axis is the force loop's
                 z = Tm[:3, 2]
                 dp = dp - (dp @ z) * z
             cp = cp + cfg.correction_gain * dp
             cw = cw + cfg.correction_gain * log_so3(Tt[:3, :3] @ Tm[:3, :3].T)
+            Rc = None
         yield q
     return cp, cw

@@ -93,10 +93,20 @@ class SeatedDrift(Component):
         self.phase = rng.uniform(0.0, 2.0 * math.pi, (n_components, 6))
         self.scale = np.array([position_sd_mm] * 3 + [math.radians(rotation_sd_deg)] * 3)
         self._at_zero = self.weights @ np.cos(self.phase)
-        self._omega_col = self.omega[:, None]
+        # cos(w t + phi) = cos(w t) cos(phi) - sin(w t) sin(phi): one cosine of the 2k angles
+        # (w t, w t - pi/2) against a fixed (2k, 6) matrix, instead of k x 6 cosines per call
+        k = n_components
+        self._omega2 = np.concatenate([self.omega, self.omega])
+        self._shift2 = np.concatenate([np.zeros(k), np.full(k, 0.5 * math.pi)])
+        self._K = np.concatenate([self.weights[:, None] * np.cos(self.phase),
+                                  -self.weights[:, None] * np.sin(self.phase)]) * self.scale
+        self._b = self.scale * self._at_zero
 
     def at(self, t):
-        v = self.scale * (self.weights @ np.cos(self._omega_col * t + self.phase) - self._at_zero)
+        x = self._omega2 * t
+        x -= self._shift2
+        v = np.cos(x, out=x) @ self._K
+        v -= self._b
         return v[:3], v[3:]
 
 
@@ -182,11 +192,13 @@ class HeadMotion:
         or no rotation: the common cases skip the matrix work)."""
         d = R = None
         for c in self.components:
+            if type(c) is Still:
+                continue
             dc, rc = c.at(t)
-            if dc.any():
-                d = dc if d is None else d + dc
-            if rc.any():
-                R = exp_so3(rc) if R is None else exp_so3(rc) @ R
+            d = dc if d is None else d + dc
+            x, y, z = rc.tolist()
+            if x or y or z:
+                R = exp_so3((x, y, z)) if R is None else exp_so3((x, y, z)) @ R
         return d, R
 
     def motion(self, t: float) -> np.ndarray:

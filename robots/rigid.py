@@ -62,12 +62,14 @@ def exp_so3_many(w: np.ndarray, vectorised: bool = False) -> np.ndarray:
 def log_so3(R: np.ndarray) -> np.ndarray:
     """Rotation vector (rad) of a rotation matrix; the inverse of `exp_so3` for angles < pi."""
     R = np.asarray(R, float)
-    c = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()  # floats: cheaper than indexing
+    c = max(-1.0, min(1.0, 0.5 * (r00 + r11 + r22 - 1.0)))
     th = math.acos(c)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    v = (r21 - r12, r02 - r20, r10 - r01)
     if th < 1e-7:
-        return 0.5 * v
+        return np.array((0.5 * v[0], 0.5 * v[1], 0.5 * v[2]))
     if math.pi - th < 1e-5:
+        v = np.array(v)
         # Near pi the antisymmetric part vanishes: take the axis from the symmetric part.
         B = 0.5 * (R + np.eye(3))
         i = int(np.argmax(np.diag(B)))
@@ -75,7 +77,8 @@ def log_so3(R: np.ndarray) -> np.ndarray:
         if np.dot(axis, v) < 0:
             axis = -axis
         return th * axis / np.linalg.norm(axis)
-    return (th / (2.0 * math.sin(th))) * v
+    k = th / (2.0 * math.sin(th))
+    return np.array((k * v[0], k * v[1], k * v[2]))
 
 
 def rotation_angle(R: np.ndarray) -> float:
@@ -95,10 +98,11 @@ def make_pose(R: np.ndarray | None = None, p: np.ndarray | None = None) -> np.nd
 
 def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of a rigid 4x4 (transpose of the rotation, no general inverse)."""
-    Ti = np.eye(4)
-    R = T[:3, :3]
-    Ti[:3, :3] = R.T
-    Ti[:3, 3] = -R.T @ T[:3, 3]
+    Ti = np.empty((4, 4))
+    Rt = T[:3, :3].T
+    Ti[:3, :3] = Rt
+    Ti[:3, 3] = Rt @ -T[:3, 3]
+    Ti[3] = (0.0, 0.0, 0.0, 1.0)
     return Ti
 
 

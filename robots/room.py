@@ -198,6 +198,24 @@ class Context:
             raise ValueError("no head frame yet: the target cannot be placed")
         return r._robot_from_tracker_cal @ tracker_from_head @ r._head_from_image_reg
 
+    def measured_tools_and_targets(self, frames: list[Frame], image_from_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`measured_tool_and_target` of many frames at once: two (k, 4, 4) stacks."""
+        r = self.room
+        H = np.array([f.tracker_from_head for f in frames])
+        tools = np.array([f.tracker_from_tool for f in frames])
+        if r.mount == "floor":
+            Rt = r._robot_from_tracker_cal
+            return Rt @ tools, (Rt @ H) @ (r._head_from_image_reg @ image_from_target)
+        # a worn robot: robot_from_tracker = robot_from_head @ head_from_tracker, per frame
+        Hi = np.empty_like(H)
+        Rt_ = np.transpose(H[:, :3, :3], (0, 2, 1))
+        Hi[:, :3, :3] = Rt_
+        Hi[:, :3, 3] = -np.einsum("kij,kj->ki", Rt_, H[:, :3, 3])
+        Hi[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        Rt = r._robot_from_head_cal @ Hi
+        return Rt @ tools, np.broadcast_to(r._robot_from_head_cal @ r._head_from_image_reg @ image_from_target,
+                                            tools.shape).copy()
+
     def measured_tool_and_target(self, frame: Frame, image_from_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(robot_from_tool, robot_from_target) from one frame, both through the same
         calibration and head sample (so latency and calibration cancel in their difference)."""

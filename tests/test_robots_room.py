@@ -45,3 +45,21 @@ def test_mean_pose_and_nearest_rotation():
     assert rotation_angle(Q.T @ (U @ Vt)) < 1e-5  # the polar factor, to second order
     np.testing.assert_allclose(M[:3, 3], np.mean([T[:3, 3] for T in Ts], axis=0))
     np.testing.assert_allclose(nearest_rotation(R), R, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["zorn2012", "kim2016"])
+def test_measured_tools_and_targets_equal_the_per_frame_ones(name):
+    """The stacked version the compensation uses against the per-frame one, floor and worn."""
+    from robots.room import Frame
+
+    r = get_robot(name)
+    poses, skins = X.sphere_targets(1)
+    ctx = X.Scene(r, poses, skins).room().ctx
+    rng = np.random.default_rng(2)
+    frames = [Frame(0.01 * k, make_pose(exp_so3(rng.normal(0, 0.2, 3)), rng.normal(0, 50, 3) + [0, 0, 1200]),
+                    make_pose(exp_so3(rng.normal(0, 0.5, 3)), rng.normal(0, 80, 3) + [0, 0, 1100])) for k in range(7)]
+    tools, targets = ctx.measured_tools_and_targets(frames, poses[0])
+    for f, Tm, Tt in zip(frames, tools, targets):
+        a, b = ctx.measured_tool_and_target(f, poses[0])
+        np.testing.assert_allclose(Tm, a, atol=1e-9)
+        np.testing.assert_allclose(Tt, b, atol=1e-9)
