@@ -189,6 +189,9 @@ def default_gains(robot: Robot) -> ServoGains:
     return ServoGains(np.full(n, wn * wn), np.full(n, 2.0 * wn), amax, 1.5 * robot.max_speed)
 
 
+_min, _max = np.minimum.reduce, np.maximum.reduce  # without ndarray.min's Python wrapper
+
+
 class JointServos:
     """n joints, state (q, v) of the motor side, setpoint r (held between commands)."""
 
@@ -225,6 +228,26 @@ class JointServos:
         self._z = np.empty((n, 3))
         self._kp, self._kd, self._amax, self._vmax = kp, kd, gains.a_max, gains.v_max
         self.saturated_ticks = 0
+        self._B: dict[int, np.ndarray] = {}
+
+    def _chunk_matrix(self, k: int) -> np.ndarray:
+        """For a chunk of k ticks, one (3n, 2nk + 2n) matrix B with [q, v, r] @ B = [the 2k
+        scaled saturation checks of every joint, q_k, v_k]: the check and the closed-form
+        step in one product (built once per chunk length)."""
+        B = self._B.get(k)
+        if B is None:
+            n = len(self.q)
+            B = np.zeros((3 * n, 2 * n * k + 2 * n))
+            W, P = self._W[:, :, : 2 * k], self._P[k]
+            for j in range(n):
+                for a in range(3):
+                    B[a * n + j, j * 2 * k:(j + 1) * 2 * k] = W[j, a]
+                    B[a * n + j, 2 * n * k + j] = P[j, 0, a]
+                    B[a * n + j, 2 * n * k + n + j] = P[j, 1, a]
+            if len(self._B) >= 64:  # chunk lengths are few in practice; bound the memory anyway
+                self._B.clear()
+            self._B[k] = B
+        return B
 
     def advance(self, n: int) -> None:
         while n > 0:
@@ -233,12 +256,11 @@ class JointServos:
             n -= k
 
     def _chunk(self, k: int) -> None:
-        z0 = self._z
-        z0[:, 0], z0[:, 1], z0[:, 2] = self.q, self.v, self.r
-        w = np.einsum("ja,jak->jk", z0, self._W[:, :, : 2 * k])
-        if -1.0 <= w.min() and w.max() <= 1.0:
-            z = np.einsum("jab,jb->ja", self._P[k], z0)
-            self.q, self.v = z[:, 0], z[:, 1]
+        n = len(self.q)
+        out = np.concatenate((self.q, self.v, self.r)) @ self._chunk_matrix(k)
+        w = out[: 2 * n * k]
+        if -1.0 <= _min(w) and _max(w) <= 1.0:
+            self.q, self.v = out[2 * n * k: 2 * n * k + n], out[2 * n * k + n:]
             return
         self.saturated_ticks += k
         q, v, r, h = self.q, self.v, self.r, self.dt
@@ -335,6 +357,7 @@ class SimulatedRobot:
         self.base_error = _perturbed_pose(rng, e.base_mm, e.base_deg)
         self.backlash = np.array([math.radians(e.backlash_deg) if j.kind == "revolute" else e.backlash_mm
                                   for j in nominal.joints])
+        self._half_play = 0.5 * self.backlash
         self.encoder_res = np.array([math.radians(e.encoder_deg) if j.kind == "revolute" else e.encoder_mm
                                      for j in nominal.joints])
         q0 = nominal.home() if q0 is None else np.asarray(q0, float)
@@ -361,7 +384,7 @@ class SimulatedRobot:
         self.tick += ticks
         # backlash: the link follows the motor only once the play is taken up (applied at
         # event times, 1-20 ms apart: reversals within a chunk are not resolved)
-        half = 0.5 * self.backlash
+        half = self._half_play
         q = self.servos.q
         self.q_out = np.minimum(np.maximum(self.q_out, q - half), q + half)
 

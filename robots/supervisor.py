@@ -40,8 +40,17 @@ from typing import Callable, Iterable, Literal, Protocol
 
 import numpy as np
 
-from robots.rigid import pose_difference
 from robots.tracking import HEAD, Measurement, marker_name
+
+
+def _pose_difference_rows(a: list, b: list) -> tuple[float, float]:
+    """`robots.rigid.pose_difference` of two poses given as their top three rows (floats):
+    the angle from trace(Ra^T Rb) = sum of the elementwise products."""
+    (a0, a1, a2, ax), (a3, a4, a5, ay), (a6, a7, a8, az) = a
+    (b0, b1, b2, bx), (b3, b4, b5, by), (b6, b7, b8, bz) = b
+    d = math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
+    tr = a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3 + a4 * b4 + a5 * b5 + a6 * b6 + a7 * b7 + a8 * b8
+    return d, math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
 
 
 class State(str, Enum):
@@ -221,6 +230,7 @@ class Supervisor:
         self._was_speed_limited = False
         self._last_valid: dict[str, float] = {}
         self._head_prev: Measurement | None = None
+        self._head_prev_rows: list | None = None  # its pose's top three rows, as floats
         self._head_window: deque[tuple[float, float, float, float]] = deque()
         self._on_target_since: float | None = None
         self._force_n: float | None = None
@@ -313,15 +323,17 @@ class Supervisor:
         if prev is not None and m.timestamp <= prev.timestamp:
             return  # late or repeated frame: no new information about motion
         t = m.timestamp
-        p = m.pose[:3, 3].tolist()
+        rows = np.asarray(m.pose, float)[:3].tolist()
+        p = [rows[0][3], rows[1][3], rows[2][3]]
         if prev is not None:
-            d_mm, d_rad = pose_difference(m.pose, prev.pose)
+            d_mm, d_rad = _pose_difference_rows(rows, self._head_prev_rows)
             if d_mm > lim.head_jump_mm or math.degrees(d_rad) > lim.head_jump_deg:
                 self._stop(now, StopReason.HEAD_JUMP,
                            f"head moved {d_mm:.1f} mm / {math.degrees(d_rad):.1f} deg between frames "
                            f"(limit {lim.head_jump_mm:g} mm / {lim.head_jump_deg:g} deg)",
                            moved_mm=d_mm, rotated_deg=math.degrees(d_rad), dt_s=t - prev.timestamp, sampled_at=t)
         self._head_prev = m
+        self._head_prev_rows = rows
         # Speed against every earlier frame in the window: over half the window or more the
         # plain average; over shorter spans (right after a start, a reset or a gap) less a
         # noise allowance, so a jump is caught within a frame or two without the 0.25 mm

@@ -56,6 +56,7 @@ class FacingAway:
         if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-12:
             raise ValueError("normal must be a non-zero 3-vector in the marker frame")
         self.normal = n / np.linalg.norm(n)
+        self._normal = tuple(self.normal.tolist())
         self.max_angle_deg = float(max_angle_deg)
         self._cos_max = math.cos(math.radians(max_angle_deg))
         self.min_distance_mm = min_distance_mm
@@ -71,16 +72,18 @@ class FacingAway:
         return math.degrees(math.acos(max(-1.0, min(1.0, float(-(n @ p)) / d))))
 
     def __call__(self, tracker_from_marker: np.ndarray) -> bool:
-        p = tracker_from_marker[:3, 3]
-        d = math.sqrt(float(p @ p))
-        if self.min_distance_mm is not None and d < self.min_distance_mm:
+        # on floats (once per marker and frame): n = R @ normal, hidden if -n.p / |p| < cos
+        (a, b, c, x), (d, e, f, y), (g, h, i, z) = np.asarray(tracker_from_marker, float)[:3].tolist()
+        dist = math.sqrt(x * x + y * y + z * z)
+        if self.min_distance_mm is not None and dist < self.min_distance_mm:
             return True
-        if self.max_distance_mm is not None and d > self.max_distance_mm:
+        if self.max_distance_mm is not None and dist > self.max_distance_mm:
             return True
-        if d < 1e-9:
+        if dist < 1e-9:
             return True
-        n = tracker_from_marker[:3, :3] @ self.normal
-        return float(-(n @ p)) / d < self._cos_max
+        u, v, w = self._normal
+        np_ = (a * u + b * v + c * w) * x + (d * u + e * v + f * w) * y + (g * u + h * v + i * w) * z
+        return -np_ / dist < self._cos_max
 
 
 @dataclass(frozen=True)
@@ -191,7 +194,7 @@ class SimulatedTracker:
     # --- the error model --------------------------------------------------------------
     def drift_mm(self, t: float) -> np.ndarray:
         """Common-mode position offset at time t (s since the session's t = 0)."""
-        return self.drift_direction * (self.config.drift_mm_per_30min / 1800.0) * max(t, 0.0)
+        return self.drift_direction * (self.config.drift_mm_per_30min / 1800.0 * max(t, 0.0))
 
     def latency_at(self, t: float) -> float:
         extra = sum(s.extra_s for s in self.config.latency_spikes if s.start_s <= t < s.end_s)
@@ -226,13 +229,17 @@ class SimulatedTracker:
 
     def measure(self, t: float, truth: Mapping[str, np.ndarray]) -> list[Measurement]:
         """One frame sampled at time t from the true poses `truth` (name -> tracker_from_marker)."""
+        return _measurements(self._frame(t, truth), None)
+
+    def _frame(self, t: float, truth: Mapping[str, np.ndarray]) -> tuple:
+        """One frame, raw: (t, marker names, reported poses (n, 4, 4), visible flags)."""
         cfg = self.config
         names = list(truth)
         n = len(names)
         if n == 0:
-            return []
+            return t, names, None, []
         Ts = np.array([truth[k] for k in names], dtype=float)
-        if Ts.shape != (n, 4, 4) or not np.isfinite(Ts).all():
+        if Ts.shape != (n, 4, 4) or not math.isfinite(float(np.add.reduce(Ts, axis=None))):  # (a sum: one call)
             bad = next(k for k in names if np.shape(truth[k]) != (4, 4) or not np.all(np.isfinite(truth[k])))
             raise ValueError(f"true pose of {bad!r} must be a finite 4x4 matrix")
         seen = [self.visible(t, k, Ts[i]) for i, k in enumerate(names)]
@@ -241,8 +248,7 @@ class SimulatedTracker:
         M[:, :3, :3] = Rn @ Ts[:, :3, :3]
         M[:, :3, 3] += Pn + self.drift_mm(t)
         M[:, 3] = (0.0, 0.0, 0.0, 1.0)
-        return [Measurement(t, k, M[i], True) if seen[i] else Measurement(t, k, None, False)
-                for i, k in enumerate(names)]
+        return t, names, M, seen
 
     # --- the camera running in time ---------------------------------------------------
     def step(
@@ -257,7 +263,7 @@ class SimulatedTracker:
             self._next_sample = now
         if now >= self._next_sample - 1e-12:
             poses = truth() if callable(truth) else truth
-            frame = self.measure(now, poses)
+            frame = self._frame(now, poses)  # Measurements are made when it is delivered
             due = max(now + self.latency_at(now), self._last_delivery)
             self._last_delivery = due
             self._pending.append((due, frame))
@@ -265,10 +271,10 @@ class SimulatedTracker:
             k = max(1, math.floor((now - self._next_sample) / self._period + 1e-9) + 1)
             self._next_sample += k * self._period
         delivered: list[Measurement] = []
-        while self._pending and self._pending[0][0] <= now + 1e-12:
-            _, frame = self._pending.popleft()
-            for m in frame:
-                m = Measurement(m.timestamp, m.name, m.pose, m.valid, received=now)
+        pending = self._pending
+        while pending and pending[0][0] <= now + 1e-12:
+            _, frame = pending.popleft()
+            for m in _measurements(frame, now):
                 self._latest[m.name] = m
                 delivered.append(m)
         return delivered
@@ -283,6 +289,12 @@ class SimulatedTracker:
     def latest(self, name: str) -> Measurement | None:
         """The most recent delivered measurement of `name` (valid or not)."""
         return self._latest.get(name)
+
+
+def _measurements(frame: tuple, received: float | None) -> list[Measurement]:
+    t, names, M, seen = frame
+    return [Measurement(t, k, M[i], True, received) if seen[i] else Measurement(t, k, None, False, received)
+            for i, k in enumerate(names)]
 
 
 def random_faults(
