@@ -36,7 +36,7 @@ import numpy as np
 from robots import controllers as C
 from robots.base import Robot, pose_from_point_axis
 from robots.hardware import ErrorModel, ForceSensor, PlaneSkin, SimulatedRobot, perturb_pose
-from robots.head_motion import HeadMotion, Jump, Shift, standard_motion
+from robots.head_motion import HeadMotion, Jump, Shift, _at_many, standard_motion
 from robots.record import SessionRecord
 from robots.rigid import invert, make_pose, rotation_angle
 from robots.room import Room
@@ -439,6 +439,9 @@ class Delayed:
 
     def at(self, t):
         return self.inner.at(t - self.offset)
+
+    def at_many(self, ts):
+        return _at_many(self.inner, np.asarray(ts, float) - self.offset)
 
 
 def zorn2012_force(robot: Robot, target: np.ndarray, skin: PlaneSkin, seed: int = 0, errors: ErrorModel | None = None,

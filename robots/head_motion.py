@@ -25,7 +25,7 @@ from typing import Iterable
 
 import numpy as np
 
-from robots.rigid import exp_so3, is_rigid
+from robots.rigid import exp_so3, exp_so3_many, is_rigid
 
 
 def _unit(v: Iterable[float], what: str) -> np.ndarray:
@@ -47,6 +47,23 @@ class Component(ABC):
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(translation in mm, rotation vector in rad), both in the tracker frame."""
 
+    def at_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`at` at each of the times `ts` (m,): two (m, 3) arrays. Override to vectorise."""
+        return _at_many(self, ts)
+
+
+def _at_many(c, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Any component's `at_many` (its own if it has one, else `at` time by time)."""
+    f = getattr(c, "at_many", None)
+    if f is not None and not (isinstance(c, Component) and type(c).at_many is Component.at_many):
+        return f(ts)
+    ts = np.asarray(ts, float)
+    d = np.empty((len(ts), 3))
+    r = np.empty((len(ts), 3))
+    for i, t in enumerate(ts.tolist()):
+        d[i], r[i] = c.at(t)
+    return d, r
+
 
 def _frozen_zeros() -> np.ndarray:
     z = np.zeros(3)
@@ -60,6 +77,10 @@ _ZERO = _frozen_zeros()
 class Still(Component):
     def at(self, t):
         return _ZERO, _ZERO
+
+    def at_many(self, ts):
+        z = np.zeros((len(ts), 3))
+        return z, z.copy()
 
 
 class SeatedDrift(Component):
@@ -109,6 +130,13 @@ class SeatedDrift(Component):
         v -= self._b
         return v[:3], v[3:]
 
+    def at_many(self, ts):
+        x = np.multiply.outer(np.asarray(ts, float), self._omega2)
+        x -= self._shift2
+        v = np.cos(x, out=x) @ self._K
+        v -= self._b
+        return v[:, :3], v[:, 3:]
+
 
 class _Ramp(Component):
     """A displacement (and rotation) reached from `start_s` over `duration_s` by minimum jerk."""
@@ -130,6 +158,11 @@ class _Ramp(Component):
     def at(self, t):
         s = minimum_jerk((t - self.start_s) / self.duration_s)
         return s * self.displacement, s * self.rotation
+
+    def at_many(self, ts):
+        s = np.minimum(np.maximum((np.asarray(ts, float) - self.start_s) / self.duration_s, 0.0), 1.0)
+        s = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum_jerk, elementwise
+        return np.multiply.outer(s, self.displacement), np.multiply.outer(s, self.rotation)
 
 
 class Shift(_Ramp):
@@ -172,6 +205,14 @@ class Oscillation(Component):
             return np.zeros(3), np.zeros(3)
         x = 0.5 * self.amplitude_mm * (1.0 - math.cos(2.0 * math.pi * tau / self.period_s))
         return x * self.direction, np.zeros(3)
+
+    def at_many(self, ts):
+        tau = np.asarray(ts, float) - self.start_s
+        on = tau > 0
+        if self.cycles is not None:
+            on &= tau < self.cycles * self.period_s
+        x = np.where(on, 0.5 * self.amplitude_mm * (1.0 - np.cos(2.0 * math.pi * tau / self.period_s)), 0.0)
+        return np.multiply.outer(x, self.direction), np.zeros((len(tau), 3))
 
 
 class HeadMotion:
@@ -225,6 +266,29 @@ class HeadMotion:
         return out
 
     __call__ = tracker_from_head
+
+    def tracker_from_head_many(self, ts) -> np.ndarray:
+        """`tracker_from_head` at each of the times `ts`: (m, 4, 4), in one vectorised pass
+        (equal to the one-by-one poses to rounding)."""
+        ts = np.asarray(ts, float)
+        m = len(ts)
+        T0 = self.tracker_from_head0
+        out = np.broadcast_to(T0, (m, 4, 4)).copy()
+        d = np.zeros((m, 3))
+        R = None
+        for c in self.components:
+            if type(c) is Still:
+                continue
+            dc, rc = _at_many(c, ts)
+            d += dc
+            if np.count_nonzero(rc):
+                Rc = exp_so3_many(rc, vectorised=True)
+                R = Rc if R is None else Rc @ R
+        if R is not None:
+            out[:, :3, :3] = R @ T0[:3, :3]
+            out[:, :3, 3] = R @ self._p0_from_pivot + self.pivot_tracker
+        out[:, :3, 3] += d
+        return out
 
     def speed_mm_s(self, t: float, point_head_mm=(0.0, 0.0, 0.0), dt: float = 1e-3) -> float:
         """Speed of a head point (central difference), for checks and plots."""

@@ -291,6 +291,7 @@ class Room:
         self._next_ctrl_tick = hw.tick
         self._head_tick = -1
         self._head = np.eye(4)
+        self._head_block: tuple | None = None  # (motion key, last tick, {tick: tracker_from_head})
         self._tracker_tick = 0
         self._now_tick = hw.tick
         self.supervisor.start(hw.t, hw.q_measured())
@@ -301,10 +302,39 @@ class Room:
         return self.hw.t
 
     def true_tracker_from_head(self) -> np.ndarray:
-        if self._head_tick != self.hw.tick:
-            self._head = self.head.tracker_from_head(self.hw.t)
-            self._head_tick = self.hw.tick
+        tick = self.hw.tick
+        if self._head_tick != tick:
+            self._head = self._head_at(tick)
+            self._head_tick = tick
         return self._head
+
+    _HEAD_AHEAD = 500  # ticks of head poses prepared at once (0.5 s)
+
+    def _head_at(self, tick: int) -> np.ndarray:
+        """The true head pose at a servo tick. The ticks the loop will ask for next (control
+        cycles, tracker samples) are evaluated together in one vectorised call; a tick not
+        foreseen is evaluated alone. The prepared poses are dropped when the motion changes
+        (another HeadMotion, or a component added or removed; call `invalidate_head` after
+        changing a component in place)."""
+        head = self.head
+        key = (head, tuple(head.components))
+        blk = self._head_block
+        if blk is None or blk[0] != key or tick > blk[1]:
+            if not hasattr(head, "tracker_from_head_many"):
+                return head.tracker_from_head(tick * DT)
+            end = tick + self._HEAD_AHEAD
+            c = self._next_ctrl_tick
+            if c < tick:
+                c += -((c - tick) // self._ctrl_ticks) * self._ctrl_ticks  # first control tick >= tick
+            ticks = {tick, *range(c, end + 1, self._ctrl_ticks)}
+            times = getattr(self.tracker, "sample_times", None)
+            if times is not None:
+                ticks.update(max(tick, math.ceil(ts / DT - 1e-6)) for ts in times(end * DT))
+            ticks = sorted(k for k in ticks if tick <= k <= end)
+            poses = head.tracker_from_head_many(np.array(ticks) * DT)
+            blk = self._head_block = (key, end, dict(zip(ticks, poses)))
+        T = blk[2].get(tick)
+        return T if T is not None else head.tracker_from_head(tick * DT)
 
     def true_tracker_from_tool(self) -> np.ndarray:
         if self.mount == "floor":
@@ -318,6 +348,7 @@ class Room:
     def invalidate_head(self) -> None:
         """Call after changing `head` (its motion) so the cached true pose is recomputed."""
         self._head_tick = -1
+        self._head_block = None
 
     def _truth(self) -> dict[str, np.ndarray]:
         self.hw.advance(self._now_tick - self.hw.tick)  # the servos, only when a frame is sampled

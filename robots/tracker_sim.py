@@ -286,6 +286,18 @@ class SimulatedTracker:
             return None
         return min(self._next_sample, self._pending[0][0]) if self._pending else self._next_sample
 
+    def sample_times(self, until_s: float) -> list[float]:
+        """When frames will be sampled from now until `until_s`, if `step` is called at
+        least once per frame (lets a simulation prepare the true poses it will need)."""
+        if self._next_sample is None:
+            return []
+        out = []
+        t = self._next_sample
+        while t < until_s:
+            out.append(t)
+            t += self._period
+        return out
+
     def latest(self, name: str) -> Measurement | None:
         """The most recent delivered measurement of `name` (valid or not)."""
         return self._latest.get(name)

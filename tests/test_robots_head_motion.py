@@ -113,3 +113,19 @@ def test_bad_input():
         standard_motion("wobble", T0)
     with pytest.raises(ValueError, match="speed"):
         Shift(speed_mm_s=0.0)
+
+
+def test_many_times_at_once_equal_one_by_one():
+    """The vectorised evaluation the room prepares its true poses with, for every component
+    kind (and one that only has `at`), with rotations about a pivot."""
+
+    class OnlyAt:
+        def at(self, t):
+            return np.array([0.01 * t, 0.0, 0.0]), np.array([0.0, 0.001 * t, 0.0])
+
+    hm = HeadMotion(T0, Still(), SeatedDrift(3), Shift(5.0, 15.0, (0, 1, 0), 3.0, rotation_deg=2.0), Jump(20.0, 12.0),
+                    Oscillation(10.0, 20.0, start_s=3.0, cycles=2), OnlyAt(), pivot_head_mm=(0.0, -80.0, -60.0))
+    ts = np.arange(0.0, 60.0, 0.0137)
+    many = hm.tracker_from_head_many(ts)
+    np.testing.assert_allclose(many, [hm.tracker_from_head(t) for t in ts], atol=1e-9)
+    assert np.array_equal(HeadMotion(T0, Still()).tracker_from_head_many([0.0, 5.0])[1], T0)

@@ -63,3 +63,21 @@ def test_measured_tools_and_targets_equal_the_per_frame_ones(name):
         a, b = ctx.measured_tool_and_target(f, poses[0])
         np.testing.assert_allclose(Tm, a, atol=1e-9)
         np.testing.assert_allclose(Tt, b, atol=1e-9)
+
+
+def test_prepared_head_poses_equal_the_motion_and_follow_a_new_component():
+    from robots.head_motion import Jump, SeatedDrift
+
+    r = get_robot("zorn2012")
+    poses, skins = X.sphere_targets(1)
+    room = X.Scene(r, poses, skins).room()
+    room.head.components.append(SeatedDrift(1))
+    seen = []
+    room.observers.append(lambda rm: seen.append((rm.t, rm.true_tracker_from_head().copy())))
+    room.run(None, duration_s=0.6)
+    room.head.components.append(Jump(room.t + 0.1, 12.0, duration_s=0.05))  # no invalidate_head needed
+    room.run(None, duration_s=0.6)
+    assert len(seen) == 60
+    for t, T in seen:
+        np.testing.assert_allclose(T, room.head.tracker_from_head(t), atol=1e-9)
+    assert np.linalg.norm(seen[-1][1][:3, 3] - seen[29][1][:3, 3]) > 11.0  # the jump is in the truth
