@@ -91,6 +91,40 @@ def task_error(kind: str, T_target: np.ndarray, T_meas: np.ndarray) -> tuple[np.
     return M @ np.concatenate([dp, dw]), M
 
 
+def _pose_error_floats(T_target: np.ndarray, T_meas: np.ndarray, tangential: bool):
+    """`task_error` for "pose" (M = None: the identity) and "tangential" (M, 5 x 6), worked
+    out on floats: dp = target - measured position, dw = log(R_target R_meas^T)."""
+    (a0, a1, a2, ax), (a3, a4, a5, ay), (a6, a7, a8, az), _ = np.asarray(T_target, float).tolist()
+    (b0, b1, b2, bx), (b3, b4, b5, by), (b6, b7, b8, bz), _ = np.asarray(T_meas, float).tolist()
+    dx, dy, dz = ax - bx, ay - by, az - bz
+    # R = Ra Rb^T: only its trace and antisymmetric part are needed for the log
+    r00 = a0 * b0 + a1 * b1 + a2 * b2
+    r11 = a3 * b3 + a4 * b4 + a5 * b5
+    r22 = a6 * b6 + a7 * b7 + a8 * b8
+    r01, r10 = a0 * b3 + a1 * b4 + a2 * b5, a3 * b0 + a4 * b1 + a5 * b2
+    r02, r20 = a0 * b6 + a1 * b7 + a2 * b8, a6 * b0 + a7 * b1 + a8 * b2
+    r12, r21 = a3 * b6 + a4 * b7 + a5 * b8, a6 * b3 + a7 * b4 + a8 * b5
+    c = 0.5 * (r00 + r11 + r22 - 1.0)
+    th = math.acos(max(-1.0, min(1.0, c)))
+    if th < 1e-7:
+        k = 0.5
+    elif math.pi - th < 1e-5:  # near pi: the general log (rare: a half-turn error)
+        R = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
+        wx, wy, wz = log_so3(R).tolist()
+        k = None
+    else:
+        k = th / (2.0 * math.sin(th))
+    if k is not None:
+        wx, wy, wz = k * (r21 - r12), k * (r02 - r20), k * (r10 - r01)
+    if not tangential:
+        return np.array((dx, dy, dz, wx, wy, wz)), None
+    # rows: the tool's x and y (columns of R_meas) on dp, then dw
+    e = np.array((b0 * dx + b3 * dy + b6 * dz, b1 * dx + b4 * dy + b7 * dz, wx, wy, wz))
+    M = np.array(((b0, b3, b6, 0.0, 0.0, 0.0), (b1, b4, b7, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, 0.0, 0.0),
+                  (0.0, 0.0, 0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0)))
+    return e, M
+
+
 def damped_pinv(J: np.ndarray, lam: float = 1e-3) -> np.ndarray:
     """J^T (J J^T + lam^2 I)^-1: a pseudo-inverse that stays bounded near singularities."""
     return J.T @ np.linalg.inv(J @ J.T + (lam * lam) * np.eye(J.shape[0]))
@@ -123,13 +157,8 @@ def joint_step(robot, q: np.ndarray, space: TaskSpace, T_target: np.ndarray, T_m
     kind = space.kind
     Jf = robot.jacobian(q)
     if kind == "pose" or kind == "tangential":
-        dp = T_target[:3, 3] - T_meas[:3, 3]
-        dw = log_so3(T_target[:3, :3] @ T_meas[:3, :3].T)
-        if kind == "pose":
-            e, Jr = np.concatenate((dp, dw)), Jf
-        else:
-            X = T_meas[:3, :2].T  # the tool's x and y: the tangential rows
-            e, Jr = np.concatenate((X @ dp, dw)), np.concatenate((X @ Jf[:3], Jf[3:]))
+        e, X = _pose_error_floats(T_target, T_meas, kind == "tangential")
+        Jr = Jf if X is None else X @ Jf
     else:
         e, M = task_error(kind, T_target, T_meas)
         Jr = M @ Jf
@@ -517,6 +546,7 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
     floor = ctx.room.mount == "floor"
     lo, hi = robot.lower, robot.upper  # (properties that build arrays: once, not per cycle)
     Rc = None  # exp_so3(cw), recomputed when the correction changes
+    target_at = ctx.robot_from_target_fn(image_from_target)
     while ctx.t - t0 < duration_s:
         if ctx.stopped:
             return cp, cw
@@ -524,7 +554,7 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
         if floor and T_head is None:
             yield None
             continue
-        T = ctx.robot_from_image(T_head) @ image_from_target
+        T = target_at(T_head)
         if cp is None:
             # start from where the tool is: the offset between the nominal model's pose of
             # the current joints and the target is what the closed loop before has learnt

@@ -54,7 +54,11 @@ def nearest_rotation(M: np.ndarray) -> np.ndarray:
     """A rotation next to a 3x3 matrix that is nearly one (a mean of nearby rotations):
     Gram-Schmidt on its columns, symmetric in x and y to first order (cheaper than the SVD's
     polar factor, and equal to it to second order in the spread)."""
-    (a, b, _), (c, d, _), (e, f, _) = M.tolist()
+    return _nearest_rotation_rows(*np.asarray(M, float).ravel().tolist())
+
+
+def _nearest_rotation_rows(a, b, _g, c, d, _h, e, f, _i) -> np.ndarray:
+    """`nearest_rotation` of the matrix with rows (a, b, .), (c, d, .), (e, f, .)."""
     na, nb = math.sqrt(a * a + c * c + e * e), math.sqrt(b * b + d * d + f * f)
     x = (a / na, c / na, e / na)
     y = (b / nb, d / nb, f / nb)
@@ -130,15 +134,17 @@ class Context:
             self._hw_rows = deque((tt, T, self._head_row(tt, T)) for tt, T, _ in self._hw_rows)
             self._hw_S = np.sum([r for _, _, r in self._hw_rows], axis=0) if self._hw_rows else np.zeros(18)
         row = self._head_row(t, pose)
-        self._hw_rows.append((t, pose, row))
-        self._hw_S = self._hw_S + row
-        while len(self._hw_rows) > 1 and self._hw_rows[0][0] < t - self.head_window_s:
-            self._hw_S = self._hw_S - self._hw_rows.popleft()[2]
+        rows = self._hw_rows
+        rows.append((t, pose, row))
+        S = self._hw_S + row
+        while len(rows) > 1 and rows[0][0] < t - self.head_window_s:
+            S -= rows.popleft()[2]
+        self._hw_S = S
 
     def _head_row(self, t: float, pose: np.ndarray) -> np.ndarray:
         tau = t - self._hw_tref
-        p = pose[:3, 3]
-        return np.concatenate(((1.0, tau, tau * tau), p, tau * p, pose[:3, :3].ravel()))
+        (a, b, c, x), (d, e, f, y), (g, h, i, z) = np.asarray(pose, float)[:3].tolist()
+        return np.array((1.0, tau, tau * tau, x, y, z, tau * x, tau * y, tau * z, a, b, c, d, e, f, g, h, i))
 
     def head_pose(self, window_s: float = 0.5) -> np.ndarray | None:
         """tracker_from_head now: a straight-line fit over the last `window_s` of head frames,
@@ -148,13 +154,16 @@ class Context:
             return None
         key = (self._h_n, window_s)
         if window_s == self.head_window_s and (self._h_fit is None or self._h_fit[0] != key):
-            S = self._hw_S
-            n, St, Stt = S[0], S[1], S[2]
+            # on floats: 18 running sums in, a line and a rotation out (once per frame)
+            n, St, Stt, px, py, pz, qx, qy, qz, *Rs = self._hw_S.tolist()
             tm = St / n
-            pm = S[3:6] / n
+            pm = np.array((px / n, py / n, pz / n))
             var = Stt - St * tm
-            slope = (S[6:9] - St * pm) / var if n >= 4 and var > 1e-12 else np.zeros(3)
-            self._h_fit = (key, tm + self._hw_tref, pm, slope, nearest_rotation(S[9:].reshape(3, 3) / n))
+            if n >= 4 and var > 1e-12:
+                slope = np.array(((qx - St * (px / n)) / var, (qy - St * (py / n)) / var, (qz - St * (pz / n)) / var))
+            else:
+                slope = np.zeros(3)
+            self._h_fit = (key, tm + self._hw_tref, pm, slope, _nearest_rotation_rows(*(r / n for r in Rs)))
         elif self._h_fit is None or self._h_fit[0] != key:
             n = self._h_n
             last = self._h_t[(n - 1) % _HBUF]
@@ -197,6 +206,22 @@ class Context:
         if tracker_from_head is None:
             raise ValueError("no head frame yet: the target cannot be placed")
         return r._robot_from_tracker_cal @ tracker_from_head @ r._head_from_image_reg
+
+    def robot_from_target_fn(self, image_from_target: np.ndarray) -> Callable[[np.ndarray | None], np.ndarray]:
+        """`robot_from_image(tracker_from_head) @ image_from_target` as a function of
+        tracker_from_head, with the fixed products done once (for a per-cycle loop)."""
+        r = self.room
+        if r.mount == "head":
+            C = r._robot_from_head_cal @ (r._head_from_image_reg @ image_from_target)
+            return lambda tracker_from_head=None: C
+        A, B = r._robot_from_tracker_cal, r._head_from_image_reg @ image_from_target
+
+        def f(tracker_from_head):
+            if tracker_from_head is None:
+                raise ValueError("no head frame yet: the target cannot be placed")
+            return A @ tracker_from_head @ B
+
+        return f
 
     def measured_tools_and_targets(self, frames: list[Frame], image_from_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """`measured_tool_and_target` of many frames at once: two (k, 4, 4) stacks."""

@@ -124,3 +124,17 @@ def test_stop_reaches_the_joints_in_the_same_tick():
     assert first.hold and first.t - t_stop <= room.control_period_s
     hold_q = np.array(first.q)
     assert all(np.allclose(c.q, hold_q) for c in room.commands if c.t >= t_stop)
+
+
+@pytest.mark.parametrize("kind", ["pose", "tangential"])
+@pytest.mark.parametrize("angle", [1e-9, 1e-3, 0.5, 3.14159])
+def test_joint_step_error_rows_equal_task_error(kind, angle):
+    """joint_step works the error out on floats; it must be task_error's, up to a half turn."""
+    r = get_robot("zorn2012")
+    rng = np.random.default_rng(3)
+    T = make_pose(exp_so3(rng.normal(size=3)), rng.normal(size=3) * 10)
+    w = rng.normal(size=3)
+    target = make_pose(exp_so3(w * angle / np.linalg.norm(w)) @ T[:3, :3], rng.normal(size=3))
+    space = C.TaskSpace(kind, (0, 1, 4, 5, 6) if kind == "tangential" else (0, 1, 3, 4, 5, 6))
+    _, e = C.joint_step(r, r.home(), space, target, T)
+    np.testing.assert_allclose(e, C.task_error(kind, target, T)[0], atol=1e-12)
