@@ -262,8 +262,9 @@ class Zorn2012(Robot):
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         q = self._q(q)
-        pin.framesForwardKinematics(self.model, self.data, q)
-        return self.data.oMf[self._tool_id].homogeneous.copy()
+        # joints, then only the tool frame (not every frame): a fresh 4x4 each call
+        pin.forwardKinematics(self.model, self.data, q)
+        return pin.updateFramePlacement(self.model, self.data, self._tool_id).homogeneous
 
     def fk_links(self, q: np.ndarray) -> dict[str, np.ndarray]:
         q = self._q(q)
