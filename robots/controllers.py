@@ -130,7 +130,7 @@ def damped_pinv(J: np.ndarray, lam: float = 1e-3) -> np.ndarray:
     return J.T @ np.linalg.inv(J @ J.T + (lam * lam) * np.eye(J.shape[0]))
 
 
-_COLS: dict[tuple[int, ...], np.ndarray] = {}
+_COLS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # (column mask, lam^2 I) per task
 
 try:  # numpy's own LAPACK gufunc without np.linalg.solve's wrapper (~4 us a call here)
     from numpy.linalg._umath_linalg import solve1 as _solve1
@@ -162,14 +162,20 @@ def joint_step(robot, q: np.ndarray, space: TaskSpace, T_target: np.ndarray, T_m
     else:
         e, M = task_error(kind, T_target, T_meas)
         Jr = M @ Jf
-    cols = _COLS.get(space.columns)
-    if cols is None:
-        cols = _COLS[space.columns] = np.array(space.columns, dtype=np.intp)
-    J = Jr[:, cols]
+    # the joints outside the task's columns as zero columns: J J^T and J^T x are those of
+    # the selected columns, and dq comes out full length with zeros there
+    key = (space.columns, Jr.shape, lam)
+    aux = _COLS.get(key)
+    if aux is None:
+        mask = np.zeros(Jr.shape[1])
+        mask[list(space.columns)] = 1.0
+        aux = _COLS[key] = (mask, (lam * lam) * np.eye(Jr.shape[0]))
+    J = Jr * aux[0]
     A = J @ J.T
-    A.flat[:: len(A) + 1] += lam * lam
-    dq = np.zeros(robot.dof)
-    dq[cols] = gain * (J.T @ _solve(A, e))
+    A += aux[1]
+    dq = J.T @ _solve(A, e)
+    if gain != 1.0:
+        dq *= gain
     return dq, e
 
 

@@ -295,6 +295,9 @@ class Supervisor:
     @_locked
     def check(self, t: float) -> None:
         """Stop if a required marker has no fresh valid frame (sampled within the timeout)."""
+        self._check(t)
+
+    def _check(self, t: float) -> None:
         if self._t_start is None:
             return
         for name in self.required:
@@ -401,7 +404,7 @@ class Supervisor:
             self._check_measured(t, qm)
         if self._q_last is None:
             raise ValueError("the supervisor does not know where the joints are: call start(t, q_measured) first")
-        self.check(t)
+        self._check(t)
         clamped: tuple[str, ...] = ()
         limited = False
         if not self.stopped and not math.isfinite(sum(qd)):
@@ -431,18 +434,27 @@ class Supervisor:
         steps = [a - b for a, b in zip(qd, q_last)]
         scale = 1.0
         slow: list[str] = []
-        for i, (st, v) in enumerate(zip(steps, self._vlim)):
+        for st, v, name in zip(steps, self._vlim, self.names):
             a = v * dt
-            if abs(st) > a:
-                scale = min(scale, a / abs(st))
-                slow.append(self.names[i])
+            if st > a or -st > a:  # abs(st) > a
+                r = a / abs(st)
+                if r < scale:
+                    scale = r
+                slow.append(name)
         if slow:
             limited = True
             if not self._was_speed_limited:
                 self._emit(t, "speed_limited", None, "command slowed to the joint speed limits", joints=slow)
         self._was_speed_limited = limited
-        q = self._clip([b + st * scale for b, st in zip(q_last, steps)])
-        moved = any(abs(a - b) > 1e-9 for a, b in zip(q, q_last))
+        # the step, clipped to the limits, and whether any joint moved, in one pass
+        q = []
+        moved = False
+        for b, st, lo_, hi_ in zip(q_last, steps, self._lo, self._hi):
+            v = b + st * scale
+            v = lo_ if v < lo_ else hi_ if v > hi_ else v
+            if not moved and (v - b > 1e-9 or b - v > 1e-9):
+                moved = True
+            q.append(v)
         if moved:
             self._t_moved = t
         new_state = State.MOVING if moved or t - self._t_moved < self.limits.hold_after_s else State.HOLDING
