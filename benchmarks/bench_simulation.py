@@ -60,25 +60,26 @@ def main() -> None:
     duration = a.minutes * 60.0
     t_sim0, cycles0, frames0 = room.t, room.cycles, room.frames_delivered
     room.observers.append(observe)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     room.run(C.track(ctx, poses[0], duration, C.TrackConfig()))
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0  # the machine is shared: CPU time is the steadier figure
     sim = room.t - t_sim0
     cycles, frames = room.cycles - cycles0, room.frames_delivered - frames0
     stops = [e for e in room.supervisor.events if e.kind == "stop"]
-    print(f"session: {sim:.0f} s simulated ({sim / 60:.1f} min) in {wall:.2f} s wall: "
-          f"{sim / wall:.0f}x real time")
+    print(f"session: {sim:.0f} s simulated ({sim / 60:.1f} min) in {wall:.2f} s wall / {cpu:.2f} s CPU: "
+          f"{sim / wall:.0f}x real time (wall), {sim / cpu:.0f}x (CPU)")
     print(f"  {cycles} control cycles ({cycles / sim:.0f} Hz), {frames} marker frames, {room.hw.tick} servo ticks "
           f"({room.hw.servos.saturated_ticks} stepped one by one under a binding limit)")
-    print(f"  per simulated second: {wall / sim * 1e3:.2f} ms wall")
+    print(f"  per simulated second: {wall / sim * 1e3:.2f} ms wall, {cpu / sim * 1e3:.2f} ms CPU")
     print(f"  tangential error while compensating the drift: mean {np.mean(errs):.3f} mm, max {np.max(errs):.3f} mm; "
           f"force {room.force_true_n:.2f} N at the end; stops: {[e.reason.value for e in stops]}")
     L = np.array(lat) * 1e3
     print(f"tracker-to-command latency (simulated): mean {L.mean():.1f} ms, p95 {np.percentile(L, 95):.1f} ms, "
           f"max {L.max():.1f} ms (tracker latency {room.tracker.config.latency_s * 1e3:.0f} ms + up to one "
           f"{room.control_period_s * 1e3:.0f} ms control cycle)")
-    print(f"wall-clock cost of the loop: {wall / cycles * 1e6:.0f} us per control cycle (incl. its share of "
-          f"frames and servo ticks)")
+    print(f"wall-clock cost of the loop: {wall / cycles * 1e6:.0f} us per control cycle ({cpu / cycles * 1e6:.0f} us "
+          f"CPU; incl. its share of frames and servo ticks)")
 
     # where a simulated second goes: the pieces, per call, and their calls per simulated second
     from _timing import fmt, per_call
@@ -104,7 +105,7 @@ def main() -> None:
         c = per_call(fn, 0.2, 3)
         total += c * rate
         print(f"  {name:45s} {fmt(c):>10s} x {rate:5.0f}/s = {c * rate * 1e3:6.2f} ms")
-    print(f"  sum {total * 1e3:.2f} ms of the {wall / sim * 1e3:.2f} ms measured; a bare {1 / total:.0f}x bound "
+    print(f"  sum {total * 1e3:.2f} ms of the {cpu / sim * 1e3:.2f} ms CPU measured; a bare {1 / total:.0f}x bound "
           f"for these pieces")
 
 

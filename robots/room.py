@@ -316,7 +316,8 @@ class Room:
         self._next_ctrl_tick = hw.tick
         self._head_tick = -1
         self._head = np.eye(4)
-        self._head_block: tuple | None = None  # (motion key, last tick, {tick: tracker_from_head})
+        self._head_block: tuple | None = None  # (motion key, last tick, {tick: (tracker_from_head, image_from_base)})
+        self._image_from_base: np.ndarray | None = None
         self._tracker_tick = 0
         self._now_tick = hw.tick
         self.supervisor.start(hw.t, hw.q_measured())
@@ -329,7 +330,7 @@ class Room:
     def true_tracker_from_head(self) -> np.ndarray:
         tick = self.hw.tick
         if self._head_tick != tick:
-            self._head = self._head_at(tick)
+            self._head, self._image_from_base = self._head_at(tick)
             self._head_tick = tick
         return self._head
 
@@ -346,7 +347,7 @@ class Room:
         blk = self._head_block
         if blk is None or blk[0] != key or tick > blk[1]:
             if not hasattr(head, "tracker_from_head_many"):
-                return head.tracker_from_head(tick * DT)
+                return head.tracker_from_head(tick * DT), None
             end = tick + self._HEAD_AHEAD
             c = self._next_ctrl_tick
             if c < tick:
@@ -357,9 +358,18 @@ class Room:
                 ticks.update(max(tick, math.ceil(ts / DT - 1e-6)) for ts in times(end * DT))
             ticks = sorted(k for k in ticks if tick <= k <= end)
             poses = head.tracker_from_head_many(np.array(ticks) * DT)
-            blk = self._head_block = (key, end, dict(zip(ticks, poses)))
-        T = blk[2].get(tick)
-        return T if T is not None else head.tracker_from_head(tick * DT)
+            # with them, image_from_head @ head_from_tracker @ tracker_from_(true) base, the
+            # fixed part of true_image_from_tool at that tick
+            inv = np.empty_like(poses)
+            Rt = np.transpose(poses[:, :3, :3], (0, 2, 1))
+            inv[:, :3, :3] = Rt
+            inv[:, :3, 3] = -(Rt @ poses[:, :3, 3, None])[:, :, 0]
+            inv[:, 3] = (0.0, 0.0, 0.0, 1.0)
+            base = self.tracker_from_robot if self.mount == "floor" else poses @ self.head_from_robot
+            ib = self.image_from_head @ inv @ base
+            blk = self._head_block = (key, end, dict(zip(ticks, zip(poses, ib))))
+        got = blk[2].get(tick)
+        return got if got is not None else (head.tracker_from_head(tick * DT), None)
 
     def true_tracker_from_tool(self) -> np.ndarray:
         if self.mount == "floor":
@@ -368,7 +378,10 @@ class Room:
 
     def true_image_from_tool(self) -> np.ndarray:
         """The tool in the image frame through the TRUE head pose and registration."""
-        return self.image_from_head @ invert(self.true_tracker_from_head()) @ self.true_tracker_from_tool()
+        th = self.true_tracker_from_head()
+        if self._image_from_base is not None:
+            return self._image_from_base @ self.hw.robot_from_tool()
+        return self.image_from_head @ invert(th) @ self.true_tracker_from_tool()
 
     def invalidate_head(self) -> None:
         """Call after changing `head` (its motion) so the cached true pose is recomputed."""
