@@ -229,6 +229,7 @@ class JointServos:
         self._kp, self._kd, self._amax, self._vmax = kp, kd, gains.a_max, gains.v_max
         self.saturated_ticks = 0
         self._B: dict[int, np.ndarray] = {}
+        self._plan: tuple | None = None  # (r, ticks used, q it left, product, first state column, n)
 
     def _chunk_matrix(self, k: int) -> np.ndarray:
         """For a chunk of k ticks, one (3n, 2nk + 2n) matrix B with [q, v, r] @ B = [the 2k
@@ -245,11 +246,51 @@ class JointServos:
                     B[a * n + j, 2 * n * k + j] = P[j, 0, a]
                     B[a * n + j, 2 * n * k + n + j] = P[j, 1, a]
             if len(self._B) >= 64:  # chunk lengths are few in practice; bound the memory anyway
-                self._B.clear()
+                self._B = {-1: self._B[-1]} if -1 in self._B else {}
             self._B[k] = B
         return B
 
+    PLAN_TICKS = 32  # one plan covers a control period (20 ticks) and its tracker samples
+
+    def _plan_matrix(self) -> np.ndarray:
+        """[q, v, r] @ M = [every scaled saturation check of the next H ticks, then (q_k, v_k)
+        for k = 1..H]: the states at every tick a loop may stop at, in one product."""
+        M = self._B.get(-1)
+        if M is None:
+            n, H = len(self.q), self.PLAN_TICKS
+            M = np.zeros((3 * n, 4 * n * H))
+            M[:, : 2 * n * H] = self._chunk_matrix(H)[:, : 2 * n * H]
+            for k in range(1, H + 1):
+                Pk = self._P[k]
+                c = 2 * n * H + 2 * n * (k - 1)
+                for j in range(n):
+                    for a in range(3):
+                        M[a * n + j, c + j] = Pk[j, 0, a]
+                        M[a * n + j, c + n + j] = Pk[j, 1, a]
+            self._B[-1] = M
+        return M
+
     def advance(self, n: int) -> None:
+        # Between commands (same setpoint object r) the loop advances a few ticks at a time:
+        # from a plan made at the first such step, each later one is two slices. A plan is
+        # used only if no limit binds anywhere in it; otherwise chunks as below.
+        p = self._plan
+        if p is not None and self.r is p[0] and self.q is p[2] and p[1] + n <= self.PLAN_TICKS:
+            off = p[1] + n
+            c = p[4] + 2 * p[5] * (off - 1)
+            self.q, self.v = p[3][c: c + p[5]], p[3][c + p[5]: c + 2 * p[5]]
+            self._plan = (p[0], off, self.q, p[3], p[4], p[5])
+            return
+        self._plan = None
+        if 0 < n <= self.PLAN_TICKS:
+            m = len(self.q)
+            out = np.concatenate((self.q, self.v, self.r)) @ self._plan_matrix()
+            w = out[: 2 * m * self.PLAN_TICKS]
+            if -1.0 <= _min(w) and _max(w) <= 1.0:
+                c0 = 2 * m * self.PLAN_TICKS
+                self._plan = (self.r, 0, self.q, out, c0, m)
+                self.advance(n)
+                return
         while n > 0:
             k = min(n, self.max_chunk)
             self._chunk(k)

@@ -23,9 +23,9 @@ from robots.rigid import invert, pose_difference
 from robots.supervisor import Supervisor
 
 
-def reference_servo(g: ServoGains, q0, r, ticks):
+def reference_servo(g: ServoGains, q0, r, ticks, v0=None):
     """Plain tick-by-tick PD with the saturations: what the closed form must equal."""
-    q, v = np.array(q0, float), np.zeros(len(q0))
+    q, v = np.array(q0, float), np.zeros(len(q0)) if v0 is None else np.array(v0, float)
     for _ in range(ticks):
         a = np.clip(g.kp * (r - q) - g.kd * v, -g.a_max, g.a_max)
         vn = np.clip(v + a * DT, -g.v_max, g.v_max)
@@ -166,3 +166,20 @@ def test_error_model_validation():
     with pytest.raises(ValueError, match="base_mm"):
         ErrorModel(base_mm=-1.0)
     assert default_errors("kim2016").base_deg > default_errors("zorn2012").base_deg
+
+
+def test_servo_plan_between_commands_equals_tick_by_tick():
+    """Several short steps under one setpoint (read off one plan), then a new setpoint, then
+    a step that makes a limit bind: each state equal to the plain recurrence."""
+    g = ServoGains(np.array([800.0, 400.0]), np.array([56.0, 40.0]), np.array([8.0, 300.0]), np.array([0.3, 9.0]))
+    s = JointServos(g, np.zeros(2))
+    q, v = np.zeros(2), np.zeros(2)
+    for r, steps in ((np.array([1e-3, 1e-2]), (1, 3, 5, 11, 12, 7)), (np.array([2e-3, -5e-3]), (17, 3, 20)),
+                     (np.array([0.5, 5.0]), (4, 16))):
+        s.r = r.copy()
+        for k in steps:
+            s.advance(k)
+            q, v = reference_servo(g, q, r, k, v0=v)
+            np.testing.assert_allclose(s.q, q, atol=1e-12)
+            np.testing.assert_allclose(s.v, v, atol=1e-12)
+    assert s.saturated_ticks > 0
