@@ -93,7 +93,10 @@ def main() -> None:
         ("tracker frame (robots.tracker_sim measure)", lambda: room.tracker.measure(room.t, truth), frames / sim / 2),
         ("supervisor.observe (per marker)", lambda: room.supervisor.observe(ms[0]), frames / sim),
         ("supervisor.command", lambda: room.supervisor.command(room.t, q, q), cycles / sim),
-        ("head motion (seated drift) at t", lambda: room.head.tracker_from_head(room.t), frames / sim / 2 + cycles / sim),
+        # the loop prepares the true head poses it will need (control ticks, tracker samples)
+        # 0.5 s at a time in one vectorised call: ~55 poses per block
+        ("head motion, a block of 55 poses", lambda: room.head.tracker_from_head_many(room.t + np.arange(55) * 0.009),
+         (frames / sim / 2 + cycles / sim) / 55),
         ("servos: 20 ticks in closed form", lambda: room.hw.servos.advance(20), cycles / sim),
         ("true FK (Pinocchio)", lambda: room.hw.true.fk(q), frames / sim / 2 + cycles / sim),
         ("head filter refit", lambda: (setattr(ctx, "_h_fit", None), ctx.head_pose(0.5)), frames / sim / 2),

@@ -157,13 +157,14 @@ class Context:
             # on floats: 18 running sums in, a line and a rotation out (once per frame)
             n, St, Stt, px, py, pz, qx, qy, qz, *Rs = self._hw_S.tolist()
             tm = St / n
-            pm = np.array((px / n, py / n, pz / n))
+            pm = (px / n, py / n, pz / n)
             var = Stt - St * tm
             if n >= 4 and var > 1e-12:
-                slope = np.array(((qx - St * (px / n)) / var, (qy - St * (py / n)) / var, (qz - St * (pz / n)) / var))
+                slope = ((qx - St * pm[0]) / var, (qy - St * pm[1]) / var, (qz - St * pm[2]) / var)
             else:
-                slope = np.zeros(3)
-            self._h_fit = (key, tm + self._hw_tref, pm, slope, _nearest_rotation_rows(*(r / n for r in Rs)))
+                slope = (0.0, 0.0, 0.0)
+            self._h_fit = (key, tm + self._hw_tref, pm, slope,
+                           _nearest_rotation_rows(*(r / n for r in Rs)).tolist())
         elif self._h_fit is None or self._h_fit[0] != key:
             n = self._h_n
             last = self._h_t[(n - 1) % _HBUF]
@@ -182,12 +183,11 @@ class Context:
                 slope = (d[:, None] * (P - pm)).sum(axis=0) / float(d @ d)
             else:
                 slope = np.zeros(3)
-            self._h_fit = (key, tm, pm, slope, R)
-        _, tm, pm, slope, R = self._h_fit
-        out = np.eye(4)
-        out[:3, :3] = R
-        out[:3, 3] = pm + slope * (self.t - tm)
-        return out
+            self._h_fit = (key, tm, tuple(pm.tolist()), tuple(slope.tolist()), R.tolist())
+        _, tm, (px, py, pz), (sx, sy, sz), ((a, b, c), (d, e, f), (g, h, i)) = self._h_fit
+        dt = self.t - tm
+        return np.array(((a, b, c, px + sx * dt), (d, e, f, py + sy * dt), (g, h, i, pz + sz * dt),
+                         (0.0, 0.0, 0.0, 1.0)))
 
     # --- the controller's estimates of where things are -----------------------------
     def robot_from_tracker(self, tracker_from_head: np.ndarray | None = None) -> np.ndarray:
