@@ -197,7 +197,10 @@ class SimulatedTracker:
         return self.drift_direction * (self.config.drift_mm_per_30min / 1800.0 * max(t, 0.0))
 
     def latency_at(self, t: float) -> float:
-        extra = sum(s.extra_s for s in self.config.latency_spikes if s.start_s <= t < s.end_s)
+        spikes = self.config.latency_spikes
+        if not spikes:
+            return self.config.latency_s
+        extra = sum(s.extra_s for s in spikes if s.start_s <= t < s.end_s)
         return self.config.latency_s + extra
 
     def visible(self, t: float, name: str, tracker_from_marker: np.ndarray) -> bool:
