@@ -91,18 +91,91 @@ def task_error(kind: str, T_target: np.ndarray, T_meas: np.ndarray) -> tuple[np.
     return M @ np.concatenate([dp, dw]), M
 
 
+def _pose_error_floats(T_target: np.ndarray, T_meas: np.ndarray, tangential: bool):
+    """`task_error` for "pose" (M = None: the identity) and "tangential" (M, 5 x 6), worked
+    out on floats: dp = target - measured position, dw = log(R_target R_meas^T)."""
+    (a0, a1, a2, ax), (a3, a4, a5, ay), (a6, a7, a8, az), _ = np.asarray(T_target, float).tolist()
+    (b0, b1, b2, bx), (b3, b4, b5, by), (b6, b7, b8, bz), _ = np.asarray(T_meas, float).tolist()
+    dx, dy, dz = ax - bx, ay - by, az - bz
+    # R = Ra Rb^T: only its trace and antisymmetric part are needed for the log
+    r00 = a0 * b0 + a1 * b1 + a2 * b2
+    r11 = a3 * b3 + a4 * b4 + a5 * b5
+    r22 = a6 * b6 + a7 * b7 + a8 * b8
+    r01, r10 = a0 * b3 + a1 * b4 + a2 * b5, a3 * b0 + a4 * b1 + a5 * b2
+    r02, r20 = a0 * b6 + a1 * b7 + a2 * b8, a6 * b0 + a7 * b1 + a8 * b2
+    r12, r21 = a3 * b6 + a4 * b7 + a5 * b8, a6 * b3 + a7 * b4 + a8 * b5
+    c = 0.5 * (r00 + r11 + r22 - 1.0)
+    th = math.acos(max(-1.0, min(1.0, c)))
+    if th < 1e-7:
+        k = 0.5
+    elif math.pi - th < 1e-5:  # near pi: the general log (rare: a half-turn error)
+        R = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
+        wx, wy, wz = log_so3(R).tolist()
+        k = None
+    else:
+        k = th / (2.0 * math.sin(th))
+    if k is not None:
+        wx, wy, wz = k * (r21 - r12), k * (r02 - r20), k * (r10 - r01)
+    if not tangential:
+        return np.array((dx, dy, dz, wx, wy, wz)), None
+    # rows: the tool's x and y (columns of R_meas) on dp, then dw
+    e = np.array((b0 * dx + b3 * dy + b6 * dz, b1 * dx + b4 * dy + b7 * dz, wx, wy, wz))
+    M = np.array(((b0, b3, b6, 0.0, 0.0, 0.0), (b1, b4, b7, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, 0.0, 0.0),
+                  (0.0, 0.0, 0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0)))
+    return e, M
+
+
 def damped_pinv(J: np.ndarray, lam: float = 1e-3) -> np.ndarray:
     """J^T (J J^T + lam^2 I)^-1: a pseudo-inverse that stays bounded near singularities."""
     return J.T @ np.linalg.inv(J @ J.T + (lam * lam) * np.eye(J.shape[0]))
 
 
+_COLS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # (column mask, lam^2 I) per task
+
+try:  # numpy's own LAPACK gufunc without np.linalg.solve's wrapper (~4 us a call here)
+    from numpy.linalg._umath_linalg import solve1 as _solve1
+except ImportError:  # pragma: no cover - a numpy without it
+    _solve1 = None
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A^-1 b for a small well-posed system; a failed fast solve is redone by np.linalg.solve,
+    which raises LinAlgError as before."""
+    if _solve1 is not None:
+        x = _solve1(A, b)
+        if math.isfinite(float(x @ x)):
+            return x
+    return np.linalg.solve(A, b)
+
+
 def joint_step(robot, q: np.ndarray, space: TaskSpace, T_target: np.ndarray, T_meas: np.ndarray,
                gain: float = 1.0, lam: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 30's K J^-1 dx on the task's rows and joints; returns (dq, error rows)."""
-    e, M = task_error(space.kind, T_target, T_meas)
-    J = (M @ robot.jacobian(q))[:, list(space.columns)]
-    dq = np.zeros(robot.dof)
-    dq[list(space.columns)] = gain * (damped_pinv(J, lam) @ e)
+    """Eq. 30's K J^-1 dx on the task's rows and joints; returns (dq, error rows).
+
+    The same as `damped_pinv(M J) @ task_error(...)` with the row map applied by slicing
+    and the pseudo-inverse as one linear solve (this runs every control cycle)."""
+    kind = space.kind
+    Jf = robot.jacobian(q)
+    if kind == "pose" or kind == "tangential":
+        e, X = _pose_error_floats(T_target, T_meas, kind == "tangential")
+        Jr = Jf if X is None else X @ Jf
+    else:
+        e, M = task_error(kind, T_target, T_meas)
+        Jr = M @ Jf
+    # the joints outside the task's columns as zero columns: J J^T and J^T x are those of
+    # the selected columns, and dq comes out full length with zeros there
+    key = (space.columns, Jr.shape, lam)
+    aux = _COLS.get(key)
+    if aux is None:
+        mask = np.zeros(Jr.shape[1])
+        mask[list(space.columns)] = 1.0
+        aux = _COLS[key] = (mask, (lam * lam) * np.eye(Jr.shape[0]))
+    J = Jr * aux[0]
+    A = J @ J.T
+    A += aux[1]
+    dq = J.T @ _solve(A, e)
+    if gain != 1.0:
+        dq *= gain
     return dq, e
 
 
@@ -476,37 +549,44 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
     seen = ctx.n_frames
     t0 = ctx.t
     q = ctx.q_cmd.copy()
+    floor = ctx.room.mount == "floor"
+    lo, hi = robot.lower, robot.upper  # (properties that build arrays: once, not per cycle)
+    Rc = None  # exp_so3(cw), recomputed when the correction changes
+    target_at = ctx.robot_from_target_fn(image_from_target)
     while ctx.t - t0 < duration_s:
         if ctx.stopped:
             return cp, cw
-        T_head = ctx.head_pose(cfg.head_window_s) if ctx.room.mount == "floor" else None
-        if ctx.room.mount == "floor" and T_head is None:
+        T_head = ctx.head_pose(cfg.head_window_s) if floor else None
+        if floor and T_head is None:
             yield None
             continue
-        T = ctx.robot_from_image(T_head) @ image_from_target
+        T = target_at(T_head)
         if cp is None:
             # start from where the tool is: the offset between the nominal model's pose of
             # the current joints and the target is what the closed loop before has learnt
             F = robot.fk(ctx.q_cmd)
             cp, cw = F[:3, 3] - T[:3, 3], log_so3(F[:3, :3] @ T[:3, :3].T)
+        if Rc is None:
+            Rc = exp_so3(cw)
         Tc = T.copy()
-        Tc[:3, :3] = exp_so3(cw) @ T[:3, :3]
-        Tc[:3, 3] = T[:3, 3] + cp
+        Tc[:3, :3] = Rc @ T[:3, :3]
+        Tc[:3, 3] += cp
         # x* = x0* + dx*: one Gauss-Newton step of the nominal model toward the moved target
         q = ctx.q_cmd.copy()
         dq, _ = joint_step(robot, q, space if ctx.force_loop is not None else rot_space, Tc, robot.fk(q), 1.0, cfg.lam)
-        q = np.clip(q + dq, robot.lower, robot.upper)
+        q = np.minimum(np.maximum(q + dq, lo), hi)
         if cfg.closed and ctx.n_frames - seen >= cfg.correction_frames:
             k = min(cfg.correction_frames, len(ctx.frames))
             frames = [ctx.frames[-i] for i in range(k, 0, -1)]
             seen = ctx.n_frames
-            pairs = [ctx.measured_tool_and_target(f, image_from_target) for f in frames]
-            Tm, Tt = mean_pose([p[0] for p in pairs]), mean_pose([p[1] for p in pairs])
+            tools, targets = ctx.measured_tools_and_targets(frames, image_from_target)
+            Tm, Tt = mean_pose(tools), mean_pose(targets)
             dp = Tt[:3, 3] - Tm[:3, 3]
             if ctx.force_loop is not None:  # the approach axis is the force loop's
                 z = Tm[:3, 2]
                 dp = dp - (dp @ z) * z
             cp = cp + cfg.correction_gain * dp
             cw = cw + cfg.correction_gain * log_so3(Tt[:3, :3] @ Tm[:3, :3].T)
+            Rc = None
         yield q
     return cp, cw

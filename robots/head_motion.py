@@ -25,7 +25,7 @@ from typing import Iterable
 
 import numpy as np
 
-from robots.rigid import exp_so3, is_rigid
+from robots.rigid import exp_so3, exp_so3_many, is_rigid
 
 
 def _unit(v: Iterable[float], what: str) -> np.ndarray:
@@ -47,10 +47,40 @@ class Component(ABC):
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(translation in mm, rotation vector in rad), both in the tracker frame."""
 
+    def at_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`at` at each of the times `ts` (m,): two (m, 3) arrays. Override to vectorise."""
+        return _at_many(self, ts)
+
+
+def _at_many(c, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Any component's `at_many` (its own if it has one, else `at` time by time)."""
+    f = getattr(c, "at_many", None)
+    if f is not None and not (isinstance(c, Component) and type(c).at_many is Component.at_many):
+        return f(ts)
+    ts = np.asarray(ts, float)
+    d = np.empty((len(ts), 3))
+    r = np.empty((len(ts), 3))
+    for i, t in enumerate(ts.tolist()):
+        d[i], r[i] = c.at(t)
+    return d, r
+
+
+def _frozen_zeros() -> np.ndarray:
+    z = np.zeros(3)
+    z.flags.writeable = False  # shared by every call: a caller must not add into it
+    return z
+
+
+_ZERO = _frozen_zeros()
+
 
 class Still(Component):
     def at(self, t):
-        return np.zeros(3), np.zeros(3)
+        return _ZERO, _ZERO
+
+    def at_many(self, ts):
+        z = np.zeros((len(ts), 3))
+        return z, z.copy()
 
 
 class SeatedDrift(Component):
@@ -84,10 +114,28 @@ class SeatedDrift(Component):
         self.phase = rng.uniform(0.0, 2.0 * math.pi, (n_components, 6))
         self.scale = np.array([position_sd_mm] * 3 + [math.radians(rotation_sd_deg)] * 3)
         self._at_zero = self.weights @ np.cos(self.phase)
+        # cos(w t + phi) = cos(w t) cos(phi) - sin(w t) sin(phi): one cosine of the 2k angles
+        # (w t, w t - pi/2) against a fixed (2k, 6) matrix, instead of k x 6 cosines per call
+        k = n_components
+        self._omega2 = np.concatenate([self.omega, self.omega])
+        self._shift2 = np.concatenate([np.zeros(k), np.full(k, 0.5 * math.pi)])
+        self._K = np.concatenate([self.weights[:, None] * np.cos(self.phase),
+                                  -self.weights[:, None] * np.sin(self.phase)]) * self.scale
+        self._b = self.scale * self._at_zero
 
     def at(self, t):
-        v = self.scale * (self.weights @ np.cos(np.multiply.outer(self.omega, t)[:, None] + self.phase) - self._at_zero)
+        x = self._omega2 * t
+        x -= self._shift2
+        v = np.cos(x, out=x) @ self._K
+        v -= self._b
         return v[:3], v[3:]
+
+    def at_many(self, ts):
+        x = np.multiply.outer(np.asarray(ts, float), self._omega2)
+        x -= self._shift2
+        v = np.cos(x, out=x) @ self._K
+        v -= self._b
+        return v[:, :3], v[:, 3:]
 
 
 class _Ramp(Component):
@@ -110,6 +158,11 @@ class _Ramp(Component):
     def at(self, t):
         s = minimum_jerk((t - self.start_s) / self.duration_s)
         return s * self.displacement, s * self.rotation
+
+    def at_many(self, ts):
+        s = np.minimum(np.maximum((np.asarray(ts, float) - self.start_s) / self.duration_s, 0.0), 1.0)
+        s = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum_jerk, elementwise
+        return np.multiply.outer(s, self.displacement), np.multiply.outer(s, self.rotation)
 
 
 class Shift(_Ramp):
@@ -153,6 +206,14 @@ class Oscillation(Component):
         x = 0.5 * self.amplitude_mm * (1.0 - math.cos(2.0 * math.pi * tau / self.period_s))
         return x * self.direction, np.zeros(3)
 
+    def at_many(self, ts):
+        tau = np.asarray(ts, float) - self.start_s
+        on = tau > 0
+        if self.cycles is not None:
+            on &= tau < self.cycles * self.period_s
+        x = np.where(on, 0.5 * self.amplitude_mm * (1.0 - np.cos(2.0 * math.pi * tau / self.period_s)), 0.0)
+        return np.multiply.outer(x, self.direction), np.zeros((len(tau), 3))
+
 
 class HeadMotion:
     """tracker_from_head(t) = motion(t) @ tracker_from_head0, where motion(t) rotates about the
@@ -165,25 +226,69 @@ class HeadMotion:
         self.tracker_from_head0 = T0
         self.components = list(components) or [Still()]
         self.pivot_tracker = (T0 @ np.append(np.asarray(pivot_head_mm, float), 1.0))[:3]
+        self._p0_from_pivot = T0[:3, 3] - self.pivot_tracker
+
+    def _sum(self, t: float) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(sum of the translations, product of the rotations), None for none (a still head
+        or no rotation: the common cases skip the matrix work)."""
+        d = R = None
+        for c in self.components:
+            if type(c) is Still:
+                continue
+            dc, rc = c.at(t)
+            d = dc if d is None else d + dc
+            x, y, z = rc.tolist()
+            if x or y or z:
+                R = exp_so3((x, y, z)) if R is None else exp_so3((x, y, z)) @ R
+        return d, R
 
     def motion(self, t: float) -> np.ndarray:
         """The rigid motion (tracker frame) that takes the head from its t = 0 pose to t."""
-        d = np.zeros(3)
-        R = np.eye(3)
-        for c in self.components:
-            dc, rc = c.at(t)
-            d = d + dc
-            if rc.any():
-                R = exp_so3(rc) @ R
+        d, R = self._sum(t)
         M = np.eye(4)
-        M[:3, :3] = R
-        M[:3, 3] = self.pivot_tracker - R @ self.pivot_tracker + d
+        if R is not None:
+            M[:3, :3] = R
+            M[:3, 3] = self.pivot_tracker - R @ self.pivot_tracker
+        if d is not None:
+            M[:3, 3] += d
         return M
 
     def tracker_from_head(self, t: float) -> np.ndarray:
-        return self.motion(t) @ self.tracker_from_head0
+        # motion(t) @ tracker_from_head0 written out: [R R0, R (p0 - c) + c + d]
+        d, R = self._sum(t)
+        T0 = self.tracker_from_head0
+        out = T0.copy()
+        if R is not None:
+            out[:3, :3] = R @ T0[:3, :3]
+            out[:3, 3] = R @ self._p0_from_pivot + self.pivot_tracker
+        if d is not None:
+            out[:3, 3] += d
+        return out
 
     __call__ = tracker_from_head
+
+    def tracker_from_head_many(self, ts) -> np.ndarray:
+        """`tracker_from_head` at each of the times `ts`: (m, 4, 4), in one vectorised pass
+        (equal to the one-by-one poses to rounding)."""
+        ts = np.asarray(ts, float)
+        m = len(ts)
+        T0 = self.tracker_from_head0
+        out = np.broadcast_to(T0, (m, 4, 4)).copy()
+        d = np.zeros((m, 3))
+        R = None
+        for c in self.components:
+            if type(c) is Still:
+                continue
+            dc, rc = _at_many(c, ts)
+            d += dc
+            if np.count_nonzero(rc):
+                Rc = exp_so3_many(rc, vectorised=True)
+                R = Rc if R is None else Rc @ R
+        if R is not None:
+            out[:, :3, :3] = R @ T0[:3, :3]
+            out[:, :3, 3] = R @ self._p0_from_pivot + self.pivot_tracker
+        out[:, :3, 3] += d
+        return out
 
     def speed_mm_s(self, t: float, point_head_mm=(0.0, 0.0, 0.0), dt: float = 1e-3) -> float:
         """Speed of a head point (central difference), for checks and plots."""

@@ -54,7 +54,11 @@ def nearest_rotation(M: np.ndarray) -> np.ndarray:
     """A rotation next to a 3x3 matrix that is nearly one (a mean of nearby rotations):
     Gram-Schmidt on its columns, symmetric in x and y to first order (cheaper than the SVD's
     polar factor, and equal to it to second order in the spread)."""
-    (a, b, _), (c, d, _), (e, f, _) = M.tolist()
+    return _nearest_rotation_rows(*np.asarray(M, float).ravel().tolist())
+
+
+def _nearest_rotation_rows(a, b, _g, c, d, _h, e, f, _i) -> np.ndarray:
+    """`nearest_rotation` of the matrix with rows (a, b, .), (c, d, .), (e, f, .)."""
     na, nb = math.sqrt(a * a + c * c + e * e), math.sqrt(b * b + d * d + f * f)
     x = (a / na, c / na, e / na)
     y = (b / nb, d / nb, f / nb)
@@ -130,15 +134,17 @@ class Context:
             self._hw_rows = deque((tt, T, self._head_row(tt, T)) for tt, T, _ in self._hw_rows)
             self._hw_S = np.sum([r for _, _, r in self._hw_rows], axis=0) if self._hw_rows else np.zeros(18)
         row = self._head_row(t, pose)
-        self._hw_rows.append((t, pose, row))
-        self._hw_S = self._hw_S + row
-        while len(self._hw_rows) > 1 and self._hw_rows[0][0] < t - self.head_window_s:
-            self._hw_S = self._hw_S - self._hw_rows.popleft()[2]
+        rows = self._hw_rows
+        rows.append((t, pose, row))
+        S = self._hw_S + row
+        while len(rows) > 1 and rows[0][0] < t - self.head_window_s:
+            S -= rows.popleft()[2]
+        self._hw_S = S
 
     def _head_row(self, t: float, pose: np.ndarray) -> np.ndarray:
         tau = t - self._hw_tref
-        p = pose[:3, 3]
-        return np.concatenate(((1.0, tau, tau * tau), p, tau * p, pose[:3, :3].ravel()))
+        (a, b, c, x), (d, e, f, y), (g, h, i, z) = np.asarray(pose, float)[:3].tolist()
+        return np.array((1.0, tau, tau * tau, x, y, z, tau * x, tau * y, tau * z, a, b, c, d, e, f, g, h, i))
 
     def head_pose(self, window_s: float = 0.5) -> np.ndarray | None:
         """tracker_from_head now: a straight-line fit over the last `window_s` of head frames,
@@ -148,13 +154,17 @@ class Context:
             return None
         key = (self._h_n, window_s)
         if window_s == self.head_window_s and (self._h_fit is None or self._h_fit[0] != key):
-            S = self._hw_S
-            n, St, Stt = S[0], S[1], S[2]
+            # on floats: 18 running sums in, a line and a rotation out (once per frame)
+            n, St, Stt, px, py, pz, qx, qy, qz, *Rs = self._hw_S.tolist()
             tm = St / n
-            pm = S[3:6] / n
+            pm = (px / n, py / n, pz / n)
             var = Stt - St * tm
-            slope = (S[6:9] - St * pm) / var if n >= 4 and var > 1e-12 else np.zeros(3)
-            self._h_fit = (key, tm + self._hw_tref, pm, slope, nearest_rotation(S[9:].reshape(3, 3) / n))
+            if n >= 4 and var > 1e-12:
+                slope = ((qx - St * pm[0]) / var, (qy - St * pm[1]) / var, (qz - St * pm[2]) / var)
+            else:
+                slope = (0.0, 0.0, 0.0)
+            self._h_fit = (key, tm + self._hw_tref, pm, slope,
+                           _nearest_rotation_rows(*(r / n for r in Rs)).tolist())
         elif self._h_fit is None or self._h_fit[0] != key:
             n = self._h_n
             last = self._h_t[(n - 1) % _HBUF]
@@ -173,12 +183,11 @@ class Context:
                 slope = (d[:, None] * (P - pm)).sum(axis=0) / float(d @ d)
             else:
                 slope = np.zeros(3)
-            self._h_fit = (key, tm, pm, slope, R)
-        _, tm, pm, slope, R = self._h_fit
-        out = np.eye(4)
-        out[:3, :3] = R
-        out[:3, 3] = pm + slope * (self.t - tm)
-        return out
+            self._h_fit = (key, tm, tuple(pm.tolist()), tuple(slope.tolist()), R.tolist())
+        _, tm, (px, py, pz), (sx, sy, sz), ((a, b, c), (d, e, f), (g, h, i)) = self._h_fit
+        dt = self.t - tm
+        return np.array(((a, b, c, px + sx * dt), (d, e, f, py + sy * dt), (g, h, i, pz + sz * dt),
+                         (0.0, 0.0, 0.0, 1.0)))
 
     # --- the controller's estimates of where things are -----------------------------
     def robot_from_tracker(self, tracker_from_head: np.ndarray | None = None) -> np.ndarray:
@@ -197,6 +206,40 @@ class Context:
         if tracker_from_head is None:
             raise ValueError("no head frame yet: the target cannot be placed")
         return r._robot_from_tracker_cal @ tracker_from_head @ r._head_from_image_reg
+
+    def robot_from_target_fn(self, image_from_target: np.ndarray) -> Callable[[np.ndarray | None], np.ndarray]:
+        """`robot_from_image(tracker_from_head) @ image_from_target` as a function of
+        tracker_from_head, with the fixed products done once (for a per-cycle loop)."""
+        r = self.room
+        if r.mount == "head":
+            C = r._robot_from_head_cal @ (r._head_from_image_reg @ image_from_target)
+            return lambda tracker_from_head=None: C
+        A, B = r._robot_from_tracker_cal, r._head_from_image_reg @ image_from_target
+
+        def f(tracker_from_head):
+            if tracker_from_head is None:
+                raise ValueError("no head frame yet: the target cannot be placed")
+            return A @ tracker_from_head @ B
+
+        return f
+
+    def measured_tools_and_targets(self, frames: list[Frame], image_from_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`measured_tool_and_target` of many frames at once: two (k, 4, 4) stacks."""
+        r = self.room
+        H = np.array([f.tracker_from_head for f in frames])
+        tools = np.array([f.tracker_from_tool for f in frames])
+        if r.mount == "floor":
+            Rt = r._robot_from_tracker_cal
+            return Rt @ tools, (Rt @ H) @ (r._head_from_image_reg @ image_from_target)
+        # a worn robot: robot_from_tracker = robot_from_head @ head_from_tracker, per frame
+        Hi = np.empty_like(H)
+        Rt_ = np.transpose(H[:, :3, :3], (0, 2, 1))
+        Hi[:, :3, :3] = Rt_
+        Hi[:, :3, 3] = -np.einsum("kij,kj->ki", Rt_, H[:, :3, 3])
+        Hi[:, 3] = (0.0, 0.0, 0.0, 1.0)
+        Rt = r._robot_from_head_cal @ Hi
+        return Rt @ tools, np.broadcast_to(r._robot_from_head_cal @ r._head_from_image_reg @ image_from_target,
+                                            tools.shape).copy()
 
     def measured_tool_and_target(self, frame: Frame, image_from_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(robot_from_tool, robot_from_target) from one frame, both through the same
@@ -273,6 +316,8 @@ class Room:
         self._next_ctrl_tick = hw.tick
         self._head_tick = -1
         self._head = np.eye(4)
+        self._head_block: tuple | None = None  # (motion key, last tick, {tick: (tracker_from_head, image_from_base)})
+        self._image_from_base: np.ndarray | None = None
         self._tracker_tick = 0
         self._now_tick = hw.tick
         self.supervisor.start(hw.t, hw.q_measured())
@@ -283,10 +328,48 @@ class Room:
         return self.hw.t
 
     def true_tracker_from_head(self) -> np.ndarray:
-        if self._head_tick != self.hw.tick:
-            self._head = self.head.tracker_from_head(self.hw.t)
-            self._head_tick = self.hw.tick
+        tick = self.hw.tick
+        if self._head_tick != tick:
+            self._head, self._image_from_base = self._head_at(tick)
+            self._head_tick = tick
         return self._head
+
+    _HEAD_AHEAD = 500  # ticks of head poses prepared at once (0.5 s)
+
+    def _head_at(self, tick: int) -> np.ndarray:
+        """The true head pose at a servo tick. The ticks the loop will ask for next (control
+        cycles, tracker samples) are evaluated together in one vectorised call; a tick not
+        foreseen is evaluated alone. The prepared poses are dropped when the motion changes
+        (another HeadMotion, or a component added or removed; call `invalidate_head` after
+        changing a component in place)."""
+        head = self.head
+        key = (head, tuple(head.components))
+        blk = self._head_block
+        if blk is None or blk[0] != key or tick > blk[1]:
+            if not hasattr(head, "tracker_from_head_many"):
+                return head.tracker_from_head(tick * DT), None
+            end = tick + self._HEAD_AHEAD
+            c = self._next_ctrl_tick
+            if c < tick:
+                c += -((c - tick) // self._ctrl_ticks) * self._ctrl_ticks  # first control tick >= tick
+            ticks = {tick, *range(c, end + 1, self._ctrl_ticks)}
+            times = getattr(self.tracker, "sample_times", None)
+            if times is not None:
+                ticks.update(max(tick, math.ceil(ts / DT - 1e-6)) for ts in times(end * DT))
+            ticks = sorted(k for k in ticks if tick <= k <= end)
+            poses = head.tracker_from_head_many(np.array(ticks) * DT)
+            # with them, image_from_head @ head_from_tracker @ tracker_from_(true) base, the
+            # fixed part of true_image_from_tool at that tick
+            inv = np.empty_like(poses)
+            Rt = np.transpose(poses[:, :3, :3], (0, 2, 1))
+            inv[:, :3, :3] = Rt
+            inv[:, :3, 3] = -(Rt @ poses[:, :3, 3, None])[:, :, 0]
+            inv[:, 3] = (0.0, 0.0, 0.0, 1.0)
+            base = self.tracker_from_robot if self.mount == "floor" else poses @ self.head_from_robot
+            ib = self.image_from_head @ inv @ base
+            blk = self._head_block = (key, end, dict(zip(ticks, zip(poses, ib))))
+        got = blk[2].get(tick)
+        return got if got is not None else (head.tracker_from_head(tick * DT), None)
 
     def true_tracker_from_tool(self) -> np.ndarray:
         if self.mount == "floor":
@@ -295,11 +378,15 @@ class Room:
 
     def true_image_from_tool(self) -> np.ndarray:
         """The tool in the image frame through the TRUE head pose and registration."""
-        return self.image_from_head @ invert(self.true_tracker_from_head()) @ self.true_tracker_from_tool()
+        th = self.true_tracker_from_head()
+        if self._image_from_base is not None:
+            return self._image_from_base @ self.hw.robot_from_tool()
+        return self.image_from_head @ invert(th) @ self.true_tracker_from_tool()
 
     def invalidate_head(self) -> None:
         """Call after changing `head` (its motion) so the cached true pose is recomputed."""
         self._head_tick = -1
+        self._head_block = None
 
     def _truth(self) -> dict[str, np.ndarray]:
         self.hw.advance(self._now_tick - self.hw.tick)  # the servos, only when a frame is sampled

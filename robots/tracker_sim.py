@@ -56,6 +56,7 @@ class FacingAway:
         if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-12:
             raise ValueError("normal must be a non-zero 3-vector in the marker frame")
         self.normal = n / np.linalg.norm(n)
+        self._normal = tuple(self.normal.tolist())
         self.max_angle_deg = float(max_angle_deg)
         self._cos_max = math.cos(math.radians(max_angle_deg))
         self.min_distance_mm = min_distance_mm
@@ -71,16 +72,18 @@ class FacingAway:
         return math.degrees(math.acos(max(-1.0, min(1.0, float(-(n @ p)) / d))))
 
     def __call__(self, tracker_from_marker: np.ndarray) -> bool:
-        p = tracker_from_marker[:3, 3]
-        d = math.sqrt(float(p @ p))
-        if self.min_distance_mm is not None and d < self.min_distance_mm:
+        # on floats (once per marker and frame): n = R @ normal, hidden if -n.p / |p| < cos
+        (a, b, c, x), (d, e, f, y), (g, h, i, z) = np.asarray(tracker_from_marker, float)[:3].tolist()
+        dist = math.sqrt(x * x + y * y + z * z)
+        if self.min_distance_mm is not None and dist < self.min_distance_mm:
             return True
-        if self.max_distance_mm is not None and d > self.max_distance_mm:
+        if self.max_distance_mm is not None and dist > self.max_distance_mm:
             return True
-        if d < 1e-9:
+        if dist < 1e-9:
             return True
-        n = tracker_from_marker[:3, :3] @ self.normal
-        return float(-(n @ p)) / d < self._cos_max
+        u, v, w = self._normal
+        np_ = (a * u + b * v + c * w) * x + (d * u + e * v + f * w) * y + (g * u + h * v + i * w) * z
+        return -np_ / dist < self._cos_max
 
 
 @dataclass(frozen=True)
@@ -170,8 +173,17 @@ class SimulatedTracker:
 
     def __init__(self, config: TrackerConfig | None = None, seed: int | np.random.Generator = 0) -> None:
         self.config = TrackerConfig() if config is None else config
+        # A generator of our own is drawn from in blocks (the same stream as frame by frame); a
+        # generator the caller shares with other models is drawn from per frame, so that the
+        # interleaving with its other users stays what it was.
+        self._own_rng = not isinstance(seed, np.random.Generator)
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         u = self.rng.standard_normal(3)
+        self._z = np.empty((0, 6))  # a block of standard normals, one row per marker and frame
+        self._zi = 0
+        self._zkey: tuple[float, float] | None = None  # the sigmas _zR, _zP were made with
+        self._zR = np.empty((0, 3, 3))
+        self._zP = np.empty((0, 3))
         self.drift_direction = u / np.linalg.norm(u)
         self._period = 1.0 / self.config.rate_hz
         self._next_sample: float | None = None
@@ -182,36 +194,64 @@ class SimulatedTracker:
     # --- the error model --------------------------------------------------------------
     def drift_mm(self, t: float) -> np.ndarray:
         """Common-mode position offset at time t (s since the session's t = 0)."""
-        return self.drift_direction * (self.config.drift_mm_per_30min / 1800.0) * max(t, 0.0)
+        return self.drift_direction * (self.config.drift_mm_per_30min / 1800.0 * max(t, 0.0))
 
     def latency_at(self, t: float) -> float:
-        extra = sum(s.extra_s for s in self.config.latency_spikes if s.start_s <= t < s.end_s)
+        spikes = self.config.latency_spikes
+        if not spikes:
+            return self.config.latency_s
+        extra = sum(s.extra_s for s in spikes if s.start_s <= t < s.end_s)
         return self.config.latency_s + extra
 
     def visible(self, t: float, name: str, tracker_from_marker: np.ndarray) -> bool:
-        if any(d.covers(t, name) for d in self.config.dropouts):
+        drops = self.config.dropouts
+        if drops and any(d.covers(t, name) for d in drops):
             return False
         rule = self.config.occlusion.get(name)
         return rule is None or not rule(tracker_from_marker)
 
+    _BLOCK = 512  # rows of noise drawn at once (256 frames of two markers)
+
+    def _noise(self, n: int, sig_p: float, sig_r: float) -> tuple[np.ndarray, np.ndarray]:
+        """The next n rows of noise as (rotations (n, 3, 3), position offsets (n, 3))."""
+        if not self._own_rng:
+            z = self.rng.standard_normal((n, 6))
+            return exp_so3_many(sig_r * z[:, 3:]), sig_p * z[:, :3]
+        i = self._zi
+        if i + n > len(self._z):
+            self._z = np.concatenate([self._z[i:], self.rng.standard_normal((max(self._BLOCK, n), 6))])
+            self._zkey = None
+            i = 0
+        if self._zkey != (sig_p, sig_r):
+            # the rotations of the whole block in one vectorised pass
+            self._zR = exp_so3_many(sig_r * self._z[:, 3:], vectorised=True)
+            self._zP = sig_p * self._z[:, :3]
+            self._zkey = (sig_p, sig_r)
+        self._zi = i + n
+        return self._zR[i:i + n], self._zP[i:i + n]
+
     def measure(self, t: float, truth: Mapping[str, np.ndarray]) -> list[Measurement]:
         """One frame sampled at time t from the true poses `truth` (name -> tracker_from_marker)."""
+        return _measurements(self._frame(t, truth), None)
+
+    def _frame(self, t: float, truth: Mapping[str, np.ndarray]) -> tuple:
+        """One frame, raw: (t, marker names, reported poses (n, 4, 4), visible flags)."""
         cfg = self.config
         names = list(truth)
         n = len(names)
         if n == 0:
-            return []
+            return t, names, None, []
         Ts = np.array([truth[k] for k in names], dtype=float)
-        if Ts.shape != (n, 4, 4) or not np.isfinite(Ts).all():
+        if Ts.shape != (n, 4, 4) or not math.isfinite(float(np.add.reduce(Ts, axis=None))):  # (a sum: one call)
             bad = next(k for k in names if np.shape(truth[k]) != (4, 4) or not np.all(np.isfinite(truth[k])))
             raise ValueError(f"true pose of {bad!r} must be a finite 4x4 matrix")
-        noise = self.rng.standard_normal((n, 6))
-        M = np.empty((n, 4, 4))
-        M[:, :3, :3] = exp_so3_many(cfg.rotation_sigma_rad * noise[:, 3:]) @ Ts[:, :3, :3]
-        M[:, :3, 3] = Ts[:, :3, 3] + cfg.position_sigma_mm * noise[:, :3] + self.drift_mm(t)
+        seen = [self.visible(t, k, Ts[i]) for i, k in enumerate(names)]
+        Rn, Pn = self._noise(n, cfg.position_sigma_mm, cfg.rotation_sigma_rad)
+        M = Ts  # a fresh array: fill it in place
+        M[:, :3, :3] = Rn @ Ts[:, :3, :3]
+        M[:, :3, 3] += Pn + self.drift_mm(t)
         M[:, 3] = (0.0, 0.0, 0.0, 1.0)
-        return [Measurement(t, k, M[i], True) if self.visible(t, k, Ts[i]) else Measurement(t, k, None, False)
-                for i, k in enumerate(names)]
+        return t, names, M, seen
 
     # --- the camera running in time ---------------------------------------------------
     def step(
@@ -226,7 +266,7 @@ class SimulatedTracker:
             self._next_sample = now
         if now >= self._next_sample - 1e-12:
             poses = truth() if callable(truth) else truth
-            frame = self.measure(now, poses)
+            frame = self._frame(now, poses)  # Measurements are made when it is delivered
             due = max(now + self.latency_at(now), self._last_delivery)
             self._last_delivery = due
             self._pending.append((due, frame))
@@ -234,10 +274,10 @@ class SimulatedTracker:
             k = max(1, math.floor((now - self._next_sample) / self._period + 1e-9) + 1)
             self._next_sample += k * self._period
         delivered: list[Measurement] = []
-        while self._pending and self._pending[0][0] <= now + 1e-12:
-            _, frame = self._pending.popleft()
-            for m in frame:
-                m = Measurement(m.timestamp, m.name, m.pose, m.valid, received=now)
+        pending = self._pending
+        while pending and pending[0][0] <= now + 1e-12:
+            _, frame = pending.popleft()
+            for m in _measurements(frame, now):
                 self._latest[m.name] = m
                 delivered.append(m)
         return delivered
@@ -249,9 +289,27 @@ class SimulatedTracker:
             return None
         return min(self._next_sample, self._pending[0][0]) if self._pending else self._next_sample
 
+    def sample_times(self, until_s: float) -> list[float]:
+        """When frames will be sampled from now until `until_s`, if `step` is called at
+        least once per frame (lets a simulation prepare the true poses it will need)."""
+        if self._next_sample is None:
+            return []
+        out = []
+        t = self._next_sample
+        while t < until_s:
+            out.append(t)
+            t += self._period
+        return out
+
     def latest(self, name: str) -> Measurement | None:
         """The most recent delivered measurement of `name` (valid or not)."""
         return self._latest.get(name)
+
+
+def _measurements(frame: tuple, received: float | None) -> list[Measurement]:
+    t, names, M, seen = frame
+    return [Measurement(t, k, M[i], True, received) if seen[i] else Measurement(t, k, None, False, received)
+            for i, k in enumerate(names)]
 
 
 def random_faults(

@@ -45,3 +45,39 @@ def test_mean_pose_and_nearest_rotation():
     assert rotation_angle(Q.T @ (U @ Vt)) < 1e-5  # the polar factor, to second order
     np.testing.assert_allclose(M[:3, 3], np.mean([T[:3, 3] for T in Ts], axis=0))
     np.testing.assert_allclose(nearest_rotation(R), R, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["zorn2012", "kim2016"])
+def test_measured_tools_and_targets_equal_the_per_frame_ones(name):
+    """The stacked version the compensation uses against the per-frame one, floor and worn."""
+    from robots.room import Frame
+
+    r = get_robot(name)
+    poses, skins = X.sphere_targets(1)
+    ctx = X.Scene(r, poses, skins).room().ctx
+    rng = np.random.default_rng(2)
+    frames = [Frame(0.01 * k, make_pose(exp_so3(rng.normal(0, 0.2, 3)), rng.normal(0, 50, 3) + [0, 0, 1200]),
+                    make_pose(exp_so3(rng.normal(0, 0.5, 3)), rng.normal(0, 80, 3) + [0, 0, 1100])) for k in range(7)]
+    tools, targets = ctx.measured_tools_and_targets(frames, poses[0])
+    for f, Tm, Tt in zip(frames, tools, targets):
+        a, b = ctx.measured_tool_and_target(f, poses[0])
+        np.testing.assert_allclose(Tm, a, atol=1e-9)
+        np.testing.assert_allclose(Tt, b, atol=1e-9)
+
+
+def test_prepared_head_poses_equal_the_motion_and_follow_a_new_component():
+    from robots.head_motion import Jump, SeatedDrift
+
+    r = get_robot("zorn2012")
+    poses, skins = X.sphere_targets(1)
+    room = X.Scene(r, poses, skins).room()
+    room.head.components.append(SeatedDrift(1))
+    seen = []
+    room.observers.append(lambda rm: seen.append((rm.t, rm.true_tracker_from_head().copy())))
+    room.run(None, duration_s=0.6)
+    room.head.components.append(Jump(room.t + 0.1, 12.0, duration_s=0.05))  # no invalidate_head needed
+    room.run(None, duration_s=0.6)
+    assert len(seen) == 60
+    for t, T in seen:
+        np.testing.assert_allclose(T, room.head.tracker_from_head(t), atol=1e-9)
+    assert np.linalg.norm(seen[-1][1][:3, 3] - seen[29][1][:3, 3]) > 11.0  # the jump is in the truth
