@@ -326,8 +326,8 @@ class Supervisor:
         if prev is not None and m.timestamp <= prev.timestamp:
             return  # late or repeated frame: no new information about motion
         t = m.timestamp
-        rows = np.asarray(m.pose, float)[:3].tolist()
-        p = [rows[0][3], rows[1][3], rows[2][3]]
+        P = m.pose
+        rows = (P if type(P) is np.ndarray and P.dtype == np.float64 else np.asarray(P, float))[:3].tolist()
         if prev is not None:
             d_mm, d_rad = _pose_difference_rows(rows, self._head_prev_rows)
             if d_mm > lim.head_jump_mm or math.degrees(d_rad) > lim.head_jump_deg:
@@ -342,7 +342,7 @@ class Supervisor:
         # noise allowance, so a jump is caught within a frame or two without the 0.25 mm
         # tracker noise ever reading as speed.
         w = self._head_window
-        x, y, z = p
+        x, y, z = rows[0][3], rows[1][3], rows[2][3]
         w.append((t, x, y, z))
         while len(w) > 2 and t - w[1][0] >= lim.head_speed_window_s:
             w.popleft()
@@ -410,8 +410,7 @@ class Supervisor:
         if not self.stopped and not math.isfinite(sum(qd)):
             self._stop(t, StopReason.INVALID_COMMAND, "joint command contains NaN or inf")
         if not self.stopped:
-            lo, hi = self._lo, self._hi
-            out = [i for i, v in enumerate(qd) if v < lo[i] or v > hi[i]]
+            out = [i for i, (v, lo_, hi_) in enumerate(zip(qd, self._lo, self._hi)) if v < lo_ or v > hi_]
             if out:
                 clamped = tuple(self.names[i] for i in out)
                 if self.limits.out_of_limits == "reject":
@@ -431,30 +430,25 @@ class Supervisor:
             return self._issue(t, q, hold=True)
         dt = min(max(t - self._t_last, 0.0), self.limits.max_command_interval_s)
         q_last = self._q_last
-        steps = [a - b for a, b in zip(qd, q_last)]
-        scale = 1.0
-        slow: list[str] = []
-        for st, v, name in zip(steps, self._vlim, self.names):
-            a = v * dt
-            if st > a or -st > a:  # abs(st) > a
-                r = a / abs(st)
-                if r < scale:
-                    scale = r
-                slow.append(name)
-        if slow:
-            limited = True
-            if not self._was_speed_limited:
-                self._emit(t, "speed_limited", None, "command slowed to the joint speed limits", joints=slow)
-        self._was_speed_limited = limited
-        # the step, clipped to the limits, and whether any joint moved, in one pass
+        # the usual case in one pass: no joint over its speed limit (scale 1: b + st is the
+        # scaled step exactly), the step clipped to the limits, and whether any joint moved
         q = []
         moved = False
-        for b, st, lo_, hi_ in zip(q_last, steps, self._lo, self._hi):
-            v = b + st * scale
-            v = lo_ if v < lo_ else hi_ if v > hi_ else v
-            if not moved and (v - b > 1e-9 or b - v > 1e-9):
+        fast = True
+        for a, b, v, lo_, hi_ in zip(qd, q_last, self._vlim, self._lo, self._hi):
+            st = a - b
+            lim = v * dt
+            if st > lim or -st > lim:
+                fast = False
+                break
+            x = b + st
+            x = lo_ if x < lo_ else hi_ if x > hi_ else x
+            if not moved and (x - b > 1e-9 or b - x > 1e-9):
                 moved = True
-            q.append(v)
+            q.append(x)
+        if not fast:
+            q, moved, limited = self._speed_limited_step(t, qd, q_last, dt)
+        self._was_speed_limited = limited
         if moved:
             self._t_moved = t
         new_state = State.MOVING if moved or t - self._t_moved < self.limits.hold_after_s else State.HOLDING
@@ -465,13 +459,36 @@ class Supervisor:
         self._t_last = t
         return self._issue(t, q, clamped=clamped, speed_limited=limited)
 
+    def _speed_limited_step(self, t: float, qd: list[float], q_last: list[float], dt: float):
+        """The step scaled down so that no joint exceeds its speed limit, then clipped."""
+        steps = [a - b for a, b in zip(qd, q_last)]
+        scale = 1.0
+        slow: list[str] = []
+        for st, v, name in zip(steps, self._vlim, self.names):
+            a = v * dt
+            if st > a or -st > a:  # abs(st) > a
+                r = a / abs(st)
+                if r < scale:
+                    scale = r
+                slow.append(name)
+        if not self._was_speed_limited:
+            self._emit(t, "speed_limited", None, "command slowed to the joint speed limits", joints=slow)
+        q = []
+        moved = False
+        for b, st, lo_, hi_ in zip(q_last, steps, self._lo, self._hi):
+            v = b + st * scale
+            v = lo_ if v < lo_ else hi_ if v > hi_ else v
+            if not moved and (v - b > 1e-9 or b - v > 1e-9):
+                moved = True
+            q.append(v)
+        return q, moved, True
+
     def _check_measured(self, t: float, qm: list[float]) -> None:
         if not math.isfinite(sum(qm)):
             self._stop(t, StopReason.JOINT_FAULT, "joint encoders read NaN or inf")
             return
         self._q_meas = qm
-        lo, hi = self._lo_fault, self._hi_fault
-        bad = [self.names[i] for i, v in enumerate(qm) if v < lo[i] or v > hi[i]]
+        bad = [name for v, lo, hi, name in zip(qm, self._lo_fault, self._hi_fault, self.names) if v < lo or v > hi]
         if bad:
             self._stop(t, StopReason.JOINT_FAULT, f"measured joints outside their limits: {', '.join(bad)}",
                        joints=bad, q_measured=qm)
