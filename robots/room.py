@@ -59,6 +59,11 @@ def nearest_rotation(M: np.ndarray) -> np.ndarray:
 
 def _nearest_rotation_rows(a, b, _g, c, d, _h, e, f, _i) -> np.ndarray:
     """`nearest_rotation` of the matrix with rows (a, b, .), (c, d, .), (e, f, .)."""
+    return np.array(_nearest_rotation_tuple(a, b, _g, c, d, _h, e, f, _i))
+
+
+def _nearest_rotation_tuple(a, b, _g, c, d, _h, e, f, _i) -> tuple:
+    """`_nearest_rotation_rows` as three row tuples of floats (no array for a float caller)."""
     na, nb = math.sqrt(a * a + c * c + e * e), math.sqrt(b * b + d * d + f * f)
     x = (a / na, c / na, e / na)
     y = (b / nb, d / nb, f / nb)
@@ -68,7 +73,7 @@ def _nearest_rotation_rows(a, b, _g, c, d, _h, e, f, _i) -> np.ndarray:
     x = (x[0] / nx, x[1] / nx, x[2] / nx)
     y = (y[0] / ny, y[1] / ny, y[2] / ny)
     z = (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
-    return np.array([[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]])
+    return ((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2]))
 
 
 def mean_pose(poses) -> np.ndarray:
@@ -164,7 +169,7 @@ class Context:
             else:
                 slope = (0.0, 0.0, 0.0)
             self._h_fit = (key, tm + self._hw_tref, pm, slope,
-                           _nearest_rotation_rows(*(r / n for r in Rs)).tolist())
+                           _nearest_rotation_tuple(*[r / n for r in Rs]))
         elif self._h_fit is None or self._h_fit[0] != key:
             n = self._h_n
             last = self._h_t[(n - 1) % _HBUF]
