@@ -572,7 +572,7 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
         Tc[:3, :3] = Rc @ T[:3, :3]
         Tc[:3, 3] += cp
         # x* = x0* + dx*: one Gauss-Newton step of the nominal model toward the moved target
-        q = ctx.q_cmd.copy()
+        q = ctx.q_cmd  # (read only here: q + dq below is a new array)
         dq, _ = joint_step(robot, q, space if ctx.force_loop is not None else rot_space, Tc, robot.fk(q), 1.0, cfg.lam)
         q = np.minimum(np.maximum(q + dq, lo), hi)
         if cfg.closed and ctx.n_frames - seen >= cfg.correction_frames:
