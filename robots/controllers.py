@@ -296,9 +296,10 @@ def solve_ik(robot, T: np.ndarray, near: np.ndarray, margin: float = 0.03):
 
 
 def open_loop(ctx: Context, image_from_target: np.ndarray, cfg: MoveConfig | None = None,
-              correction: np.ndarray | None = None, approach_axis: int | None = None):
+              correction=None, approach_axis: int | None = None):
     """IK on the nominal model and a smooth joint move (generator; returns MoveResult).
-    `correction`: joint offsets added to the IK solution (the corrected strategy).
+    `correction`: joint offsets added to the IK solution (the corrected strategy), or a
+    function of the target pose in the robot frame giving them.
     `approach_axis`: for a contact robot, that joint stays `clearance_mm` short of the
     IK value (the caller then approaches with the force loop)."""
     cfg = cfg or MoveConfig()
@@ -309,7 +310,7 @@ def open_loop(ctx: Context, image_from_target: np.ndarray, cfg: MoveConfig | Non
     if q is None:
         return MoveResult(False, message=msg)
     if correction is not None:
-        q = q + correction
+        q = q + (correction(T) if callable(correction) else correction)
     goal = q.copy()
     if approach_axis is not None:
         goal[approach_axis] = max(ctx.robot.lower[approach_axis], q[approach_axis] - cfg.clearance_mm)
@@ -512,19 +513,7 @@ def identify_correction(ctx: Context, image_from_target: np.ndarray, cfg: MoveCo
 def corrected(ctx: Context, image_from_target: np.ndarray, table: CorrectionTable, cfg: MoveConfig | None = None,
               approach_axis: int | None = None):
     """Open loop with the interpolated correction (generator; returns MoveResult)."""
-    cfg = cfg or MoveConfig()
-    T = yield from target_in_robot(ctx, image_from_target)
-    if T is None:
-        return MoveResult(False, message="no head frames")
-    q, msg = solve_ik(ctx.robot, T, ctx.q_cmd)
-    if q is None:
-        return MoveResult(False, message=msg)
-    q = q + table.correction(T)
-    goal = q.copy()
-    if approach_axis is not None:
-        goal[approach_axis] = max(ctx.robot.lower[approach_axis], q[approach_axis] - cfg.clearance_mm)
-    ok = yield from move_joints(ctx, np.clip(goal, ctx.robot.lower, ctx.robot.upper), cfg.fraction, cfg.settle_s)
-    return MoveResult(ok, q_goal=q)
+    return (yield from open_loop(ctx, image_from_target, cfg, correction=table.correction, approach_axis=approach_axis))
 
 
 # --- head-motion compensation (Zorn 2012 Fig. 15) ---------------------------------------
