@@ -18,9 +18,8 @@ wrist's "manufacturing and assembly imperfections", Sec. VI-D, seed 001).
 Servo: per joint, at the fixed 1 kHz rate, u = kp (r - q) - kd v (an acceleration), clipped
 to +-a_max (the torque limit), velocity clipped to +-v_max (the rate limit), integrated
 exactly over the 1 ms tick (zero-order hold). The setpoint r is the last SafeCommand
-(zero-order hold between commands). Between events the linear recurrence is advanced in
-closed form (precomputed powers of the per-joint 3x3 transition matrix); only a chunk in
-which a limit would bind is stepped tick by tick. najafi2009 uses the thesis' PD gains
+(zero-order hold between commands). The ticks between events are stepped in a compiled
+loop (numba): a few ticks cost well under a microsecond. najafi2009 uses the thesis' PD gains
 (V/deg, Vs/deg; seed 002 Figs. 2-12..2-15) through a plant gain b (rad/s^2 per volt) chosen
 so that they give a damping ratio of 0.8 (the figures' step responses are well damped);
 the others a critically damped 4-5 Hz loop.
@@ -41,6 +40,7 @@ from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 from robots.base import Robot
 from robots.rigid import exp_so3, make_pose
@@ -189,128 +189,57 @@ def default_gains(robot: Robot) -> ServoGains:
     return ServoGains(np.full(n, wn * wn), np.full(n, 2.0 * wn), amax, 1.5 * robot.max_speed)
 
 
-_min, _max = np.minimum.reduce, np.maximum.reduce  # without ndarray.min's Python wrapper
+@njit(cache=True)
+def _servo_ticks(q, v, r, n, kp, kd, a_max, v_max, h):
+    """n ticks of the PD servos, in place on q and v; returns how many ticks a limit bound.
+    Per tick and joint: u = kp (r - q) - kd v clipped to +-a_max, v' = v + u h clipped to
+    +-v_max, q' = q + (v + v') h / 2 (exact for the zero-order-held u when nothing clips)."""
+    bound = 0
+    for _ in range(n):
+        hit = False
+        for j in range(q.shape[0]):
+            u = kp[j] * (r[j] - q[j]) - kd[j] * v[j]
+            if u > a_max[j]:
+                u = a_max[j]
+                hit = True
+            elif u < -a_max[j]:
+                u = -a_max[j]
+                hit = True
+            vn = v[j] + u * h
+            if vn > v_max[j]:
+                vn = v_max[j]
+                hit = True
+            elif vn < -v_max[j]:
+                vn = -v_max[j]
+                hit = True
+            q[j] += 0.5 * (v[j] + vn) * h
+            v[j] = vn
+        if hit:
+            bound += 1
+    return bound
 
 
 class JointServos:
-    """n joints, state (q, v) of the motor side, setpoint r (held between commands)."""
+    """n joints, state (q, v) of the motor side, setpoint r (held between commands).
+    `advance` updates q and v in place."""
 
-    def __init__(self, gains: ServoGains, q0: np.ndarray, dt: float = DT, max_chunk: int = 128) -> None:
+    def __init__(self, gains: ServoGains, q0: np.ndarray, dt: float = DT) -> None:
         self.g = gains
-        self.dt = dt
-        n = len(q0)
+        self.dt = float(dt)
         self.q = np.array(q0, float)
-        self.v = np.zeros(n)
+        self.v = np.zeros(len(self.q))
         self.r = self.q.copy()
-        kp, kd, h = gains.kp, gains.kd, dt
-        A = np.zeros((n, 3, 3))
-        A[:, 0, 0] = 1 - kp * h * h / 2
-        A[:, 0, 1] = h - kd * h * h / 2
-        A[:, 0, 2] = kp * h * h / 2
-        A[:, 1, 0] = -kp * h
-        A[:, 1, 1] = 1 - kd * h
-        A[:, 1, 2] = kp * h
-        A[:, 2, 2] = 1.0
-        P = np.empty((max_chunk + 1, n, 3, 3))
-        P[0] = np.eye(3)
-        for k in range(1, max_chunk + 1):
-            P[k] = A @ P[k - 1]
-        self._P = P
-        # saturation check in one product: per joint, for tick k the coefficients (on the
-        # state at the chunk start) of u_k / a_max and of v_(k+1) / v_max, interleaved so
-        # that a chunk of k ticks reads the first 2k columns
-        c = np.stack([-kp, -kd, kp], axis=1)  # u = c . (q, v, r)
-        W = np.empty((n, 3, 2 * max_chunk))
-        W[:, :, 0::2] = (np.einsum("ja,kjab->jbk", c, P[:max_chunk]) / gains.a_max[:, None, None])
-        W[:, :, 1::2] = (np.transpose(P[1:, :, 1, :], (1, 2, 0)) / gains.v_max[:, None, None])
-        self._W = W
-        self.max_chunk = max_chunk
-        self._z = np.empty((n, 3))
-        self._kp, self._kd, self._amax, self._vmax = kp, kd, gains.a_max, gains.v_max
-        self.saturated_ticks = 0
-        self._B: dict[int, np.ndarray] = {}
-        self._plan: tuple | None = None  # (r, ticks used, q it left, product, first state column, n)
-
-    def _chunk_matrix(self, k: int) -> np.ndarray:
-        """For a chunk of k ticks, one (3n, 2nk + 2n) matrix B with [q, v, r] @ B = [the 2k
-        scaled saturation checks of every joint, q_k, v_k]: the check and the closed-form
-        step in one product (built once per chunk length)."""
-        B = self._B.get(k)
-        if B is None:
-            n = len(self.q)
-            B = np.zeros((3 * n, 2 * n * k + 2 * n))
-            W, P = self._W[:, :, : 2 * k], self._P[k]
-            for j in range(n):
-                for a in range(3):
-                    B[a * n + j, j * 2 * k:(j + 1) * 2 * k] = W[j, a]
-                    B[a * n + j, 2 * n * k + j] = P[j, 0, a]
-                    B[a * n + j, 2 * n * k + n + j] = P[j, 1, a]
-            if len(self._B) >= 64:  # chunk lengths are few in practice; bound the memory anyway
-                self._B = {-1: self._B[-1]} if -1 in self._B else {}
-            self._B[k] = B
-        return B
-
-    PLAN_TICKS = 32  # one plan covers a control period (20 ticks) and its tracker samples
-
-    def _plan_matrix(self) -> np.ndarray:
-        """[q, v, r] @ M = [every scaled saturation check of the next H ticks, then (q_k, v_k)
-        for k = 1..H]: the states at every tick a loop may stop at, in one product."""
-        M = self._B.get(-1)
-        if M is None:
-            n, H = len(self.q), self.PLAN_TICKS
-            M = np.zeros((3 * n, 4 * n * H))
-            M[:, : 2 * n * H] = self._chunk_matrix(H)[:, : 2 * n * H]
-            for k in range(1, H + 1):
-                Pk = self._P[k]
-                c = 2 * n * H + 2 * n * (k - 1)
-                for j in range(n):
-                    for a in range(3):
-                        M[a * n + j, c + j] = Pk[j, 0, a]
-                        M[a * n + j, c + n + j] = Pk[j, 1, a]
-            self._B[-1] = M
-        return M
+        self._kp, self._kd = np.array(gains.kp, float), np.array(gains.kd, float)
+        self._amax, self._vmax = np.array(gains.a_max, float), np.array(gains.v_max, float)
+        self.saturated_ticks = 0  # ticks in which a rate or torque limit bound
 
     def advance(self, n: int) -> None:
-        # Between commands (same setpoint object r) the loop advances a few ticks at a time:
-        # from a plan made at the first such step, each later one is two slices. A plan is
-        # used only if no limit binds anywhere in it; otherwise chunks as below.
-        p = self._plan
-        if p is not None and self.r is p[0] and self.q is p[2] and p[1] + n <= self.PLAN_TICKS:
-            off = p[1] + n
-            c = p[4] + 2 * p[5] * (off - 1)
-            self.q, self.v = p[3][c: c + p[5]], p[3][c + p[5]: c + 2 * p[5]]
-            self._plan = (p[0], off, self.q, p[3], p[4], p[5])
-            return
-        self._plan = None
-        if 0 < n <= self.PLAN_TICKS:
-            m = len(self.q)
-            out = np.concatenate((self.q, self.v, self.r)) @ self._plan_matrix()
-            w = out[: 2 * m * self.PLAN_TICKS]
-            if -1.0 <= _min(w) and _max(w) <= 1.0:
-                c0 = 2 * m * self.PLAN_TICKS
-                self._plan = (self.r, 0, self.q, out, c0, m)
-                self.advance(n)
-                return
-        while n > 0:
-            k = min(n, self.max_chunk)
-            self._chunk(k)
-            n -= k
-
-    def _chunk(self, k: int) -> None:
-        n = len(self.q)
-        out = np.concatenate((self.q, self.v, self.r)) @ self._chunk_matrix(k)
-        w = out[: 2 * n * k]
-        if -1.0 <= _min(w) and _max(w) <= 1.0:
-            self.q, self.v = out[2 * n * k: 2 * n * k + n], out[2 * n * k + n:]
-            return
-        self.saturated_ticks += k
-        q, v, r, h = self.q, self.v, self.r, self.dt
-        for _ in range(k):  # a limit binds: step tick by tick with the saturations
-            a = np.clip(self._kp * (r - q) - self._kd * v, -self._amax, self._amax)
-            v_new = np.clip(v + a * h, -self._vmax, self._vmax)
-            q = q + 0.5 * (v + v_new) * h
-            v = v_new
-        self.q, self.v = q, v
+        if n > 0:
+            r = self.r if type(self.r) is np.ndarray and self.r.dtype == np.float64 else np.asarray(self.r, float)
+            if r is self.q:  # q is updated in place
+                r = r.copy()
+            self.saturated_ticks += _servo_ticks(self.q, self.v, r, int(n), self._kp, self._kd, self._amax,
+                                                 self._vmax, self.dt)
 
 
 # --- contact ----------------------------------------------------------------------------
