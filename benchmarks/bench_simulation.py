@@ -94,12 +94,12 @@ def main() -> None:
         ("supervisor.observe (per marker)", lambda: room.supervisor.observe(ms[0]), frames / sim),
         ("supervisor.command", lambda: room.supervisor.command(room.t, q, q), cycles / sim),
         # the loop prepares the true head poses it will need (control ticks, tracker samples)
-        # 0.5 s at a time in one vectorised call: ~55 poses per block
-        ("head motion, a block of 55 poses", lambda: room.head.tracker_from_head_many(room.t + np.arange(55) * 0.009),
-         (frames / sim / 2 + cycles / sim) / 55),
-        ("servos: 20 ticks in closed form", lambda: room.hw.servos.advance(20), cycles / sim),
+        # 2 s at a time in one vectorised call: ~220 poses per block
+        ("head motion, a block of 220 poses", lambda: room.head.tracker_from_head_many(room.t + np.arange(220) * 0.009),
+         (frames / sim / 2 + cycles / sim) / 220),
+        ("servos: 20 ticks (compiled loop)", lambda: room.hw.servos.advance(20), cycles / sim),
         ("true FK (Pinocchio)", lambda: room.hw.true.fk(q), frames / sim / 2 + cycles / sim),
-        ("head filter refit", lambda: (setattr(ctx, "_h_fit", None), ctx.head_pose(0.5)), frames / sim / 2),
+        ("head filter (line fit over 0.5 s)", lambda: ctx.head_pose(0.5), cycles / sim),
         ("compensation Gauss-Newton step", lambda: C.joint_step(robot, q, space, T, T), cycles / sim),
     ]
     print("per simulated second (calls x cost):")

@@ -219,6 +219,25 @@ def _servo_ticks(q, v, r, n, kp, kd, a_max, v_max, h):
     return bound
 
 
+@njit(cache=True)
+def _take_up_play(q_out, q, half):
+    """Backlash, in place on the link side q_out: it stays within +-half of the motor q."""
+    for j in range(q.shape[0]):
+        lo, hi = q[j] - half[j], q[j] + half[j]
+        if q_out[j] < lo:
+            q_out[j] = lo
+        elif q_out[j] > hi:
+            q_out[j] = hi
+
+
+@njit(cache=True)
+def _quantised(q, res):
+    out = np.empty_like(q)
+    for j in range(q.shape[0]):
+        out[j] = np.rint(q[j] / res[j]) * res[j]
+    return out
+
+
 class JointServos:
     """n joints, state (q, v) of the motor side, setpoint r (held between commands).
     `advance` updates q and v in place."""
@@ -354,13 +373,11 @@ class SimulatedRobot:
         self.tick += ticks
         # backlash: the link follows the motor only once the play is taken up (applied at
         # event times, 1-20 ms apart: reversals within a chunk are not resolved)
-        half = self._half_play
-        q = self.servos.q
-        self.q_out = np.minimum(np.maximum(self.q_out, q - half), q + half)
+        _take_up_play(self.q_out, self.servos.q, self._half_play)
 
     def q_measured(self) -> np.ndarray:
         """Encoder reading (motor side, quantised)."""
-        return np.round(self.servos.q / self.encoder_res) * self.encoder_res
+        return _quantised(self.servos.q, self.encoder_res)
 
     def q_link(self) -> np.ndarray:
         """The links' true joint values (in the true model's convention)."""

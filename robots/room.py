@@ -25,10 +25,10 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
-from typing import Callable, Generator, Literal
+from typing import Callable, Generator, Literal, NamedTuple
 
 import numpy as np
+from numba import njit
 
 from robots.hardware import DT, ContactModel, ForceSensor, SimulatedRobot, Skin
 from robots.head_motion import HeadMotion
@@ -41,8 +41,7 @@ from robots.tracking import HEAD, TOOL, Measurement
 Task = Generator[np.ndarray | None, None, object]
 
 
-@dataclass
-class Frame:
+class Frame(NamedTuple):
     """One tracker frame in which both the head and the tool marker were seen."""
 
     t: float
@@ -54,26 +53,67 @@ def nearest_rotation(M: np.ndarray) -> np.ndarray:
     """A rotation next to a 3x3 matrix that is nearly one (a mean of nearby rotations):
     Gram-Schmidt on its columns, symmetric in x and y to first order (cheaper than the SVD's
     polar factor, and equal to it to second order in the spread)."""
-    return _nearest_rotation_rows(*np.asarray(M, float).ravel().tolist())
+    R = np.empty((3, 3))
+    _nearest_rotation_into(np.ascontiguousarray(M, dtype=float), R)
+    return R
 
 
-def _nearest_rotation_rows(a, b, _g, c, d, _h, e, f, _i) -> np.ndarray:
-    """`nearest_rotation` of the matrix with rows (a, b, .), (c, d, .), (e, f, .)."""
-    return np.array(_nearest_rotation_tuple(a, b, _g, c, d, _h, e, f, _i))
+@njit(cache=True)
+def _nearest_rotation_into(M, R):
+    """`nearest_rotation` of M written into R (both 3x3)."""
+    na = math.sqrt(M[0, 0] ** 2 + M[1, 0] ** 2 + M[2, 0] ** 2)
+    nb = math.sqrt(M[0, 1] ** 2 + M[1, 1] ** 2 + M[2, 1] ** 2)
+    x0, x1, x2 = M[0, 0] / na, M[1, 0] / na, M[2, 0] / na
+    y0, y1, y2 = M[0, 1] / nb, M[1, 1] / nb, M[2, 1] / nb
+    k = 0.5 * (x0 * y0 + x1 * y1 + x2 * y2)  # split the non-orthogonality evenly
+    x0, x1, x2, y0, y1, y2 = x0 - k * y0, x1 - k * y1, x2 - k * y2, y0 - k * x0, y1 - k * x1, y2 - k * x2
+    nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    x0, x1, x2, y0, y1, y2 = x0 / nx, x1 / nx, x2 / nx, y0 / ny, y1 / ny, y2 / ny
+    R[0, 0], R[1, 0], R[2, 0] = x0, x1, x2
+    R[0, 1], R[1, 1], R[2, 1] = y0, y1, y2
+    R[0, 2], R[1, 2], R[2, 2] = x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0
 
 
-def _nearest_rotation_tuple(a, b, _g, c, d, _h, e, f, _i) -> tuple:
-    """`_nearest_rotation_rows` as three row tuples of floats (no array for a float caller)."""
-    na, nb = math.sqrt(a * a + c * c + e * e), math.sqrt(b * b + d * d + f * f)
-    x = (a / na, c / na, e / na)
-    y = (b / nb, d / nb, f / nb)
-    k = 0.5 * (x[0] * y[0] + x[1] * y[1] + x[2] * y[2])
-    x, y = (x[0] - k * y[0], x[1] - k * y[1], x[2] - k * y[2]), (y[0] - k * x[0], y[1] - k * x[1], y[2] - k * x[2])
-    nx, ny = math.sqrt(x[0] ** 2 + x[1] ** 2 + x[2] ** 2), math.sqrt(y[0] ** 2 + y[1] ** 2 + y[2] ** 2)
-    x = (x[0] / nx, x[1] / nx, x[2] / nx)
-    y = (y[0] / ny, y[1] / ny, y[2] / ny)
-    z = (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
-    return ((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2]))
+@njit(cache=True)
+def _head_line_pose(ts, Ts, n, window_s, t):
+    """The head filter: over the ring buffer's frames (times ts, poses Ts; n frames added so
+    far, the newest at (n - 1) % len) sampled within `window_s` of the newest, a straight line
+    fitted to the positions (least squares in time) evaluated at t, and the rotation nearest
+    the mean rotation. Returns the 4x4 pose."""
+    N = ts.shape[0]
+    last = ts[(n - 1) % N]
+    k = 1
+    while k < min(n, N) and ts[(n - 1 - k) % N] >= last - window_s:
+        k += 1
+    tm = 0.0
+    pm = np.zeros(3)
+    Rm = np.zeros((3, 3))
+    for i in range(k):
+        j = (n - 1 - i) % N
+        tm += ts[j]
+        for a in range(3):
+            pm[a] += Ts[j, a, 3]
+            for b in range(3):
+                Rm[a, b] += Ts[j, a, b]
+    tm /= k
+    pm /= k
+    Rm /= k
+    var = 0.0
+    cov = np.zeros(3)
+    for i in range(k):
+        j = (n - 1 - i) % N
+        d = ts[j] - tm
+        var += d * d
+        for a in range(3):
+            cov[a] += d * (Ts[j, a, 3] - pm[a])
+    out = np.zeros((4, 4))
+    _nearest_rotation_into(Rm, out[:3, :3])
+    slope = cov / var if k >= 4 and var > 1e-12 else np.zeros(3)
+    for a in range(3):
+        out[a, 3] = pm[a] + slope[a] * (t - tm)
+    out[3, 3] = 1.0
+    return out
 
 
 def mean_pose(poses) -> np.ndarray:
@@ -103,11 +143,6 @@ class Context:
         self._h_t = np.full(_HBUF, -np.inf)
         self._h_T = np.zeros((_HBUF, 4, 4))
         self._h_n = 0
-        self._h_fit: tuple | None = None  # (key, t_ref, p_ref, slope, R)
-        self.head_window_s = 0.5  # the window the running sums cover (head_pose's default)
-        self._hw_rows: deque = deque()
-        self._hw_S = np.zeros(18)
-        self._hw_tref: float | None = None
         self.last_tool_t = -math.inf
         self.q_cmd = self.q.copy()  # the last command that reached the joints
         self.force_loop = None  # a controllers.ForceLoop when engaged (owns its joint)
@@ -131,68 +166,14 @@ class Context:
         self._h_t[i] = t
         self._h_T[i] = pose
         self._h_n += 1
-        # running sums over the last `head_window_s` for the straight-line fit: per frame
-        # (1, tau, tau^2, p, tau p, R) with tau = t - t_ref; re-based now and then so that
-        # the sums stay small and rounding does not accumulate
-        if self._hw_tref is None or self._h_n % 1024 == 0:
-            self._hw_tref = t
-            self._hw_rows = deque((tt, T, self._head_row(tt, T)) for tt, T, _ in self._hw_rows)
-            self._hw_S = np.sum([r for _, _, r in self._hw_rows], axis=0) if self._hw_rows else np.zeros(18)
-        row = self._head_row(t, pose)
-        rows = self._hw_rows
-        rows.append((t, pose, row))
-        S = self._hw_S + row
-        while len(rows) > 1 and rows[0][0] < t - self.head_window_s:
-            S -= rows.popleft()[2]
-        self._hw_S = S
-
-    def _head_row(self, t: float, pose: np.ndarray) -> np.ndarray:
-        tau = t - self._hw_tref
-        (a, b, c, x), (d, e, f, y), (g, h, i, z) = np.asarray(pose, float)[:3].tolist()
-        return np.array((1.0, tau, tau * tau, x, y, z, tau * x, tau * y, tau * z, a, b, c, d, e, f, g, h, i))
 
     def head_pose(self, window_s: float = 0.5) -> np.ndarray | None:
         """tracker_from_head now: a straight-line fit over the last `window_s` of head frames,
         evaluated at the current time (so neither the tracker's latency nor the window lags a
-        steady motion), rotation averaged over the window. Refitted once per new frame."""
+        steady motion), rotation averaged over the window."""
         if self._h_n == 0:
             return None
-        key = (self._h_n, window_s)
-        if window_s == self.head_window_s and (self._h_fit is None or self._h_fit[0] != key):
-            # on floats: 18 running sums in, a line and a rotation out (once per frame)
-            n, St, Stt, px, py, pz, qx, qy, qz, *Rs = self._hw_S.tolist()
-            tm = St / n
-            pm = (px / n, py / n, pz / n)
-            var = Stt - St * tm
-            if n >= 4 and var > 1e-12:
-                slope = ((qx - St * pm[0]) / var, (qy - St * pm[1]) / var, (qz - St * pm[2]) / var)
-            else:
-                slope = (0.0, 0.0, 0.0)
-            self._h_fit = (key, tm + self._hw_tref, pm, slope,
-                           _nearest_rotation_tuple(*[r / n for r in Rs]))
-        elif self._h_fit is None or self._h_fit[0] != key:
-            n = self._h_n
-            last = self._h_t[(n - 1) % _HBUF]
-            k = 1
-            while k < min(n, _HBUF) and self._h_t[(n - 1 - k) % _HBUF] >= last - window_s:
-                k += 1
-            idx = [(n - 1 - i) % _HBUF for i in range(k)]
-            ts = self._h_t[idx]
-            T = self._h_T[idx]
-            P = T[:, :3, 3]
-            R = nearest_rotation(T[:, :3, :3].mean(axis=0))
-            tm = float(ts.mean())
-            pm = P.mean(axis=0)
-            if len(ts) >= 4:
-                d = ts - tm
-                slope = (d[:, None] * (P - pm)).sum(axis=0) / float(d @ d)
-            else:
-                slope = np.zeros(3)
-            self._h_fit = (key, tm, tuple(pm.tolist()), tuple(slope.tolist()), R.tolist())
-        _, tm, (px, py, pz), (sx, sy, sz), ((a, b, c), (d, e, f), (g, h, i)) = self._h_fit
-        dt = self.t - tm
-        return np.array(((a, b, c, px + sx * dt), (d, e, f, py + sy * dt), (g, h, i, pz + sz * dt),
-                         (0.0, 0.0, 0.0, 1.0)))
+        return _head_line_pose(self._h_t, self._h_T, self._h_n, float(window_s), float(self.t))
 
     # --- the controller's estimates of where things are -----------------------------
     def robot_from_tracker(self, tracker_from_head: np.ndarray | None = None) -> np.ndarray:
@@ -339,7 +320,7 @@ class Room:
             self._head_tick = tick
         return self._head
 
-    _HEAD_AHEAD = 500  # ticks of head poses prepared at once (0.5 s)
+    _HEAD_AHEAD = 2000  # ticks of head poses prepared at once (2 s)
 
     def _head_at(self, tick: int) -> np.ndarray:
         """The true head pose at a servo tick. The ticks the loop will ask for next (control
@@ -427,21 +408,27 @@ class Room:
 
     # --- the loop -------------------------------------------------------------------
     def _on_frames(self, frames: list[Measurement]) -> None:
-        ctx = self.ctx
-        sup = self.supervisor
+        ctx, sup, rec = self.ctx, self.supervisor, self.record
+        self.frames_delivered += len(frames)
+        # a frame's markers arrive together, stamped with its sample time
         by_t: dict[float, dict[str, Measurement]] = {}
         for m in frames:
             sup.observe(m)
-            self.frames_delivered += 1
-            if self.record is not None:
-                self.record.measurement(m)
+            if rec is not None:
+                rec.measurement(m)
             if m.valid:
-                by_t.setdefault(m.timestamp, {})[m.name] = m
+                d = by_t.get(m.timestamp)
+                if d is None:
+                    by_t[m.timestamp] = {m.name: m}
+                else:
+                    d[m.name] = m
         for ts, ms in by_t.items():
-            h, tool = ms.get(HEAD), ms.get(TOOL)
-            if h is not None:
-                ctx.add_head(ts, h.pose)
-            if h is not None and tool is not None:
+            h = ms.get(HEAD)
+            if h is None:
+                continue
+            ctx.add_head(ts, h.pose)
+            tool = ms.get(TOOL)
+            if tool is not None:
                 ctx.frames.append(Frame(ts, h.pose, tool.pose))
                 ctx.last_tool_t = ts
                 ctx.n_frames += 1

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable, Mapping
 
 import numpy as np
+from numba import njit
 
 from robots.rigid import exp_so3_many
 from robots.tracking import TOOL, Measurement
@@ -212,11 +213,11 @@ class SimulatedTracker:
 
     _BLOCK = 512  # rows of noise drawn at once (256 frames of two markers)
 
-    def _noise(self, n: int, sig_p: float, sig_r: float) -> tuple[np.ndarray, np.ndarray]:
-        """The next n rows of noise as (rotations (n, 3, 3), position offsets (n, 3))."""
+    def _noise(self, n: int, sig_p: float, sig_r: float) -> tuple[np.ndarray, np.ndarray, int]:
+        """The next n rows of noise: (rotations (m, 3, 3), position offsets (m, 3), first row)."""
         if not self._own_rng:
             z = self.rng.standard_normal((n, 6))
-            return exp_so3_many(sig_r * z[:, 3:]), sig_p * z[:, :3]
+            return exp_so3_many(sig_r * z[:, 3:]), sig_p * z[:, :3], 0
         i = self._zi
         if i + n > len(self._z):
             self._z = np.concatenate([self._z[i:], self.rng.standard_normal((max(self._BLOCK, n), 6))])
@@ -228,30 +229,34 @@ class SimulatedTracker:
             self._zP = sig_p * self._z[:, :3]
             self._zkey = (sig_p, sig_r)
         self._zi = i + n
-        return self._zR[i:i + n], self._zP[i:i + n]
+        return self._zR, self._zP, i
 
     def measure(self, t: float, truth: Mapping[str, np.ndarray]) -> list[Measurement]:
         """One frame sampled at time t from the true poses `truth` (name -> tracker_from_marker)."""
         return _measurements(self._frame(t, truth), None)
 
     def _frame(self, t: float, truth: Mapping[str, np.ndarray]) -> tuple:
-        """One frame, raw: (t, marker names, reported poses (n, 4, 4), visible flags)."""
+        """One frame, raw: (t, marker names, reported poses (4x4 each), visible flags)."""
         cfg = self.config
         names = list(truth)
-        n = len(names)
-        if n == 0:
-            return t, names, None, []
-        Ts = np.array([truth[k] for k in names], dtype=float)
-        if Ts.shape != (n, 4, 4) or not math.isfinite(float(np.add.reduce(Ts, axis=None))):  # (a sum: one call)
-            bad = next(k for k in names if np.shape(truth[k]) != (4, 4) or not np.all(np.isfinite(truth[k])))
-            raise ValueError(f"true pose of {bad!r} must be a finite 4x4 matrix")
-        seen = [self.visible(t, k, Ts[i]) for i, k in enumerate(names)]
-        Rn, Pn = self._noise(n, cfg.position_sigma_mm, cfg.rotation_sigma_rad)
-        M = Ts  # a fresh array: fill it in place
-        M[:, :3, :3] = Rn @ Ts[:, :3, :3]
-        M[:, :3, 3] += Pn + self.drift_mm(t)
-        M[:, 3] = (0.0, 0.0, 0.0, 1.0)
-        return t, names, M, seen
+        if not names:
+            return t, names, [], []
+        zR, zP, i = self._noise(len(names), cfg.position_sigma_mm, cfg.rotation_sigma_rad)
+        drift = cfg.drift_mm_per_30min / 1800.0 * max(t, 0.0)
+        poses, seen = [], []
+        for name in names:
+            T = truth[name]
+            if type(T) is not np.ndarray or T.dtype != np.float64 or T.shape != (4, 4):
+                T = np.asarray(T, dtype=float)
+                if T.shape != (4, 4):
+                    raise ValueError(f"true pose of {name!r} must be a finite 4x4 matrix")
+            M, ok = _reported(T, zR, zP, i, self.drift_direction, drift)
+            if not ok:
+                raise ValueError(f"true pose of {name!r} must be a finite 4x4 matrix")
+            poses.append(M)
+            seen.append(self.visible(t, name, T))
+            i += 1
+        return t, names, poses, seen
 
     # --- the camera running in time ---------------------------------------------------
     def step(
@@ -310,6 +315,27 @@ def _measurements(frame: tuple, received: float | None) -> list[Measurement]:
     t, names, M, seen = frame
     return [Measurement(t, k, M[i], True, received) if seen[i] else Measurement(t, k, None, False, received)
             for i, k in enumerate(names)]
+
+
+@njit(cache=True)
+def _reported(T, zR, zP, row, drift_direction, drift_mm):
+    """What the camera reports for a marker at true pose T: rotation noise zR[row] applied on
+    the left, position noise zP[row] and the common drift added; (pose, T finite)."""
+    M = np.empty((4, 4))
+    finite = True
+    for a in range(4):
+        for b in range(4):
+            if not math.isfinite(T[a, b]):
+                finite = False
+    for a in range(3):
+        for b in range(3):
+            M[a, b] = zR[row, a, 0] * T[0, b] + zR[row, a, 1] * T[1, b] + zR[row, a, 2] * T[2, b]
+        M[a, 3] = T[a, 3] + zP[row, a] + drift_direction[a] * drift_mm
+    M[3, 0] = 0.0
+    M[3, 1] = 0.0
+    M[3, 2] = 0.0
+    M[3, 3] = 1.0
+    return M, finite
 
 
 def random_faults(

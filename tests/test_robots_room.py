@@ -16,21 +16,31 @@ def ctx():
     return X.Scene(r, poses, skins).room().ctx
 
 
-def test_head_filter_running_sums_equal_the_direct_fit_and_follow_a_ramp(ctx):
+def test_head_filter_is_the_least_squares_line_and_follows_a_ramp(ctx):
     rng = np.random.default_rng(0)
     R0 = exp_so3([0.2, -0.1, 0.3])
+    ts, Ts = [], []
     for k in range(3000):  # 50 s at 60 Hz, moving at 2 mm/s along x, with tracker-like noise
         t = k / 60 + 3e-4
-        ctx.add_head(t, make_pose(R0 @ exp_so3(rng.normal(0, 0.003, 3)),
-                                  np.array([100 + 2 * t, 5, 1200]) + rng.normal(0, 0.15, 3)))
+        T = make_pose(R0 @ exp_so3(rng.normal(0, 0.003, 3)), np.array([100 + 2 * t, 5, 1200]) + rng.normal(0, 0.15, 3))
+        ctx.add_head(t, T)
+        ts.append(t)
+        Ts.append(T)
     ctx.t = t + 0.02  # evaluated a latency after the last sample: the fit extrapolates
-    fast = ctx.head_pose(0.5)
-    ctx.head_window_s, ctx._h_fit = 0.7, None
-    direct = ctx.head_pose(0.5)
-    ctx.head_window_s = 0.5
-    np.testing.assert_allclose(fast, direct, atol=1e-8)
-    assert abs(fast[0, 3] - (100 + 2 * ctx.t)) < 0.3  # no lag behind the ramp
-    assert np.degrees(rotation_angle(fast[:3, :3].T @ R0)) < 0.1
+    fit = ctx.head_pose(0.5)
+    # reference: numpy's least-squares line through the frames of the last 0.5 s
+    sel = [i for i in range(len(ts)) if ts[i] >= ts[-1] - 0.5]
+    tt = np.array(ts)[sel]
+    P = np.array([Ts[i][:3, 3] for i in sel])
+    line = np.array([np.polyval(np.polyfit(tt, P[:, a], 1), ctx.t) for a in range(3)])
+    np.testing.assert_allclose(fit[:3, 3], line, atol=1e-8)
+    np.testing.assert_allclose(fit[:3, :3], nearest_rotation(np.mean([Ts[i][:3, :3] for i in sel], axis=0)),
+                               atol=1e-12)
+    assert abs(fit[0, 3] - (100 + 2 * ctx.t)) < 0.3  # no lag behind the ramp
+    assert np.degrees(rotation_angle(fit[:3, :3].T @ R0)) < 0.1
+    # a longer window uses more frames (up to the buffer): a different, still unbiased fit
+    longer = ctx.head_pose(0.9)
+    assert not np.allclose(longer, fit) and abs(longer[0, 3] - (100 + 2 * ctx.t)) < 0.3
 
 
 def test_mean_pose_and_nearest_rotation():
