@@ -188,6 +188,10 @@ class SimulatedTracker:
         self.drift_direction = u / np.linalg.norm(u)
         self._period = 1.0 / self.config.rate_hz
         self._next_sample: float | None = None
+        # frames are sampled at t0 + i * period, computed, not accumulated: a sum of 1/60 s
+        # periods drifts off the grid by more than any small tolerance within minutes
+        self._t0 = 0.0
+        self._i = 0
         self._pending: deque[tuple[float, list[Measurement]]] = deque()
         self._last_delivery = -math.inf
         self._latest: dict[str, Measurement] = {}
@@ -268,8 +272,9 @@ class SimulatedTracker:
         callable returning them, called only when a frame is sampled). Returns the frames
         delivered by `now`, oldest first, each stamped with its sample time and `received`."""
         if self._next_sample is None:
-            self._next_sample = now
-        if now >= self._next_sample - 1e-12:
+            self._next_sample = self._t0 = now
+            self._i = 0
+        if now >= self._next_sample - 1e-9:
             poses = truth() if callable(truth) else truth
             frame = self._frame(now, poses)  # Measurements are made when it is delivered
             due = max(now + self.latency_at(now), self._last_delivery)
@@ -277,10 +282,11 @@ class SimulatedTracker:
             self._pending.append((due, frame))
             # stay on the frame grid; if the caller stepped past several frames, skip them
             k = max(1, math.floor((now - self._next_sample) / self._period + 1e-9) + 1)
-            self._next_sample += k * self._period
+            self._i += k
+            self._next_sample = self._t0 + self._i * self._period
         delivered: list[Measurement] = []
         pending = self._pending
-        while pending and pending[0][0] <= now + 1e-12:
+        while pending and pending[0][0] <= now + 1e-9:
             _, frame = pending.popleft()
             for m in _measurements(frame, now):
                 self._latest[m.name] = m
@@ -300,10 +306,12 @@ class SimulatedTracker:
         if self._next_sample is None:
             return []
         out = []
+        i = self._i
         t = self._next_sample
         while t < until_s:
             out.append(t)
-            t += self._period
+            i += 1
+            t = self._t0 + i * self._period
         return out
 
     def latest(self, name: str) -> Measurement | None:
