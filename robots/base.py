@@ -104,6 +104,11 @@ class Robot(ABC):
         """6xN: rows (v_x, v_y, v_z [mm/unit], w_x, w_y, w_z [rad/unit]) of the tool
         frame's origin, expressed in the robot base frame."""
 
+    def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(`fk(q)`, `jacobian(q)`); models override it with one kinematics pass for both
+        (a per-cycle controller needs the two at the same q)."""
+        return self.fk(q), self.jacobian(q)
+
     @abstractmethod
     def ik(self, robot_from_tool: np.ndarray, near: np.ndarray | None = None) -> IKResult:
         """Joints putting the tool at `robot_from_tool`. For `focus_beam` robots only the

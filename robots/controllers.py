@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from robots.rigid import exp_so3, log_so3
 from robots.room import Context, mean_pose
@@ -91,89 +92,203 @@ def task_error(kind: str, T_target: np.ndarray, T_meas: np.ndarray) -> tuple[np.
     return M @ np.concatenate([dp, dw]), M
 
 
-def _pose_error_floats(T_target: np.ndarray, T_meas: np.ndarray, tangential: bool):
-    """`task_error` for "pose" (M = None: the identity) and "tangential" (M, 5 x 6), worked
-    out on floats: dp = target - measured position, dw = log(R_target R_meas^T)."""
-    (a0, a1, a2, ax), (a3, a4, a5, ay), (a6, a7, a8, az), _ = np.asarray(T_target, float).tolist()
-    (b0, b1, b2, bx), (b3, b4, b5, by), (b6, b7, b8, bz), _ = np.asarray(T_meas, float).tolist()
-    dx, dy, dz = ax - bx, ay - by, az - bz
-    # R = Ra Rb^T: only its trace and antisymmetric part are needed for the log
-    r00 = a0 * b0 + a1 * b1 + a2 * b2
-    r11 = a3 * b3 + a4 * b4 + a5 * b5
-    r22 = a6 * b6 + a7 * b7 + a8 * b8
-    r01, r10 = a0 * b3 + a1 * b4 + a2 * b5, a3 * b0 + a4 * b1 + a5 * b2
-    r02, r20 = a0 * b6 + a1 * b7 + a2 * b8, a6 * b0 + a7 * b1 + a8 * b2
-    r12, r21 = a3 * b6 + a4 * b7 + a5 * b8, a6 * b3 + a7 * b4 + a8 * b5
-    c = 0.5 * (r00 + r11 + r22 - 1.0)
-    th = math.acos(max(-1.0, min(1.0, c)))
-    if th < 1e-7:
-        k = 0.5
-    elif math.pi - th < 1e-5:  # near pi: the general log (rare: a half-turn error)
-        R = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
-        wx, wy, wz = log_so3(R).tolist()
-        k = None
-    else:
-        k = th / (2.0 * math.sin(th))
-    if k is not None:
-        wx, wy, wz = k * (r21 - r12), k * (r02 - r20), k * (r10 - r01)
-    if not tangential:
-        return np.array((dx, dy, dz, wx, wy, wz)), None
-    # rows: the tool's x and y (columns of R_meas) on dp, then dw
-    e = np.array((b0 * dx + b3 * dy + b6 * dz, b1 * dx + b4 * dy + b7 * dz, wx, wy, wz))
-    M = np.array(((b0, b3, b6, 0.0, 0.0, 0.0), (b1, b4, b7, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, 0.0, 0.0),
-                  (0.0, 0.0, 0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0)))
-    return e, M
-
-
 def damped_pinv(J: np.ndarray, lam: float = 1e-3) -> np.ndarray:
     """J^T (J J^T + lam^2 I)^-1: a pseudo-inverse that stays bounded near singularities."""
     return J.T @ np.linalg.inv(J @ J.T + (lam * lam) * np.eye(J.shape[0]))
 
 
-_COLS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # (column mask, lam^2 I) per task
+# --- Eq. 30 on floats: the per-cycle step -----------------------------------------------
+# `damped_pinv(M J) @ task_error(...)` above is the readable reference; the kernels below are
+# the same formula worked out on floats in one compiled call (the compensation runs it every
+# 20 ms control cycle, where a dozen numpy calls cost ~30 us and the arithmetic ~0.2 us).
+_KIND_CODES = {"pose": 0, "tangential": 1, "beam": 2}
+_MASKS: dict[tuple, np.ndarray] = {}  # 1.0 on a task's columns, 0.0 elsewhere, per (columns, dof)
 
-try:  # numpy's own LAPACK gufunc without np.linalg.solve's wrapper (~4 us a call here)
-    from numpy.linalg._umath_linalg import solve1 as _solve1
-except ImportError:  # pragma: no cover - a numpy without it
-    _solve1 = None
+
+def _kind_code(kind: str) -> int:
+    code = _KIND_CODES.get(kind)
+    if code is None:
+        raise ValueError(f"unknown task kind {kind!r}: use pose, beam or tangential")
+    return code
 
 
-def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """A^-1 b for a small well-posed system; a failed fast solve is redone by np.linalg.solve,
-    which raises LinAlgError as before."""
-    if _solve1 is not None:
-        x = _solve1(A, b)
-        if math.isfinite(float(x @ x)):
-            return x
-    return np.linalg.solve(A, b)
+def _column_mask(columns: tuple[int, ...], n: int) -> np.ndarray:
+    key = (columns, n)
+    mask = _MASKS.get(key)
+    if mask is None:
+        mask = np.zeros(n)
+        mask[list(columns)] = 1.0
+        _MASKS[key] = mask
+    return mask
+
+
+@njit(cache=True)
+def _dls_solve(Jr, e, mask, lam):
+    """Kim & Lee 2016 Eq. 30's J^-1 dx as J^T (J J^T + lam^2 I)^-1 e, J = Jr with the columns
+    outside `mask` zeroed: J J^T and J^T x are those of the task's joints alone, and dq comes
+    out full length with zeros on the others. The damped normal matrix is symmetric positive
+    definite for lam > 0: a Cholesky solve."""
+    m, n = Jr.shape
+    J = np.empty((m, n))
+    for i in range(m):
+        for j in range(n):
+            J[i, j] = Jr[i, j] * mask[j]
+    L = np.empty((m, m))
+    for i in range(m):
+        for k in range(i + 1):
+            s = 0.0
+            for j in range(n):
+                s += J[i, j] * J[k, j]
+            if i == k:
+                s += lam * lam
+            L[i, k] = s
+    # in place: L lower triangular with L L^T = A
+    for k in range(m):
+        d = L[k, k]
+        for j in range(k):
+            d -= L[k, j] * L[k, j]
+        if not d > 0.0:
+            raise np.linalg.LinAlgError("singular damped normal matrix in the Eq. 30 step: use lam > 0")
+        d = math.sqrt(d)
+        L[k, k] = d
+        for i in range(k + 1, m):
+            s = L[i, k]
+            for j in range(k):
+                s -= L[i, j] * L[k, j]
+            L[i, k] = s / d
+    x = np.empty(m)
+    for i in range(m):  # L y = e
+        s = e[i]
+        for j in range(i):
+            s -= L[i, j] * x[j]
+        x[i] = s / L[i, i]
+    for i in range(m - 1, -1, -1):  # L^T x = y
+        s = x[i]
+        for j in range(i + 1, m):
+            s -= L[j, i] * x[j]
+        x[i] = s / L[i, i]
+    dq = np.zeros(n)
+    for j in range(n):
+        s = 0.0
+        for i in range(m):
+            s += J[i, j] * x[i]
+        dq[j] = s
+    return dq
+
+
+@njit(cache=True)
+def _step_kernel(J, Tt, Tm, mask, lam, kind):
+    """(dq, error rows) of `damped_pinv(M J) @ task_error(kind, Tt, Tm)` on the masked
+    columns, kind as `_KIND_CODES`. The row map M is applied to J's rows directly."""
+    n = J.shape[1]
+    dx, dy, dz = Tt[0, 3] - Tm[0, 3], Tt[1, 3] - Tm[1, 3], Tt[2, 3] - Tm[2, 3]
+    if kind == 2:
+        # beam: the rotation taking the measured tool z onto the target's, about z x zt
+        zx, zy, zz = Tm[0, 2], Tm[1, 2], Tm[2, 2]
+        tx, ty, tz = Tt[0, 2], Tt[1, 2], Tt[2, 2]
+        cx, cy, cz = zy * tz - zz * ty, zz * tx - zx * tz, zx * ty - zy * tx
+        s = math.sqrt(cx * cx + cy * cy + cz * cz)
+        if s > 1e-12:
+            k = math.atan2(s, zx * tx + zy * ty + zz * tz) / s
+            wx, wy, wz = k * cx, k * cy, k * cz
+        else:
+            wx, wy, wz = 0.0, 0.0, 0.0
+    else:
+        # dw = log(Rt Rm^T) with robots.rigid.log_so3's branches: away from a half turn only
+        # the trace and the antisymmetric part of R = Rt Rm^T are needed
+        R = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                R[i, j] = Tt[i, 0] * Tm[j, 0] + Tt[i, 1] * Tm[j, 1] + Tt[i, 2] * Tm[j, 2]
+        c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+        th = math.acos(max(-1.0, min(1.0, c)))
+        vx, vy, vz = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+        if th < 1e-7:
+            wx, wy, wz = 0.5 * vx, 0.5 * vy, 0.5 * vz
+        elif math.pi - th < 1e-5:
+            # near a half turn the antisymmetric part vanishes: the axis from the symmetric
+            # part's largest diagonal column, signed by what is left of the antisymmetric one
+            i = 0
+            for j in range(1, 3):
+                if R[j, j] > R[i, i]:
+                    i = j
+            bi = 0.5 * (R[i, i] + 1.0)
+            r = math.sqrt(max(bi, 1e-300))
+            ax, ay, az = 0.5 * R[0, i] / r, 0.5 * R[1, i] / r, 0.5 * R[2, i] / r
+            if i == 0:
+                ax = bi / r
+            elif i == 1:
+                ay = bi / r
+            else:
+                az = bi / r
+            if ax * vx + ay * vy + az * vz < 0:
+                ax, ay, az = -ax, -ay, -az
+            k = th / math.sqrt(ax * ax + ay * ay + az * az)
+            wx, wy, wz = k * ax, k * ay, k * az
+        else:
+            k = th / (2.0 * math.sin(th))
+            wx, wy, wz = k * vx, k * vy, k * vz
+    m = 6 if kind == 0 else 5
+    e = np.empty(m)
+    Jr = np.empty((m, n))
+    if kind == 0:  # pose: M = I
+        e[0], e[1], e[2], e[3], e[4], e[5] = dx, dy, dz, wx, wy, wz
+        for i in range(6):
+            for j in range(n):
+                Jr[i, j] = J[i, j]
+    elif kind == 1:  # tangential: the tool's x and y (columns of R_meas) on dp, then dw
+        e[0] = Tm[0, 0] * dx + Tm[1, 0] * dy + Tm[2, 0] * dz
+        e[1] = Tm[0, 1] * dx + Tm[1, 1] * dy + Tm[2, 1] * dz
+        e[2], e[3], e[4] = wx, wy, wz
+        for j in range(n):
+            Jr[0, j] = Tm[0, 0] * J[0, j] + Tm[1, 0] * J[1, j] + Tm[2, 0] * J[2, j]
+            Jr[1, j] = Tm[0, 1] * J[0, j] + Tm[1, 1] * J[1, j] + Tm[2, 1] * J[2, j]
+            for i in range(3):
+                Jr[2 + i, j] = J[3 + i, j]
+    else:  # beam: dp, then the tool's x and y on dw (the rotation about the beam is free)
+        e[0], e[1], e[2] = dx, dy, dz
+        e[3] = Tm[0, 0] * wx + Tm[1, 0] * wy + Tm[2, 0] * wz
+        e[4] = Tm[0, 1] * wx + Tm[1, 1] * wy + Tm[2, 1] * wz
+        for j in range(n):
+            for i in range(3):
+                Jr[i, j] = J[i, j]
+            Jr[3, j] = Tm[0, 0] * J[3, j] + Tm[1, 0] * J[4, j] + Tm[2, 0] * J[5, j]
+            Jr[4, j] = Tm[0, 1] * J[3, j] + Tm[1, 1] * J[4, j] + Tm[2, 1] * J[5, j]
+    return _dls_solve(Jr, e, mask, lam), e
+
+
+@njit(cache=True)
+def _track_kernel(J, T, Rc, cp, Tm, q, lo, hi, mask, lam, kind):
+    """One compensation cycle (Zorn 2012 Fig. 15): the target T with the learnt correction
+    (rotation Rc on the left, offset cp), one Eq. 30 step toward it from the pose Tm at q,
+    and q + dq clamped to the joint limits."""
+    Tc = np.empty((4, 4))
+    for i in range(3):
+        for j in range(3):
+            Tc[i, j] = Rc[i, 0] * T[0, j] + Rc[i, 1] * T[1, j] + Rc[i, 2] * T[2, j]
+        Tc[i, 3] = T[i, 3] + cp[i]
+    dq, _ = _step_kernel(J, Tc, Tm, mask, lam, kind)
+    out = np.empty(q.shape[0])
+    for i in range(q.shape[0]):
+        v = q[i] + dq[i]
+        if v < lo[i]:  # (comparisons, not min/max: a NaN stays NaN as with np.maximum)
+            v = lo[i]
+        if v > hi[i]:
+            v = hi[i]
+        out[i] = v
+    return out
 
 
 def joint_step(robot, q: np.ndarray, space: TaskSpace, T_target: np.ndarray, T_meas: np.ndarray,
                gain: float = 1.0, lam: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 30's K J^-1 dx on the task's rows and joints; returns (dq, error rows).
 
-    The same as `damped_pinv(M J) @ task_error(...)` with the row map applied by slicing
-    and the pseudo-inverse as one linear solve (this runs every control cycle)."""
-    kind = space.kind
-    Jf = robot.jacobian(q)
-    if kind == "pose" or kind == "tangential":
-        e, X = _pose_error_floats(T_target, T_meas, kind == "tangential")
-        Jr = Jf if X is None else X @ Jf
-    else:
-        e, M = task_error(kind, T_target, T_meas)
-        Jr = M @ Jf
-    # the joints outside the task's columns as zero columns: J J^T and J^T x are those of
-    # the selected columns, and dq comes out full length with zeros there
-    key = (space.columns, Jr.shape, lam)
-    aux = _COLS.get(key)
-    if aux is None:
-        mask = np.zeros(Jr.shape[1])
-        mask[list(space.columns)] = 1.0
-        aux = _COLS[key] = (mask, (lam * lam) * np.eye(Jr.shape[0]))
-    J = Jr * aux[0]
-    A = J @ J.T
-    A += aux[1]
-    dq = J.T @ _solve(A, e)
+    The same as `damped_pinv(M J) @ task_error(...)` on the task's columns (zeros elsewhere),
+    in one compiled kernel."""
+    code = _kind_code(space.kind)
+    J = np.asarray(robot.jacobian(q), float)
+    dq, e = _step_kernel(J, np.asarray(T_target, float), np.asarray(T_meas, float),
+                         _column_mask(space.columns, J.shape[1]), float(lam), code)
     if gain != 1.0:
         dq *= gain
     return dq, e
@@ -534,12 +649,15 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
     robot = ctx.robot
     space = space or task_space(robot, contact=ctx.force_loop is not None)
     rot_space = TaskSpace("pose" if space.kind != "beam" else "beam", space.columns)
-    cp, cw = (None, None) if correction is None else (np.array(correction[0]), np.array(correction[1]))
+    cp, cw = (None, None) if correction is None else (np.array(correction[0], float), np.array(correction[1], float))
     seen = ctx.n_frames
     t0 = ctx.t
     q = ctx.q_cmd.copy()
     floor = ctx.room.mount == "floor"
     lo, hi = robot.lower, robot.upper  # (properties that build arrays: once, not per cycle)
+    mask = _column_mask(space.columns, robot.dof)  # (space and rot_space share the columns)
+    codes = (_kind_code(rot_space.kind), _kind_code(space.kind))  # without, with the force loop
+    lam = float(cfg.lam)
     Rc = None  # exp_so3(cw), recomputed when the correction changes
     target_at = ctx.robot_from_target_fn(image_from_target)
     while ctx.t - t0 < duration_s:
@@ -557,13 +675,10 @@ def track(ctx: Context, image_from_target: np.ndarray, duration_s: float, cfg: T
             cp, cw = F[:3, 3] - T[:3, 3], log_so3(F[:3, :3] @ T[:3, :3].T)
         if Rc is None:
             Rc = exp_so3(cw)
-        Tc = T.copy()
-        Tc[:3, :3] = Rc @ T[:3, :3]
-        Tc[:3, 3] += cp
-        # x* = x0* + dx*: one Gauss-Newton step of the nominal model toward the moved target
-        q = ctx.q_cmd  # (read only here: q + dq below is a new array)
-        dq, _ = joint_step(robot, q, space if ctx.force_loop is not None else rot_space, Tc, robot.fk(q), 1.0, cfg.lam)
-        q = np.minimum(np.maximum(q + dq, lo), hi)
+        # x* = x0* + dx*: one Gauss-Newton step (Kim & Lee 2016 Eq. 30, gain 1) of the nominal
+        # model from the last command toward the moved target (Rc T, + cp), within the limits
+        Tm, J = robot.fk_jacobian(ctx.q_cmd)
+        q = _track_kernel(J, T, Rc, cp, Tm, ctx.q_cmd, lo, hi, mask, lam, codes[ctx.force_loop is not None])
         if cfg.closed and ctx.n_frames - seen >= cfg.correction_frames:
             k = min(cfg.correction_frames, len(ctx.frames))
             frames = [ctx.frames[-i] for i in range(k, 0, -1)]

@@ -275,6 +275,13 @@ class Zorn2012(Robot):
         q = self._q(q)
         return pin.computeFrameJacobian(self.model, self.data, q, self._tool_id, pin.LOCAL_WORLD_ALIGNED)
 
+    def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(robot_from_tool, 6x7 Jacobian) in one pass: the Jacobian's forward pass has
+        already placed the joints, only the tool frame is left to update."""
+        q = self._q(q)
+        J = pin.computeFrameJacobian(self.model, self.data, q, self._tool_id, pin.LOCAL_WORLD_ALIGNED)
+        return pin.updateFramePlacement(self.model, self.data, self._tool_id).homogeneous, J
+
     def coil_centre_direction(self, q: np.ndarray) -> np.ndarray:
         """Unit vector from the arm centre along the J4 line (outward) — closed form."""
         return (_ry(q[0]) @ _rz(q[1]) @ _ry(q[2]))[:, 0] * -1.0
