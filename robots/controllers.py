@@ -123,16 +123,12 @@ def _column_mask(columns: tuple[int, ...], n: int) -> np.ndarray:
 
 
 @njit(cache=True)
-def _dls_solve(Jr, e, mask, lam):
-    """Kim & Lee 2016 Eq. 30's J^-1 dx as J^T (J J^T + lam^2 I)^-1 e, J = Jr with the columns
-    outside `mask` zeroed: J J^T and J^T x are those of the task's joints alone, and dq comes
-    out full length with zeros on the others. The damped normal matrix is symmetric positive
-    definite for lam > 0: a Cholesky solve."""
-    m, n = Jr.shape
-    J = np.empty((m, n))
-    for i in range(m):
-        for j in range(n):
-            J[i, j] = Jr[i, j] * mask[j]
+def _dls_solve(J, e, lam):
+    """Kim & Lee 2016 Eq. 30's J^-1 dx as J^T (J J^T + lam^2 I)^-1 e. J comes with the
+    joints outside the task's columns zeroed: J J^T and J^T x are those of the task's joints
+    alone, and dq comes out full length with zeros on the others. The damped normal matrix
+    is symmetric positive definite for lam > 0: a Cholesky solve."""
+    m, n = J.shape
     L = np.empty((m, m))
     for i in range(m):
         for k in range(i + 1):
@@ -167,7 +163,7 @@ def _dls_solve(Jr, e, mask, lam):
         for j in range(i + 1, m):
             s -= L[j, i] * x[j]
         x[i] = s / L[i, i]
-    dq = np.zeros(n)
+    dq = np.empty(n)
     for j in range(n):
         s = 0.0
         for i in range(m):
@@ -228,33 +224,36 @@ def _step_kernel(J, Tt, Tm, mask, lam, kind):
         else:
             k = th / (2.0 * math.sin(th))
             wx, wy, wz = k * vx, k * vy, k * vz
+    # the row map M applied to e and to J's rows, J's columns outside the task zeroed
     m = 6 if kind == 0 else 5
     e = np.empty(m)
     Jr = np.empty((m, n))
     if kind == 0:  # pose: M = I
         e[0], e[1], e[2], e[3], e[4], e[5] = dx, dy, dz, wx, wy, wz
-        for i in range(6):
-            for j in range(n):
-                Jr[i, j] = J[i, j]
+        for j in range(n):
+            for i in range(6):
+                Jr[i, j] = J[i, j] * mask[j]
     elif kind == 1:  # tangential: the tool's x and y (columns of R_meas) on dp, then dw
         e[0] = Tm[0, 0] * dx + Tm[1, 0] * dy + Tm[2, 0] * dz
         e[1] = Tm[0, 1] * dx + Tm[1, 1] * dy + Tm[2, 1] * dz
         e[2], e[3], e[4] = wx, wy, wz
         for j in range(n):
-            Jr[0, j] = Tm[0, 0] * J[0, j] + Tm[1, 0] * J[1, j] + Tm[2, 0] * J[2, j]
-            Jr[1, j] = Tm[0, 1] * J[0, j] + Tm[1, 1] * J[1, j] + Tm[2, 1] * J[2, j]
+            mj = mask[j]
+            Jr[0, j] = (Tm[0, 0] * J[0, j] + Tm[1, 0] * J[1, j] + Tm[2, 0] * J[2, j]) * mj
+            Jr[1, j] = (Tm[0, 1] * J[0, j] + Tm[1, 1] * J[1, j] + Tm[2, 1] * J[2, j]) * mj
             for i in range(3):
-                Jr[2 + i, j] = J[3 + i, j]
+                Jr[2 + i, j] = J[3 + i, j] * mj
     else:  # beam: dp, then the tool's x and y on dw (the rotation about the beam is free)
         e[0], e[1], e[2] = dx, dy, dz
         e[3] = Tm[0, 0] * wx + Tm[1, 0] * wy + Tm[2, 0] * wz
         e[4] = Tm[0, 1] * wx + Tm[1, 1] * wy + Tm[2, 1] * wz
         for j in range(n):
+            mj = mask[j]
             for i in range(3):
-                Jr[i, j] = J[i, j]
-            Jr[3, j] = Tm[0, 0] * J[3, j] + Tm[1, 0] * J[4, j] + Tm[2, 0] * J[5, j]
-            Jr[4, j] = Tm[0, 1] * J[3, j] + Tm[1, 1] * J[4, j] + Tm[2, 1] * J[5, j]
-    return _dls_solve(Jr, e, mask, lam), e
+                Jr[i, j] = J[i, j] * mj
+            Jr[3, j] = (Tm[0, 0] * J[3, j] + Tm[1, 0] * J[4, j] + Tm[2, 0] * J[5, j]) * mj
+            Jr[4, j] = (Tm[0, 1] * J[3, j] + Tm[1, 1] * J[4, j] + Tm[2, 1] * J[5, j]) * mj
+    return _dls_solve(Jr, e, lam), e
 
 
 @njit(cache=True)

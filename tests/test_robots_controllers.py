@@ -138,3 +138,76 @@ def test_joint_step_error_rows_equal_task_error(kind, angle):
     space = C.TaskSpace(kind, (0, 1, 4, 5, 6) if kind == "tangential" else (0, 1, 3, 4, 5, 6))
     _, e = C.joint_step(r, r.home(), space, target, T)
     np.testing.assert_allclose(e, C.task_error(kind, target, T)[0], atol=1e-12)
+
+
+def _reference_step(J, kind, columns, target, T, lam):
+    """Eq. 30 as written: damped_pinv(M J) @ task_error on the task's columns, zeros elsewhere."""
+    e, M = C.task_error(kind, target, T)
+    dq = np.zeros(J.shape[1])
+    dq[list(columns)] = C.damped_pinv((M @ J)[:, list(columns)], lam) @ e
+    return dq, e
+
+
+@pytest.mark.parametrize("name,kind", [("zorn2012", "pose"), ("zorn2012", "tangential"), ("zorn2012", "beam"),
+                                       ("kim2016", "beam"), ("kim2016", "pose"), ("najafi2009", "pose")])
+@pytest.mark.parametrize("masked", [False, True])
+def test_joint_step_kernel_equals_damped_pinv_of_task_error(name, kind, masked):
+    r = get_robot(name)
+    rng = np.random.default_rng(11)
+    n = r.dof
+    columns = tuple(range(n))
+    if masked:
+        columns = (0, 1, 4, 5, 6) if kind == "tangential" else tuple(j for j in range(n) if j != 1)
+    space = C.TaskSpace(kind, columns)
+    for trial in range(8):
+        q = r.lower + (r.upper - r.lower) * rng.uniform(0.2, 0.8, n)
+        T = r.fk(q)
+        # small, large and near-half-turn rotation errors, random offsets
+        angle = (1e-3, 0.3, 2.0, 3.14159)[trial % 4]
+        w = rng.normal(size=3)
+        target = make_pose(exp_so3(w * angle / np.linalg.norm(w)) @ T[:3, :3], T[:3, 3] + rng.normal(size=3) * 5)
+        for lam in (1e-3, 0.5):
+            dq, e = C.joint_step(r, q, space, target, T, gain=1.0, lam=lam)
+            dq_ref, e_ref = _reference_step(r.jacobian(q), kind, columns, target, T, lam)
+            # (near a half turn acos amplifies the last bit of the trace: 1e-16 / sin(th))
+            np.testing.assert_allclose(e, e_ref, rtol=0, atol=1e-12 if angle < 3 else 1e-9)
+            # both solve the damped normal equations: equal up to its conditioning's rounding
+            Jr = (C.task_error(kind, target, T)[1] @ r.jacobian(q))[:, list(columns)]
+            cond = np.linalg.cond(Jr @ Jr.T + lam * lam * np.eye(len(Jr)))
+            np.testing.assert_allclose(dq, dq_ref, rtol=0, atol=100 * np.finfo(float).eps * cond * np.abs(dq_ref).max())
+            assert np.all(dq[[j for j in range(n) if j not in columns]] == 0.0)
+        dq2, _ = C.joint_step(r, q, space, target, T, gain=0.7)
+        np.testing.assert_allclose(dq2, 0.7 * C.joint_step(r, q, space, target, T)[0], rtol=1e-14)
+
+
+@pytest.mark.parametrize("kind", ["pose", "tangential", "beam"])
+def test_track_kernel_is_the_corrected_target_step_within_the_limits(kind):
+    """The compensation cycle: the target T moved by the learnt correction (Rc T, + cp), one
+    Eq. 30 step from the last command, clamped to the joint limits."""
+    r = get_robot("zorn2012")
+    rng = np.random.default_rng(5)
+    columns = (0, 1, 4, 5, 6) if kind == "tangential" else (0, 1, 3, 4, 5, 6)
+    mask = C._column_mask(columns, r.dof)
+    lo, hi = r.lower, r.upper
+    clamped = 0
+    for _ in range(10):
+        q = lo + (hi - lo) * rng.uniform(0.02, 0.98, r.dof)
+        Tm, J = r.fk_jacobian(q)
+        T = make_pose(exp_so3(rng.normal(size=3) * 0.1) @ Tm[:3, :3], Tm[:3, 3] + rng.normal(size=3) * 20)
+        Rc, cp = exp_so3(rng.normal(size=3) * 0.05), rng.normal(size=3) * 3
+        Tc = make_pose(Rc @ T[:3, :3], T[:3, 3] + cp)
+        dq_ref, _ = _reference_step(J, kind, columns, Tc, Tm, 1e-3)
+        q_ref = np.clip(q + dq_ref, lo, hi)
+        got = C._track_kernel(J, T, Rc, cp, Tm, q, lo, hi, mask, 1e-3, C._kind_code(kind))
+        np.testing.assert_allclose(got, q_ref, rtol=1e-9, atol=1e-9)
+        clamped += int(np.any((q + dq_ref < lo) | (q + dq_ref > hi)))
+    assert clamped > 0  # the limits were exercised
+
+
+def test_joint_step_without_damping_on_no_joints_raises():
+    r = get_robot("zorn2012")
+    T = r.fk(r.home())
+    with pytest.raises(np.linalg.LinAlgError):
+        C.joint_step(r, r.home(), C.TaskSpace("pose", ()), T @ make_pose(p=[1.0, 0, 0]), T, lam=0.0)
+    with pytest.raises(ValueError, match="unknown task kind"):
+        C.joint_step(r, r.home(), C.TaskSpace("twist", (0,)), T, T)

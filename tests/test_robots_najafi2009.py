@@ -277,3 +277,15 @@ def test_ik_focus_keeps_the_free_roll_at_the_seed(robot):
     assert robot.ik_focus([5.0, 0.0, 10.0], [0.0, 0.0, 1.0]).status is IKStatus.OUT_OF_REACH
     with pytest.raises(ValueError):
         robot.ik_focus([0.0, 0.0, 1.0], [0.0, 0.0, 0.0])
+
+
+def test_fk_jacobian_is_fk_and_jacobian_in_one_pass(robot):
+    rng = np.random.default_rng(RNG_SEED + 40)
+    for _ in range(20):
+        q, q_other = random_q(robot, rng), random_q(robot, rng)
+        robot.fk_jacobian(q_other)
+        T, J = robot.fk_jacobian(q)
+        np.testing.assert_array_equal(T, robot.fk(q))
+        np.testing.assert_array_equal(J, robot.jacobian(q))
+        T2, _ = robot.fk_jacobian(q_other)
+        assert not np.array_equal(T2, T)

@@ -372,3 +372,15 @@ def test_null_space_follows_a_path_continuously(robot):
         path.append(res.q)
     j3 = np.array(path)[:, 2]
     assert np.ptp(j3) > math.radians(10)  # J3 does vary along the path
+
+
+def test_fk_jacobian_is_fk_and_jacobian_in_one_pass(robot):
+    rng = np.random.default_rng(RNG_SEED + 40)
+    for _ in range(20):
+        q, q_other = random_q(robot, rng), random_q(robot, rng)
+        robot.fk_jacobian(q_other)  # nothing left over from a previous configuration
+        T, J = robot.fk_jacobian(q)
+        np.testing.assert_array_equal(T, robot.fk(q))
+        np.testing.assert_array_equal(J, robot.jacobian(q))
+        T2, _ = robot.fk_jacobian(q_other)
+        assert not np.array_equal(T2, T)  # a fresh pose, not a view of the shared data
