@@ -46,8 +46,12 @@ def main() -> None:
             mask, code = C._column_mask(space.columns, r.dof), C._kind_code(space.kind)
             row(f"{name} joint_step ({space.kind})", lambda: C.joint_step(r, q, space, target, T))
             row(f"{name} kernel ({space.kind})", lambda: C._step_kernel(J, target, T_m, mask, 1e-3, code))
-        row(f"{name} reference damped_pinv(M J) @ task_error",
-            lambda: C.damped_pinv(C.task_error(space.kind, target, T)[1] @ r.jacobian(q)) @ C.task_error(space.kind, target, T)[0])
+
+        def reference():
+            e, M = C.task_error(space.kind, target, T)
+            return C.damped_pinv(M @ r.jacobian(q)) @ e
+
+        row(f"{name} reference damped_pinv(M J) @ task_error (all joints)", reference)
 
     print("one compensation cycle in the bench_simulation session (zorn2012, in contact):")
     robot = get_robot("zorn2012")

@@ -98,9 +98,10 @@ def damped_pinv(J: np.ndarray, lam: float = 1e-3) -> np.ndarray:
 
 
 # --- Eq. 30 on floats: the per-cycle step -----------------------------------------------
-# `damped_pinv(M J) @ task_error(...)` above is the readable reference; the kernels below are
-# the same formula worked out on floats in one compiled call (the compensation runs it every
-# 20 ms control cycle, where a dozen numpy calls cost ~30 us and the arithmetic ~0.2 us).
+# Kim & Lee 2016 Eq. 30 (seed 000, Sec. III-E): `damped_pinv(M J) @ task_error(...)` above is
+# the readable reference; the kernels below are the same formula worked out on floats in one
+# compiled call (the compensation runs it every 20 ms control cycle, where the two dozen
+# numpy calls cost ~25 us and the arithmetic well under one).
 _KIND_CODES = {"pose": 0, "tangential": 1, "beam": 2}
 _MASKS: dict[tuple, np.ndarray] = {}  # 1.0 on a task's columns, 0.0 elsewhere, per (columns, dof)
 

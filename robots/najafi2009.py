@@ -295,7 +295,9 @@ class Najafi2009(Robot):
         return {name: self.data.oMf[i].homogeneous.copy() for name, i in self._link_ids.items()}
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
-        return self.fk_jacobian(q)[1]
+        q = self._q(q)
+        J = pin.computeFrameJacobian(self.model, self.data, self._pin_q(q), self._tool_id, pin.LOCAL_WORLD_ALIGNED)
+        return self._actuated_jacobian(J, q)
 
     def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(robot_from_tool, 6x4 Jacobian) in one pass: the Jacobian's forward pass has
@@ -303,10 +305,13 @@ class Najafi2009(Robot):
         q = self._q(q)
         J = pin.computeFrameJacobian(self.model, self.data, self._pin_q(q), self._tool_id, pin.LOCAL_WORLD_ALIGNED)
         T = pin.updateFramePlacement(self.model, self.data, self._tool_id).homogeneous
+        return T, self._actuated_jacobian(J, q)
+
+    def _actuated_jacobian(self, J: np.ndarray, q: np.ndarray) -> np.ndarray:
         dg = self._closure_rate(q[0])
         # chain rule through the closure: d(pinocchio q)/d(q)
         E = np.array([[1, 0, 0, 0], [dg, 0, 0, 0], [0, 1, 0, 0], [-dg, 0, 1, 0], [0, 0, 0, 1]], float)
-        return T, J @ E
+        return J @ E
 
     def S_axis(self, beta1: float) -> np.ndarray:
         """Eq. 2.4: the normal of pantograph 1's plane, about which beta2 turns the probe."""
