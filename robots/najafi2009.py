@@ -297,6 +297,17 @@ class Najafi2009(Robot):
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         q = self._q(q)
         J = pin.computeFrameJacobian(self.model, self.data, self._pin_q(q), self._tool_id, pin.LOCAL_WORLD_ALIGNED)
+        return self._actuated_jacobian(J, q)
+
+    def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(robot_from_tool, 6x4 Jacobian) in one pass: the Jacobian's forward pass has
+        already placed the joints, only the tool frame is left to update."""
+        q = self._q(q)
+        J = pin.computeFrameJacobian(self.model, self.data, self._pin_q(q), self._tool_id, pin.LOCAL_WORLD_ALIGNED)
+        T = pin.updateFramePlacement(self.model, self.data, self._tool_id).homogeneous
+        return T, self._actuated_jacobian(J, q)
+
+    def _actuated_jacobian(self, J: np.ndarray, q: np.ndarray) -> np.ndarray:
         dg = self._closure_rate(q[0])
         # chain rule through the closure: d(pinocchio q)/d(q)
         E = np.array([[1, 0, 0, 0], [dg, 0, 0, 0], [0, 1, 0, 0], [-dg, 0, 1, 0], [0, 0, 0, 1]], float)
