@@ -306,14 +306,24 @@ class ForceSensor:
         self.noise_n = float(noise_n)
         self.cutoff_hz = float(cutoff_hz)
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self._own_rng = not isinstance(seed, np.random.Generator)
         self.spikes = tuple(spikes)
         self.filtered = 0.0
         self.raw = 0.0
         self._t: float | None = None
+        self._u = np.empty(0)
+        self._ui = 0
+        self._a_dt, self._a = -1.0, 0.0
 
     def read(self, t: float, true_force_n: float) -> float:
         """Sample at t; returns the filtered reading."""
-        raw = true_force_n + self.noise_n * (2.0 * self.rng.random() - 1.0)
+        u = self._u
+        if self._ui >= len(u):  # uniforms drawn in blocks: the same stream as one at a time
+            # (a generator shared with other models: one at a time, to keep the interleaving)
+            u = self._u = self.rng.random(256 if self._own_rng else 1)
+            self._ui = 0
+        raw = true_force_n + self.noise_n * (2.0 * u[self._ui] - 1.0)
+        self._ui += 1
         for a, b, f in self.spikes:
             if a <= t < b:
                 raw += f
@@ -321,8 +331,10 @@ class ForceSensor:
         if self._t is None:
             self.filtered = raw
         else:
-            a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * max(t - self._t, 0.0))
-            self.filtered += a * (raw - self.filtered)
+            dt = t - self._t if t > self._t else 0.0
+            if dt != self._a_dt:  # the sample interval is nearly always the control period
+                self._a_dt, self._a = dt, 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt)
+            self.filtered += self._a * (raw - self.filtered)
         self._t = t
         return self.filtered
 

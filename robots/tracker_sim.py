@@ -57,7 +57,6 @@ class FacingAway:
         if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-12:
             raise ValueError("normal must be a non-zero 3-vector in the marker frame")
         self.normal = n / np.linalg.norm(n)
-        self._normal = tuple(self.normal.tolist())
         self.max_angle_deg = float(max_angle_deg)
         self._cos_max = math.cos(math.radians(max_angle_deg))
         self.min_distance_mm = min_distance_mm
@@ -73,18 +72,30 @@ class FacingAway:
         return math.degrees(math.acos(max(-1.0, min(1.0, float(-(n @ p)) / d))))
 
     def __call__(self, tracker_from_marker: np.ndarray) -> bool:
-        # on floats (once per marker and frame): n = R @ normal, hidden if -n.p / |p| < cos
-        (a, b, c, x), (d, e, f, y), (g, h, i, z) = np.asarray(tracker_from_marker, float)[:3].tolist()
-        dist = math.sqrt(x * x + y * y + z * z)
+        # once per marker and frame: n = R @ normal, hidden if -n.p / |p| < cos
+        T = tracker_from_marker
+        if type(T) is not np.ndarray or T.dtype != np.float64:
+            T = np.asarray(T, dtype=float)
+        dist, c = _facing(T, self.normal)
         if self.min_distance_mm is not None and dist < self.min_distance_mm:
             return True
         if self.max_distance_mm is not None and dist > self.max_distance_mm:
             return True
-        if dist < 1e-9:
-            return True
-        u, v, w = self._normal
-        np_ = (a * u + b * v + c * w) * x + (d * u + e * v + f * w) * y + (g * u + h * v + i * w) * z
-        return -np_ / dist < self._cos_max
+        return dist < 1e-9 or c < self._cos_max
+
+
+@njit(cache=True)
+def _facing(T, normal):
+    """(distance of the marker from the camera, cosine between its normal and the direction
+    to the camera) for tracker_from_marker T."""
+    x, y, z = T[0, 3], T[1, 3], T[2, 3]
+    dist = math.sqrt(x * x + y * y + z * z)
+    if dist < 1e-9:
+        return dist, 1.0
+    n0 = T[0, 0] * normal[0] + T[0, 1] * normal[1] + T[0, 2] * normal[2]
+    n1 = T[1, 0] * normal[0] + T[1, 1] * normal[1] + T[1, 2] * normal[2]
+    n2 = T[2, 0] * normal[0] + T[2, 1] * normal[1] + T[2, 2] * normal[2]
+    return dist, -(n0 * x + n1 * y + n2 * z) / dist
 
 
 @dataclass(frozen=True)
@@ -248,6 +259,7 @@ class SimulatedTracker:
         zR, zP, i = self._noise(len(names), cfg.position_sigma_mm, cfg.rotation_sigma_rad)
         drift = cfg.drift_mm_per_30min / 1800.0 * max(t, 0.0)
         poses, seen = [], []
+        drops, rules = cfg.dropouts, cfg.occlusion
         for name in names:
             T = truth[name]
             if type(T) is not np.ndarray or T.dtype != np.float64 or T.shape != (4, 4):
@@ -258,7 +270,8 @@ class SimulatedTracker:
             if not ok:
                 raise ValueError(f"true pose of {name!r} must be a finite 4x4 matrix")
             poses.append(M)
-            seen.append(self.visible(t, name, T))
+            rule = rules.get(name)  # `visible`, inline: it runs per marker and frame
+            seen.append(not (drops and any(d.covers(t, name) for d in drops)) and (rule is None or not rule(T)))
             i += 1
         return t, names, poses, seen
 
