@@ -397,7 +397,12 @@ class SimulatedRobot:
 
     def robot_from_tool(self) -> np.ndarray:
         """True tool pose in the frame the calibration calls the robot base (base error included)."""
+        return self.base_error @ self.true_base_from_tool()
+
+    def true_base_from_tool(self) -> np.ndarray:
+        """The true model's forward kinematics of the links' joints, from its own base (which
+        sits at `base_error` in the calibrated base frame); cached per tick."""
         if self._fk_tick != self.tick:
-            self._fk = self.base_error @ self.true.fk(self.q_link())
+            self._fk = self.true.fk(self.q_link())
             self._fk_tick = self.tick
         return self._fk

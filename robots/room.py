@@ -278,6 +278,7 @@ class Room:
         if mount == "floor":
             self.tracker_from_robot = np.asarray(tracker_from_robot, float)
             self._robot_from_tracker_cal = invert(self.tracker_from_robot)
+            self._tracker_from_true_base = self.tracker_from_robot @ hw.base_error
         else:
             self.head_from_robot = np.asarray(head_from_robot, float)
             self._robot_from_head_cal = invert(self.head_from_robot)
@@ -303,7 +304,7 @@ class Room:
         self._head_tick = -1
         self._head = np.eye(4)
         self._head_block: tuple | None = None  # (motion key, last tick, {tick: (tracker_from_head, image_from_base)})
-        self._image_from_base: np.ndarray | None = None
+        self._image_from_true_base: np.ndarray | None = None
         self._tracker_tick = 0
         self._now_tick = hw.tick
         self.supervisor.start(hw.t, hw.q_measured())
@@ -316,7 +317,7 @@ class Room:
     def true_tracker_from_head(self) -> np.ndarray:
         tick = self.hw.tick
         if self._head_tick != tick:
-            self._head, self._image_from_base = self._head_at(tick)
+            self._head, self._image_from_true_base = self._head_at(tick)
             self._head_tick = tick
         return self._head
 
@@ -352,21 +353,21 @@ class Room:
             inv[:, :3, 3] = -(Rt @ poses[:, :3, 3, None])[:, :, 0]
             inv[:, 3] = (0.0, 0.0, 0.0, 1.0)
             base = self.tracker_from_robot if self.mount == "floor" else poses @ self.head_from_robot
-            ib = self.image_from_head @ inv @ base
+            ib = self.image_from_head @ inv @ base @ self.hw.base_error  # to the true model's base
             blk = self._head_block = (key, end, dict(zip(ticks, zip(poses, ib))))
         got = blk[2].get(tick)
         return got if got is not None else (head.tracker_from_head(tick * DT), None)
 
     def true_tracker_from_tool(self) -> np.ndarray:
         if self.mount == "floor":
-            return self.tracker_from_robot @ self.hw.robot_from_tool()
+            return self._tracker_from_true_base @ self.hw.true_base_from_tool()
         return self.true_tracker_from_head() @ self.head_from_robot @ self.hw.robot_from_tool()
 
     def true_image_from_tool(self) -> np.ndarray:
         """The tool in the image frame through the TRUE head pose and registration."""
         th = self.true_tracker_from_head()
-        if self._image_from_base is not None:
-            return self._image_from_base @ self.hw.robot_from_tool()
+        if self._image_from_true_base is not None:
+            return self._image_from_true_base @ self.hw.true_base_from_tool()
         return self.image_from_head @ invert(th) @ self.true_tracker_from_tool()
 
     def invalidate_head(self) -> None:
@@ -378,7 +379,7 @@ class Room:
         self.hw.advance(self._now_tick - self.hw.tick)  # the servos, only when a frame is sampled
         th = self.true_tracker_from_head()
         if self.mount == "floor":
-            tt = self.tracker_from_robot @ self.hw.robot_from_tool()
+            tt = self._tracker_from_true_base @ self.hw.true_base_from_tool()
         else:
             tt = th @ self.head_from_robot @ self.hw.robot_from_tool()
         return {HEAD: th, TOOL: tt}
