@@ -30,17 +30,19 @@ the tracker measurements' timestamps.
 from __future__ import annotations
 
 import functools
-import itertools
 import math
+import struct
 import threading
-from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Callable, Iterable, Literal, Protocol
 
 import numpy as np
+from numba import njit
 
 from robots.tracking import HEAD, Measurement, marker_name
+
+_F64 = np.dtype(np.float64)  # native float64; other dtypes take the converting path
 
 
 def _pose_difference_rows(a: list, b: list) -> tuple[float, float]:
@@ -53,11 +55,92 @@ def _pose_difference_rows(a: list, b: list) -> tuple[float, float]:
     return d, math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
 
 
+@njit(cache=True)
+def _head_motion(P, rows, prev_rows, has_prev, win, n, t, window_s, noise_mm):
+    """What the head checks measure for the new head frame (sample time t, pose P: 4x4):
+
+    - copies P's top three rows into `rows`;
+    - the motion from the previous frame's rows `prev_rows` (if `has_prev`), as
+      `_pose_difference_rows`: (mm, rad);
+    - the head speed window, kept in the first `n` rows of `win` (t, x, y, z; oldest first;
+      the caller makes room for one more row): appends this frame, drops the frames that
+      left the window (always keeping two), and takes the worst speed (mm/s) against the
+      oldest frame and the 8 newest, as `Supervisor._head_speed`.
+
+    Returns (frames kept, moved mm, rotated rad, worst speed mm/s).
+
+    Compiled because it runs per head frame (60/s): in plain Python these ~150 float
+    operations were most of the cost of observing the head. It squares by multiplying where
+    Python's `** 2` calls pow(), which differs in the last bit now and then; so these figures
+    only screen: the supervisor recomputes them in Python when one is anywhere near its
+    limit, and that value decides and is reported."""
+    for i in range(3):
+        for j in range(4):
+            rows[i, j] = P[i, j]
+    moved = 0.0
+    rotated = 0.0
+    if has_prev:
+        dx = rows[0, 3] - prev_rows[0, 3]
+        dy = rows[1, 3] - prev_rows[1, 3]
+        dz = rows[2, 3] - prev_rows[2, 3]
+        moved = math.sqrt(dx * dx + dy * dy + dz * dz)
+        tr = rows[0, 0] * prev_rows[0, 0]  # trace(Ra^T Rb), summed in _pose_difference_rows' order
+        for i in range(3):
+            for j in range(3):
+                if i + j > 0:
+                    tr += rows[i, j] * prev_rows[i, j]
+        c = 0.5 * (tr - 1.0)
+        c = c if c < 1.0 else 1.0  # min(1.0, c) and max(-1.0, .) as Python evaluates them
+        c = c if c > -1.0 else -1.0
+        rotated = math.acos(c)
+    x = rows[0, 3]
+    y = rows[1, 3]
+    z = rows[2, 3]
+    win[n, 0] = t
+    win[n, 1] = x
+    win[n, 2] = y
+    win[n, 3] = z
+    n += 1
+    drop = 0
+    while n - drop > 2 and t - win[drop + 1, 0] >= window_s:
+        drop += 1
+    if drop > 0:
+        for i in range(n - drop):
+            for j in range(4):
+                win[i, j] = win[i + drop, j]
+        n -= drop
+    half = 0.5 * window_s
+    worst = 0.0
+    first = n - 8 if n > 8 else 0
+    for k in range(first - 1, n):
+        i = 0 if k < first else k  # k == first - 1: the oldest frame
+        span = t - win[i, 0]
+        if span <= 1e-6:
+            continue
+        dx = x - win[i, 1]
+        dy = y - win[i, 2]
+        dz = z - win[i, 3]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        v = d / span if span >= half else (d - noise_mm) / span
+        if v > worst:  # as max(worst, v): a NaN never wins
+            worst = v
+    return n, moved, rotated, worst
+
+
+# The compiled figures above agree with Python's to ~1e-15 relative; a figure within this of
+# its limit is recomputed in Python, and that one decides.
+_SCREEN = 1e-6
+
+
 class State(str, Enum):
     IDLE = "idle"
     MOVING = "moving"
     HOLDING = "holding"
     STOPPED = "stopped"
+
+
+# the states the per-call paths test, as plain names (an Enum member lookup costs ~0.1 us)
+_STOPPED, _MOVING, _HOLDING = State.STOPPED, State.MOVING, State.HOLDING
 
 
 class StopReason(str, Enum):
@@ -142,7 +225,7 @@ def _locked(method):
     return wrapper
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class SafeCommand:
     """A joint command that passed the supervisor. `hold`: the robot is stopped and must
     hold `q` (where the joints were when it stopped)."""
@@ -156,9 +239,22 @@ class SafeCommand:
     speed_limited: bool = False
     _token: object = field(default=None, repr=False)
 
-    def __post_init__(self) -> None:
-        if self._token is not _TOKEN:
+    # One is made per command (50/s): the generated frozen __init__ sets each field through
+    # object.__setattr__; writing the instance dict directly costs a third. Assignment
+    # afterwards still raises FrozenInstanceError.
+    def __init__(self, t: float, q: np.ndarray, seq: int, state: State, hold: bool = False,
+                 clamped: tuple[str, ...] = (), speed_limited: bool = False, _token: object = None) -> None:
+        if _token is not _TOKEN:
             raise TypeError("SafeCommand is issued by Supervisor.command(), not built by hand")
+        d = self.__dict__
+        d["t"] = t
+        d["q"] = q
+        d["seq"] = seq
+        d["state"] = state
+        d["hold"] = hold
+        d["clamped"] = clamped
+        d["speed_limited"] = speed_limited
+        d["_token"] = _token
 
 
 def check_safe(cmd: object) -> np.ndarray:
@@ -208,6 +304,10 @@ class Supervisor:
         self._lo_fault = (self.lower - margin).tolist()
         self._hi_fault = (self.upper + margin).tolist()
         self._vlim = (self.max_speed * self.limits.speed_fraction).tolist()
+        self._shape = self.lower.shape
+        # per joint, for the usual command's one pass: (lower, upper, fault lower, fault upper, speed)
+        self._joint_limits = tuple(zip(self._lo, self._hi, self._lo_fault, self._hi_fault, self._vlim))
+        self._pack = struct.Struct(f"{n}d").pack  # a command's q: n floats -> read-only array
         joints = getattr(robot, "joints", None)
         self.names = [j.name for j in joints] if joints else [f"J{i + 1}" for i in range(n)]
         self.head = head
@@ -230,8 +330,14 @@ class Supervisor:
         self._was_speed_limited = False
         self._last_valid: dict[str, float] = {}
         self._head_prev: Measurement | None = None
-        self._head_prev_rows: list | None = None  # its pose's top three rows, as floats
-        self._head_window: deque[tuple[float, float, float, float]] = deque()
+        # the top three rows of the previous head frame's pose and of the newest (filled by
+        # _head_motion, swapped per frame)
+        self._head_prev_rows = np.zeros((3, 4))
+        self._head_rows = np.zeros((3, 4))
+        # the head speed window: rows (t, x, y, z) of its first _head_n rows, oldest first
+        self._head_win = np.empty((64, 4))
+        self._head_n = 0
+        self._marker_names: dict[str, str] = {}  # device name -> marker name, seen so far
         self._on_target_since: float | None = None
         self._force_n: float | None = None
         self._last_error = (math.nan, math.nan)
@@ -283,7 +389,7 @@ class Supervisor:
             self._q_last = self._q_hold
         self._t_last = t
         self._head_prev = None
-        self._head_window.clear()
+        self._head_n = 0
         self._emit(t, "reset", prev, f"reset by {operator}", operator=operator)
 
     @_locked
@@ -308,17 +414,28 @@ class Supervisor:
                            f"no valid {name} frame for {age * 1000:.0f} ms (limit {self.limits.tracker_timeout_s * 1000:.0f} ms)",
                            marker=name, age_s=age)
 
-    @_locked
     def observe(self, m: Measurement, now: float | None = None) -> None:
         """A tracker measurement. Its sample time `m.timestamp` must be on the supervisor's
         clock (re-stamp a real tracker's frames with their local arrival time). A stop it
         causes is dated `now`, else `m.received`, else the sample time."""
-        if m.valid and m.pose is not None:
-            name = marker_name(m.name)  # "HeadMarkerToTracker" (OpenIGTLink) is "HeadMarker"
-            if m.timestamp > self._last_valid.get(name, -math.inf):
-                self._last_valid[name] = m.timestamp
-            if name == self.head:
-                self._observe_head(m, now if now is not None else m.received if m.received is not None else m.timestamp)
+        # the lock inline (not @_locked): this runs per tracker frame, 120/s
+        lock = self._lock
+        lock.acquire()
+        try:
+            if m.valid and m.pose is not None:
+                # "HeadMarkerToTracker" (OpenIGTLink) is "HeadMarker"; a tracker sends the same
+                # few names all session, so each is worked out once
+                name = self._marker_names.get(m.name)
+                if name is None:
+                    name = marker_name(m.name)
+                    if len(self._marker_names) < 64:
+                        self._marker_names[m.name] = name
+                if m.timestamp > self._last_valid.get(name, -math.inf):
+                    self._last_valid[name] = m.timestamp
+                if name == self.head:
+                    self._observe_head(m, now if now is not None else m.received if m.received is not None else m.timestamp)
+        finally:
+            lock.release()
 
     def _observe_head(self, m: Measurement, now: float) -> None:
         lim = self.limits
@@ -327,51 +444,67 @@ class Supervisor:
             return  # late or repeated frame: no new information about motion
         t = m.timestamp
         P = m.pose
-        rows = (P if type(P) is np.ndarray and P.dtype == np.float64 else np.asarray(P, float))[:3].tolist()
-        if prev is not None:
-            d_mm, d_rad = _pose_difference_rows(rows, self._head_prev_rows)
+        if not (type(P) is np.ndarray and P.dtype is _F64 and P.shape == (4, 4)):
+            P = np.ascontiguousarray(P, dtype=float)
+            if P.ndim != 2 or P.shape[0] < 3 or P.shape[1] != 4:
+                raise ValueError(f"head pose has shape {P.shape}: a tracker pose is 4x4")
+        if self._head_n == self._head_win.shape[0]:  # a fast tracker: a longer window
+            self._head_win = np.concatenate([self._head_win, np.empty_like(self._head_win)])
+        rows, prev_rows = self._head_rows, self._head_prev_rows
+        self._head_n, d_mm, d_rad, speed = _head_motion(
+            P, rows, prev_rows, prev is not None, self._head_win, self._head_n, t,
+            lim.head_speed_window_s, lim.head_speed_noise_mm)
+        self._head_prev = m
+        self._head_rows, self._head_prev_rows = prev_rows, rows
+        if prev is not None and (d_mm > lim.head_jump_mm - _SCREEN or math.degrees(d_rad) > lim.head_jump_deg - _SCREEN):
+            d_mm, d_rad = _pose_difference_rows(rows.tolist(), prev_rows.tolist())
             if d_mm > lim.head_jump_mm or math.degrees(d_rad) > lim.head_jump_deg:
                 self._stop(now, StopReason.HEAD_JUMP,
                            f"head moved {d_mm:.1f} mm / {math.degrees(d_rad):.1f} deg between frames "
                            f"(limit {lim.head_jump_mm:g} mm / {lim.head_jump_deg:g} deg)",
                            moved_mm=d_mm, rotated_deg=math.degrees(d_rad), dt_s=t - prev.timestamp, sampled_at=t)
-        self._head_prev = m
-        self._head_prev_rows = rows
+        if speed > lim.max_head_speed_mm_s - _SCREEN:
+            worst = self._head_speed(t)
+            if worst > lim.max_head_speed_mm_s:
+                self._stop(now, StopReason.HEAD_SPEED,
+                           f"head speed {worst:.1f} mm/s (limit {lim.max_head_speed_mm_s:g} mm/s)",
+                           speed_mm_s=worst, sampled_at=t)
+
+    def _head_speed(self, t: float) -> float:
+        """The worst head speed (mm/s) of the newest frame in the window (sample time t)."""
+        lim = self.limits
+        w = self._head_win[: self._head_n].tolist()
+        x, y, z = w[-1][1:]
+        half = 0.5 * lim.head_speed_window_s
+        worst = 0.0
         # Speed against every earlier frame in the window: over half the window or more the
         # plain average; over shorter spans (right after a start, a reset or a gap) less a
         # noise allowance, so a jump is caught within a frame or two without the 0.25 mm
-        # tracker noise ever reading as speed.
-        w = self._head_window
-        x, y, z = rows[0][3], rows[1][3], rows[2][3]
-        w.append((t, x, y, z))
-        while len(w) > 2 and t - w[1][0] >= lim.head_speed_window_s:
-            w.popleft()
-        half = 0.5 * lim.head_speed_window_s
-        worst = 0.0
-        # the oldest frame and the 8 newest (at 60 Hz that is all of them; a faster tracker
-        # must not make this loop long)
-        for ts, px, py, pz in (w[0], *itertools.islice(reversed(w), 8)):
+        # tracker noise ever reading as speed. The oldest frame and the 8 newest (at 60 Hz
+        # that is all of them; a faster tracker must not make this loop long).
+        for ts, px, py, pz in (w[0], *reversed(w[-8:])):
             span = t - ts
             if span <= 1e-6:
                 continue
             d = math.sqrt((x - px) ** 2 + (y - py) ** 2 + (z - pz) ** 2)
             v = d / span if span >= half else (d - lim.head_speed_noise_mm) / span
             worst = max(worst, v)
-        if worst > lim.max_head_speed_mm_s:
-            self._stop(now, StopReason.HEAD_SPEED,
-                       f"head speed {worst:.1f} mm/s (limit {lim.max_head_speed_mm_s:g} mm/s)",
-                       speed_mm_s=worst, sampled_at=t)
+        return worst
 
-    @_locked
     def observe_force(self, t: float, force_n: float) -> None:
         """The contact force along the tool's approach axis (N, pressing positive)."""
-        f = float(force_n)
-        self._force_n = f
-        if not math.isfinite(f):
-            self._stop(t, StopReason.FORCE_SENSOR, "force sensor reads a non-finite value")
-        elif f > self.limits.max_force_n:
-            self._stop(t, StopReason.FORCE_LIMIT, f"contact force {f:.2f} N above the {self.limits.max_force_n:g} N limit",
-                       force_n=f)
+        lock = self._lock  # inline (not @_locked): 50/s
+        lock.acquire()
+        try:
+            f = float(force_n)
+            self._force_n = f
+            if not math.isfinite(f):
+                self._stop(t, StopReason.FORCE_SENSOR, "force sensor reads a non-finite value")
+            elif f > self.limits.max_force_n:
+                self._stop(t, StopReason.FORCE_LIMIT,
+                           f"contact force {f:.2f} N above the {self.limits.max_force_n:g} N limit", force_n=f)
+        finally:
+            lock.release()
 
     # --- the joint command filter -----------------------------------------------------
     @_locked
@@ -391,9 +524,69 @@ class Supervisor:
             raise ValueError(f"{what} has {a.size} values; the robot has {self.lower.size} joints ({', '.join(self.names)})")
         return a.tolist()
 
-    @_locked
     def command(self, t: float, q_desired: np.ndarray, q_measured: np.ndarray | None = None) -> SafeCommand:
         """Filter a joint command; returns what may reach the joints (and sends it to the sink)."""
+        lock = self._lock  # inline (not @_locked): 50/s
+        lock.acquire()
+        try:
+            cmd = self._command_usual(t, q_desired, q_measured)
+            return self._command(t, q_desired, q_measured) if cmd is None else cmd
+        finally:
+            lock.release()
+
+    def _command_usual(self, t: float, q_desired, q_measured) -> SafeCommand | None:
+        """`_command` for the usual case, or None (and nothing changed) if the case is not usual.
+
+        Usual: running (not stopped) with the joints known, both vectors native float64 of
+        the robot's length, the required markers fresh, the encoders and the command finite
+        and inside their limits, and no joint over its speed limit. There `_command` would
+        stop nothing, clamp nothing, slow nothing, and pass the step through: this checks all
+        of that first, then makes the same step, state change and command, in one pass over
+        the joints. Anything else goes to `_command`, which decides it in full."""
+        q_last = self._q_last
+        t0 = self._t_start
+        if (self.state is _STOPPED or q_last is None or t0 is None or q_measured is None
+                or type(q_desired) is not np.ndarray or q_desired.dtype is not _F64 or q_desired.shape != self._shape
+                or type(q_measured) is not np.ndarray or q_measured.dtype is not _F64
+                or q_measured.shape != self._shape):
+            return None
+        qd = q_desired.tolist()
+        qm = q_measured.tolist()
+        if not math.isfinite(sum(qd) + sum(qm)):
+            return None  # a NaN or inf in either (_command tells which)
+        lim = self.limits
+        last_valid = self._last_valid
+        for name in self.required:  # _check(t) would stop on tracker loss
+            if t - last_valid.get(name, t0) > lim.tracker_timeout_s:
+                return None
+        dt = min(max(t - self._t_last, 0.0), lim.max_command_interval_s)
+        q = []
+        moved = False
+        for a, m, b, (lo, hi, lo_fault, hi_fault, v) in zip(qd, qm, q_last, self._joint_limits):
+            st = a - b
+            s = v * dt
+            if st > s or -st > s or a < lo or a > hi or m < lo_fault or m > hi_fault:
+                return None  # speed-limited, clamped (or rejected) or a joint fault
+            x = b + st  # not a: the scaled step of _command, at scale 1
+            x = lo if x < lo else hi if x > hi else x
+            if not moved and (x - b > 1e-9 or b - x > 1e-9):
+                moved = True
+            q.append(x)
+        self._q_meas = qm
+        self._was_clamped = False
+        self._was_speed_limited = False
+        if moved:
+            self._t_moved = t
+        new_state = _MOVING if moved or t - self._t_moved < lim.hold_after_s else _HOLDING
+        if new_state is not self.state:
+            self.state = new_state
+            self._emit(t, "state", None, new_state.value)
+        self._q_last = q
+        self._t_last = t
+        return self._issue(t, q)
+
+    def _command(self, t: float, q_desired, q_measured) -> SafeCommand:
+        """The joint command filter, every case (see `command`)."""
         qd = self._list(q_desired, "q_desired")
         if q_measured is None:
             self._q_meas = None  # unknown: a stop holds the last command
@@ -493,11 +686,13 @@ class Supervisor:
             self._stop(t, StopReason.JOINT_FAULT, f"measured joints outside their limits: {', '.join(bad)}",
                        joints=bad, q_measured=qm)
 
-    def _issue(self, t: float, q: list[float], **kw) -> SafeCommand:
+    def _issue(self, t: float, q: list[float], hold: bool = False, clamped: tuple[str, ...] = (),
+               speed_limited: bool = False) -> SafeCommand:
         self._seq += 1
-        a = np.array(q)
-        a.flags.writeable = False
-        cmd = SafeCommand(float(t), a, self._seq, self.state, _token=_TOKEN, **kw)
+        # q as a float64 array over an immutable bytes buffer: read-only for good (its
+        # WRITEABLE flag cannot be set again), fresh per command, and cheaper than np.array
+        a = np.frombuffer(self._pack(*q))
+        cmd = SafeCommand(float(t), a, self._seq, self.state, hold, clamped, speed_limited, _TOKEN)
         if self.sink is not None:
             self.sink(cmd)
         return cmd

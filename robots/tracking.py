@@ -28,7 +28,7 @@ def marker_name(device: str) -> str:
     return device[: -len("ToTracker")] if device.endswith("ToTracker") and len(device) > 9 else device
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Measurement:
     """One tracked pose.
 
@@ -45,6 +45,18 @@ class Measurement:
     pose: np.ndarray | None
     valid: bool
     received: float | None = None
+
+    # Two are made per tracker frame (120/s in a session): the generated frozen __init__ sets
+    # each field through object.__setattr__, which costs about three times this. The fields go
+    # straight into the instance dict; assignment afterwards still raises FrozenInstanceError.
+    def __init__(self, timestamp: float, name: str, pose: np.ndarray | None, valid: bool,
+                 received: float | None = None) -> None:
+        d = self.__dict__
+        d["timestamp"] = timestamp
+        d["name"] = name
+        d["pose"] = pose
+        d["valid"] = valid
+        d["received"] = received
 
     @property
     def position_mm(self) -> np.ndarray | None:

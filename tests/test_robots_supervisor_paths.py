@@ -1,0 +1,236 @@
+"""The supervisor's fast paths decide exactly as its general ones.
+
+`Supervisor.command` takes a one-pass path for the usual command (nothing stops, clamps or
+slows it) and falls back to the full filter otherwise; the head checks measure in a compiled
+kernel and recompute in Python near a limit. These tests drive both ways with the same
+random inputs and require the same commands and events, to the bit.
+"""
+
+import dataclasses
+import math
+from collections import deque
+
+import numpy as np
+import pytest
+
+from robots import supervisor as S
+from robots.record import to_jsonable
+from robots.registry import get_robot
+from robots.rigid import exp_so3, make_pose
+from robots.supervisor import SafetyLimits, StopReason, Supervisor, check_safe
+from robots.tracking import HEAD, TOOL, Measurement
+
+ROBOT = get_robot("zorn2012")
+LO, HI, VMAX = (np.asarray(a, float) for a in (ROBOT.lower, ROBOT.upper, ROBOT.max_speed))
+N = LO.size
+
+
+class GeneralOnly(Supervisor):
+    """Every command through the full filter (the reference for the usual path)."""
+
+    def _command_usual(self, t, q_desired, q_measured):
+        return None
+
+
+def commands_and_events(cls, calls, limits):
+    events = []
+    sup = cls(ROBOT, limits, required=(HEAD,), on_event=events.append)
+    out = []
+    for op, args in calls:
+        if op == "command":
+            c = sup.command(*args)
+            out.append((c.t, c.q.tolist(), c.seq, c.state, c.hold, c.clamped, c.speed_limited))
+        else:
+            getattr(sup, op)(*args)
+        out.append((sup.state, sup.stop_reason))
+    return out, [(e.t, e.kind, e.state, e.reason, e.message, repr(e.data)) for e in events]
+
+
+def random_session(seed, limits, n_cycles=400):
+    """Control cycles as a session has them, mostly usual, with now and then a command over
+    the speed or joint limits, a NaN, a bad encoder, a force or head fault, a stop, a
+    reset. Each command starts from the last one issued (by the reference supervisor)."""
+    rng = np.random.default_rng(seed)
+    ref = GeneralOnly(ROBOT, limits, required=(HEAD,))
+    q = LO + (HI - LO) * rng.uniform(0.2, 0.8, N)
+    pose = make_pose(exp_so3([0.1, 0.2, -0.1]), [10.0, 20.0, 300.0])
+    t = 0.0
+    calls = []
+
+    def call(op, *args):
+        calls.append((op, args))
+        return getattr(ref, op)(*args)
+
+    for _ in range(n_cycles):
+        t += 0.02 if rng.uniform() > 0.05 else float(rng.choice([0.0, 0.005, 0.3]))
+        P = pose.copy()
+        P[:3, 3] += rng.normal(0, 0.15, 3)
+        u = rng.uniform()
+        if u < 0.01:
+            P[:3, 3] += rng.normal(0, 8, 3)  # a jump
+        elif u < 0.02:
+            P[:3, :3] = exp_so3(rng.normal(0, 0.06, 3)) @ P[:3, :3]
+        call("observe", Measurement(t, HEAD, P, rng.uniform() > 0.01, t + 0.004))
+        call("observe", Measurement(t, TOOL, P, True, t + 0.004))
+        call("observe_force", t, 3.0 if rng.uniform() > 0.01 else float(rng.choice([7.5, math.nan])))
+        step = VMAX * 0.02 * limits.speed_fraction * rng.uniform(-0.9, 0.9, N) * rng.choice([0.0, 1e-12, 1.0, 1.0])
+        if rng.uniform() < 0.05:
+            step *= 5  # over the speed limit
+        qd = q + step
+        if rng.uniform() < 0.04:
+            qd[rng.integers(N)] = float(rng.choice([HI.max() + 1, LO.min() - 1]))
+        if rng.uniform() < 0.01:
+            qd[rng.integers(N)] = math.nan
+        qm = qd + rng.normal(0, 1e-4, N)
+        if rng.uniform() < 0.01:
+            qm[rng.integers(N)] = HI.max() + 5
+        form = rng.uniform()
+        if form < 0.03:
+            args = (t, qd.tolist(), qm.tolist())
+        elif form < 0.05:
+            args = (t, qd, None)
+        else:
+            args = (t, qd, qm)
+        q = np.array(call("command", *args).q)
+        if rng.uniform() < 0.01:
+            call("operator_stop", t, "test")
+        if ref.stopped and rng.uniform() < 0.3:
+            call("reset", t, "tester")
+    return calls
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_usual_path_gives_the_general_paths_commands_and_events(seed, monkeypatch):
+    limits = SafetyLimits(out_of_limits="reject" if seed % 3 == 2 else "clamp", speed_fraction=1.0 if seed % 2 else 0.5)
+    calls = random_session(seed, limits)
+    taken = []
+    usual = Supervisor._command_usual
+
+    def counting(self, *args):
+        cmd = usual(self, *args)
+        taken.append(cmd is not None)
+        return cmd
+
+    monkeypatch.setattr(Supervisor, "_command_usual", counting)
+    fast = commands_and_events(Supervisor, calls, limits)
+    monkeypatch.undo()
+    assert fast == commands_and_events(GeneralOnly, calls, limits)
+    # both paths were exercised, and the general one on each kind of case
+    assert 0.25 * len(taken) < sum(taken) < len(taken)
+    kinds = {e[1] for e in fast[1]} | {e[3] for e in fast[1]}
+    assert {"speed_limited", "stop", "reset", "state"} <= kinds
+    assert StopReason.FORCE_LIMIT in kinds and StopReason.JOINT_FAULT in kinds
+
+
+def reference_window_speed(frames, window_s=0.25, noise_mm=1.5):
+    """The head speed check in plain Python over a deque, frame by frame (its original form)."""
+    w = deque()
+    out = []
+    half = 0.5 * window_s
+    for t, x, y, z in frames:
+        w.append((t, x, y, z))
+        while len(w) > 2 and t - w[1][0] >= window_s:
+            w.popleft()
+        worst = 0.0
+        for ts, px, py, pz in (w[0], *list(w)[::-1][:8]):
+            span = t - ts
+            if span <= 1e-6:
+                continue
+            d = math.sqrt((x - px) ** 2 + (y - py) ** 2 + (z - pz) ** 2)
+            v = d / span if span >= half else (d - noise_mm) / span
+            worst = max(worst, v)
+        out.append((len(w), worst))
+    return out
+
+
+def test_head_kernel_measures_as_python_and_the_exact_figure_is_pythons():
+    rng = np.random.default_rng(3)
+    ts = np.cumsum(rng.choice([1 / 60, 1 / 60, 1 / 240, 0.3, 1e-7], 400))
+    poses = [make_pose(exp_so3(rng.normal(0, 0.05, 3)), rng.normal(0, 1.0, 3) + [0, 0, 300]) for _ in ts]
+    frames = [(t, *P[:3, 3].tolist()) for t, P in zip(ts, poses)]
+    want = reference_window_speed(frames)
+    sup = Supervisor(ROBOT)
+    win = np.empty((8, 4))  # small: the supervisor's growing of it is exercised below
+    n = 0
+    rows, prev = np.zeros((3, 4)), np.zeros((3, 4))
+    for i, (t, P) in enumerate(zip(ts, poses)):
+        if n == win.shape[0]:
+            win = np.concatenate([win, np.empty_like(win)])
+        n, d_mm, d_rad, speed = S._head_motion(P, rows, prev, i > 0, win, n, t, 0.25, 1.5)
+        assert n == want[i][0]
+        assert speed == pytest.approx(want[i][1], rel=1e-13, abs=1e-12)
+        if i > 0:
+            ref_mm, ref_rad = S._pose_difference_rows(P[:3].tolist(), poses[i - 1][:3].tolist())
+            assert (d_mm, d_rad) == pytest.approx((ref_mm, ref_rad), rel=1e-13, abs=1e-12)
+        assert rows.tolist() == P[:3].tolist()
+        rows, prev = prev, rows
+        sup._head_win, sup._head_n = win, n
+        assert sup._head_speed(t) == want[i][1]  # the figure that decides: Python's, to the bit
+
+
+def test_head_limits_are_decided_on_the_exact_figures():
+    # a jump of exactly the limit does not stop, the next float above it does; slow frames
+    # (1 s apart) so that the speed check stays well under its limit
+    for dx, stops in [(10.0, False), (math.nextafter(10.0, 11.0), True)]:
+        sup = Supervisor(ROBOT)
+        P0 = np.eye(4)
+        P1 = np.eye(4)
+        P1[0, 3] = dx
+        sup.observe(Measurement(1.0, HEAD, P0, True))
+        sup.observe(Measurement(2.0, HEAD, P1, True))
+        assert sup.stopped is stops
+        if stops:
+            assert sup.stop_reason is StopReason.HEAD_JUMP and sup.events[-1].data["moved_mm"] == dx
+    # a speed of exactly the limit does not stop (5 mm over 0.25 s: 20 mm/s), a hair more does
+    for x1, stops in [(5.0, False), (math.nextafter(5.0, 6.0), True)]:
+        sup = Supervisor(ROBOT)
+        for t, x in [(0.0, 0.0), (0.25, x1)]:
+            P = np.eye(4)
+            P[0, 3] = x
+            sup.observe(Measurement(t, HEAD, P, True))
+        assert sup.stopped is stops
+        if stops:
+            assert sup.stop_reason is StopReason.HEAD_SPEED and sup.events[-1].data["speed_mm_s"] > 20.0
+
+
+def test_head_pose_that_is_not_4x4():
+    sup = Supervisor(ROBOT)
+    sup.observe(Measurement(0.0, HEAD, np.eye(4)[:3].tolist(), True))  # 3x4 rows, as a list: fine
+    sup.observe(Measurement(0.1, HEAD, np.eye(4)[:3].astype(np.float32), True))
+    assert not sup.stopped and sup._head_n == 2
+    with pytest.raises(ValueError, match="4x4"):
+        sup.observe(Measurement(0.2, HEAD, np.eye(3), True))
+
+
+def test_safe_command_is_sealed_and_its_q_stays_read_only():
+    sup = Supervisor(ROBOT)
+    q0 = 0.5 * (LO + HI)
+    cmd = sup.command(0.0, q0, q0)
+    assert cmd.q.dtype == np.float64 and cmd.q.tolist() == q0.tolist()
+    assert check_safe(cmd) is cmd.q
+    with pytest.raises(ValueError):
+        cmd.q[0] = 1.0
+    with pytest.raises(ValueError):
+        cmd.q.flags.writeable = True
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cmd.q = np.zeros(N)
+    with pytest.raises(TypeError):
+        S.SafeCommand(0.0, q0, 1, S.State.MOVING, _token=object())
+    fields = to_jsonable(cmd)
+    assert list(fields) == ["t", "q", "seq", "state", "hold", "clamped", "speed_limited"]
+    assert sup.command(0.02, q0, q0).q is not cmd.q  # a fresh array per command
+
+
+def test_measurement_keeps_its_dataclass_behaviour():
+    P = np.eye(4)
+    m = Measurement(1.0, HEAD, P, True)
+    assert m.received is None and m == Measurement(1.0, HEAD, P, True, None)
+    assert m != Measurement(1.0, TOOL, P, True) and m.position_mm.tolist() == [0.0, 0.0, 0.0]
+    assert Measurement(2.0, TOOL, None, False, received=2.5).received == 2.5
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.valid = False
+    assert dataclasses.replace(m, timestamp=3.0) == Measurement(3.0, HEAD, P, True)
+    assert [f.name for f in dataclasses.fields(m)] == ["timestamp", "name", "pose", "valid", "received"]
+    assert to_jsonable(m)["pose"] == P.tolist()
+    assert repr(Measurement(1.0, HEAD, None, False)) == \
+        "Measurement(timestamp=1.0, name='HeadMarker', pose=None, valid=False, received=None)"
