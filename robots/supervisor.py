@@ -215,12 +215,17 @@ _TOKEN = object()  # only this module can mint SafeCommands
 
 def _locked(method):
     """One caller at a time: the tracker client's thread, the control loop and the operator's
-    UI may all call the supervisor."""
+    UI may all call the supervisor. (The per-event methods, command, observe and
+    observe_force, take the lock inline instead: this wrapper costs a call more.)"""
 
     @functools.wraps(method)
     def wrapper(self, *args, **kwargs):
-        with self._lock:
+        lock = self._lock
+        lock.acquire()  # acquire/release: about half the cost of `with` on an RLock
+        try:
             return method(self, *args, **kwargs)
+        finally:
+            lock.release()
 
     return wrapper
 
@@ -351,7 +356,7 @@ class Supervisor:
 
     @property
     def stopped(self) -> bool:
-        return self.state is State.STOPPED
+        return self.state is _STOPPED
 
     def _stop(self, t: float, reason: StopReason, message: str, **data) -> None:
         if self.stopped:
