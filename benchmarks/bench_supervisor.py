@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robots.registry import get_robot  # noqa: E402
-from robots.supervisor import Supervisor  # noqa: E402
+from robots.supervisor import Supervisor, check_safe  # noqa: E402
 from robots.tracking import HEAD, TOOL, Measurement  # noqa: E402
 
 N = 3000  # calls per batch
@@ -48,19 +48,23 @@ def main() -> None:
     # a slow coordinated motion: every joint at a tenth of its speed limit
     qs = list(q0 + 0.1 * vmax * dt * 10 * np.sin(0.1 * k + np.arange(len(q0))))
     fast = list(q0 + 5 * vmax * dt * np.sin(k + np.arange(len(q0))))  # steps over the limit
-    out = list(np.where(k % 2 == 0, upper + 0.1, q0) + 0 * q0)  # every other command clamped
+    out = [upper + 0.1] * (N + 1)  # held at the upper limits, every command clamped
     ts = [1.0 + i * dt for i in range(N + 1)]
     sink_seen = []
 
-    def supervisor(sink=None) -> Supervisor:
+    def room_like_sink(cmd):  # robots.room's: the joints and the context each copy q
+        np.array(check_safe(cmd), float)
+        np.array(cmd.q)
+
+    def supervisor(sink=None, q_start=qs[0]) -> Supervisor:
         sup = Supervisor(robot, sink=sink)
-        sup.start(ts[0], qs[0])
+        sup.start(ts[0], q_start)
         sup.observe(Measurement(ts[-1] + 1.0, HEAD, np.eye(4), True))  # fresh throughout
         return sup
 
-    def command_run(qd_list, sink=None, stop=False):
+    def command_run(qd_list, sink=None, stop=False, q_start=qs[0]):
         def make():
-            sup = supervisor(sink)
+            sup = supervisor(sink, q_start)
             if stop:
                 sup.operator_stop(ts[0])
             cmd = sup.command
@@ -119,8 +123,9 @@ def main() -> None:
     rows = [
         ("command, usual case (no sink)", command_run(qs)),
         ("command, usual case (list sink)", command_run(qs, sink_seen.append)),
+        ("command, usual + room-like sink", command_run(qs, room_like_sink)),
         ("command, speed-limited", command_run(fast)),
-        ("command, clamped every other", command_run(out)),
+        ("command, clamped", command_run(out, q_start=upper)),
         ("command, stopped (hold)", command_run(qs, stop=True)),
         ("observe, head marker", observe_run(heads)),
         ("observe, tool marker", observe_run(tools)),
