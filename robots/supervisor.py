@@ -456,9 +456,10 @@ class Supervisor:
         if self._head_n == self._head_win.shape[0]:  # a fast tracker: a longer window
             self._head_win = np.concatenate([self._head_win, np.empty_like(self._head_win)])
         rows, prev_rows = self._head_rows, self._head_prev_rows
+        # (floats: an int time or limit would compile the kernel again, for a second or so)
         self._head_n, d_mm, d_rad, speed = _head_motion(
-            P, rows, prev_rows, prev is not None, self._head_win, self._head_n, t,
-            lim.head_speed_window_s, lim.head_speed_noise_mm)
+            P, rows, prev_rows, prev is not None, self._head_win, self._head_n, float(t),
+            float(lim.head_speed_window_s), float(lim.head_speed_noise_mm))
         self._head_prev = m
         self._head_rows, self._head_prev_rows = prev_rows, rows
         if prev is not None and (d_mm > lim.head_jump_mm - _SCREEN or math.degrees(d_rad) > lim.head_jump_deg - _SCREEN):
