@@ -375,7 +375,7 @@ class SimulatedRobot:
 
     def apply(self, cmd) -> None:
         """The joint layer's only input: a supervisor-issued SafeCommand."""
-        self.servos.r = np.array(check_safe(cmd), float)
+        self.servos.r = check_safe(cmd)  # a fresh read-only float64 array: no copy needed
         self.commands += 1
 
     def advance(self, ticks: int) -> None:

@@ -401,7 +401,7 @@ class Room:
     # --- the joints' only input -----------------------------------------------------
     def _to_joints(self, cmd: SafeCommand) -> None:
         self.hw.apply(cmd)
-        self.ctx.q_cmd = np.array(cmd.q)
+        self.ctx.q_cmd = cmd.q  # read-only: controllers copy before changing it
         if self.keep_commands:
             self.commands.append(cmd)
         if self.record is not None:
