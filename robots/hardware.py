@@ -282,7 +282,12 @@ class PlaneSkin:
         object.__setattr__(self, "point_mm", np.asarray(self.point_mm, float))
 
     def depth(self, p_image):
-        return float((self.point_mm - p_image) @ self.normal), self.normal
+        return _plane_depth(self.point_mm, self.normal, np.asarray(p_image, dtype=float)), self.normal
+
+
+@njit(cache=True)
+def _plane_depth(point, normal, p):
+    return (point[0] - p[0]) * normal[0] + (point[1] - p[1]) * normal[1] + (point[2] - p[2]) * normal[2]
 
 
 @dataclass

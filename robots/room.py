@@ -76,6 +76,12 @@ def _nearest_rotation_into(M, R):
 
 
 @njit(cache=True)
+def _dot_z(n, T):
+    """n . (the z axis of pose T)."""
+    return n[0] * T[0, 2] + n[1] * T[1, 2] + n[2] * T[2, 2]
+
+
+@njit(cache=True)
 def _head_line_pose(ts, Ts, n, window_s, t):
     """The head filter: over the ring buffer's frames (times ts, poses Ts; n frames added so
     far, the newest at (n - 1) % len) sampled within `window_s` of the newest, a straight line
@@ -396,7 +402,7 @@ class Room:
         self.depth_mm = d
         f = self.contact.force(d, rate)
         # the sensor reads the force along the tool axis (z into the head, n outward)
-        return f * max(0.0, -float(n @ T[:3, 2]))
+        return f * max(0.0, -_dot_z(np.asarray(n, dtype=float), T)) if f else 0.0
 
     # --- the joints' only input -----------------------------------------------------
     def _to_joints(self, cmd: SafeCommand) -> None:
@@ -441,40 +447,42 @@ class Room:
         if duration_s is None and task is None:
             raise ValueError("run needs a task or a duration")
         hw, sup, ctx = self.hw, self.supervisor, self.ctx
+        tracker, truth, sensor, observers = self.tracker, self._truth, self.sensor, self.observers
         end_tick = math.inf if duration_s is None else hw.tick + round(duration_s / DT)
         result = None
         while True:
-            te = self.tracker.next_event_s()
+            te = tracker.next_event_s()
             # (at most one tracker step per tick: a frame due a hair after a tick waits for the next)
             tr_tick = max(self._tracker_tick, hw.tick if te is None else math.ceil(te / DT - 1e-6))
-            tick = min(self._next_ctrl_tick, tr_tick, end_tick)
+            ctrl_tick = self._next_ctrl_tick
+            tick = ctrl_tick if ctrl_tick < tr_tick else tr_tick
             if tick >= end_tick:
-                hw.advance(int(end_tick - hw.tick))
+                hw.advance(end_tick - hw.tick)
                 break
             t = tick * DT
             self._now_tick = tick
             if tick >= tr_tick:
                 self._tracker_tick = tick + 1
-                frames = self.tracker.step(t, self._truth)
+                frames = tracker.step(t, truth)
                 if frames:
                     was = sup.stopped
                     self._on_frames(frames)
                     if sup.stopped and not was:
                         # a stop raised by a frame reaches the joints in this servo tick,
                         # not at the next control cycle
-                        hw.advance(int(tick - hw.tick))
+                        hw.advance(tick - hw.tick)
                         sup.command(t, ctx.q_cmd, hw.q_measured())
-            if tick < self._next_ctrl_tick:
+            if tick < ctrl_tick:
                 continue
-            hw.advance(int(tick - hw.tick))
-            self._next_ctrl_tick += self._ctrl_ticks
+            hw.advance(tick - hw.tick)
+            self._next_ctrl_tick = ctrl_tick + self._ctrl_ticks
             self.cycles += 1
             ftrue = self._contact()
             self.force_true_n = ftrue
-            f = self.sensor.read(t, ftrue)
+            f = sensor.read(t, ftrue)
             # the hard limit acts on the unfiltered reading: the 1 Hz filter that smooths the
             # force loop would hide a short spike for a few hundred ms
-            sup.observe_force(t, self.sensor.raw)
+            sup.observe_force(t, sensor.raw)
             ctx.t = t
             ctx.q = hw.q_measured()
             ctx.force_n = f
@@ -495,7 +503,7 @@ class Room:
                 self.record.append("state", t, q_measured=ctx.q, force_n=f, force_true_n=ftrue,
                                    tool_true_position_mm=E[:3, 3], tool_true_rotvec_rad=log_so3(E[:3, :3]),
                                    stopped=sup.stopped)
-            for obs in self.observers:
+            for obs in observers:
                 obs(self)
             if task is None and duration_s is None:
                 break
