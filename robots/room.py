@@ -345,12 +345,14 @@ class Room:
             c = self._next_ctrl_tick
             if c < tick:
                 c += -((c - tick) // self._ctrl_ticks) * self._ctrl_ticks  # first control tick >= tick
-            ticks = {tick, *range(c, end + 1, self._ctrl_ticks)}
+            parts = [np.array([tick]), np.arange(c, end + 1, self._ctrl_ticks)]
             times = getattr(self.tracker, "sample_times", None)
             if times is not None:
-                ticks.update(max(tick, math.ceil(ts / DT - 1e-6)) for ts in times(end * DT))
-            ticks = sorted(k for k in ticks if tick <= k <= end)
-            poses = head.tracker_from_head_many(np.array(ticks) * DT)
+                ts = np.asarray(times(end * DT), dtype=float)
+                parts.append(np.maximum(np.ceil(ts / DT - 1e-6).astype(np.int64), tick))
+            ticks = np.unique(np.concatenate(parts))
+            ticks = ticks[(ticks >= tick) & (ticks <= end)]
+            poses = head.tracker_from_head_many(ticks * DT)
             # with them, image_from_head @ head_from_tracker @ tracker_from_(true) base, the
             # fixed part of true_image_from_tool at that tick
             inv = np.empty_like(poses)
@@ -360,9 +362,9 @@ class Room:
             inv[:, 3] = (0.0, 0.0, 0.0, 1.0)
             base = self.tracker_from_robot if self.mount == "floor" else poses @ self.head_from_robot
             ib = self.image_from_head @ inv @ base @ self.hw.base_error  # to the true model's base
-            blk = self._head_block = (key, end, dict(zip(ticks, zip(poses, ib))))
-        got = blk[2].get(tick)
-        return got if got is not None else (head.tracker_from_head(tick * DT), None)
+            blk = self._head_block = (key, end, dict(zip(ticks.tolist(), range(len(ticks)))), poses, ib)
+        i = blk[2].get(tick)
+        return (blk[3][i], blk[4][i]) if i is not None else (head.tracker_from_head(tick * DT), None)
 
     def true_tracker_from_tool(self) -> np.ndarray:
         if self.mount == "floor":
