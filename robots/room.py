@@ -13,7 +13,7 @@ registration `image_from_head` (exact, or perturbed by the caller). What only th
 knows: the true tool pose, the true head pose and the true registration; experiments read
 errors from them (`true_image_from_tool`).
 
-The loop advances the servos in closed form up to the next event (a control cycle, every
+The loop advances the servos (a compiled 1 kHz loop) up to the next event (a control cycle, every
 `control_period_s`, default 20 ms, 50 Hz; or a tracker frame to sample or deliver) so a session
 runs far faster than real time. Every cycle: force sensor (raw) -> supervisor, (filtered) -> controller; encoders -> the
 controller's generator, whose joint target goes through `Supervisor.command` to the joints

@@ -1,4 +1,4 @@
-"""Simulated hardware: error model, servos (closed form vs tick by tick), backlash, encoders,
+"""Simulated hardware: error model, servos (the compiled loop vs a numpy recurrence), backlash, encoders,
 the SafeCommand-only joint layer, contact and the force sensor."""
 
 import math
@@ -24,7 +24,7 @@ from robots.supervisor import Supervisor
 
 
 def reference_servo(g: ServoGains, q0, r, ticks, v0=None):
-    """Plain tick-by-tick PD with the saturations: what the closed form must equal."""
+    """Plain tick-by-tick PD with the saturations, in numpy: what the compiled servo loop must equal."""
     q, v = np.array(q0, float), np.zeros(len(q0)) if v0 is None else np.array(v0, float)
     for _ in range(ticks):
         a = np.clip(g.kp * (r - q) - g.kd * v, -g.a_max, g.a_max)
@@ -34,7 +34,7 @@ def reference_servo(g: ServoGains, q0, r, ticks, v0=None):
     return q, v
 
 
-@pytest.mark.parametrize("step", [1e-3, 0.5])  # small: closed form; large: limits bind
+@pytest.mark.parametrize("step", [1e-3, 0.5])  # small: no limit binds; large: limits bind
 def test_servo_chunks_equal_tick_by_tick(step):
     g = ServoGains(np.array([800.0, 400.0]), np.array([56.0, 40.0]), np.array([8.0, 300.0]), np.array([0.3, 9.0]))
     s = JointServos(g, np.zeros(2))
@@ -168,8 +168,8 @@ def test_error_model_validation():
     assert default_errors("kim2016").base_deg > default_errors("zorn2012").base_deg
 
 
-def test_servo_plan_between_commands_equals_tick_by_tick():
-    """Several short steps under one setpoint (read off one plan), then a new setpoint, then
+def test_servo_steps_between_commands_equal_tick_by_tick():
+    """Several short steps under one setpoint, then a new setpoint, then
     a step that makes a limit bind: each state equal to the plain recurrence."""
     g = ServoGains(np.array([800.0, 400.0]), np.array([56.0, 40.0]), np.array([8.0, 300.0]), np.array([0.3, 9.0]))
     s = JointServos(g, np.zeros(2))
