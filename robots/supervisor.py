@@ -449,7 +449,7 @@ class Supervisor:
             return  # late or repeated frame: no new information about motion
         t = m.timestamp
         P = m.pose
-        if not (type(P) is np.ndarray and P.dtype is _F64 and P.shape == (4, 4)):
+        if not (type(P) is np.ndarray and P.dtype == _F64 and P.shape == (4, 4)):
             P = np.ascontiguousarray(P, dtype=float)
             if P.ndim != 2 or P.shape[0] < 3 or P.shape[1] != 4:
                 raise ValueError(f"head pose has shape {P.shape}: a tracker pose is 4x4")
@@ -552,8 +552,8 @@ class Supervisor:
         q_last = self._q_last
         t0 = self._t_start
         if (self.state is _STOPPED or q_last is None or t0 is None or q_measured is None
-                or type(q_desired) is not np.ndarray or q_desired.dtype is not _F64 or q_desired.shape != self._shape
-                or type(q_measured) is not np.ndarray or q_measured.dtype is not _F64
+                or type(q_desired) is not np.ndarray or q_desired.dtype != _F64 or q_desired.shape != self._shape
+                or type(q_measured) is not np.ndarray or q_measured.dtype != _F64
                 or q_measured.shape != self._shape):
             return None
         qd = q_desired.tolist()

@@ -234,3 +234,20 @@ def test_measurement_keeps_its_dataclass_behaviour():
     assert to_jsonable(m)["pose"] == P.tolist()
     assert repr(Measurement(1.0, HEAD, None, False)) == \
         "Measurement(timestamp=1.0, name='HeadMarker', pose=None, valid=False, received=None)"
+
+
+def test_a_tracking_session_takes_the_usual_path():
+    """In steady tracking every command is usual, including the compiled controller's arrays
+    (numba's float64 dtype is equal to numpy's but not the same object)."""
+    from robots import controllers as C
+    from robots import experiments as X
+
+    robot = get_robot("zorn2012")
+    poses, skins = X.sphere_targets(1)
+    room = X.Scene(robot, poses, skins, seed=0).room()
+    room.run(C.closed_loop(room.ctx, poses[0], C.MoveConfig(n_frames=20, max_iterations=2)))
+    general = []
+    full = room.supervisor._command
+    room.supervisor._command = lambda *a: (general.append(a[0]), full(*a))[1]
+    room.run(C.track(room.ctx, poses[0], 2.0, C.TrackConfig()))
+    assert room.cycles > 90 and not general and not room.supervisor.stopped
