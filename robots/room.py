@@ -125,10 +125,26 @@ def _head_line_pose(ts, Ts, n, window_s, t):
 def mean_pose(poses) -> np.ndarray:
     """Average of nearby poses: mean position, the rotation nearest the mean rotation matrix
     (the chordal mean; for tracker noise of tenths of a degree it equals the geodesic one)."""
-    P = np.asarray(poses, float)
-    out = np.eye(4)
-    out[:3, :3] = nearest_rotation(P[:, :3, :3].mean(axis=0))
-    out[:3, 3] = P[:, :3, 3].mean(axis=0)
+    P = np.ascontiguousarray(poses, dtype=float)
+    if P.ndim != 3 or P.shape[1:] != (4, 4) or len(P) == 0:
+        raise ValueError("mean_pose needs a non-empty stack of 4x4 poses")
+    return _mean_pose(P)
+
+
+@njit(cache=True)
+def _mean_pose(P):
+    k = P.shape[0]
+    M = np.zeros((3, 3))
+    out = np.zeros((4, 4))
+    for i in range(k):
+        for a in range(3):
+            out[a, 3] += P[i, a, 3]
+            for b in range(3):
+                M[a, b] += P[i, a, b]
+    for a in range(3):
+        out[a, 3] /= k
+    _nearest_rotation_into(M / k, out[:3, :3])
+    out[3, 3] = 1.0
     return out
 
 
