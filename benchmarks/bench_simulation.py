@@ -92,7 +92,9 @@ def main() -> None:
     pieces = [
         ("tracker frame (robots.tracker_sim measure)", lambda: room.tracker.measure(room.t, truth), frames / sim / 2),
         ("supervisor.observe (per marker)", lambda: room.supervisor.observe(ms[0]), frames / sim),
-        ("supervisor.command", lambda: room.supervisor.command(room.t, q, q), cycles / sim),
+        # a command 20 ms after the last one, as in the loop (at one repeated time every step
+        # would be over the speed limit: the slower speed-limited path)
+        ("supervisor.command (usual path)", lambda: room.supervisor.command(next(clock), q, q), cycles / sim),
         # the loop prepares the true head poses it will need (control ticks, tracker samples)
         # 2 s at a time in one vectorised call: ~220 poses per block
         ("head motion, a block of 220 poses", lambda: room.head.tracker_from_head_many(room.t + np.arange(220) * 0.009),
@@ -102,12 +104,13 @@ def main() -> None:
         ("head filter (line fit over 0.5 s)", lambda: ctx.head_pose(0.5), cycles / sim),
         ("compensation Gauss-Newton step", lambda: C.joint_step(robot, q, space, T, T), cycles / sim),
     ]
+    clock = iter(room.t + 0.02 * np.arange(1, 10_000_000))
     print("per simulated second (calls x cost):")
     total = 0.0
     for name, fn, rate in pieces:
         c = per_call(fn, 0.2, 3)
         total += c * rate
-        print(f"  {name:45s} {fmt(c):>10s} x {rate:5.0f}/s = {c * rate * 1e3:6.2f} ms")
+        print(f"  {name:45s} {fmt(c):>10s} x {rate:5.1f}/s = {c * rate * 1e3:6.2f} ms")
     print(f"  sum {total * 1e3:.2f} ms of the {cpu / sim * 1e3:.2f} ms CPU measured; a bare {1 / total:.0f}x bound "
           f"for these pieces")
 
