@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from robots.rigid import exp_so3, log_so3
+from robots.rigid import exp_so3, log_so3, log_so3_floats
 from robots.room import Context, mean_pose
 
 
@@ -191,40 +191,12 @@ def _step_kernel(J, Tt, Tm, mask, lam, kind):
         else:
             wx, wy, wz = 0.0, 0.0, 0.0
     else:
-        # dw = log(Rt Rm^T) with robots.rigid.log_so3's branches: away from a half turn only
-        # the trace and the antisymmetric part of R = Rt Rm^T are needed
+        # dw = log(Rt Rm^T)
         R = np.empty((3, 3))
         for i in range(3):
             for j in range(3):
                 R[i, j] = Tt[i, 0] * Tm[j, 0] + Tt[i, 1] * Tm[j, 1] + Tt[i, 2] * Tm[j, 2]
-        c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-        th = math.acos(max(-1.0, min(1.0, c)))
-        vx, vy, vz = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
-        if th < 1e-7:
-            wx, wy, wz = 0.5 * vx, 0.5 * vy, 0.5 * vz
-        elif math.pi - th < 1e-5:
-            # near a half turn the antisymmetric part vanishes: the axis from the symmetric
-            # part's largest diagonal column, signed by what is left of the antisymmetric one
-            i = 0
-            for j in range(1, 3):
-                if R[j, j] > R[i, i]:
-                    i = j
-            bi = 0.5 * (R[i, i] + 1.0)
-            r = math.sqrt(max(bi, 1e-300))
-            ax, ay, az = 0.5 * R[0, i] / r, 0.5 * R[1, i] / r, 0.5 * R[2, i] / r
-            if i == 0:
-                ax = bi / r
-            elif i == 1:
-                ay = bi / r
-            else:
-                az = bi / r
-            if ax * vx + ay * vy + az * vz < 0:
-                ax, ay, az = -ax, -ay, -az
-            k = th / math.sqrt(ax * ax + ay * ay + az * az)
-            wx, wy, wz = k * ax, k * ay, k * az
-        else:
-            k = th / (2.0 * math.sin(th))
-            wx, wy, wz = k * vx, k * vy, k * vz
+        wx, wy, wz = log_so3_floats(R)
     # the row map M applied to e and to J's rows, J's columns outside the task zeroed
     m = 6 if kind == 0 else 5
     e = np.empty(m)

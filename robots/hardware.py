@@ -389,7 +389,7 @@ class SimulatedRobot:
         self.servos.advance(ticks)
         self.tick += ticks
         # backlash: the link follows the motor only once the play is taken up (applied at
-        # event times, 1-20 ms apart: reversals within a chunk are not resolved)
+        # event times, 1-20 ms apart: reversals between two events are not resolved)
         _take_up_play(self.q_out, self.servos.q, self._half_play)
 
     def q_measured(self) -> np.ndarray:

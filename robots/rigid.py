@@ -1,7 +1,8 @@
 """Small rigid-motion helpers on 4x4 `a_from_b` matrices (mm, rad) for the simulated room.
 
 Plain numpy: these run inside 1 kHz loops on 3x3/4x4 matrices, where numpy's per-call cost
-matters more than generality.
+matters more than generality. `log_so3`'s body is a compiled function (`log_so3_floats`) so
+that compiled controller kernels use the same one.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 
 def skew(w: np.ndarray) -> np.ndarray:
@@ -61,24 +63,42 @@ def exp_so3_many(w: np.ndarray, vectorised: bool = False) -> np.ndarray:
 
 def log_so3(R: np.ndarray) -> np.ndarray:
     """Rotation vector (rad) of a rotation matrix; the inverse of `exp_so3` for angles < pi."""
-    R = np.asarray(R, float)
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()  # floats: cheaper than indexing
-    c = max(-1.0, min(1.0, 0.5 * (r00 + r11 + r22 - 1.0)))
-    th = math.acos(c)
-    v = (r21 - r12, r02 - r20, r10 - r01)
+    R = np.ascontiguousarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"log_so3 needs a 3x3 rotation matrix, got shape {R.shape}")
+    return np.array(log_so3_floats(R))
+
+
+@njit(cache=True)
+def log_so3_floats(R):
+    """`log_so3` of a 3x3 float64 array, as three floats (callable from compiled code)."""
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    th = math.acos(max(-1.0, min(1.0, c)))
+    vx, vy, vz = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
     if th < 1e-7:
-        return np.array((0.5 * v[0], 0.5 * v[1], 0.5 * v[2]))
+        return 0.5 * vx, 0.5 * vy, 0.5 * vz
     if math.pi - th < 1e-5:
-        v = np.array(v)
-        # Near pi the antisymmetric part vanishes: take the axis from the symmetric part.
-        B = 0.5 * (R + np.eye(3))
-        i = int(np.argmax(np.diag(B)))
-        axis = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
-        if np.dot(axis, v) < 0:
-            axis = -axis
-        return th * axis / np.linalg.norm(axis)
+        # Near pi the antisymmetric part vanishes: the axis from the symmetric part
+        # B = (R + I) / 2, its largest diagonal column, signed by what is left of v.
+        i = 0
+        for j in range(1, 3):
+            if R[j, j] > R[i, i]:
+                i = j
+        bi = 0.5 * (R[i, i] + 1.0)
+        r = math.sqrt(max(bi, 1e-300))
+        ax, ay, az = 0.5 * R[0, i] / r, 0.5 * R[1, i] / r, 0.5 * R[2, i] / r
+        if i == 0:
+            ax = bi / r
+        elif i == 1:
+            ay = bi / r
+        else:
+            az = bi / r
+        if ax * vx + ay * vy + az * vz < 0:
+            ax, ay, az = -ax, -ay, -az
+        k = th / math.sqrt(ax * ax + ay * ay + az * az)
+        return k * ax, k * ay, k * az
     k = th / (2.0 * math.sin(th))
-    return np.array((k * v[0], k * v[1], k * v[2]))
+    return k * vx, k * vy, k * vz
 
 
 def rotation_angle(R: np.ndarray) -> float:

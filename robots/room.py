@@ -325,7 +325,8 @@ class Room:
         self._next_ctrl_tick = hw.tick
         self._head_tick = -1
         self._head = np.eye(4)
-        self._head_block: tuple | None = None  # (motion key, last tick, {tick: (tracker_from_head, image_from_base)})
+        # (motion key, last tick, {tick: row}, tracker_from_head rows, image_from_true_base rows)
+        self._head_block: tuple | None = None
         self._image_from_true_base: np.ndarray | None = None
         self._tracker_tick = 0
         self._now_tick = hw.tick
@@ -442,11 +443,7 @@ class Room:
             if rec is not None:
                 rec.measurement(m)
             if m.valid:
-                d = by_t.get(m.timestamp)
-                if d is None:
-                    by_t[m.timestamp] = {m.name: m}
-                else:
-                    d[m.name] = m
+                by_t.setdefault(m.timestamp, {})[m.name] = m
         for ts, ms in by_t.items():
             h = ms.get(HEAD)
             if h is None:

@@ -210,7 +210,10 @@ class SimulatedTracker:
     # --- the error model --------------------------------------------------------------
     def drift_mm(self, t: float) -> np.ndarray:
         """Common-mode position offset at time t (s since the session's t = 0)."""
-        return self.drift_direction * (self.config.drift_mm_per_30min / 1800.0 * max(t, 0.0))
+        return self.drift_direction * self._drift_length_mm(t)
+
+    def _drift_length_mm(self, t: float) -> float:
+        return self.config.drift_mm_per_30min / 1800.0 * max(t, 0.0)
 
     def latency_at(self, t: float) -> float:
         spikes = self.config.latency_spikes
@@ -257,9 +260,8 @@ class SimulatedTracker:
         if not names:
             return t, names, [], []
         zR, zP, i = self._noise(len(names), cfg.position_sigma_mm, cfg.rotation_sigma_rad)
-        drift = cfg.drift_mm_per_30min / 1800.0 * max(t, 0.0)
+        drift = self._drift_length_mm(t)
         poses, seen = [], []
-        drops, rules = cfg.dropouts, cfg.occlusion
         for name in names:
             T = truth[name]
             if type(T) is not np.ndarray or T.dtype != np.float64 or T.shape != (4, 4):
@@ -270,8 +272,7 @@ class SimulatedTracker:
             if not ok:
                 raise ValueError(f"true pose of {name!r} must be a finite 4x4 matrix")
             poses.append(M)
-            rule = rules.get(name)  # `visible`, inline: it runs per marker and frame
-            seen.append(not (drops and any(d.covers(t, name) for d in drops)) and (rule is None or not rule(T)))
+            seen.append(self.visible(t, name, T))
             i += 1
         return t, names, poses, seen
 
