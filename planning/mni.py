@@ -31,6 +31,12 @@ class RegistrationOptions:
     aff_shrink_factors: tuple[int, ...] = (4, 2, 1)
     aff_smoothing_sigmas: tuple[int, ...] = (2, 1, 0)
     syn_iterations: tuple[int, ...] = (40, 20, 5)
+    brain_margin_mm: float = 9.0  # the template brain region the affine is first fitted in, grown by this
+    # Starts of that fit, pitched from the given one (positive: less nose-up). A skin match pitches
+    # real heads 4-14 deg further nose-up than their brains lie (IXI: -34/-37 against -23/-22 deg),
+    # and the fit stays near a start 10-20 deg off; the brain-region MI tells the basins apart
+    # (IXI012: -0.40 in the right one, -0.17..-0.21 in the over-rotated one).
+    pitch_offsets_deg: tuple[float, ...] = (-10.0, 0.0, 10.0, 20.0)
     threads: int = 1  # one ITK thread: a multithreaded metric sums in a varying order and the same input gave different registrations
 
 
@@ -87,6 +93,15 @@ def mni_from_image_affine(mat_file: Path) -> np.ndarray:
     return LPS @ M @ LPS
 
 
+def _itk_affine(mni_from_image: np.ndarray):
+    """The ITK transform (LPS; fixed = subject points -> moving = template points) of a RAS 4x4."""
+    import ants
+
+    M = LPS @ np.asarray(mni_from_image, float) @ LPS
+    return ants.create_ants_transform(transform_type="AffineTransform", dimension=3, matrix=M[:3, :3],
+                                      translation=M[:3, 3], center=np.zeros(3))
+
+
 def _to_ants(volume, spacing_mm: float):
     """An ANTs image of the Volume resampled to an isotropic grid, intensities scaled to 0..1."""
     import ants
@@ -101,8 +116,17 @@ def _to_ants(volume, spacing_mm: float):
     return ants.resample_image(img, (spacing_mm,) * 3, use_voxels=False, interp_type=0)
 
 
-def register_template(subject_volume, template_volume, folder: Path, options: RegistrationOptions | None = None) -> MniWarp:
-    """Register the template (Colin 27, MNI) to the subject; write the transforms to `folder`."""
+def register_template(subject_volume, template_volume, folder: Path, options: RegistrationOptions | None = None,
+                      initial_mni_from_image: np.ndarray | None = None, template_brain=None) -> MniWarp:
+    """Register the template (Colin 27, MNI) to the subject; write the transforms to `folder`.
+
+    `initial_mni_from_image` (4x4, RAS mm) starts the affine instead of ANTs' centre-of-mass
+    match. With `template_brain` (a closed mesh in template mm, e.g. its inner skull) the affine
+    is first fitted inside that region (and where the start puts it on the subject), grown by
+    `options.brain_margin_mm`, from the start and from it pitched by `options.pitch_offsets_deg`,
+    and the fit whose template brain region matches best (Mattes MI) is kept: a whole-head metric
+    is swayed by neck, face and field of view, and from a start 10 deg off in pitch it stays there.
+    """
     import os
 
     import ants
@@ -114,10 +138,19 @@ def register_template(subject_volume, template_volume, folder: Path, options: Re
         ants.config._random_seed = 1
     fixed = _to_ants(subject_volume, o.spacing_mm)
     moving = _to_ants(template_volume, o.spacing_mm)
+    folder.mkdir(parents=True, exist_ok=True)
+    initial = None
+    if initial_mni_from_image is not None:
+        initial = str(folder / "initial_affine.mat")
+        ants.write_transform(_itk_affine(initial_mni_from_image), initial)
+        if template_brain is not None:
+            best = _brain_affine(fixed, moving, initial_mni_from_image, template_brain, o, folder)
+            shutil.move(best, initial)
     reg = ants.registration(
         fixed=fixed,
         moving=moving,
         type_of_transform="SyN",
+        initial_transform=initial,
         aff_metric="mattes",
         syn_metric="mattes",
         aff_iterations=o.aff_iterations,
@@ -126,10 +159,66 @@ def register_template(subject_volume, template_volume, folder: Path, options: Re
         reg_iterations=o.syn_iterations,
         verbose=False,
     )
+    if initial:
+        Path(initial).unlink()  # ANTs collapsed it into the affine it wrote
     warp_src, aff_src = reg["fwdtransforms"]
     inv_src = reg["invtransforms"][1]
-    folder.mkdir(parents=True, exist_ok=True)
     shutil.move(aff_src, folder / AFFINE_FILE)
     shutil.move(warp_src, folder / WARP_FILE)
     shutil.move(inv_src, folder / INVERSE_WARP_FILE)
     return MniWarp(folder=folder)
+
+
+def _brain_affine(fixed, moving, start: np.ndarray, template_brain, o: RegistrationOptions, folder: Path) -> str:
+    """The affine fitted inside the brain region from each pitched start; the best one's file."""
+    import ants
+
+    from registration.frames import make_pose, rx
+
+    centre = np.asarray(template_brain.centroid, float)
+    about = np.eye(4)
+    about[:3, 3] = centre
+    template_mask = _region(moving, template_brain, o.brain_margin_mm)
+    fits = []
+    for k, deg in enumerate(o.pitch_offsets_deg):
+        mni_from_image = about @ make_pose(rx(np.radians(deg))) @ np.linalg.inv(about) @ start
+        on_subject = template_brain.copy()
+        on_subject.apply_transform(np.linalg.inv(mni_from_image))
+        f = str(folder / f"start_{k}.mat")
+        ants.write_transform(_itk_affine(mni_from_image), f)
+        reg = ants.registration(
+            fixed=fixed,
+            moving=moving,
+            type_of_transform="Affine",
+            initial_transform=f,
+            mask=_region(fixed, on_subject, o.brain_margin_mm),
+            moving_mask=template_mask,
+            mask_all_stages=True,
+            aff_metric="mattes",
+            aff_iterations=o.aff_iterations,
+            aff_shrink_factors=o.aff_shrink_factors,
+            aff_smoothing_sigmas=o.aff_smoothing_sigmas,
+            verbose=False,
+        )
+        Path(f).unlink()
+        # scored in the template's frame, inside its own brain region: the same voxels for every start
+        mi = float(ants.image_similarity(moving, reg["warpedfixout"], metric_type="MattesMutualInformation",
+                                         fixed_mask=template_mask))
+        fits.append((mi, reg["fwdtransforms"][0]))
+    return min(fits)[1]  # ITK's MI is negated: lower matches better
+
+
+def _region(image, mesh, margin_mm: float):
+    """An ANTs mask on `image`'s grid: the voxels inside `mesh` (RAS mm), grown by `margin_mm`."""
+    from scipy import ndimage
+
+    from planning.brain import mesh_mask
+
+    grid = np.eye(4)
+    grid[:3, :3] = np.asarray(image.direction) * np.asarray(image.spacing)
+    grid[:3, 3] = image.origin
+    inside = mesh_mask(mesh, image.shape, LPS @ grid)
+    steps = int(round(margin_mm / float(np.mean(image.spacing))))
+    if steps:
+        inside = ndimage.binary_dilation(inside, iterations=steps)
+    return image.new_image_like(inside.astype(np.float32))

@@ -157,6 +157,19 @@ def build_subject(
     return report
 
 
+def _register(volume, skin, template, folder: Path):
+    """ANTs affine + SyN of the template to this T1, started from the template's skin fitted to this
+    skin and first fitted inside the template's inner skull: heads lie up to ~30 deg pitched in the
+    scanner, and from ANTs' centre-of-mass start the whole-head affine stopped 10-15 deg short on
+    the IXI heads (the nasion on the nose)."""
+    from planning.mni import register_template
+    from registration.skin_fit import fit_skin_similarity
+
+    skin_from_template, _ = fit_skin_similarity(template.skin, skin)
+    return register_template(volume, template.volume, folder, initial_mni_from_image=np.linalg.inv(skin_from_template),
+                             template_brain=template.mesh("inner_skull"))
+
+
 def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmarks, landmark_method, description,
            notice, skin_options, segment) -> BuildReport:
     found_landmarks = False  # found here (checked for plausibility), not given by the user
@@ -197,10 +210,9 @@ def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmark
     brain_note = ""
     if segment:
         from assets import SUBJECTS_DIR
-        from planning.mni import register_template
 
         template = load_subject(SUBJECTS_DIR / TEMPLATE)
-        warp = st.run("register", register_template, t1.volume, template.volume, stage_dir)
+        warp = st.run("register", _register, t1.volume, skin, template, stage_dir)
         mni_from_image = warp.mni_from_image()
 
         def carried(role: str):

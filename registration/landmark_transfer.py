@@ -12,6 +12,12 @@ of least y within 3 mm of the plane halfway between the ears, within 20 mm in z 
 nasion): the nasion is the notch between forehead and nose, and a template without a nose
 (colin27's field of view cuts it) places it only to within a centimetre.  Accuracy is that of a 7-parameter head-shape match, a few mm: a landmark
 definition error of the kind the operator's own picking has, which the tests state.
+
+registration.skin_fit recovers a head's pose more exactly (point-to-plane from a grid of starts;
+this point-to-point match from seven starts is 12-23 deg off on a pitched copy of the template
+itself), and starts the subject pipeline's registration; but on IXI012 it puts these carried
+landmarks further from those the pipeline finds (up to 39 mm against 19 mm), so the hair
+benchmark's heads keep this match, as measured for issue 19.
 """
 
 from __future__ import annotations
@@ -20,9 +26,12 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from registration.skin_fit import anchor as _anchor
+from registration.skin_fit import turn as _turn
+from registration.skin_fit import upper_part as _upper
+
 TRIM = 0.8
 ITERATIONS = 25
-UPPER_MM = 130.0  # the part of a head this far below its top is matched (skips neck and FOV cuts)
 
 
 def similarity_fit(a: np.ndarray, b: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -69,15 +78,6 @@ def transfer_landmarks(template_skin: trimesh.Trimesh, template_landmarks, skin:
     return out, m, rms
 
 
-def _turn(axis: int, deg: float) -> np.ndarray:
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    i, j = [k for k in range(3) if k != axis]
-    r = np.eye(3)
-    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
-    return r
-
-
 def _icp(src, dst, tree, rot, t):
     s = 1.0
     rms = np.inf
@@ -109,15 +109,3 @@ def _nasion_notch(pts: np.ndarray, lm: dict) -> np.ndarray:
     bins = np.round(h / 2.0)
     front = {b: cand[bins == b][np.argmax(depth[bins == b])] for b in np.unique(bins)}
     return min(front.values(), key=lambda p: float((p - mid) @ fwd))
-
-
-def _upper(p: np.ndarray, bounds: np.ndarray, margin_mm: float = 2.0) -> np.ndarray:
-    """Points of the head's upper part, away from where the field of view cut it."""
-    lo, hi = bounds
-    inside = np.all((p > lo + margin_mm) & (p < hi - margin_mm), axis=1)
-    return p[inside & (p[:, 2] > hi[2] - UPPER_MM)]
-
-
-def _anchor(p: np.ndarray) -> np.ndarray:
-    """Left-right and front-back middles of the upper head, and its top."""
-    return np.array([(p[:, 0].min() + p[:, 0].max()) / 2, (p[:, 1].min() + p[:, 1].max()) / 2, p[:, 2].max()])

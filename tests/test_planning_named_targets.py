@@ -214,12 +214,9 @@ def _pitch_deg(s) -> float:
 def test_real_head_beam_f3_vs_10_10(built, name):
     s = built(name)
     m = nt.beam_measurements(s)
-    plausible = not nt.landmark_warnings(s)
-    # The build warns exactly when its found landmarks give a head no adult has (then the
-    # operator sets them by clicking the skin); such landmarks are not held to the centimetre.
-    assert bool(built.warnings(name)) == (not plausible), (name, m, f"pitch {_pitch_deg(s):.1f} deg")
-    if not plausible:
-        return
+    # Every real head here (IXI lie ~20 deg nose-up in the scanner, the Trio is oblique) gives
+    # landmarks an adult head has, with no warning: the registration starts from a skin match.
+    assert built.warnings(name) == [] and nt.landmark_warnings(s) == [], (name, m, f"pitch {_pitch_deg(s):.1f} deg")
     e = nt.subject_eeg(s)
     assert e.cz_mismatch_mm < 0.1 and len(e.positions) == 77
     b = nt.beam_f3(s)

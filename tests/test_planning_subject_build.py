@@ -99,8 +99,8 @@ def test_real_head_brain_inside_skin_and_skull_landmarks_on_skin(built, name):
     assert s.mesh("brain_full").is_watertight and len(s.mesh("brain_full").faces) >= d["meshes"]["brain"]["faces"]
     brain = s.mesh("brain")
     # A brain of a plausible size (an adult's is about 1000-1600 cm^3 with cerebellum; the
-    # GM/CSF surface kept 3 mm inside the carried skull runs small: measured 829 (DICOM),
-    # 861 (IXI015), 1118 (IXI012) cm^3).
+    # GM/CSF surface kept 3 mm inside the carried skull runs small: measured 844 (DICOM),
+    # 854 (IXI015), 890 (IXI012) cm^3).
     assert 750e3 < brain.volume < 1800e3, brain.volume
     assert s.skin.contains(brain.vertices).all()
     inside = s.mesh("inner_skull").contains(brain.vertices)
@@ -265,6 +265,25 @@ def brain_vs_cortex_envelope(ours: trimesh.Trimesh, cortex: trimesh.Trimesh, sca
     mni = (np.asarray(ours.vertices) - scanner_from_mni[:3, 3]) @ scanner_from_mni[:3, :3]
     _, d_ours, _ = trimesh.proximity.closest_point(cortex, ours.vertices[mni[:, 2] > -20])
     return d_env, d_ours
+
+
+def test_initial_affine_is_written_as_itk_reads_it(tmp_path):
+    """The skin-match start handed to ANTs (RAS 4x4 -> ITK's LPS MatrixOffsetTransform) reads back
+    as the same mni_from_image, and maps points as the 4x4 does."""
+    import ants
+    from scipy.spatial.transform import Rotation
+
+    from planning.mni import _itk_affine, mni_from_image_affine
+
+    M = np.eye(4)
+    M[:3, :3] = 0.96 * Rotation.from_euler("xyz", [-23, 5, 12], degrees=True).as_matrix()
+    M[:3, 3] = [4.0, -31.0, 18.0]
+    f = tmp_path / "init.mat"
+    ants.write_transform(_itk_affine(M), str(f))
+    assert np.allclose(mni_from_image_affine(f), M, atol=1e-9)
+    p = np.array([10.0, 20.0, 30.0])
+    lps = ants.read_transform(str(f)).apply_to_point(tuple(p * [-1, -1, 1]))
+    assert np.allclose(np.asarray(lps) * [-1, -1, 1], M[:3, :3] @ p + M[:3, 3], atol=1e-6)
 
 
 def test_builtin_colin_has_brain_role_and_identity_mni():
