@@ -1,4 +1,4 @@
-"""The live subject: building a new one from an upload, switching every browser to it, the
+"""The live subject: building a new one from an upload (or a DICOM folder on this computer), switching every browser to it, the
 subject list, landmark edits, and where the robots stand on the head.
 
 A build runs in a child process (planning.subject_build.build_subject, niced), so the pose
@@ -37,6 +37,7 @@ from app.scene import LANDMARK_RGB, SubjectScene
 from app.session import Session, _atomic_write
 from app.slices import SliceSampler, Window, default_window
 from app.ui import ClientUI
+from app.folder_input import check_dicom_folder, copy_flat
 from app.uploads import UploadError, check_nifti, check_size, safe_name
 from assets import SUBJECTS_DIR
 from planning.dicom import list_series
@@ -252,9 +253,7 @@ class SubjectController:
                     raise UploadError(f"a subject ({self.status.name}) is being built; wait until it is done")
                 check_size("the upload", content, limit_mb)
                 kind = upload_kind(filename, content)
-                name = safe_name(subject_name.strip()) if subject_name.strip() else self._next_name()
-                if name in builtin_subjects() or (self.home / SUBJECTS_SUB / name).exists():
-                    raise UploadError(f"a subject named {name!r} exists; type another name in 'New subject name'")
+                name = self._new_name(subject_name)
                 work = self.home / "uploads" / f".build-{name}"
                 shutil.rmtree(work, ignore_errors=True)
                 if kind == "zip":
@@ -278,13 +277,66 @@ class SubjectController:
         self._refresh(force=True)
         return self.status
 
+    def start_folder_build(self, folder: str, subject_name: str = "") -> BuildStatus:
+        """Build from a DICOM folder on this computer, as from an uploaded .zip of it: checked
+        here (one line, nothing written, where it is not a readable folder with a 3-D image
+        series), then copied flat under neutral names into the work folder by the build's
+        thread. Neither the path nor a file name is recorded or shown; the user's folder is
+        only read (what is deleted afterwards is the copy)."""
+
+        app = self.app
+        limit_bytes = float(getattr(app.config, "max_nifti_mb", 400.0)) * 1e6 * MAX_UNZIPPED_FACTOR
+        try:
+            if self.busy:  # before walking the folder; checked again under the lock
+                raise UploadError(f"a subject ({self.status.name}) is being built; wait until it is done")
+            src = check_dicom_folder(folder, limit_bytes)
+            with self.lock:
+                if self.busy:
+                    raise UploadError(f"a subject ({self.status.name}) is being built; wait until it is done")
+                name = self._new_name(subject_name)
+                work = self.home / "uploads" / f".build-{name}"
+                shutil.rmtree(work, ignore_errors=True)
+                self.status = BuildStatus("running", "copying the folder", 0.0, None, name, started=time.monotonic())
+        except UploadError as e:
+            app.session.record("upload_rejected", file_kind="dicom-folder", reason=str(e))
+            raise
+        out = self.home / SUBJECTS_SUB / name
+        app.session.record("upload_accepted", file_kind="dicom-folder", files=len(src.files), size_bytes=src.size_bytes,
+                           series=len(src.series), subject=name)
+        threading.Thread(target=self._watch, args=(work / "dicom", out, name, work), kwargs={"copy": src.files},
+                         name="stimnav-subject-build", daemon=True).start()
+        self._refresh(force=True)
+        return self.status
+
+    def _new_name(self, subject_name: str) -> str:
+        """The name the operator typed (sanitised) or the next neutral one; never an existing one."""
+        name = safe_name(subject_name.strip()) if subject_name.strip() else self._next_name()
+        if name in builtin_subjects() or (self.home / SUBJECTS_SUB / name).exists():
+            raise UploadError(f"a subject named {name!r} exists; type another name in 'New subject name'")
+        return name
+
     def _next_name(self) -> str:
         i = 1
         while (self.home / SUBJECTS_SUB / f"subject-{i}").exists():
             i += 1
         return f"subject-{i}"
 
-    def _watch(self, input_path: Path, out: Path, name: str, work: Path, series: int | None = None) -> None:
+    def _watch(self, input_path: Path, out: Path, name: str, work: Path, series: int | None = None,
+               copy: tuple[Path, ...] | None = None) -> None:
+        if copy is not None:  # a folder on this computer: its copy is the upload
+            def copied(k: int, n: int) -> None:
+                with self.lock:
+                    self.status.stage = f"copying the folder ({k} of {n} files)"
+                self._refresh()
+
+            try:
+                copy_flat(copy, input_path, copied)
+            except BaseException as e:
+                shutil.rmtree(work, ignore_errors=True)
+                if not isinstance(e, UploadError):
+                    raise
+                self._finish(("failed", str(e)), out, name)
+                return
         ctx = mp.get_context("spawn")
         q = ctx.Queue()
         proc = ctx.Process(target=_build_child, args=(str(input_path), str(out), name, q, series), daemon=True)
@@ -318,7 +370,8 @@ class SubjectController:
                         self.pending = (input_path, out, name, work)
                         self.series_choices = choices
                         st = self.status
-                        st.state, st.stage, st.message = "choose", "choose a series", f"{len(choices)} image series in the upload: choose one"
+                        where = "the folder" if copy is not None else "the upload"
+                        st.state, st.stage, st.message = "choose", "choose a series", f"{len(choices)} image series in {where}: choose one"
                     self.app.session.record("subject_build_series", subject=name, series=len(choices))
                     self._refresh(force=True)
                     return

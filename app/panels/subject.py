@@ -1,5 +1,5 @@
 """Subject: what is loaded, the subject list, building a new subject from an uploaded DICOM
-series (.zip) or T1 (NIfTI, mgz) with a progress bar every browser sees, and editing the
+series (.zip), a DICOM folder on the server's computer (typed path) or T1 (NIfTI, mgz) with a progress bar every browser sees, and editing the
 landmarks by clicking the skin. The work is app.subject_ctl's; this is its GUI."""
 
 from __future__ import annotations
@@ -23,6 +23,10 @@ class SubjectPanel:
             self.open = ui.on(gui.add_button("Open this subject"), self._open)
             self.new_name = gui.add_text("New subject name", "")
             self.upload = ui.on(gui.add_upload_button("Upload a DICOM .zip or a T1 (NIfTI) and build", icon=None, mime_type="*/*"), self._upload)
+            # A DICOM folder on the computer running stimnav (viser uploads one file only): typed
+            # here, the path stays in this browser; only the browser holding control may build.
+            self.folder = gui.add_text("DICOM folder on this computer", "", hint="The full path of a DICOM series folder on the computer running stimnav")
+            self.build_folder = ui.on(gui.add_button("Build from folder", hint="Only the browser holding control may build from a folder"), self._build_folder)
             self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
             self.status = gui.add_markdown("")
             # An upload with several image series: which one (number, description, slices only).
@@ -50,6 +54,11 @@ class SubjectPanel:
     def _upload(self, event) -> None:
         f = self.upload.value
         self.ctl.start_build(f.name, f.content, self.new_name.value)
+
+    def _build_folder(self, event) -> None:
+        if not self.app.control.holds(self.ui.client_id):  # it reads the server's disk: not for every viewer
+            raise PermissionError("only the browser holding control may build from a folder on this computer; press 'Take control' first")
+        self.ctl.start_folder_build(self.folder.value, self.new_name.value)
 
     def _arm(self, event) -> None:
         self._pick = self.landmark.value
@@ -95,7 +104,7 @@ class SubjectPanel:
                 self.progress.visible = st.state == "running"
                 self.progress.value = float(round(100.0 * st.fraction, 1))
                 self.status.content = st.text()
-            self.upload.disabled = self.ctl.busy
+            self.upload.disabled = self.build_folder.disabled = self.ctl.busy
             choose = st is not None and st.state == "choose"
             if choose:
                 labels = tuple(self.ctl.series_choices) or ("(none)",)
