@@ -327,6 +327,7 @@ class SubjectController:
             def copied(k: int, n: int) -> None:
                 with self.lock:
                     self.status.stage = f"copying the folder ({k} of {n} files)"
+                    self.history.append((self.status.stage, 0.0))
                 self._refresh()
 
             try:

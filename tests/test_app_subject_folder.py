@@ -128,14 +128,15 @@ def test_the_trio_dicom_folder_becomes_the_live_subject_without_identifiers(live
     folder = reference(*TRIO)
     tree = _tree(folder)
     home = app.subjects.home
+    h0 = len(app.subjects.history)  # this build's progress, not an earlier one's
     app.subjects.start_folder_build(str(folder), "")  # no name given: a neutral one
     with pytest.raises(UploadError, match="being built"):
         app.subjects.start_folder_build(str(folder), "again")
     st = _wait(app, 400)
-    stages = [s for s, _ in app.subjects.history]
+    stages = [s for s, _ in app.subjects.history[h0:]]
     print(f"\nbuild {st.message}; stages {sorted(set(stages), key=stages.index)}")
     assert st.state == "done", st.message
-    fr = [f for _, f in app.subjects.history]
+    fr = [f for _, f in app.subjects.history[h0:]]
     assert fr == sorted(fr) and fr[-1] > fr[0]
     assert any(s.startswith("copying the folder") for s in stages) and "register" in stages
     name = app.subject.name
