@@ -30,6 +30,16 @@ def app(tmp_path_factory):
     assert a.internal_errors == [], a.internal_errors
 
 
+def _text_field(page, label: str):
+    """A viser text input by its label (its <label> does not point at the Mantine input)."""
+    return page.locator(f"xpath=//label[normalize-space()='{label}']/ancestor::div[.//input][1]//input").first
+
+
+def _shown(page) -> str:
+    """What the page shows: its text and the values of its inputs."""
+    return page.evaluate("() => document.body.innerText + ' ' + [...document.querySelectorAll('input')].map(e => e.value).join(' ')")
+
+
 def _subject_folder(page):
     if not page.get_by_role("button", name=BUILD).is_visible():
         page.get_by_text("Subject", exact=True).first.click()
@@ -47,18 +57,20 @@ def test_a_typed_dicom_folder_builds_for_two_browsers_only_from_the_control_hold
         _subject_folder(p)
     before = np.asarray(pb.evaluate(BBOX_JS, "/subject/skin"))
     # Page b holds no control: its build is refused in that page, nothing starts.
-    pb.get_by_label(FIELD, exact=True).fill(folder)
+    _text_field(pb, FIELD).fill(folder)
     pb.get_by_role("button", name=BUILD).click()
     pb.get_by_text("only the browser holding control may build").first.wait_for(timeout=20000)
     assert app.subjects.status is None and app.control.holder is None
     shot(pb, "30_folder_refused_without_control")
+    _text_field(pb, FIELD).fill("")  # from here on, page b could only learn the path from the server
     # Page a takes control, names the subject, types the folder and builds.
     pa.get_by_role("button", name="Take control").click()
     pa.get_by_text("you hold control").first.wait_for(timeout=20000)
-    pa.get_by_label("New subject name", exact=True).fill("f02")
-    pa.get_by_label(FIELD, exact=True).fill(folder)
+    _text_field(pa, "New subject name").fill("f02")
+    _text_field(pa, FIELD).fill(folder)
     pa.get_by_role("button", name=BUILD).click()
     pb.get_by_text("Building f02").first.wait_for(timeout=60000)  # the other browser sees the build
+    assert "trio_mprage_dicom" not in _shown(pb) and "trio_mprage_dicom" in _shown(pa)
     # The bar moves in the other browser: a first value, then a larger one.
     v1 = pb.wait_for_function(f"() => {{ const v = ({BAR_JS})(); return v > 0 ? v : null; }}", timeout=120000, polling=200).json_value()
     v2 = pb.wait_for_function(f"() => {{ const v = ({BAR_JS})(); return v > {v1} + 5 ? v : null; }}", timeout=300000, polling=200).json_value()
@@ -75,8 +87,8 @@ def test_a_typed_dicom_folder_builds_for_two_browsers_only_from_the_control_hold
         p.wait_for_function("n => !!window.__viserMutable.nodeRefFromName[n]", arg="/subject/cortex", timeout=30000)
     assert np.abs(want - before).max() > 5.0  # not the built-in head's
     shot(pa, "32_folder_subject_live")
-    # The path was typed in page a only: page b (rebuilt with the new subject) never shows it.
-    assert folder not in pb.content() and "trio_mprage_dicom" not in pb.content()
+    # The path was typed in page a only: page b never shows it (nor does page a once rebuilt).
+    assert "trio_mprage_dicom" not in _shown(pb) and "trio_mprage_dicom" not in pb.content()
     for f in app.subjects.home.rglob("*"):
         if f.is_file():
             assert folder.encode() not in f.read_bytes(), f
