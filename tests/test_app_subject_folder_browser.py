@@ -78,6 +78,7 @@ def test_a_typed_dicom_folder_builds_for_two_browsers_only_from_the_control_hold
     shot(pb, "31_folder_progress_second_browser")
     for p in (pa, pb):
         p.get_by_text("now the live subject").first.wait_for(timeout=400000)
+    print(f"build: {app.subjects.status.message}")
     assert app.subject.name == "f02" and "cortex" in app.meshes
     v = display_mesh(app.meshes["skin"])[0]
     want = np.concatenate([v.min(0), v.max(0)])
@@ -88,7 +89,8 @@ def test_a_typed_dicom_folder_builds_for_two_browsers_only_from_the_control_hold
     assert np.abs(want - before).max() > 5.0  # not the built-in head's
     shot(pa, "32_folder_subject_live")
     # The path was typed in page a only: page b never shows it (nor does page a once rebuilt).
-    assert "trio_mprage_dicom" not in _shown(pb) and "trio_mprage_dicom" not in pb.content()
+    for p in (pa, pb):
+        assert "trio_mprage_dicom" not in _shown(p) and "trio_mprage_dicom" not in p.content()
     for f in app.subjects.home.rglob("*"):
         if f.is_file():
             assert folder.encode() not in f.read_bytes(), f
