@@ -1,5 +1,6 @@
-"""The live subject: building a new one from an upload (or a DICOM folder on this computer), switching every browser to it, the
-subject list, landmark edits, and where the robots stand on the head.
+"""The live subject: building a new one from an upload (or a DICOM folder on this computer),
+switching every browser to it, the subject list, landmark edits, and where the robots stand
+on the head.
 
 A build runs in a child process (planning.subject_build.build_subject, niced), so the pose
 stream, the robot loop and the other browsers never wait on it; its progress (stage, fraction,
@@ -28,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.folder_input import check_dicom_folder, copy_flat
 from app.plan_ctl import PlanController
 from app.pointer import SimulatedPointer
 from app.registration_ctl import RegistrationController
@@ -37,7 +39,6 @@ from app.scene import LANDMARK_RGB, SubjectScene
 from app.session import Session, _atomic_write
 from app.slices import SliceSampler, Window, default_window
 from app.ui import ClientUI
-from app.folder_input import check_dicom_folder, copy_flat
 from app.uploads import UploadError, check_nifti, check_size, safe_name
 from assets import SUBJECTS_DIR
 from planning.dicom import list_series
