@@ -1,11 +1,16 @@
-"""Shared test fixtures: run the CLI as a user would, in a subprocess."""
+"""Shared test fixtures: run the CLI as a user would, in its own process."""
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
+import select
+import shutil
+import signal
 import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,19 +41,85 @@ class CliResult:
         return json.loads(self.stdout)
 
 
-def run_cli(*args: str, cwd: Path | None = None, timeout: float = 300) -> CliResult:
-    """`stimnav ARGS...` from this checkout (not whatever copy is installed)."""
+def _cli_env() -> dict[str, str]:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     env.pop("STIMNAV_DEBUG", None)
+    return env
+
+
+def run_cli_subprocess(*args: str, cwd: Path | None = None, timeout: float = 300) -> CliResult:
+    """`python -m app ARGS...` in a new interpreter, from this checkout (not whatever copy is installed)."""
     p = subprocess.run(
         [sys.executable, "-m", "app", *map(str, args)],
         cwd=cwd or REPO,
-        env=env,
+        env=_cli_env(),
         capture_output=True,
         text=True,
         timeout=timeout,
     )
     return CliResult(p.returncode, p.stdout, p.stderr)
+
+
+class _Zygote:
+    """`tests/cli_zygote.py`, started once: each run is a fork of an interpreter that has the
+    third-party libraries imported (about 1.5 s a run saved) and none of stimnav's modules."""
+
+    def __init__(self) -> None:
+        self.proc: subprocess.Popen | None = None
+        self.dir = Path(tempfile.mkdtemp(prefix="stimnav-cli-"))
+        atexit.register(self.close)
+
+    def _start(self) -> subprocess.Popen:
+        if self.proc is None or self.proc.poll() is not None:
+            self.proc = subprocess.Popen(
+                [sys.executable, str(Path(__file__).with_name("cli_zygote.py"))],
+                cwd=REPO, env=_cli_env(), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+            )
+        return self.proc
+
+    def _reply(self, proc: subprocess.Popen, timeout: float | None) -> dict:
+        if timeout is not None and not select.select([proc.stdout], [], [], timeout)[0]:
+            return {}
+        line = proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"the CLI zygote died (exit {proc.wait()}); see its stderr above")
+        return json.loads(line)
+
+    def run(self, args: list[str], cwd: Path, timeout: float) -> CliResult:
+        proc = self._start()
+        out, err = self.dir / "stdout", self.dir / "stderr"
+        req = {"argv": args, "cwd": str(cwd), "env": _cli_env(), "out": str(out), "err": str(err)}
+        proc.stdin.write(json.dumps(req) + "\n")
+        proc.stdin.flush()
+        pid = self._reply(proc, None)["pid"]
+        done = self._reply(proc, timeout)
+        if not done:  # as subprocess.run does: kill the run, then raise
+            os.kill(pid, signal.SIGKILL)
+            self._reply(proc, None)
+            raise subprocess.TimeoutExpired(["python", "-m", "app", *args], timeout)
+        # read as subprocess.run(text=True) decodes: locale encoding, universal newlines
+        return CliResult(done["returncode"], out.read_text(), err.read_text())
+
+    def close(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=10)
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+_ZYGOTE: _Zygote | None = None
+
+
+def run_cli(*args: str, cwd: Path | None = None, timeout: float = 300) -> CliResult:
+    """`stimnav ARGS...` from this checkout (not whatever copy is installed): a new process
+    forked from the warm CLI zygote (`tests/cli_zygote.py`); STIMNAV_TEST_CLI=subprocess runs
+    each in a new interpreter instead (`run_cli_subprocess`)."""
+    global _ZYGOTE
+    if os.environ.get("STIMNAV_TEST_CLI") == "subprocess":
+        return run_cli_subprocess(*args, cwd=cwd, timeout=timeout)
+    if _ZYGOTE is None:
+        _ZYGOTE = _Zygote()
+    return _ZYGOTE.run([str(a) for a in args], Path(cwd or REPO), timeout)
 
 
 def assert_one_line_error(r: CliResult, *words: str) -> None:
