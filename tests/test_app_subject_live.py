@@ -81,6 +81,7 @@ def _wait_build(app, timeout=240.0):
     return app.subjects.status
 
 
+@pytest.mark.slow
 def test_build_from_an_upload_becomes_the_live_subject_and_keeps_no_identifiers(live):
     app = live
     home = app.session.folder
@@ -200,6 +201,7 @@ def test_loopback_needs_no_token(live):
     assert code == 200 and len(body) > 100_000
 
 
+@pytest.mark.slow
 def test_serve_with_a_token_prints_it_and_gates_the_page(tmp_path):
     import os
     import subprocess

@@ -277,6 +277,7 @@ def test_builtin_colin_has_brain_role_and_identity_mni():
     assert np.allclose(s.image_to_mni(p), p) and np.allclose(s.mni_to_image(p), p)
 
 
+@pytest.mark.slow
 def test_warp_round_trip_and_direction(tmp_path):
     """A registration of Colin 27 to itself shifted by a known translation: image -> MNI is the
     known shift back, and mni_to_image inverts image_to_mni."""
@@ -363,6 +364,7 @@ def _series_copy(dest: Path, n: int, number: int, uid_suffix: str, description: 
         ds.save_as(str(dest / f"{number}_{f.name}"))
 
 
+@pytest.mark.slow
 def test_several_series_are_listed_and_one_is_chosen(tmp_path):
     import pydicom
 
@@ -387,6 +389,7 @@ def test_several_series_are_listed_and_one_is_chosen(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_bad_inputs_one_line_exit_2_nothing_written(tmp_path):
     cases = {}
     (tmp_path / "notes.txt").write_text("not an image\n")

@@ -101,6 +101,7 @@ def _files(tmp_path, d, touched, head, fmt="csv"):
     return img, trk, pts
 
 
+@pytest.mark.slow
 def test_cli_reports_the_lift_and_names_a_moved_landmark(tmp_path):
     head = colin27()
     truth, d, _, touched = trial(head, DigitisationModel(hair_mm=3.0), 7)

@@ -152,6 +152,7 @@ def test_the_hardware_reads_the_traits(gantry):
     assert space.kind == "pose" and space.columns == tuple(range(6))
 
 
+@pytest.mark.slow
 def test_open_and_closed_loop_in_the_room(gantry):
     scene = X.Scene(gantry, _targets(gantry), None, seed=2)
     errs = {}

@@ -92,6 +92,7 @@ def test_run_manual_is_seeded_and_summarised():
         run_manual({}, 60.0)
 
 
+@pytest.mark.slow
 def test_cli_prints_manual_vs_open_and_closed_loop_with_assumptions():
     from tests.conftest import assert_one_line_error, run_cli
 

@@ -142,6 +142,7 @@ def test_map_centre_of_gravity_and_area_on_a_known_map():
         mapping.centre_of_gravity(pts, np.zeros(len(pts)))
 
 
+@pytest.mark.slow
 def test_lsl_emg_and_trigger_markers_over_a_loopback_outlet(tmp_path):
     import pylsl
 
