@@ -132,6 +132,8 @@ def test_build_from_an_upload_becomes_the_live_subject_and_keeps_no_identifiers(
 
 def test_a_failed_build_leaves_nothing_and_says_why(live):
     app = live
+    # the app's upload area (checked empty below) exists whether or not a build ran before this one
+    (app.subjects.home / "uploads").mkdir(parents=True, exist_ok=True)
     before = sorted(str(p) for p in app.session.folder.parent.parent.rglob("*") if p.name != "record.jsonl")
     app.subjects.start_build("scan.zip", _zip({"a.dcm": b"not dicom"}), "bad1")
     st = _wait_build(app)

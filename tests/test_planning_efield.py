@@ -106,6 +106,7 @@ def test_radial_component_vanishes(one_dipole):
     assert np.abs(np.einsum("ij,ij->i", E, u)).max() < 1e-9 * np.abs(E).max()
 
 
+@pytest.mark.slow
 def test_conductivity_does_not_matter(one_dipole):
     r0, m, P, ref = one_dipole
     inner = P[np.linalg.norm(P, axis=1) < 0.064]
@@ -331,6 +332,7 @@ def _loops_primary(coil, T, segments=72):
     return ep
 
 
+@pytest.mark.slow
 def test_coil_field_matches_wire_loops_in_a_sphere():
     """The whole coil model (winding geometry -> dipoles -> closed form) against wire loops'
     primary field plus the surface-charge solution (spherical harmonics): within 1 % of the

@@ -77,6 +77,7 @@ def test_digitisation_model_errors_and_cap_have_the_stated_size():
     assert len(e) >= 8 * 25 and np.median(skin_index(head.skin).signed_distance(e)) == pytest.approx(6.0, abs=0.5)
 
 
+@pytest.mark.slow
 def test_refinement_holds_at_3_mm_of_hair_and_reports_the_lift():
     """Colin27 and IXI012, 3 trials each at 3 mm of hair: refined RMS <= 2 mm, max <= 3 mm,
     better than the landmarks and than plain ICP in every trial; the lift within 1 mm."""

@@ -19,6 +19,7 @@ def test_kim2016_fig9_open_vs_closed():
     assert not [e for e in c["events"] if e["kind"] == "stop"]
 
 
+@pytest.mark.slow
 def test_zorn2012_table1_order_of_strategies():
     poses, skins = X.sphere_targets(3)
     out = X.zorn2012_table1(get_robot("zorn2012"), poses, skins, seed=0)

@@ -101,6 +101,7 @@ def test_fk_jacobian_matches_separate_calls(robot):
 
 
 # --- the closure (Eq. 8) -------------------------------------------------------------------
+@pytest.mark.slow
 def test_eq8_is_the_loop_closure_numerically(robot):
     """Independently of Eq. 8: find phi1, phi2 making the two legs' distal axes coincide
     (least squares from many starts); Eq. 8's + root is one of the two assemblies and the

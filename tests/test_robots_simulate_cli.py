@@ -24,6 +24,7 @@ def test_force_experiment_json():
     assert "events" in d["summary"]["force"]
 
 
+@pytest.mark.slow
 def test_kim_fig9_small_json_and_table_text():
     r = run_cli("simulate", "--robot", "kim2016", "--experiment", "kim2016-fig9", "--repetitions", "1", "--json")
     assert r.returncode == 0, r.stderr
@@ -46,6 +47,7 @@ def test_table1_prints_like_the_paper():
         assert line in r.stdout
 
 
+@pytest.mark.slow
 def test_plan_file_closed_loop(tmp_path):
     t = tmp_path / "targets.csv"
     t.write_text("name,x,y,z,angle_deg\nM1,-38,-20,58,-45\n")
@@ -87,6 +89,7 @@ def test_bad_input_is_one_line():
     assert_one_line_error(run_cli("simulate", "--robot", "zorn2012", "--plan", "/nonexistent/plan.json"))
 
 
+@pytest.mark.slow
 def test_record_survives_sigkill(tmp_path):
     rec = tmp_path / "session.jsonl"
     env = dict(os.environ, PYTHONPATH=str(REPO))

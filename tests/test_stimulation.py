@@ -128,6 +128,7 @@ def test_hotspot_search_finds_a_known_peak_and_orientation():
     assert np.median(aerrs) < 8.0, aerrs
 
 
+@pytest.mark.slow
 def test_map_centre_of_gravity_and_area_on_a_known_map():
     g = np.arange(-20.0, 20.1, 1.0)
     uu, vv = np.meshgrid(g, g)

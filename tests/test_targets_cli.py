@@ -11,6 +11,7 @@ import pytest
 from tests.conftest import assert_one_line_error, reference, run_cli
 
 
+@pytest.mark.slow
 def test_eeg_10_20_json():
     r = run_cli("targets", "--subject", "colin27", "--eeg", "10-20", "--json")
     assert r.returncode == 0, r.stderr
@@ -25,6 +26,7 @@ def test_eeg_10_20_json():
     assert np.allclose(full["positions"]["F3"], out["positions"]["F3"])
 
 
+@pytest.mark.slow
 def test_mni_json_and_a_pasted_list():
     r = run_cli("targets", "--subject", "colin27", "--mni=-38,44,26", "--json")
     assert r.returncode == 0, r.stderr
@@ -45,6 +47,7 @@ def test_mni_from_csv(tmp_path):
     assert [t["name"] for t in out["targets"]] == ["dlpfc", "hand"]
 
 
+@pytest.mark.slow
 def test_presets_give_the_point_and_the_measurements():
     out = run_cli("targets", "--subject", "colin27", "--preset", "beam-f3", "--json").json()
     m = out["measurements"]
@@ -55,6 +58,7 @@ def test_presets_give_the_point_and_the_measurements():
     assert hand["from"] == "m1-hand" and abs(hand["along_scalp_mm"] - 50) < 1e-6
 
 
+@pytest.mark.slow
 def test_out_csv_plans(tmp_path):
     csv = tmp_path / "targets.csv"
     r = run_cli("targets", "--subject", "colin27", "--position", "F3", "--position", "c3", "--out", csv)
@@ -109,6 +113,7 @@ def test_missing_landmarks_is_one_line(tmp_path):
     assert_one_line_error(r, "inion", "lpa", "landmark")
 
 
+@pytest.mark.slow
 def test_a_real_head_without_landmarks_is_one_line(tmp_path):
     """A real T1 built with `subject build --skin-only`: no landmarks found, so no 10-10."""
     t1 = reference("real_heads", "ixi", "IXI015-HH-1258_T1.nii.gz")

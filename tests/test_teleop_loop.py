@@ -35,6 +35,7 @@ def test_tracking_follows_the_master(wrist):
     assert m["stable"] and 0.2 < m["max_force_n"] < 1.5  # in contact, gently (thesis: ~0.5 N)
 
 
+@pytest.mark.slow
 def test_step_steady_state_errors(wrist):
     m = run_simulated("step", TeleopConfig(), wrist=wrist).metrics()
     te = m["tracking_error"]
@@ -76,6 +77,7 @@ def test_tracking_error_grows_with_delay(wrist):
     assert errs[1] > errs[0]
 
 
+@pytest.mark.slow
 def test_rcm_keeps_the_probe_through_the_entry_point(wrist):
     run = run_simulated("kidney-scan", TeleopConfig(delay_ms=100, loss=0.05), wrist=wrist, speed=4.0)
     assert np.max(np.abs(run.wrist[:, :2])) > 3 * DEG  # it did tilt (speed-limited at 4x)
@@ -97,6 +99,7 @@ def test_workspace_limits_come_from_the_supervisor(wrist):
     assert run.wrist[-1, 0] == pytest.approx(25 * DEG, abs=0.2 * DEG)
 
 
+@pytest.mark.slow
 def test_force_limit_stops_and_holds(wrist):
     # no force reflected (n = 0) and a hand pushing 12 mm in: the tissue force passes 7 N.
     # (The passivity controller is off: with n = 0 the operator puts no energy into the
@@ -148,6 +151,7 @@ def test_bad_config():
         TeleopConfig(reflection="wave")
 
 
+@pytest.mark.slow
 def test_high_force_scale_with_delay_is_caught_as_unstable(wrist):
     # direct reflection, n = 6 at 200 ms: loop gain well above one - a sustained oscillation, which the stability
     # criterion must report and the passivity observer must see as energy made by the channel
@@ -158,6 +162,7 @@ def test_high_force_scale_with_delay_is_caught_as_unstable(wrist):
     assert bad["stability"]["max_channel_excess_mj"] > 20 * good["stability"]["max_channel_excess_mj"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n, delay_ms", [(3.0, 200), (6.0, 200), (3.0, 400)])
 def test_model_mediated_reflection_stays_stable_where_direct_does_not(wrist, n, delay_ms):
     cfg = dict(delay_ms=delay_ms, jitter_ms=10, loss=0.05, force_scale=n)
@@ -172,6 +177,7 @@ def test_model_mediated_reflection_stays_stable_where_direct_does_not(wrist, n, 
     assert felt == pytest.approx(n * contact, rel=0.1)
 
 
+@pytest.mark.slow
 def test_direct_reflection_as_in_the_thesis_is_stable_with_n_1(wrist):
     for d in (0, 200):
         m = run_simulated("sinusoid", TeleopConfig(delay_ms=d, jitter_ms=10, loss=0.05, reflection="direct"),
@@ -179,6 +185,7 @@ def test_direct_reflection_as_in_the_thesis_is_stable_with_n_1(wrist):
         assert m["stable"] and m["max_force_n"] < 7.0, (d, m["stability"])
 
 
+@pytest.mark.slow
 def test_virtual_surface_keeps_the_contact_light_and_stable(wrist):
     cfg = dict(delay_ms=100, jitter_ms=10, loss=0.05)
     plain = run_simulated("press", TeleopConfig(**cfg), wrist=wrist)
