@@ -25,7 +25,9 @@ PRELOAD = (
     "numpy", "scipy.spatial", "scipy.ndimage", "scipy.optimize", "scipy.linalg", "scipy.special",
     "scipy.interpolate", "scipy.sparse", "trimesh", "nibabel", "pydicom", "skimage.measure",
     "skimage.filters", "skimage.morphology", "numba", "pinocchio", "pydantic", "argparse", "csv",
-    "zipfile", "tempfile", "shutil", "socket", "threading", "multiprocessing", "json",
+    "networkx", "shapely", "yaml", "charset_normalizer", "rtree", "PIL", "pydantic_core", "pydantic.main",
+    "pydantic._internal._generate_schema", "pydantic._internal._validators", "annotated_types",
+    "zoneinfo", "fractions", "zipfile", "tempfile", "shutil", "socket", "threading", "multiprocessing", "json",
 )
 
 

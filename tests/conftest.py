@@ -22,6 +22,19 @@ DATA = Path(__file__).resolve().parent / "data"
 # in place, never copy it into the repo. STIMNAV_REFERENCE overrides the location.
 REFERENCE = Path(os.environ.get("STIMNAV_REFERENCE", REPO.parent / "shared" / "reference"))
 
+# Under PYTHONDONTWRITEBYTECODE every test run (and every CLI run) compiles stimnav's ~280
+# modules and rewrites the ~80 test files from source again: about 5 s a run, 0.3 s a CLI
+# call. The tests keep that bytecode outside the tree instead (Python checks it against each
+# source file's mtime, so an edit is always seen): the modules imported from here on, and the
+# interpreters the tests start (the CLI, the app's build processes), use it.
+PYCACHE: str | None = None
+if sys.flags.dont_write_bytecode and not sys.pycache_prefix:
+    PYCACHE = str(Path(tempfile.gettempdir()) / f"stimnav-test-pycache-{os.getuid()}")
+    sys.dont_write_bytecode = False
+    sys.pycache_prefix = PYCACHE
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    os.environ["PYTHONPYCACHEPREFIX"] = PYCACHE
+
 
 def reference(*parts: str) -> Path:
     """A file or folder of the shared reference data; a missing one fails the test (never a skip)."""

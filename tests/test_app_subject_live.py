@@ -130,6 +130,7 @@ def test_build_from_an_upload_becomes_the_live_subject_and_keeps_no_identifiers(
     assert app.subjects.mount is not None
 
 
+@pytest.mark.slow
 def test_a_failed_build_leaves_nothing_and_says_why(live):
     app = live
     # the app's upload area (checked empty below) exists whether or not a build ran before this one

@@ -175,6 +175,7 @@ def test_plan_cli_adds_skull_and_old_files_read(tmp_path):
     assert plan.version == 1 and all(p.skull is None for p in plan.poses)
 
 
+@pytest.mark.slow
 def test_plan_skull_entry_lowers_incidence(tmp_path):
     csv = tmp_path / "t.csv"
     csv.write_text("name,x,y,z\nm1,-37,-21,58\noccipital,10,-90,10\n")

@@ -59,6 +59,7 @@ def test_digitisation_model_puts_hair_on_the_vault_only():
         assert np.linalg.norm(d.landmarks_tracker[k] - p) < 1e-6
 
 
+@pytest.mark.slow
 def test_digitisation_model_errors_and_cap_have_the_stated_size():
     head = colin27()
     lpa, nasion, elec = [], [], []
@@ -132,6 +133,7 @@ def test_a_landmark_the_shape_disagrees_with_is_trusted_only_that_far():
     assert np.allclose(w[1:], [5.0, 5.0])
 
 
+@pytest.mark.slow
 def test_a_landmark_20_mm_off_is_named_and_the_nasion_only_alternative_registers():
     for head in (colin27(), ixi012()):
         for seed, name in ((70, "rpa"), (71, "lpa")):

@@ -299,6 +299,7 @@ def test_joint_fit_without_noise_recovers_the_truth_from_five_mm_five_deg_off():
     assert np.isnan(refine_on_surface(start, pts, skin).landmark_rms_after_mm)
 
 
+@pytest.mark.slow
 def test_joint_fit_beats_landmark_only_and_surface_only():
     """Nasion/LPA/RPA with FLE 2 mm plus 40 protocol points at 1 mm (both 3-D RMS), 12 trials.
 

@@ -8,6 +8,7 @@ from robots.models.registry import get_robot
 from robots.control.supervisor import StopReason
 
 
+@pytest.mark.slow
 def test_kim2016_fig9_open_vs_closed():
     out = X.kim2016_fig9(get_robot("kim2016"), repetitions=1, seed=0)
     o, c = out["summary"]["open-loop"], out["summary"]["closed-loop"]
@@ -63,6 +64,7 @@ def test_force_phases():
     assert out["j4_travel_in_IV_mm"] == pytest.approx(5.0, abs=0.5)  # J4 gave way to the head
 
 
+@pytest.mark.slow
 def test_repeatability_small_grid():
     poses, _ = X.sphere_targets(3)
     out = X.zorn2012_repeatability(get_robot("zorn2012"), poses, rounds=3, seed=0)

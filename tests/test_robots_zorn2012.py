@@ -200,6 +200,7 @@ def test_null_space_resolution_is_a_limit_cost_optimum_on_the_self_motion(robot)
             assert H <= robot.limit_cost(fixed.q) + 1e-9 or res.q[2] in (robot.lower[2], robot.upper[2])
 
 
+@pytest.mark.slow
 def test_treatment_area_reachability(robot):
     """Coil poses over the upper head (elevation >= 0 deg from the head centre): all are
     reachable once J3 may vary; one J3 per plan (the prototype) covers most of the cap."""

@@ -92,6 +92,7 @@ def _psychometric(t_true, seed):
     return lambda i: bool(rng.random() < ndtr((i - t_true) / (0.07 * t_true)))
 
 
+@pytest.mark.slow
 def test_ml_pest_finds_a_known_threshold_in_20_pulses_better_than_5_of_10():
     pe, rf, rfn = [], [], []
     for seed in range(60):

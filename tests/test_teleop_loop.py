@@ -20,6 +20,7 @@ def wrist():
     return Najafi2009()
 
 
+@pytest.mark.slow
 def test_tracking_follows_the_master(wrist):
     run = run_simulated("sinusoid", TeleopConfig(), wrist=wrist)
     m = run.metrics()
