@@ -113,6 +113,7 @@ def test_100_convexity_targets_on_the_head(head):
     )
 
 
+@pytest.mark.slow
 def test_gap_lifts_the_coil_along_its_normal(head):
     subject, surf = head
     t = convexity_targets(subject, 10, seed=5)

@@ -18,6 +18,19 @@ def colin():
     return load_subject("colin27")
 
 
+@pytest.fixture(scope="module")
+def builtin(colin):
+    """A built-in subject by name, loaded once for the module (the tests only read them)."""
+    loaded = {"colin27": colin}
+
+    def get(name: str):
+        if name not in loaded:
+            loaded[name] = load_subject(name)
+        return loaded[name]
+
+    return get
+
+
 def _moved_subject(tmp_path, mni_from_image: np.ndarray):
     """Colin 27 rigidly moved and scaled out of MNI space: its meshes and landmarks carried by
     image_from_mni, and the manifest saying mni_from_image, so MNI -> image is known exactly."""
@@ -48,14 +61,15 @@ def _similarity(angle_deg=20.0, scale=1.08, t=(12.0, -30.0, 25.0)) -> np.ndarray
     return M
 
 
-def test_mni_round_trip_on_builtin_heads(colin):
-    for s in (colin, load_subject("fsaverage")):
+def test_mni_round_trip_on_builtin_heads(colin, builtin):
+    for s in (colin, builtin("fsaverage")):
         m = np.array([-38.0, 44.0, 26.0])
         t = nt.mni_target(s, m)
         assert np.allclose(s.image_to_mni(t.image_mm), m, atol=1e-9)
         assert np.allclose(t.image_mm, m)  # both are in MNI space
 
 
+@pytest.mark.slow
 def test_mni_goes_through_the_subjects_mapping(tmp_path, colin):
     M = _similarity()
     moved = _moved_subject(tmp_path, M)
@@ -111,6 +125,7 @@ def test_beam_formula_matches_a_sphere_10_20():
     assert polar * R / ni == pytest.approx(nt.BEAM_Y_PER_MEAN, abs=0.003)
 
 
+@pytest.mark.slow
 def test_beam_f3_on_a_sphere_is_near_the_10_10_f3(tmp_path):
     m, lm = _sphere()
     folder = tmp_path / "sphere"
@@ -130,8 +145,8 @@ def test_beam_f3_on_a_sphere_is_near_the_10_10_f3(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["colin27", "fsaverage"])
-def test_beam_f3_within_a_centimetre_of_the_10_10_f3(name):
-    s = load_subject(name)
+def test_beam_f3_within_a_centimetre_of_the_10_10_f3(name, builtin):
+    s = builtin(name)
     b = nt.beam_f3(s)
     m = b.extra["measurements"]
     assert 300 < m["nasion_inion_mm"] < 420 and 300 < m["tragus_tragus_mm"] < 420 and 520 < m["circumference_mm"] < 650
@@ -244,10 +259,10 @@ def test_the_scanner_dicom_head_measures_like_an_adult(built):
     assert built.warnings("trio") == []
 
 
-def test_a_nasion_on_the_nose_tip_is_warned_about():
+def test_a_nasion_on_the_nose_tip_is_warned_about(builtin):
     """Landmarks no adult head has are named: Colin 27's nasion moved down onto the nose (as an
     under-rotated registration of a pitched head puts it) makes nasion-inion too long."""
-    s = load_subject("colin27")
+    s = builtin("colin27")
     assert nt.landmark_warnings(s) == []
     lm = dict(s.manifest.landmarks)
     skin = s.skin

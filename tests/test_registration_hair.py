@@ -161,6 +161,7 @@ def test_a_landmark_20_mm_off_is_named_and_the_nasion_only_alternative_registers
             assert shape_only.landmarks_used == () and rms(tre(truth, shape_only.refinement.refined, head.brain)) < 2.0
 
 
+@pytest.mark.slow
 def test_a_wrong_subject_is_refused():
     colin, other = colin27(), ixi012()
     truth, d, _, touched = trial(other, DigitisationModel(hair_mm=1.5), 80)
@@ -209,6 +210,7 @@ def test_regions_and_balance():
     assert BARE == 0
 
 
+@pytest.mark.slow
 def test_ixi_landmarks_sit_where_a_head_has_them():
     """The documented landmark placement on a real head: nasion on the midline in front, ears
     to either side, inion at the back; all on the skin."""
