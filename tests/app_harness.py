@@ -56,13 +56,19 @@ def start_app(tmp_dir: Path, **kw):
     return StimnavApp(AppConfig(port=0, session_dir=tmp_dir / "session", **kw))
 
 
+def running_app(tmp_path_factory, name: str, **kw):
+    """A module's app, for a fixture to `yield from`: started in a fresh folder, stopped after
+    the module's tests, and no bug papered over meanwhile (no internal errors)."""
+    a = start_app(tmp_path_factory.mktemp(name), **kw)
+    yield a
+    a.stop()
+    assert a.internal_errors == [], a.internal_errors
+
+
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     # Robot runs at 3x real time: a closed loop (~7 simulated seconds) takes ~2.5 s here.
-    a = start_app(tmp_path_factory.mktemp("app"), sim_speed=3.0)
-    yield a
-    a.stop()
-    assert a.internal_errors == [], a.internal_errors  # no bug was papered over during the tests
+    yield from running_app(tmp_path_factory, "app", sim_speed=3.0)
 
 
 def open_page(browser, app, n_expected: int, record_ws: bool = False):

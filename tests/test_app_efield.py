@@ -14,16 +14,13 @@ from planning.efield import efield_at
 from planning.efield_plan import subject_sphere
 from planning.scalp import surface_of
 from tests.app_harness import *  # noqa: F401,F403
-from tests.app_harness import open_page, shot, start_app, wait_scene_node
+from tests.app_harness import open_page, running_app, shot, wait_scene_node
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     """A coil session (the E-field view is for coils)."""
-    a = start_app(tmp_path_factory.mktemp("efield"), tool="coil")
-    yield a
-    a.stop()
-    assert a.internal_errors == [], a.internal_errors
+    yield from running_app(tmp_path_factory, "efield", tool="coil")
 
 
 def _pose(app, target, angle=-45.0):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from planning.formats import read_file
-from tests.app_harness import browser, open_page, select_option, start_app, upload, wait_notification  # noqa: F401
+from tests.app_harness import browser, open_page, running_app, select_option, upload, wait_notification  # noqa: F401
 from tests.conftest import reference
 
 pytestmark = pytest.mark.browser
@@ -15,10 +15,7 @@ pytestmark = pytest.mark.browser
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    a = start_app(tmp_path_factory.mktemp("formats"), tool="coil")  # navigators' files hold coil poses
-    yield a
-    a.stop()
-    assert a.internal_errors == [], a.internal_errors
+    yield from running_app(tmp_path_factory, "formats", tool="coil")  # navigators' files hold coil poses
 
 
 def test_import_localite_and_download_brainsight(app, browser):

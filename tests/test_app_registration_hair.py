@@ -7,15 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.server import AppConfig, StimnavApp
+from tests.app_harness import running_app
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    a = StimnavApp(AppConfig(port=0, session_dir=tmp_path_factory.mktemp("hair") / "session"))
-    yield a
-    a.stop()
-    assert a.internal_errors == [], a.internal_errors
+    yield from running_app(tmp_path_factory, "hair")
 
 
 def true_error_mm(app) -> float:

@@ -11,14 +11,12 @@ import pytest
 
 from app.server import AppConfig, StimnavApp
 from app.uploads import UploadError
+from tests.app_harness import running_app
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    a = StimnavApp(AppConfig(port=0, session_dir=tmp_path_factory.mktemp("wf") / "session"))
-    yield a
-    a.stop()
-    assert a.internal_errors == [], a.internal_errors
+    yield from running_app(tmp_path_factory, "wf")
 
 
 def test_registration_recovers_the_true_head_pose(app):
@@ -110,17 +108,22 @@ def test_plan_for_another_subject_or_too_big_is_refused(app):
         app.plan.load_upload("p.json", b" " * int(app.config.max_plan_mb * 1e6 + 10))
 
 
+def _registered_with_a_plan(a) -> None:
+    """Every landmark touched, the registration fitted, one cortex target planned."""
+    for name in a.subject.landmarks:
+        a.registration.acquire(name)
+    a.registration.fit()
+    a.session.add_target([-40.0, -20.0, 60.0], "cortex")
+    a.plan.build()
+
+
 @pytest.mark.slow
 def test_restart_resumes_targets_registration_and_plan(tmp_path):
     from app.session import SessionError
 
     a = StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s"))
     try:
-        for name in a.subject.landmarks:
-            a.registration.acquire(name)
-        a.registration.fit()
-        a.session.add_target([-40.0, -20.0, 60.0], "cortex")
-        a.plan.build()
+        _registered_with_a_plan(a)
         st = a.session.state.model_copy(deep=True)
         with pytest.raises(SessionError, match="another stimnav"):
             StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s"))
@@ -233,11 +236,7 @@ def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
 def test_switching_robot_keeps_the_tool_and_redoes_reach(tmp_path):
     a = StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s"))
     try:
-        for name in a.subject.landmarks:
-            a.registration.acquire(name)
-        a.registration.fit()
-        a.session.add_target([-40.0, -20.0, 60.0], "cortex")
-        a.plan.build()
+        _registered_with_a_plan(a)
         assert a.plan.plan.poses[0].reach.robot == "kim2016"
         with pytest.raises(ValueError, match="carries a coil"):
             a.robot.choose("zorn2012")

@@ -17,19 +17,14 @@ from registration.tre import (
     tre_factor,
     worst_tre_within,
 )
-
-
-def shell(rng, n):
-    d = rng.normal(size=(n, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return d * [75, 95, 85]
+from tests.test_registration_points import head_landmarks
 
 
 @pytest.mark.parametrize("seed", range(12))
 def test_predicted_tre_matches_monte_carlo_within_10_percent(seed):
     rng = np.random.default_rng(seed)
     n = int(rng.integers(3, 11))
-    fid = shell(rng, n)
+    fid = head_landmarks(rng, n)
     targets = rng.normal(size=(6, 3)) * 40 + [0, 0, 40]  # cortex-like points inside the head
     fle = rng.uniform(0.5, 3.0)
     pred = predicted_tre(fid, targets, fle)
@@ -39,7 +34,7 @@ def test_predicted_tre_matches_monte_carlo_within_10_percent(seed):
 
 def test_tre_at_centroid_is_fle_over_sqrt_n_and_grows_off_axis():
     rng = np.random.default_rng(1)
-    fid = shell(rng, 5)
+    fid = head_landmarks(rng, 5)
     c = fid.mean(axis=0)
     assert predicted_tre(fid, c, 2.0) == pytest.approx(2.0 / np.sqrt(5))
     far = predicted_tre(fid, np.array([c + [0, 0, d] for d in (0, 50, 100, 200)]), 2.0)
@@ -59,7 +54,7 @@ def test_eq46_by_hand_for_a_planar_square():
 
 def test_worst_tre_within_is_the_max_over_the_sphere():
     rng = np.random.default_rng(2)
-    fid = shell(rng, 4)
+    fid = head_landmarks(rng, 4)
     c = fid.mean(axis=0)
     u = rng.normal(size=(20000, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
@@ -71,7 +66,7 @@ def test_worst_tre_within_is_the_max_over_the_sphere():
 def test_fle_from_fre_inverts_expected_fre():
     # <FRE^2> = (1 - 2/N) <FLE^2>: simulate FRE and recover the FLE
     rng = np.random.default_rng(3)
-    fid = shell(rng, 6)
+    fid = head_landmarks(rng, 6)
     fle = 2.0
     noisy = fid + rng.normal(scale=fle / np.sqrt(3), size=(20000,) + fid.shape)
     rot, t, _, _ = rigid_fit(np.broadcast_to(fid, noisy.shape), noisy)
@@ -83,7 +78,7 @@ def test_fle_from_fre_inverts_expected_fre():
 
 def test_registration_result_predicts_in_image_space():
     rng = np.random.default_rng(4)
-    img = shell(rng, 4)
+    img = head_landmarks(rng, 4)
     truth = frames.make_pose(frames.axis_angle([1, 2, 3], 0.7), [10, -40, 300])
     trk = frames.apply(frames.invert(truth), img)
     names = list("abcd")
@@ -96,7 +91,7 @@ def test_registration_result_predicts_in_image_space():
 
 
 def test_bad_fle():
-    fid = shell(np.random.default_rng(0), 4)
+    fid = head_landmarks(np.random.default_rng(0), 4)
     for bad in (0.0, -1.0, np.nan):
         with pytest.raises(ValueError, match="FLE"):
             predicted_tre(fid, fid[0], bad)

@@ -189,6 +189,18 @@ def test_ik_round_trip_1000_random_reachable_poses(robot):
     assert worst_q < 1e-10 and worst_T < 1e-10
 
 
+def finite_difference_jacobian(robot, q: np.ndarray, eps: float) -> np.ndarray:
+    """Central differences of fk: position rows, then the rotation's log (world frame)."""
+    Jn = np.zeros((6, len(q)))
+    for i in range(len(q)):
+        dq = np.zeros(len(q))
+        dq[i] = eps
+        Tp, Tm = robot.fk(q + dq), robot.fk(q - dq)
+        Jn[:3, i] = (Tp[:3, 3] - Tm[:3, 3]) / (2 * eps)
+        Jn[3:, i] = pin.log3(Tp[:3, :3] @ Tm[:3, :3].T) / (2 * eps)
+    return Jn
+
+
 def test_jacobian_matches_finite_differences(robot):
     rng = np.random.default_rng(RNG_SEED + 5)
     eps = 1e-6
@@ -196,14 +208,7 @@ def test_jacobian_matches_finite_differences(robot):
         q = random_q(robot, rng)
         J = robot.jacobian(q)
         assert J.shape == (6, 4)
-        Jn = np.zeros((6, 4))
-        for i in range(4):
-            dq = np.zeros(4)
-            dq[i] = eps
-            Tp, Tm = robot.fk(q + dq), robot.fk(q - dq)
-            Jn[:3, i] = (Tp[:3, 3] - Tm[:3, 3]) / (2 * eps)
-            Jn[3:, i] = pin.log3(Tp[:3, :3] @ Tm[:3, :3].T) / (2 * eps)
-        np.testing.assert_allclose(J, Jn, atol=1e-7)
+        np.testing.assert_allclose(J, finite_difference_jacobian(robot, q, eps), atol=1e-7)
 
 
 def test_unreachable_and_out_of_limit_requests_say_why(robot):

@@ -47,13 +47,19 @@ def test_table1_prints_like_the_paper():
         assert line in r.stdout
 
 
+def _m1_plan(tmp_path, tool: str, angle_deg: float):
+    """`stimnav plan` of one target at M1 on colin27 for `tool`; the plan file's path."""
+    t = tmp_path / "targets.csv"
+    t.write_text(f"name,x,y,z,angle_deg\nM1,-38,-20,58,{angle_deg:g}\n")
+    plan = tmp_path / "plan.json"
+    r = run_cli("plan", "--subject", "colin27", "--targets", t, "--tool", tool, "--out", plan)
+    assert r.returncode == 0, r.stderr
+    return plan
+
+
 @pytest.mark.slow
 def test_plan_file_closed_loop(tmp_path):
-    t = tmp_path / "targets.csv"
-    t.write_text("name,x,y,z,angle_deg\nM1,-38,-20,58,-45\n")
-    plan = tmp_path / "plan.json"
-    r = run_cli("plan", "--subject", "colin27", "--targets", t, "--tool", "coil", "--out", plan)
-    assert r.returncode == 0, r.stderr
+    plan = _m1_plan(tmp_path, "coil", angle_deg=-45)
     r = run_cli("simulate", "--robot", "zorn2012", "--plan", plan, "--strategy", "closed-loop", "--json")
     assert r.returncode == 0, r.stderr
     d = r.json()
@@ -65,11 +71,7 @@ def test_plan_file_closed_loop(tmp_path):
 
 @pytest.mark.slow
 def test_transducer_plan_on_kim_and_najafi(tmp_path):
-    t = tmp_path / "targets.csv"
-    t.write_text("name,x,y,z,angle_deg\nM1,-38,-20,58,0\n")
-    plan = tmp_path / "plan.json"
-    r = run_cli("plan", "--subject", "colin27", "--targets", t, "--tool", "transducer", "--out", plan)
-    assert r.returncode == 0, r.stderr
+    plan = _m1_plan(tmp_path, "transducer", angle_deg=0)
     r = run_cli("simulate", "--robot", "kim2016", "--plan", plan, "--json")
     assert r.returncode == 0, r.stderr
     s = r.json()["summary"]["closed-loop"]

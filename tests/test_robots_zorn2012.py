@@ -12,6 +12,7 @@ import pytest
 from robots.models.base import IKStatus, pose_from_point_axis
 from registration.frames import ry, rz
 from robots.models.zorn2012 import Zorn2012, _R_WRIST0
+from tests.test_robots_najafi2009 import finite_difference_jacobian
 
 RNG_SEED = 20120601
 
@@ -247,14 +248,7 @@ def test_jacobian_matches_finite_differences(robot):
         q = np.clip(q, robot.lower + 2 * eps, robot.upper - 2 * eps)
         J = robot.jacobian(q)
         assert J.shape == (6, 7)
-        Jn = np.zeros((6, 7))
-        for i in range(7):
-            dq = np.zeros(7)
-            dq[i] = eps
-            Tp, Tm = robot.fk(q + dq), robot.fk(q - dq)
-            Jn[:3, i] = (Tp[:3, 3] - Tm[:3, 3]) / (2 * eps)
-            Jn[3:, i] = pin.log3(Tp[:3, :3] @ Tm[:3, :3].T) / (2 * eps)
-        np.testing.assert_allclose(J, Jn, atol=1e-6 * max(1.0, np.abs(J).max()))
+        np.testing.assert_allclose(J, finite_difference_jacobian(robot, q, eps), atol=1e-6 * max(1.0, np.abs(J).max()))
 
 
 def test_unreachable_requests_say_why(robot):

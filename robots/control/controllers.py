@@ -384,6 +384,18 @@ def solve_ik(robot, T: np.ndarray, near: np.ndarray, margin: float = 0.03):
     return max(sols, key=room_left), ""
 
 
+def ik_at_target(ctx: ControlContext, image_from_target: np.ndarray):
+    """The target in the robot frame (from the head frames) and the nominal IK there
+    (generator). Returns (robot_from_target, q, None), or a failed MoveResult last saying why."""
+    T = yield from target_in_robot(ctx, image_from_target)
+    if T is None:
+        return None, None, MoveResult(False, message="no head frames: the target cannot be placed")
+    q, msg = solve_ik(ctx.robot, T, ctx.q_cmd)
+    if q is None:
+        return T, None, MoveResult(False, message=msg)
+    return T, q, None
+
+
 def open_loop(ctx: ControlContext, image_from_target: np.ndarray, cfg: MoveConfig | None = None,
               correction=None, approach_axis: int | None = None):
     """IK on the nominal model and a smooth joint move (generator; returns MoveResult).
@@ -392,12 +404,9 @@ def open_loop(ctx: ControlContext, image_from_target: np.ndarray, cfg: MoveConfi
     `approach_axis`: for a contact robot, that joint stays `clearance_mm` short of the
     IK value (the caller then approaches with the force loop)."""
     cfg = cfg or MoveConfig()
-    T = yield from target_in_robot(ctx, image_from_target)
-    if T is None:
-        return MoveResult(False, message="no head frames: the target cannot be placed")
-    q, msg = solve_ik(ctx.robot, T, ctx.q_cmd)
-    if q is None:
-        return MoveResult(False, message=msg)
+    T, q, failed = yield from ik_at_target(ctx, image_from_target)
+    if failed is not None:
+        return failed
     if correction is not None:
         q = q + (correction(T) if callable(correction) else correction)
     goal = q.copy()
@@ -587,12 +596,9 @@ def identify_correction(ctx: ControlContext, image_from_target: np.ndarray, cfg:
                         space: TaskSpace | None = None):
     """Closed loop at a target without contact (the approach joint position-controlled);
     stores q_closed - q_ik (generator; returns MoveResult)."""
-    T = yield from target_in_robot(ctx, image_from_target)
-    if T is None:
-        return MoveResult(False, message="no head frames")
-    q_ik, msg = solve_ik(ctx.robot, T, ctx.q_cmd)
-    if q_ik is None:
-        return MoveResult(False, message=msg)
+    T, q_ik, failed = yield from ik_at_target(ctx, image_from_target)
+    if failed is not None:
+        return failed
     res = yield from closed_loop(ctx, image_from_target, cfg, space)
     if res.ok and res.q_goal is not None:
         table.add(T, res.q_goal - q_ik)
