@@ -5,17 +5,14 @@ from __future__ import annotations
 
 import pytest
 
-from tests.app_harness import browser, open_page, shot, start_app, wait_notification, wait_scene_node  # noqa: F401
+from tests.app_harness import browser, open_page, running_app, shot, wait_notification, wait_scene_node  # noqa: F401
 
 pytestmark = pytest.mark.browser
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    a = start_app(tmp_path_factory.mktemp("stimulation"), tool="coil")
-    yield a
-    a.stop()
-    assert a.internal_errors == [], a.internal_errors
+    yield from running_app(tmp_path_factory, "stimulation", tool="coil")
 
 
 def test_threshold_hunt_samples_and_heat_map(app, browser):

@@ -14,17 +14,14 @@ from viser import GuiEvent
 from viser._scene_handles import TransformControlsEvent
 
 from app.panels.teleop import TeleopPanel
-from tests.app_harness import browser, open_page, shot, start_app, wait_notification  # noqa: F401
+from tests.app_harness import browser, open_page, running_app, shot, wait_notification  # noqa: F401
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    a = start_app(tmp_path_factory.mktemp("teleop-app"), robot="najafi2009")
-    yield a
-    a.stop()
-    assert a.internal_errors == [], a.internal_errors
+    yield from running_app(tmp_path_factory, "teleop-app", robot="najafi2009")
 
 
 def _panel(ui) -> TeleopPanel:
