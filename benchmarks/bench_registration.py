@@ -18,6 +18,7 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._timing import per_call  # noqa: E402
 from planning.subject import load_subject  # noqa: E402
 from registration import frames  # noqa: E402
 from registration.points import fit_points  # noqa: E402
@@ -25,26 +26,6 @@ from registration.skin_index import SkinIndex, skin_index  # noqa: E402
 from registration.surface import refine_on_surface  # noqa: E402
 from registration.svd_fit import rigid_fit  # noqa: E402
 from registration.tre import predicted_tre  # noqa: E402
-
-
-def per_call(fn, min_time: float = 0.5) -> float:
-    """Best-of-5 mean seconds per call."""
-    fn()
-    n = 1
-    while True:
-        t = time.perf_counter()
-        for _ in range(n):
-            fn()
-        if time.perf_counter() - t > min_time / 5:
-            break
-        n *= 2
-    best = float("inf")
-    for _ in range(5):
-        t = time.perf_counter()
-        for _ in range(n):
-            fn()
-        best = min(best, (time.perf_counter() - t) / n)
-    return best
 
 
 def main() -> None:
@@ -82,7 +63,7 @@ def main() -> None:
     rot = frames.axis_angle([0.3, 1, -0.2], np.radians(5))
     start = frames.make_pose(rot, c - rot @ c + [3, -4, 0]) @ truth  # 5 mm / 5 deg off
     res = refine_on_surface(start, pts, skin)
-    t_icp = per_call(lambda: refine_on_surface(start, pts, skin), min_time=2.0)
+    t_icp = per_call(lambda: refine_on_surface(start, pts, skin), min_time_s=2.0)
     print(f"\nICP, 200 points, start 5 mm / 5 deg off ({res.iterations} iterations)")
     print(f"  surface.refine_on_surface (index cached)  {t_icp * 1e3:8.2f} ms")
     print(f"  per iteration                             {t_icp / res.iterations * 1e3:8.2f} ms")
