@@ -102,10 +102,18 @@ class _Zygote:
         proc = self._start()
         out, err = self.dir / "stdout", self.dir / "stderr"
         req = {"argv": args, "cwd": str(cwd), "env": _cli_env(), "out": str(out), "err": str(err)}
-        proc.stdin.write(json.dumps(req) + "\n")
-        proc.stdin.flush()
-        pid = self._reply(proc, None)["pid"]
-        done = self._reply(proc, timeout)
+        pid = None
+        try:
+            proc.stdin.write(json.dumps(req) + "\n")
+            proc.stdin.flush()
+            pid = self._reply(proc, None)["pid"]
+            done = self._reply(proc, timeout)
+        except BaseException:  # interrupted (a test's timeout, ^C): end the run and the zygote
+            if pid is not None:
+                os.kill(pid, signal.SIGKILL)
+            proc.kill()
+            proc.wait()
+            raise
         if not done:  # as subprocess.run does: kill the run, then raise
             os.kill(pid, signal.SIGKILL)
             self._reply(proc, None)
