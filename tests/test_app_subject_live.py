@@ -81,6 +81,7 @@ def _wait_build(app, timeout=240.0):
     return app.subjects.status
 
 
+@pytest.mark.slow
 def test_build_from_an_upload_becomes_the_live_subject_and_keeps_no_identifiers(live):
     app = live
     home = app.session.folder
@@ -129,8 +130,11 @@ def test_build_from_an_upload_becomes_the_live_subject_and_keeps_no_identifiers(
     assert app.subjects.mount is not None
 
 
+@pytest.mark.slow
 def test_a_failed_build_leaves_nothing_and_says_why(live):
     app = live
+    # the app's upload area (checked empty below) exists whether or not a build ran before this one
+    (app.subjects.home / "uploads").mkdir(parents=True, exist_ok=True)
     before = sorted(str(p) for p in app.session.folder.parent.parent.rglob("*") if p.name != "record.jsonl")
     app.subjects.start_build("scan.zip", _zip({"a.dcm": b"not dicom"}), "bad1")
     st = _wait_build(app)
@@ -200,6 +204,7 @@ def test_loopback_needs_no_token(live):
     assert code == 200 and len(body) > 100_000
 
 
+@pytest.mark.slow
 def test_serve_with_a_token_prints_it_and_gates_the_page(tmp_path):
     import os
     import subprocess

@@ -59,6 +59,7 @@ def test_digitisation_model_puts_hair_on_the_vault_only():
         assert np.linalg.norm(d.landmarks_tracker[k] - p) < 1e-6
 
 
+@pytest.mark.slow
 def test_digitisation_model_errors_and_cap_have_the_stated_size():
     head = colin27()
     lpa, nasion, elec = [], [], []
@@ -77,6 +78,7 @@ def test_digitisation_model_errors_and_cap_have_the_stated_size():
     assert len(e) >= 8 * 25 and np.median(skin_index(head.skin).signed_distance(e)) == pytest.approx(6.0, abs=0.5)
 
 
+@pytest.mark.slow
 def test_refinement_holds_at_3_mm_of_hair_and_reports_the_lift():
     """Colin27 and IXI012, 3 trials each at 3 mm of hair: refined RMS <= 2 mm, max <= 3 mm,
     better than the landmarks and than plain ICP in every trial; the lift within 1 mm."""
@@ -131,6 +133,7 @@ def test_a_landmark_the_shape_disagrees_with_is_trusted_only_that_far():
     assert np.allclose(w[1:], [5.0, 5.0])
 
 
+@pytest.mark.slow
 def test_a_landmark_20_mm_off_is_named_and_the_nasion_only_alternative_registers():
     for head in (colin27(), ixi012()):
         for seed, name in ((70, "rpa"), (71, "lpa")):
@@ -158,6 +161,7 @@ def test_a_landmark_20_mm_off_is_named_and_the_nasion_only_alternative_registers
             assert shape_only.landmarks_used == () and rms(tre(truth, shape_only.refinement.refined, head.brain)) < 2.0
 
 
+@pytest.mark.slow
 def test_a_wrong_subject_is_refused():
     colin, other = colin27(), ixi012()
     truth, d, _, touched = trial(other, DigitisationModel(hair_mm=1.5), 80)
@@ -206,6 +210,7 @@ def test_regions_and_balance():
     assert BARE == 0
 
 
+@pytest.mark.slow
 def test_ixi_landmarks_sit_where_a_head_has_them():
     """The documented landmark placement on a real head: nasion on the midline in front, ears
     to either side, inion at the back; all on the skin."""

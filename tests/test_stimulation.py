@@ -92,6 +92,7 @@ def _psychometric(t_true, seed):
     return lambda i: bool(rng.random() < ndtr((i - t_true) / (0.07 * t_true)))
 
 
+@pytest.mark.slow
 def test_ml_pest_finds_a_known_threshold_in_20_pulses_better_than_5_of_10():
     pe, rf, rfn = [], [], []
     for seed in range(60):
@@ -128,6 +129,7 @@ def test_hotspot_search_finds_a_known_peak_and_orientation():
     assert np.median(aerrs) < 8.0, aerrs
 
 
+@pytest.mark.slow
 def test_map_centre_of_gravity_and_area_on_a_known_map():
     g = np.arange(-20.0, 20.1, 1.0)
     uu, vv = np.meshgrid(g, g)
@@ -142,6 +144,7 @@ def test_map_centre_of_gravity_and_area_on_a_known_map():
         mapping.centre_of_gravity(pts, np.zeros(len(pts)))
 
 
+@pytest.mark.slow
 def test_lsl_emg_and_trigger_markers_over_a_loopback_outlet(tmp_path):
     import pylsl
 
