@@ -153,6 +153,40 @@ def assert_one_line_error(r: CliResult, *words: str) -> None:
         assert w.lower() in lines[0].lower(), (w, lines[0])
 
 
+@pytest.fixture(scope="session")
+def trio_dicom_zip(tmp_path_factory) -> Path:
+    """The Siemens MPRAGE series zipped as a scanner export is (one folder inside, slices in file order)."""
+    import zipfile
+
+    z = tmp_path_factory.mktemp("zip") / "mprage.zip"
+    with zipfile.ZipFile(z, "w", zipfile.ZIP_DEFLATED) as zf:
+        for f in sorted(reference("real_heads", "trio_mprage_dicom").iterdir()):
+            zf.write(f, f"export/{f.name}")
+    return z
+
+
+@pytest.fixture(scope="session")
+def real_head_builds(tmp_path_factory, trio_dicom_zip):
+    """Each real head of the reference data built once a test run, as a user builds it
+    (`stimnav subject build INPUT --out DIR --json`): name ("IXI012-HH-1211", "IXI015-HH-1258",
+    "dicom": the Trio zip) -> (the CLI's JSON, the Subject). Shared: a build takes ~30-50 s."""
+    from planning.subject import load_subject
+
+    inputs = {n: reference("real_heads", "ixi", f"{n}_T1.nii.gz") for n in ("IXI012-HH-1211", "IXI015-HH-1258")}
+    inputs["dicom"] = trio_dicom_zip
+    root = tmp_path_factory.mktemp("heads")
+    cache: dict = {}
+
+    def get(name: str):
+        if name not in cache:
+            r = run_cli("subject", "build", inputs[name], "--out", root / name, "--json", timeout=900)
+            assert r.returncode == 0, r.stderr
+            cache[name] = (r.json(), load_subject(root / name))
+        return cache[name]
+
+    return get
+
+
 @pytest.fixture
 def cli():
     return run_cli

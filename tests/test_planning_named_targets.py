@@ -188,31 +188,19 @@ def test_targets_csv_is_read_by_the_planner(tmp_path, colin):
     validate_targets(back, colin.skin)
 
 
-REAL_HEADS = {
-    "IXI012": ("real_heads", "ixi", "IXI012-HH-1211_T1.nii.gz"),
-    "IXI015": ("real_heads", "ixi", "IXI015-HH-1258_T1.nii.gz"),
-    "trio": ("real_heads", "trio_mprage_dicom"),
-}
+REAL_HEADS = {"IXI012": "IXI012-HH-1211", "IXI015": "IXI015-HH-1258", "trio": "dicom"}  # names in tests/conftest.py
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    """Each real head built once per module by the participant pipeline (`build_subject`: the
-    ANTs warp of Colin 27, its own brain, landmarks found on its own skin): name -> Subject."""
-    from planning.subject_build import build_subject
-    from tests.conftest import reference
-
-    cache: dict = {}
+@pytest.fixture
+def built(real_head_builds):
+    """Each real head built by the participant pipeline as a user runs it (`stimnav subject build`:
+    the ANTs warp of Colin 27, its own brain, landmarks found on its own skin), once a test run
+    (tests/conftest.py): name -> Subject; `built.warnings(name)`: what the build warned."""
 
     def get(name: str):
-        if name not in cache:
-            out = tmp_path_factory.mktemp(name) / name
-            r = build_subject(reference(*REAL_HEADS[name]), out, name=name)
-            cache[name] = r.subject
-            cache[name, "warnings"] = r.warnings
-        return cache[name]
+        return real_head_builds(REAL_HEADS[name])[1]
 
-    get.warnings = lambda name: (get(name), cache[name, "warnings"])[1]
+    get.warnings = lambda name: real_head_builds(REAL_HEADS[name])[0]["warnings"]
     return get
 
 

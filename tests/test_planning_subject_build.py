@@ -47,29 +47,15 @@ def _build(input_path, out: Path, *extra) -> dict:
     return r.json()
 
 
-@pytest.fixture(scope="module")
-def dicom_zip(tmp_path_factory) -> Path:
-    z = tmp_path_factory.mktemp("zip") / "mprage.zip"
-    with zipfile.ZipFile(z, "w", zipfile.ZIP_DEFLATED) as zf:
-        for f in sorted(DICOM.iterdir()):
-            zf.write(f, f"export/{f.name}")
-    return z
+@pytest.fixture
+def dicom_zip(trio_dicom_zip) -> Path:
+    return trio_dicom_zip
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory, dicom_zip):
-    """Each real head built once: name -> (CLI json, subject)."""
-    root = tmp_path_factory.mktemp("heads")
-    cache: dict = {}
-
-    def get(name: str):
-        if name not in cache:
-            src = dicom_zip if name == "dicom" else IXI[name]
-            d = _build(src, root / name)
-            cache[name] = (d, load_subject(root / name))
-        return cache[name]
-
-    return get
+@pytest.fixture
+def built(real_head_builds):
+    """Each real head built once a test run (tests/conftest.py): name -> (CLI json, subject)."""
+    return real_head_builds
 
 
 @pytest.fixture(scope="module")
