@@ -66,15 +66,6 @@ def _start_rotations() -> list[np.ndarray]:
     return out
 
 
-def turn(axis: int, deg: float) -> np.ndarray:
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    i, j = [k for k in range(3) if k != axis]
-    r = np.eye(3)
-    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
-    return r
-
-
 def _icp_planes(src, dst, normals, tree, rot, t, iterations, s=1.0):
     """Trimmed point-to-plane ICP with one scale (Chen & Medioni 1992, linearised; the scale as a
     seventh unknown): it slides along a round head's surface, where point-to-point ICP crawls."""
@@ -106,6 +97,7 @@ def _rodrigues(w: np.ndarray) -> np.ndarray:
 
 
 def turn(axis: int, deg: float) -> np.ndarray:
+    """3x3 rotation by `deg` about image axis `axis` (0 x, 1 y, 2 z)."""
     a = np.radians(deg)
     c, s = np.cos(a), np.sin(a)
     i, j = [k for k in range(3) if k != axis]

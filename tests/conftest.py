@@ -153,6 +153,28 @@ def assert_one_line_error(r: CliResult, *words: str) -> None:
         assert w.lower() in lines[0].lower(), (w, lines[0])
 
 
+def trio_with_a_second_series() -> dict[str, bytes]:
+    """The Trio series under a/ and a short second series (its first 20 slices, a new series UID,
+    number 99, "second") under b/: a scanner export holding two series. Relative path -> bytes."""
+    import io
+
+    import pydicom
+
+    files = {}
+    src = sorted(reference("real_heads", "trio_mprage_dicom").glob("*.dcm"))
+    for p in src:
+        files[f"a/{p.name}"] = p.read_bytes()
+    for p in src[:20]:
+        ds = pydicom.dcmread(str(p))
+        ds.SeriesInstanceUID = ds.SeriesInstanceUID + ".9"
+        ds.SeriesNumber = 99
+        ds.SeriesDescription = "second"
+        b = io.BytesIO()
+        ds.save_as(b)
+        files[f"b/{p.name}"] = b.getvalue()
+    return files
+
+
 @pytest.fixture(scope="session")
 def trio_dicom_zip(tmp_path_factory) -> Path:
     """The Siemens MPRAGE series zipped as a scanner export is (one folder inside, slices in file order)."""

@@ -5,7 +5,6 @@ folder left as it was."""
 
 from __future__ import annotations
 
-import io
 import shutil
 import time
 
@@ -13,7 +12,7 @@ import numpy as np
 import pytest
 
 from app.uploads import UploadError
-from tests.conftest import reference
+from tests.conftest import reference, trio_with_a_second_series
 
 TRIO = ("real_heads", "trio_mprage_dicom")
 # Header identity of the Trio series (patient name, birth date, institution) and its folder's name.
@@ -22,12 +21,9 @@ IDS = ("Rorden", "Upgrade Test", "Upgrade^Test", "19701112", "GSU/GT CABI", "tri
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    from tests.app_harness import start_app
+    from tests.app_harness import running_app
 
-    a = start_app(tmp_path_factory.mktemp("folder"))
-    yield a
-    a.stop()
-    assert a.internal_errors == [], a.internal_errors
+    yield from running_app(tmp_path_factory, "folder")
 
 
 def _snapshot(app):
@@ -89,23 +85,11 @@ def test_bad_folders_get_one_line_and_nothing_is_written(live, tmp_path):
 
 
 def test_a_folder_with_two_series_asks_which_and_cancel_keeps_the_users_folder(live, tmp_path):
-    import pydicom
-
     app = live
     folder = tmp_path / "Rorden_two_series"
-    (folder / "a").mkdir(parents=True)
-    (folder / "b").mkdir()
-    src = sorted(reference(*TRIO).glob("*.dcm"))
-    for p in src:
-        shutil.copyfile(p, folder / "a" / p.name)
-    for p in src[:20]:  # a short second series in the same folder
-        ds = pydicom.dcmread(str(p))
-        ds.SeriesInstanceUID = ds.SeriesInstanceUID + ".9"
-        ds.SeriesNumber = 99
-        ds.SeriesDescription = "second"
-        b = io.BytesIO()
-        ds.save_as(b)
-        (folder / "b" / p.name).write_bytes(b.getvalue())
+    for rel, data in trio_with_a_second_series().items():
+        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+        (folder / rel).write_bytes(data)
     tree = _tree(folder)
     app.subjects.start_folder_build(f"  '{folder}'  ", "two")  # pasted with quotes and spaces
     st = _wait(app, 120)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.app_harness import browser, open_page, shot, start_app  # noqa: F401
+from tests.app_harness import browser, open_page, running_app, shot  # noqa: F401
 from tests.conftest import reference
 
 pytestmark = pytest.mark.browser
@@ -18,10 +18,7 @@ BAR_JS = "() => { const e = document.querySelector('[role=progressbar]'); return
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    a = start_app(tmp_path_factory.mktemp("folder_app"))
-    yield a
-    a.stop()
-    assert a.internal_errors == [], a.internal_errors
+    yield from running_app(tmp_path_factory, "folder_app")
 
 
 def _text_field(page, label: str):

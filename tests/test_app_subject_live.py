@@ -16,7 +16,7 @@ import pytest
 from app.access import COOKIE, is_loopback
 from app.subject_ctl import extract_zip, upload_kind
 from app.uploads import UploadError
-from tests.conftest import reference
+from tests.conftest import reference, trio_with_a_second_series
 
 IXI = ("real_heads", "ixi", "IXI012-HH-1211_T1.nii.gz")
 
@@ -65,12 +65,9 @@ def test_loopback_hosts():
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    from tests.app_harness import start_app
+    from tests.app_harness import running_app
 
-    a = start_app(tmp_path_factory.mktemp("live"))
-    yield a
-    a.stop()
-    assert a.internal_errors == [], a.internal_errors
+    yield from running_app(tmp_path_factory, "live")
 
 
 def _wait_build(app, timeout=240.0):
@@ -236,20 +233,7 @@ def test_serve_with_a_token_prints_it_and_gates_the_page(tmp_path):
 
 @pytest.mark.slow
 def test_a_zip_with_two_series_asks_which_and_builds_the_chosen_one(live, tmp_path):
-    import pydicom
-
-    files = {}
-    src = sorted(reference("real_heads", "trio_mprage_dicom").glob("*.dcm"))
-    for p in src:
-        files[f"a/{p.name}"] = p.read_bytes()
-    for p in src[:20]:  # a short second series (a localiser-like stack) in the same zip
-        ds = pydicom.dcmread(str(p))
-        ds.SeriesInstanceUID = ds.SeriesInstanceUID + ".9"
-        ds.SeriesNumber = 99
-        ds.SeriesDescription = "second"
-        b = io.BytesIO()
-        ds.save_as(b)
-        files[f"b/{p.name}"] = b.getvalue()
+    files = trio_with_a_second_series()  # a short second series (a localiser-like stack) in the same zip
     app = live
     app.subjects.start_build("two.zip", _zip(files), "p03")
     t0 = time.monotonic()
