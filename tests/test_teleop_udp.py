@@ -22,11 +22,13 @@ def test_udp_two_processes_with_delay_and_loss():
     assert link["received"][0] > 0.5 * link["sent"][1] and link["received"][1] > 0.5 * link["sent"][0]
     assert 0.02 < link["dropped"][0] / link["sent"][0] < 0.09
     assert sum(link["stale"]) > 0
-    # measured on the datagrams' timestamps: each way takes about half the round trip plus
-    # jitter (up to 5 ms), the socket and the polling; a busy machine that makes a loop fall
-    # behind and catch up skews single readings, so the bounds are wide
-    for mean in link["one_way_ms_mean"]:
-        assert 35.0 <= mean < 120.0, link
+    # measured on the datagrams' timestamps: each way takes half the 100 ms round trip plus up
+    # to 5 ms of jitter, the socket and the polling. A busy machine that makes a loop stall and
+    # catch up sends a run of old datagrams, so the median is held tight and the mean loosely
+    # (both sides start on the clock: a slave that started behind gave means of 170-560 ms)
+    for median, mean in zip(link["one_way_ms_median"], link["one_way_ms_mean"]):
+        assert 50.0 <= median < 65.0, link
+        assert mean < 120.0, link
     # the wrist followed the hand-controller onto the scalp, and the operator felt it
     assert run.wrist[-1, 3] > 16.3 and abs(run.wrist[-1, 3] - run.master[-1, 3]) < 1.0
     assert m["max_force_n"] > 0.2 and run.force_display_n[-1] > 0.1

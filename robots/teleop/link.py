@@ -100,18 +100,24 @@ class Receiver:
         self.t_arrival: dict[int, float] = {}
         self.received = 0
         self.stale = 0
-        self.age_sum = 0.0  # sum and max of arrival - send time (one clock on loopback)
-        self.age_max = 0.0
+        self.ages: list[float] = []  # arrival - send time of each datagram (one clock on loopback)
 
     @property
     def mean_age_s(self) -> float:
-        return self.age_sum / self.received if self.received else 0.0
+        return float(np.mean(self.ages)) if self.ages else 0.0
+
+    @property
+    def median_age_s(self) -> float:
+        # a loop that stalls and catches up gives a run of old datagrams; the median ignores it
+        return float(np.median(self.ages)) if self.ages else 0.0
+
+    @property
+    def age_max(self) -> float:
+        return max(self.ages, default=0.0)
 
     def accept(self, p: Packet, t_arrival: float) -> bool:
         self.received += 1
-        age = t_arrival - p.t_send
-        self.age_sum += age
-        self.age_max = max(self.age_max, age)
+        self.ages.append(t_arrival - p.t_send)
         if p.seq <= self.last_seq.get(p.kind, -1):
             self.stale += 1
             return False

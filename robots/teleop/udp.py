@@ -21,7 +21,7 @@ from robots.teleop.loop import MasterSide, SlaveSide, TeleopConfig, TeleopRun, m
 from robots.teleop.master import script as make_script
 
 
-def _slave_main(cfg_dict: dict, master_port: int, epoch: float, t_end: float, q0: list, out: "mp.Queue") -> None:
+def _slave_main(cfg_dict: dict, master_port: int, t_end: float, q0: list, out: "mp.Queue", inbox: "mp.Queue") -> None:
     from robots.models.najafi2009 import Najafi2009
 
     cfg = TeleopConfig(**cfg_dict)
@@ -29,8 +29,13 @@ def _slave_main(cfg_dict: dict, master_port: int, epoch: float, t_end: float, q0
     _, to_master = cfg.impairments()
     ep = UdpEndpoint(to_master)
     ep.connect(master_port)
-    out.put(("port", ep.port))
     slave = SlaveSide(wrist, cfg, q0=np.array(q0))
+    # a throwaway side's first tick loads the compiled servo kernels (about a second), which
+    # would otherwise make the real side start that far behind the clock
+    SlaveSide(wrist, cfg, q0=np.array(q0)).step(0.0, [])
+    # ready: the parent answers with the shared epoch, so neither side starts behind the clock
+    out.put(("port", ep.port))
+    epoch = inbox.get(timeout=60.0)
     log = []
     k = 0
     try:
@@ -58,6 +63,7 @@ def _slave_main(cfg_dict: dict, master_port: int, epoch: float, t_end: float, q0
         "hold_events": slave.hold_events,
         "received": slave.receiver.received,
         "mean_age_ms": 1000 * slave.receiver.mean_age_s,
+        "median_age_ms": 1000 * slave.receiver.median_age_s,
         "max_age_ms": 1000 * slave.receiver.age_max,
         "stale": slave.receiver.stale,
         "sent": ep.sent,
@@ -98,16 +104,18 @@ def run_udp(master_script: str, config: TeleopConfig | None = None, *, duration_
     out = ctx.Queue()
     proc = None
     try:
-        # both sides step on t = monotonic() - epoch; the epoch lies ahead of now by more than
-        # the child's start-up (imports of numpy and pinocchio, about a second)
-        epoch = time.monotonic() + 3.0
-        proc = ctx.Process(target=_slave_main, args=(dataclasses.asdict(cfg), ep.port, epoch, T,
-                                                      wrist_from_master(q_start, wrist).tolist(), out), daemon=True)
+        inbox = ctx.Queue()
+        proc = ctx.Process(target=_slave_main, args=(dataclasses.asdict(cfg), ep.port, T,
+                                                      wrist_from_master(q_start, wrist).tolist(), out, inbox), daemon=True)
         proc.start()
         kind, port = _get(out, proc, timeout_s)
         if kind != "port":
             raise RuntimeError("the slave process did not report its port")
         ep.connect(port)
+        # both sides step on t = monotonic() (one clock for all processes) - epoch, set once the
+        # child has built its side (a start-up of seconds under load), a little ahead for the queue
+        epoch = time.monotonic() + 0.2
+        inbox.put(epoch)
         while time.monotonic() < epoch:
             time.sleep(0.001)
         n = int(round(T / cfg.dt)) + 1
@@ -150,5 +158,6 @@ def run_udp(master_script: str, config: TeleopConfig | None = None, *, duration_
                       "dropped": [ep.dropped, res["dropped"]], "stale": [master.receiver.stale, res["stale"]],
                       "received": [master.receiver.received, res["received"]],
                       "one_way_ms_mean": [res["mean_age_ms"], 1000 * master.receiver.mean_age_s],
+                      "one_way_ms_median": [res["median_age_ms"], 1000 * master.receiver.median_age_s],
                       "one_way_ms_max": [res["max_age_ms"], 1000 * master.receiver.age_max]},
                      master.pc.dissipated_mj, excess)
