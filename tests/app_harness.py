@@ -38,6 +38,29 @@ def shot(page, name: str) -> Path:
     return p
 
 
+def low_priority(executable: str) -> str:
+    """`executable` started under `nice -n 19` (a wrapper script in the temp folder). Software
+    WebGL keeps chromium's GPU process busy (about 0.4 CPU-s a frame at this viewport, both cores
+    with two pages open), which starved the app's subject build (itself at nice 10, below the
+    live loop) to a quarter of its speed in a browser test; with chromium below it, the app and
+    its builds come first and the pages draw in what is left. The pages keep their events and
+    frames (the tests wait on those), only later."""
+    import shutil
+    import tempfile
+
+    nice = shutil.which("nice")
+    if nice is None:
+        return executable
+    p = Path(tempfile.gettempdir()) / f"stimnav-chromium-niced-{os.getuid()}"
+    body = f'#!/bin/sh\nexec {nice} -n 19 "{executable}" "$@"\n'
+    if not p.exists() or p.read_text() != body:
+        tmp = p.with_suffix(f".{os.getpid()}")
+        tmp.write_text(body)
+        tmp.chmod(0o755)
+        tmp.replace(p)
+    return str(p)
+
+
 @pytest.fixture(scope="module")
 def browser():
     if not Path(CHROMIUM).exists():
@@ -45,7 +68,7 @@ def browser():
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        b = p.chromium.launch(executable_path=low_priority(CHROMIUM), args=CHROMIUM_ARGS)
         yield b
         b.close()
 
@@ -171,13 +194,30 @@ def select_option(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option, exact=True).click()
 
 
-def upload(page, button_label: str, name: str, content: bytes, mime: str = "application/octet-stream") -> None:
-    """Pick a file for a viser upload button (the browser's file chooser, fed from memory)."""
+_UPLOADS: list[Path] = []
+
+
+def upload(page, button_label: str, name: str, content: bytes) -> None:
+    """Pick a file for a viser upload button (the browser's file chooser). The bytes go to a
+    file first, which the local browser reads itself: passed as a buffer, a 34 MB DICOM zip took
+    Playwright ~20 s to carry over its own pipe (8 MB: 2.7 s), and far longer beside a busy app.
+    The browser reads the file as it sends it, so the files stay until the test run ends."""
+    import atexit
+    import shutil
+    import tempfile
+
     button = page.get_by_role("button", name=button_label)
     button.wait_for()
+    if not _UPLOADS:
+        _UPLOADS.append(Path(tempfile.mkdtemp(prefix="stimnav-uploads-")))
+        atexit.register(shutil.rmtree, _UPLOADS[0], True)
+    d = _UPLOADS[0] / str(len(list(_UPLOADS[0].iterdir())))
+    d.mkdir()
+    f = d / name
+    f.write_bytes(content)
     with page.expect_file_chooser() as fc:
         button.click()
-    fc.value.set_files(files=[{"name": name, "mimeType": mime, "buffer": content}])
+    fc.value.set_files(f)
 
 
 def wait_notification(page, text: str, timeout_ms: float = 20000):

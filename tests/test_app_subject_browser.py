@@ -1,6 +1,6 @@
-"""Browser: a new participant built from an upload becomes the live subject for two browsers,
-the progress is seen in both, a landmark moved by a click is used by the registration; the
-DICOM variant (the Trio MPRAGE zip) also checks that no DICOM identifier reaches the page."""
+"""Browser: a new participant, the scanner's DICOM zip (the Trio MPRAGE), uploaded and built,
+becomes the live subject for two browsers; the progress is seen in both, no DICOM identifier
+reaches the page or the files, and a landmark moved by a click is used by the registration."""
 
 from __future__ import annotations
 
@@ -59,11 +59,14 @@ def _build_for_two_browsers(app, browser, filename, content, name, timeout_s=400
     ua.find(SubjectPanel).new_name.value = name  # the name the operator gives (set for this browser's panel)
     before = np.asarray(pb.evaluate(BBOX_JS, "/subject/skin"))
     h0 = len(app.subjects.history)  # this build's progress, not an earlier build's in this app
+    t0 = time.monotonic()
     upload(pa, UPLOAD, filename, content)
     pb.get_by_text(f"Building {name}").first.wait_for(timeout=60000)  # the other browser sees the progress
+    print(f"\nupload sent and progress seen: {time.monotonic() - t0:.1f} s")
     shot(pb, f"20_{name}_progress_second_browser")
     for p in (pa, pb):
         p.get_by_text("now the live subject").first.wait_for(timeout=timeout_s * 1000)
+    print(f"live in both pages: {time.monotonic() - t0:.1f} s ({app.subjects.status.message})")
     assert app.subject.name == name
     v = display_mesh(app.meshes["skin"])[0]
     want = np.concatenate([v.min(0), v.max(0)])
@@ -77,11 +80,30 @@ def _build_for_two_browsers(app, browser, filename, content, name, timeout_s=400
 
 
 @pytest.mark.slow
-def test_upload_builds_a_live_subject_for_two_browsers_and_a_clicked_landmark_registers(app, browser):
-    nii = reference("real_heads", "ixi", "IXI012-HH-1211_T1.nii.gz").read_bytes()
-    (pa, ua), (pb, ub) = _build_for_two_browsers(app, browser, "IXI012-HH-1211_T1.nii.gz", nii, "p01")
+def test_dicom_zip_upload_builds_a_live_subject_for_two_browsers_and_a_clicked_landmark_registers(app, browser):
+    # the scanner's zip, as an operator uploads it; the NIfTI upload is built through the app in
+    # test_app_subject_live (one full build in a browser is enough to show the page side)
+    folder = reference("real_heads", "trio_mprage_dicom")
+    b = io.BytesIO()
+    with zipfile.ZipFile(b, "w", zipfile.ZIP_STORED) as z:
+        for p in sorted(folder.glob("*.dcm"), reverse=True):  # any file order
+            z.write(p, f"Rorden_scan/{p.name}")
+    (pa, ua), (pb, ub) = _build_for_two_browsers(app, browser, "Upgrade_Test_Rorden.zip", b.getvalue(), "p02", timeout_s=400.0)
+    assert "cortex" in app.meshes  # the subject's own brain surface
+    for p in (pa, pb):
+        p.wait_for_function("n => !!(window.__viserMutable && window.__viserMutable.nodeRefFromName[n])", arg="/subject/cortex", timeout=30000)
+    shot(pa, "23_p02_dicom_live")
+    ids = ("Rorden", "Upgrade Test", "Upgrade^Test", "19701112", "GSU/GT CABI")
+    for p in (pa, pb):
+        text = p.content()
+        assert not any(s in text for s in ids)
+    home = app.subjects.home
+    for f in home.rglob("*"):
+        if f.is_file():
+            data = f.read_bytes()
+            assert not any(s.encode() in data for s in ids), f
     assert ("target on cortex" in ua.find(TargetsPanel).modes) == ("cortex" in app.meshes)  # offered only with a brain surface
-    shot(pa, "21_p01_live")
+    shot(pa, "21_p02_live")
     # Set the nasion by clicking the skin where the camera (re-aimed at the new head) sees it.
     client = ua.client
     centre = app.meshes["skin"].bounding_box.centroid
@@ -124,37 +146,12 @@ def test_upload_builds_a_live_subject_for_two_browsers_and_a_clicked_landmark_re
     err = np.linalg.norm(M[:3, :3] @ h + M[:3, 3] - got)
     print(f"registered: FRE {res.fre_mm:.2f} mm; the clicked nasion's touch maps {err:.2f} mm from it")
     assert err < 4.0 and res.fre_mm < 4.0
-    shot(pa, "22_p01_registered_with_clicked_landmark")
+    shot(pa, "22_p02_registered_with_clicked_landmark")
     # Both browsers can switch back to the built-in head.
     _open_subject_folder(pb)
     select_option(pb, "Subject", "colin27")
     pb.get_by_role("button", name="Open this subject").click()
     _until(lambda: app.subject.name == "colin27", 60, "switched back to colin27")
-    pa.context.close()
-    pb.context.close()
-
-
-@pytest.mark.slow
-def test_dicom_zip_upload_builds_brain_and_shows_no_identifiers(app, browser):
-    folder = reference("real_heads", "trio_mprage_dicom")
-    b = io.BytesIO()
-    with zipfile.ZipFile(b, "w", zipfile.ZIP_STORED) as z:
-        for p in sorted(folder.glob("*.dcm"), reverse=True):  # any file order
-            z.write(p, f"Rorden_scan/{p.name}")
-    (pa, ua), (pb, ub) = _build_for_two_browsers(app, browser, "Upgrade_Test_Rorden.zip", b.getvalue(), "p02", timeout_s=400.0)
-    assert "cortex" in app.meshes  # the subject's own brain surface
-    for p in (pa, pb):
-        p.wait_for_function("n => !!(window.__viserMutable && window.__viserMutable.nodeRefFromName[n])", arg="/subject/cortex", timeout=30000)
-    shot(pa, "23_p02_dicom_live")
-    ids = ("Rorden", "Upgrade Test", "Upgrade^Test", "19701112", "GSU/GT CABI")
-    for p in (pa, pb):
-        text = p.content()
-        assert not any(s in text for s in ids)
-    home = app.subjects.home
-    for f in home.rglob("*"):
-        if f.is_file():
-            data = f.read_bytes()
-            assert not any(s.encode() in data for s in ids), f
     pa.context.close()
     pb.context.close()
 

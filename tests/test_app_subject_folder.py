@@ -107,15 +107,23 @@ def test_a_folder_with_two_series_asks_which_and_cancel_keeps_the_users_folder(l
 
 
 @pytest.mark.slow
-def test_the_trio_dicom_folder_becomes_the_live_subject_without_identifiers(live):
+def test_the_trio_dicom_folder_becomes_the_live_subject_without_identifiers(live, tmp_path):
     app = live
-    folder = reference(*TRIO)
+    # the Trio series beside a short second one, as a scanner export holds several: the chosen
+    # series is built (the same path as for a zip upload with several)
+    folder = tmp_path / "trio_mprage_dicom"
+    for rel, data in trio_with_a_second_series().items():
+        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+        (folder / rel).write_bytes(data)
     tree = _tree(folder)
     home = app.subjects.home
     h0 = len(app.subjects.history)  # this build's progress, not an earlier one's
     app.subjects.start_folder_build(str(folder), "")  # no name given: a neutral one
     with pytest.raises(UploadError, match="being built"):
         app.subjects.start_folder_build(str(folder), "again")
+    st = _wait(app, 120)
+    assert st.state == "choose", st.message
+    app.subjects.build_series(next(s for s in app.subjects.series_choices if "176 slices" in s))
     st = _wait(app, 400)
     stages = [s for s, _ in app.subjects.history[h0:]]
     print(f"\nbuild {st.message}; stages {sorted(set(stages), key=stages.index)}")

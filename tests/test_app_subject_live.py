@@ -231,8 +231,8 @@ def test_serve_with_a_token_prints_it_and_gates_the_page(tmp_path):
     assert_one_line_error(run_cli("serve", "--port", "0", "--token", " ", "--session", tmp_path / "s2"), "--token")
 
 
-@pytest.mark.slow
-def test_a_zip_with_two_series_asks_which_and_builds_the_chosen_one(live, tmp_path):
+def test_a_zip_with_two_series_asks_which_and_cancel_leaves_nothing(live, tmp_path):
+    # choosing one and building it: the folder test (test_app_subject_folder), the same path
     files = trio_with_a_second_series()  # a short second series (a localiser-like stack) in the same zip
     app = live
     app.subjects.start_build("two.zip", _zip(files), "p03")
@@ -244,8 +244,10 @@ def test_a_zip_with_two_series_asks_which_and_builds_the_chosen_one(live, tmp_pa
     assert st.state == "choose", st.message
     labels = list(app.subjects.series_choices)
     assert len(labels) == 2 and any("176 slices" in s for s in labels) and not any("Rorden" in s for s in labels)
-    app.subjects.build_series(next(s for s in labels if "176 slices" in s))
-    st = _wait_build(app, 400)
-    assert st.state == "done", st.message
-    assert app.subject.name == "p03" and sorted(app.sampler.volume.shape) == [176, 256, 256]
-    assert not any((app.subjects.home / "uploads").iterdir())
+    assert "in the upload" in st.message
+    app.subjects.cancel_pending()
+    assert app.subjects.status is None and app.subjects.pending is None
+    assert not any((app.subjects.home / "uploads").iterdir())  # the upload (its headers) is gone
+    assert not (app.subjects.home / "subjects" / "p03").exists()
+    with pytest.raises(ValueError, match="no upload is waiting"):
+        app.subjects.build_series(labels[0])
