@@ -38,21 +38,22 @@ def shot(page, name: str) -> Path:
     return p
 
 
-def low_priority(executable: str) -> str:
-    """`executable` started under `nice -n 19` (a wrapper script in the temp folder). Software
-    WebGL keeps chromium's GPU process busy (about 0.4 CPU-s a frame at this viewport, both cores
-    with two pages open), which starved the app's subject build (itself at nice 10, below the
-    live loop) to a quarter of its speed in a browser test; with chromium below it, the app and
-    its builds come first and the pages draw in what is left. The pages keep their events and
-    frames (the tests wait on those), only later."""
+def low_priority(executable: str, niceness: int = 19) -> str:
+    """`executable` started under `nice -n niceness` (a wrapper script in the temp folder), for
+    a module whose test builds a subject in the app (`CHROMIUM_NICE = 19` in the module).
+    Software WebGL keeps chromium's GPU process busy (about 0.4 CPU-s a frame at this viewport,
+    both cores with two pages open), which starved the app's subject build (itself at nice 10,
+    below the live loop) in a browser test; with chromium below it, the build comes first and
+    the pages draw in what is left. Not for tests that time what the page shows against the
+    app's own loop (the aiming panel's): there the page must keep up."""
     import shutil
     import tempfile
 
     nice = shutil.which("nice")
     if nice is None:
         return executable
-    p = Path(tempfile.gettempdir()) / f"stimnav-chromium-niced-{os.getuid()}"
-    body = f'#!/bin/sh\nexec {nice} -n 19 "{executable}" "$@"\n'
+    p = Path(tempfile.gettempdir()) / f"stimnav-chromium-nice{int(niceness)}-{os.getuid()}"
+    body = f'#!/bin/sh\nexec {nice} -n {int(niceness)} "{executable}" "$@"\n'
     if not p.exists() or p.read_text() != body:
         tmp = p.with_suffix(f".{os.getpid()}")
         tmp.write_text(body)
@@ -62,13 +63,15 @@ def low_priority(executable: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def browser():
+def browser(request):
     if not Path(CHROMIUM).exists():
         pytest.skip(f"no chromium at {CHROMIUM} (apt install chromium, or set STIMNAV_CHROMIUM)")
     from playwright.sync_api import sync_playwright
 
+    niceness = getattr(request.module, "CHROMIUM_NICE", 0)
+    exe = low_priority(CHROMIUM, niceness) if niceness else CHROMIUM
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=low_priority(CHROMIUM), args=CHROMIUM_ARGS)
+        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
         yield b
         b.close()
 
