@@ -38,40 +38,14 @@ def shot(page, name: str) -> Path:
     return p
 
 
-def low_priority(executable: str, niceness: int = 19) -> str:
-    """`executable` started under `nice -n niceness` (a wrapper script in the temp folder), for
-    a module whose test builds a subject in the app (`CHROMIUM_NICE = 19` in the module).
-    Software WebGL keeps chromium's GPU process busy (about 0.4 CPU-s a frame at this viewport,
-    both cores with two pages open), which starved the app's subject build (itself at nice 10,
-    below the live loop) in a browser test; with chromium below it, the build comes first and
-    the pages draw in what is left. Not for tests that time what the page shows against the
-    app's own loop (the aiming panel's): there the page must keep up."""
-    import shutil
-    import tempfile
-
-    nice = shutil.which("nice")
-    if nice is None:
-        return executable
-    p = Path(tempfile.gettempdir()) / f"stimnav-chromium-nice{int(niceness)}-{os.getuid()}"
-    body = f'#!/bin/sh\nexec {nice} -n {int(niceness)} "{executable}" "$@"\n'
-    if not p.exists() or p.read_text() != body:
-        tmp = p.with_suffix(f".{os.getpid()}")
-        tmp.write_text(body)
-        tmp.chmod(0o755)
-        tmp.replace(p)
-    return str(p)
-
-
 @pytest.fixture(scope="module")
-def browser(request):
+def browser():
     if not Path(CHROMIUM).exists():
         pytest.skip(f"no chromium at {CHROMIUM} (apt install chromium, or set STIMNAV_CHROMIUM)")
     from playwright.sync_api import sync_playwright
 
-    niceness = getattr(request.module, "CHROMIUM_NICE", 0)
-    exe = low_priority(CHROMIUM, niceness) if niceness else CHROMIUM
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         yield b
         b.close()
 

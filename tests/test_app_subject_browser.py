@@ -18,7 +18,6 @@ from app.panels.targets import TargetsPanel
 from tests.conftest import reference
 
 pytestmark = pytest.mark.browser
-CHROMIUM_NICE = 19  # the app's subject build comes first (tests.app_harness.low_priority)
 UPLOAD = "Upload a DICOM .zip or a T1 (NIfTI) and build"
 # The bounding box of the mesh the page draws for a scene node: [min x, y, z, max x, y, z] mm.
 BBOX_JS = """n => { const o = window.__viserMutable.nodeRefFromName[n]; if (!o) return null; let b = null;

@@ -10,7 +10,6 @@ from tests.app_harness import browser, open_page, running_app, shot  # noqa: F40
 from tests.conftest import reference
 
 pytestmark = pytest.mark.browser
-CHROMIUM_NICE = 19  # the app's subject build comes first (tests.app_harness.low_priority)
 FIELD = "DICOM folder on this computer"
 BUILD = "Build from folder"
 # The progress bar's value in the page (Mantine's progressbar role), or -1 while none is shown.
