@@ -171,9 +171,6 @@ def select_option(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option, exact=True).click()
 
 
-_UPLOADS: list[Path] = []
-
-
 def upload(page, button_label: str, name: str, content: bytes) -> None:
     """Pick a file for a viser upload button (the browser's file chooser). The bytes go to a
     file first, which the local browser reads itself: passed as a buffer, a 34 MB DICOM zip took
@@ -185,11 +182,8 @@ def upload(page, button_label: str, name: str, content: bytes) -> None:
 
     button = page.get_by_role("button", name=button_label)
     button.wait_for()
-    if not _UPLOADS:
-        _UPLOADS.append(Path(tempfile.mkdtemp(prefix="stimnav-uploads-")))
-        atexit.register(shutil.rmtree, _UPLOADS[0], True)
-    d = _UPLOADS[0] / str(len(list(_UPLOADS[0].iterdir())))
-    d.mkdir()
+    d = Path(tempfile.mkdtemp(prefix="stimnav-upload-"))
+    atexit.register(shutil.rmtree, d, True)
     f = d / name
     f.write_bytes(content)
     with page.expect_file_chooser() as fc:

@@ -98,9 +98,12 @@ class Receiver:
         self.last_seq: dict[int, int] = {}
         self.latest: dict[int, Packet] = {}
         self.t_arrival: dict[int, float] = {}
-        self.received = 0
         self.stale = 0
         self.ages: list[float] = []  # arrival - send time of each datagram (one clock on loopback)
+
+    @property
+    def received(self) -> int:
+        return len(self.ages)
 
     @property
     def mean_age_s(self) -> float:
@@ -116,7 +119,6 @@ class Receiver:
         return max(self.ages, default=0.0)
 
     def accept(self, p: Packet, t_arrival: float) -> bool:
-        self.received += 1
         self.ages.append(t_arrival - p.t_send)
         if p.seq <= self.last_seq.get(p.kind, -1):
             self.stale += 1
