@@ -3,6 +3,12 @@
 Waits are on events (server-side client-ready condition, page selectors, the client's scene
 tree in `window.__viserMutable`), never fixed sleeps. Screenshots go to test-artifacts/.
 Import the fixtures into a test module with `from tests.app_harness import *  # noqa`.
+
+Every page draws its 3D view at most every FRAME_MS, at half the pixel ratio. Software WebGL
+costs 0.3-0.5 CPU-s a frame here whatever the scene holds, and viser draws for 250 ms after
+each scene message: one open page kept 1.6 of the 2 cores busy, and slowed a subject build
+or an upload beside it 2-3 times. GUI messages are applied without a frame (viser drains
+them at once), scene messages at the next frame; `wait_frames` lifts the cap while it waits.
 """
 
 from __future__ import annotations
@@ -29,11 +35,46 @@ CHROMIUM_ARGS = [
     "--disable-quic",
 ]
 VIEWPORT = {"width": 1400, "height": 900}
+FRAME_MS = 500
+# Runs before the page's scripts: frames at most every window.__stimnavFrameMs (rAF calls wait),
+# and viser's own fixedDpr setting, read from the address at start-up.
+FRAME_CAP_JS = """
+(() => {
+  window.__stimnavFrameMs = %d;
+  const q = new URLSearchParams(location.search);
+  if (location.protocol.startsWith('http') && !q.has('fixedDpr')) {
+    q.set('fixedDpr', '0.5');
+    history.replaceState(history.state, '', location.pathname + '?' + q.toString() + location.hash);
+  }
+  const raf = window.requestAnimationFrame.bind(window), caf = window.cancelAnimationFrame.bind(window);
+  const pending = new Map();
+  let next = 1, last = 0;
+  window.requestAnimationFrame = cb => {
+    const id = next++, st = {};
+    const go = () => { st.raf = raf(t => { pending.delete(id); last = performance.now(); cb(t); }); };
+    const wait = last + window.__stimnavFrameMs - performance.now();
+    if (wait > 0) st.timer = setTimeout(go, wait); else go();
+    pending.set(id, st);
+    return id;
+  };
+  window.cancelAnimationFrame = id => {
+    const st = pending.get(id);
+    if (!st) return;
+    clearTimeout(st.timer);
+    if (st.raf) caf(st.raf);
+    pending.delete(id);
+  };
+})();
+""" % FRAME_MS
+# For a context whose page is the live display under test (the aiming view): frames uncapped.
+UNCAPPED_JS = "window.__stimnavFrameMs = 0;"
 
 
 def shot(page, name: str) -> Path:
     ARTIFACTS.mkdir(exist_ok=True)
     p = ARTIFACTS / f"{name}.png"
+    if page.evaluate("() => window.__viserMutable !== undefined"):
+        wait_frames(page, 2)  # the 3D view as it is now, not as of the last capped frame
     page.screenshot(path=str(p))
     return p
 
@@ -46,8 +87,23 @@ def browser():
 
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
+        yield CappedBrowser(b)
         b.close()
+
+
+class CappedBrowser:
+    """The Playwright browser, whose every context runs FRAME_CAP_JS in its pages."""
+
+    def __init__(self, browser):
+        self._browser = browser
+
+    def new_context(self, **kw):
+        ctx = self._browser.new_context(**kw)
+        ctx.add_init_script(FRAME_CAP_JS)
+        return ctx
+
+    def __getattr__(self, name):
+        return getattr(self._browser, name)
 
 
 def start_app(tmp_dir: Path, **kw):
@@ -97,9 +153,11 @@ def wait_scene_node(page, name: str, timeout_ms: float = 30000) -> None:
 
 
 def wait_frames(page, n: int = 2) -> None:
-    """Let the page draw n animation frames (an event, not a sleep)."""
+    """Let the page draw n animation frames (an event, not a sleep), the frame cap lifted."""
     page.evaluate(
-        "n => new Promise(r => { let k = 0; const f = () => (++k >= n ? r() : requestAnimationFrame(f)); requestAnimationFrame(f); })", n
+        """n => new Promise(r => { const cap = window.__stimnavFrameMs; window.__stimnavFrameMs = 0; let k = 0;
+             const f = () => { if (++k >= n) { window.__stimnavFrameMs = cap; r(); } else requestAnimationFrame(f); };
+             requestAnimationFrame(f); })""", n
     )
 
 
@@ -124,6 +182,19 @@ def project(client, point_mm: np.ndarray) -> tuple[float, float]:
     W, H = cam.image_width, cam.image_height
     f = 0.5 * H / math.tan(0.5 * cam.fov)
     return W / 2 + f * pc[0] / pc[2], H / 2 + f * pc[1] / pc[2]
+
+
+def page_xy(page, client, point_mm: np.ndarray) -> tuple[float, float]:
+    """Page coordinates (CSS px) of a world point, for a mouse event. The camera reports its
+    render size, which is below the canvas's CSS size (FRAME_CAP_JS's fixedDpr, and viser's
+    own adaptive resolution when frames are slow), so the projection is scaled to the canvas
+    as laid out."""
+    left, top, w, h = canvas_rect(page)
+    u, v = project(client, point_mm)
+    cam = client.camera
+    sx, sy = w / cam.image_width, h / cam.image_height
+    assert abs(sx - sy) < 0.02 * sx, (w, h, cam.image_width, cam.image_height)  # the same view, only scaled
+    return left + u * sx, top + v * sy
 
 
 def decode_viser_frame(payload: bytes) -> list[dict]:

@@ -11,7 +11,7 @@ import pytest
 
 from planning.aiming import aiming_errors
 from registration.frames import exp_so3, invert, make_pose
-from tests.app_harness import browser, canvas_rect, project, shot, start_app, wait_camera, wait_frames  # noqa: F401
+from tests.app_harness import UNCAPPED_JS, browser, page_xy, shot, start_app, wait_camera, wait_frames  # noqa: F401
 
 pytestmark = pytest.mark.browser
 
@@ -31,6 +31,7 @@ def aim_app(tmp_path_factory):
 @pytest.fixture(scope="module")
 def page_ui(aim_app, browser):
     ctx = browser.new_context(viewport={"width": 1200, "height": 800})
+    ctx.add_init_script(UNCAPPED_JS)  # the live aiming view, drawn as an operator's browser draws it
     page = ctx.new_page()
     page.goto(aim_app.url)
     ui = aim_app.wait_clients(1)[0]
@@ -50,16 +51,6 @@ def _ctl(app):
 
 def _wait_state(page, state: str, timeout_ms: float = 15000) -> None:
     page.wait_for_function("s => document.querySelector('#aiming-state')?.dataset.state === s", arg=state, timeout=timeout_ms)
-
-
-def _screen(page, ui, point_mm) -> tuple[float, float]:
-    """Page coordinates (CSS px) of a world point. The camera reports its render size, which
-    viser lowers below the canvas's CSS size when frames are slow (adaptive resolution), so
-    the projection is scaled to the canvas as laid out."""
-    left, top, w, h = canvas_rect(page)
-    u, v = project(ui.client, point_mm)
-    cam = ui.client.camera
-    return left + u * w / cam.image_width, top + v * h / cam.image_height
 
 
 def _look_down_the_tool(page, ui, planned: np.ndarray) -> None:
@@ -92,8 +83,8 @@ def test_mouse_drag_of_the_handle_brings_the_tool_on_target(aim_app, page_ui):
     # Grab the handle's x arrow near its tip and drag it to where that point must go.
     grab = hand[:3, 3] + 0.85 * HANDLE_SCALE_MM * hand[:3, 0]
     dest = grab - offset * hand[:3, 0]
-    u0, v0 = _screen(page, ui, grab)
-    u1, v1 = _screen(page, ui, dest)
+    u0, v0 = page_xy(page, ui.client, grab)
+    u1, v1 = page_xy(page, ui.client, dest)
     assert np.hypot(u1 - u0, v1 - v0) > 15, "the drag must be long enough on screen to mean something"
     page.mouse.move(u0, v0)
     page.mouse.down()

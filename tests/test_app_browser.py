@@ -11,7 +11,7 @@ import pytest
 
 from tests.app_harness import (  # noqa: F401
     VIEWPORT, WS_CLOCK_JS, decode_viser_frame, wait_scene_node,
-    app, browser, canvas_rect, open_page, project, select_option, shot, upload, visible_skin_point, wait_camera, wait_frames,
+    app, browser, open_page, page_xy, select_option, shot, upload, visible_skin_point, wait_camera, wait_frames,
     wait_notification,
 )
 
@@ -39,13 +39,10 @@ def test_click_on_scalp_adds_target(app, browser):
     wait_camera(ui.client)
     select_option(page, "Click places", "target on skin")
     page.wait_for_function("() => true")
-    cam = ui.client.camera
     truth = visible_skin_point(app, ui.client, toward_mm=np.array([-45.0, 10.0, 80.0]))
-    u, v = project(ui.client, truth)
-    left, top, w, h = canvas_rect(page)
-    assert abs(w - cam.image_width) < 2 and abs(h - cam.image_height) < 2, (w, h, cam.image_width, cam.image_height)
+    x, y = page_xy(page, ui.client, truth)
     n_before = len(app.session.state.targets)
-    page.mouse.click(left + u, top + v)
+    page.mouse.click(x, y)
     page.get_by_text("T1", exact=True).first.wait_for()
     shot(page, "02_target_added")
     assert len(app.session.state.targets) == n_before + 1

@@ -12,7 +12,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from tests.app_harness import browser, canvas_rect, open_page, project, select_option, shot, start_app, upload, visible_skin_point, wait_frames  # noqa: F401
+from tests.app_harness import browser, open_page, page_xy, select_option, shot, start_app, upload, visible_skin_point, wait_frames  # noqa: F401
 from app.panels.subject import SubjectPanel
 from app.panels.targets import TargetsPanel
 from tests.conftest import reference
@@ -114,16 +114,10 @@ def test_dicom_zip_upload_builds_a_live_subject_for_two_browsers_and_a_clicked_l
     _until(lambda: ua.find(SubjectPanel)._pick == "nasion", 10, "landmark pick armed")
     truth = visible_skin_point(app, client, toward_mm=centre + np.array([-40.0, 60.0, 40.0]))
     wait_frames(pa, 3)  # the page has drawn with the re-aimed camera
-    u, v = project(client, truth)
-    left, top, w, h = canvas_rect(pa)
     cam = client.camera
-    print(f"\ncamera {np.round(cam.position, 1)} -> {np.round(cam.look_at, 1)}, image {cam.image_width}x{cam.image_height}, canvas {w}x{h} at {left},{top}; click {u:.0f},{v:.0f}")
-    # The page may render below CSS resolution (viser lowers the pixel ratio when frames are
-    # slow, as in software WebGL under load): the camera reports render pixels; click in CSS px.
-    sx, sy = w / cam.image_width, h / cam.image_height
-    assert abs(sx - sy) < 0.01, (sx, sy)
-    u, v = u * sx, v * sy
-    pa.mouse.click(left + u, top + v)
+    x, y = page_xy(pa, client, truth)
+    print(f"\ncamera {np.round(cam.position, 1)} -> {np.round(cam.look_at, 1)}, image {cam.image_width}x{cam.image_height}; click {x:.0f},{y:.0f}")
+    pa.mouse.click(x, y)
     pa.get_by_text("the registration uses it").first.wait_for(timeout=20000)
     got = app.subject.landmarks["nasion"]
     print(f"\nclicked landmark lands {np.linalg.norm(got - truth):.2f} mm from the projected skin point")

@@ -13,7 +13,7 @@ import pytest
 
 pytestmark = pytest.mark.browser
 
-from tests.app_harness import ARTIFACTS, browser  # noqa: F401  (the shared chromium fixture)
+from tests.app_harness import ARTIFACTS, browser, page_xy  # noqa: F401  (the shared chromium fixture)
 
 
 @pytest.fixture(scope="module")
@@ -56,22 +56,6 @@ def _wait_camera(client, timeout: float = 20.0) -> None:
         time.sleep(0.01)
 
 
-def _project(client, p: np.ndarray) -> tuple[float, float]:
-    """Screen pixel of a world point from the camera the browser reports (OpenCV axes)."""
-    import viser.transforms as vtf
-
-    cam = client.camera
-    R = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()
-    pc = R.T @ (np.asarray(p, float) - np.asarray(cam.position))
-    f = 0.5 * cam.image_height / math.tan(0.5 * cam.fov)
-    return cam.image_width / 2 + f * pc[0] / pc[2], cam.image_height / 2 + f * pc[1] / pc[2]
-
-
-def _canvas_origin(page) -> tuple[float, float]:
-    r = page.evaluate("() => { const r = window.__viserMutable.canvas.getBoundingClientRect(); return [r.left, r.top]; }")
-    return r[0], r[1]
-
-
 def test_dragging_the_handle_moves_the_wrist_and_the_gauge_feels_the_scalp(teleop_page):
     page, panel, client = teleop_page
     _wait_camera(client)
@@ -89,18 +73,17 @@ def test_dragging_the_handle_moves_the_wrist_and_the_gauge_feels_the_scalp(teleo
 
     R = vtf.SO3(np.asarray(panel.handle.wxyz)).as_matrix()
     axis = R[:, 2]
-    left, top = _canvas_origin(page)
     slide0 = panel.live.state().intent[3]
     dragged = 0.0
     for frac in (0.6, 0.75, 0.45, 0.9):
         p0 = np.asarray(panel.handle.position, float)
         grab = p0 + frac * 40.0 * axis
-        u0, v0 = _project(client, grab)
-        u1, v1 = _project(client, grab + 9.0 * axis)
-        page.mouse.move(left + u0, top + v0)
+        u0, v0 = page_xy(page, client, grab)
+        u1, v1 = page_xy(page, client, grab + 9.0 * axis)
+        page.mouse.move(u0, v0)
         page.mouse.down()
         for s in np.linspace(0, 1, 12)[1:]:
-            page.mouse.move(left + u0 + s * (u1 - u0), top + v0 + s * (v1 - v0))
+            page.mouse.move(u0 + s * (u1 - u0), v0 + s * (v1 - v0))
         page.mouse.up()
         t0 = time.monotonic()
         while panel.live.state().intent[3] < slide0 + 3.0 and time.monotonic() - t0 < 2.0:
