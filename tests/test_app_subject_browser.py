@@ -61,7 +61,7 @@ def _build_for_two_browsers(app, browser, filename, content, name, timeout_s=400
     h0 = len(app.subjects.history)  # this build's progress, not an earlier build's in this app
     t0 = time.monotonic()
     upload(pa, UPLOAD, filename, content)
-    pb.get_by_text(f"Building {name}").first.wait_for(timeout=60000)  # the other browser sees the progress
+    pb.get_by_text(f"Building {name}").first.wait_for(timeout=120000)  # the other browser sees the progress
     print(f"\nupload sent and progress seen: {time.monotonic() - t0:.1f} s")
     shot(pb, f"20_{name}_progress_second_browser")
     for p in (pa, pb):

@@ -84,6 +84,7 @@ def test_bad_folders_get_one_line_and_nothing_is_written(live, tmp_path):
     assert not any(s.encode() in rec for s in ("Smith", "Doe_Jane", "Roe_Rick", str(tmp_path)))
 
 
+@pytest.mark.slow
 def test_a_folder_with_two_series_asks_which_and_cancel_keeps_the_users_folder(live, tmp_path):
     app = live
     folder = tmp_path / "Rorden_two_series"

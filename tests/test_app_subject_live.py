@@ -231,6 +231,7 @@ def test_serve_with_a_token_prints_it_and_gates_the_page(tmp_path):
     assert_one_line_error(run_cli("serve", "--port", "0", "--token", " ", "--session", tmp_path / "s2"), "--token")
 
 
+@pytest.mark.slow
 def test_a_zip_with_two_series_asks_which_and_cancel_leaves_nothing(live, tmp_path):
     # choosing one and building it: the folder test (test_app_subject_folder), the same path
     files = trio_with_a_second_series()  # a short second series (a localiser-like stack) in the same zip

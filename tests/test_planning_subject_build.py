@@ -253,6 +253,7 @@ def brain_vs_cortex_envelope(ours: trimesh.Trimesh, cortex: trimesh.Trimesh, sca
     return d_env, d_ours
 
 
+@pytest.mark.slow
 def test_initial_affine_is_written_as_itk_reads_it(tmp_path):
     """The skin-match start handed to ANTs (RAS 4x4 -> ITK's LPS MatrixOffsetTransform) reads back
     as the same mni_from_image, and maps points as the 4x4 does."""
