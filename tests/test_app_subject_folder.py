@@ -84,14 +84,19 @@ def test_bad_folders_get_one_line_and_nothing_is_written(live, tmp_path):
     assert not any(s.encode() in rec for s in ("Smith", "Doe_Jane", "Roe_Rick", str(tmp_path)))
 
 
+def _write_trio_with_a_second_series(folder):
+    """The Trio series and a short second one in `folder`; returns what the folder holds."""
+    for rel, data in trio_with_a_second_series().items():
+        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+        (folder / rel).write_bytes(data)
+    return _tree(folder)
+
+
 @pytest.mark.slow
 def test_a_folder_with_two_series_asks_which_and_cancel_keeps_the_users_folder(live, tmp_path):
     app = live
     folder = tmp_path / "Rorden_two_series"
-    for rel, data in trio_with_a_second_series().items():
-        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
-        (folder / rel).write_bytes(data)
-    tree = _tree(folder)
+    tree = _write_trio_with_a_second_series(folder)
     app.subjects.start_folder_build(f"  '{folder}'  ", "two")  # pasted with quotes and spaces
     st = _wait(app, 120)
     assert st.state == "choose", st.message
@@ -113,10 +118,7 @@ def test_the_trio_dicom_folder_becomes_the_live_subject_without_identifiers(live
     # the Trio series beside a short second one, as a scanner export holds several: the chosen
     # series is built (the same path as for a zip upload with several)
     folder = tmp_path / "trio_mprage_dicom"
-    for rel, data in trio_with_a_second_series().items():
-        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
-        (folder / rel).write_bytes(data)
-    tree = _tree(folder)
+    tree = _write_trio_with_a_second_series(folder)
     home = app.subjects.home
     h0 = len(app.subjects.history)  # this build's progress, not an earlier one's
     app.subjects.start_folder_build(str(folder), "")  # no name given: a neutral one
