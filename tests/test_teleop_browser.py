@@ -6,14 +6,13 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytestmark = pytest.mark.browser
 
-from tests.app_harness import ARTIFACTS, browser, page_xy  # noqa: F401  (the shared chromium fixture)
+from tests.app_harness import ARTIFACTS, browser, page_xy, wait_camera  # noqa: F401  (the shared chromium fixture)
 
 
 @pytest.fixture(scope="module")
@@ -48,17 +47,9 @@ def _gauge(page) -> float:
     return float(page.get_attribute("[role=progressbar]", "aria-valuenow"))
 
 
-def _wait_camera(client, timeout: float = 20.0) -> None:
-    t0 = time.monotonic()
-    while client.camera._state.update_timestamp == 0.0:
-        if time.monotonic() - t0 > timeout:
-            raise TimeoutError("the browser never reported its camera")
-        time.sleep(0.01)
-
-
 def test_dragging_the_handle_moves_the_wrist_and_the_gauge_feels_the_scalp(teleop_page):
     page, panel, client = teleop_page
-    _wait_camera(client)
+    wait_camera(client)
     tip0 = _probe_tip_in_browser(page)
     rcm = panel.scene_from_robot[:3, 3]
     # the probe starts 5 mm clear of the scalp, on the axis through the entry point
