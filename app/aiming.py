@@ -23,12 +23,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from viser import transforms as vtf
 
-from app.aiming_draw import bullseye, reslice_along_axis
-from app.scene import set_pose, wxyz_of
-from planning.aiming import AimingErrors, AimingTolerance, aiming_errors
-from registration.frames import exp_so3, invert, make_pose
-from robots.sim.tracker_sim import SimulatedTracker, TrackerConfig
-from robots.control.tracking import HEAD, TOOL, device_name
+from stimnav.app.aiming_draw import bullseye, reslice_along_axis
+from stimnav.app.scene import set_pose, wxyz_of
+from stimnav.planning.aiming import AimingErrors, AimingTolerance, aiming_errors
+from stimnav.registration.frames import exp_so3, invert, make_pose
+from stimnav.robots.sim.tracker_sim import SimulatedTracker, TrackerConfig
+from stimnav.robots.control.tracking import HEAD, TOOL, device_name
 
 TICK_S = 1.0 / 10.0  # errors, readouts and the bullseye (the 3-D tool pose streams at 60 Hz)
 RESLICE_EVERY = 3  # ticks per MRI reslice (~3 Hz)

@@ -15,13 +15,13 @@ import threading
 
 import numpy as np
 
-from planning.coils import COILS, get_coil
-from planning.efield import efield_at, normal_component
-from app.scene import display_mesh
+from stimnav.planning.coils import COILS, get_coil
+from stimnav.planning.efield import efield_at, normal_component
+from stimnav.app.scene import display_mesh
 import trimesh
-from app.scene import coil_mesh
+from stimnav.app.scene import coil_mesh
 import traceback
-from planning.efield_plan import subject_sphere
+from stimnav.planning.efield_plan import subject_sphere
 
 QUANTITIES = ("magnitude", "normal")
 _LIFT_MM = 0.4

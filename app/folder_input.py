@@ -14,8 +14,8 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from app.uploads import UploadError
-from planning.dicom import list_series
+from stimnav.app.uploads import UploadError
+from stimnav.planning.dicom import list_series
 
 MAX_FOLDER_FILES = 50_000  # a whole archive (or "/") typed by mistake is refused, not walked on
 MIN_SLICES_3D = 8  # as planning.dicom: fewer slices is a 2-D series

@@ -9,7 +9,7 @@ from typing import Callable
 
 import viser
 
-from app.uploads import UploadError
+from stimnav.app.uploads import UploadError
 
 
 def from_user(fn: Callable) -> Callable:

@@ -8,12 +8,12 @@ import json
 
 import numpy as np
 
-from app.session import Target as SessionTarget
-from app.uploads import UploadError, check_size, safe_name
-from planning.exports import export
-from planning.plan import PlanError, plan_from_dict, save_plan
-from planning.planner import add_reachability, build_plan
-from planning.targets import Target
+from stimnav.app.session import Target as SessionTarget
+from stimnav.app.uploads import UploadError, check_size, safe_name
+from stimnav.planning.exports import export
+from stimnav.planning.plan import PlanError, plan_from_dict, save_plan
+from stimnav.planning.planner import add_reachability, build_plan
+from stimnav.planning.targets import Target
 
 
 class PlanController:

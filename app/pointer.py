@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 
-from robots.io.igtl import TrackerClient
-from robots.control.tracking import HEAD, POINTER, device_name
+from stimnav.robots.io.igtl import TrackerClient
+from stimnav.robots.control.tracking import HEAD, POINTER, device_name
 
 MAX_AGE_S = 0.5  # a touch needs poses at most this old
 

@@ -12,11 +12,11 @@ import time
 
 import numpy as np
 
-from app.pointer import IgtlPointer, SimulatedPointer
-from registration.points import fit_points
-from registration.headshape import register_head_shape
-from registration.tre import predicted_tre
-from registration.headshape import hair_groups
+from stimnav.app.pointer import IgtlPointer, SimulatedPointer
+from stimnav.registration.points import fit_points
+from stimnav.registration.headshape import register_head_shape
+from stimnav.registration.tre import predicted_tre
+from stimnav.registration.headshape import hair_groups
 
 
 class RegistrationController:

@@ -8,8 +8,8 @@ import threading
 
 import numpy as np
 
-from app.robot_view import RobotView
-from robots.models.registry import ROBOTS, get_robot, list_robots
+from stimnav.app.robot_view import RobotView
+from stimnav.robots.models.registry import ROBOTS, get_robot, list_robots
 
 
 class RobotController:

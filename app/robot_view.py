@@ -9,7 +9,7 @@ import viser
 import yourdfpy
 from viser.extras import ViserUrdf
 
-from app.scene import set_pose
+from stimnav.app.scene import set_pose
 
 
 class RobotView:

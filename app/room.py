@@ -14,10 +14,10 @@ import math
 
 import numpy as np
 
-from robots.sim.head_motion import Still
-from registration.frames import exp_so3, invert, make_pose
-from robots.sim.tracker_sim import SimulatedTracker
-from robots.control.tracking import HEAD, POINTER
+from stimnav.robots.sim.head_motion import Still
+from stimnav.registration.frames import exp_so3, invert, make_pose
+from stimnav.robots.sim.tracker_sim import SimulatedTracker
+from stimnav.robots.control.tracking import HEAD, POINTER
 
 
 def _rot(axis, angle_deg: float) -> np.ndarray:

@@ -21,16 +21,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.plots import RunSeries
-from robots.control import controllers as C
-from robots.experiments.papers import contact_sequence, tracker_from_image_facing
-from robots.sim.hardware import PlaneSkin, SimulatedRobot
-from robots.sim.head_motion import HeadMotion, standard_motion
-from robots.io.record import SessionRecord
-from robots.models.registry import get_robot
-from robots.control.context import mean_pose
-from robots.sim.room import Room
-from robots.sim.tracker_sim import SimulatedTracker
+from stimnav.app.plots import RunSeries
+from stimnav.robots.control import controllers as C
+from stimnav.robots.experiments.papers import contact_sequence, tracker_from_image_facing
+from stimnav.robots.sim.hardware import PlaneSkin, SimulatedRobot
+from stimnav.robots.sim.head_motion import HeadMotion, standard_motion
+from stimnav.robots.io.record import SessionRecord
+from stimnav.robots.models.registry import get_robot
+from stimnav.robots.control.context import mean_pose
+from stimnav.robots.sim.room import Room
+from stimnav.robots.sim.tracker_sim import SimulatedTracker
 
 
 @dataclass

@@ -12,8 +12,8 @@ import trimesh
 import viser
 import viser.transforms as vtf
 
-from app.slices import SliceImage
-from planning.coils import figure_of_eight_70
+from stimnav.app.slices import SliceImage
+from stimnav.planning.coils import figure_of_eight_70
 
 SKIN_RGB = (226, 188, 160)
 CORTEX_RGB = (236, 168, 168)

@@ -23,25 +23,25 @@ from typing import Callable
 import numpy as np
 import viser
 
-from app.access import install_gate
-from app.control import Control
-from app.live import LiveLoop
-from app.panels.teleop import TeleopStation
-from app.plan_ctl import PlanController
-from app.pointer import SimulatedPointer
-from app.registration_ctl import RegistrationController
-from app.robot_ctl import RobotController
-from app.room import SimulatedRoom
-from app.run import RobotRun
-from app.scene import SliceScene, SubjectScene, TargetScene, ToolScene, TrackedFrames, configure_view
-from app.session import Session, SessionError
-from app.subject_ctl import SubjectController, apply_landmark_overrides, subject_meshes
-from app.slices import SliceSampler, Window, default_window
-from app.targets_ctl import TargetsController
-from app.ui import ClientUI
-from app.view_ctl import SliceViewState, ViewController
-from planning.subject import load_subject
-from robots.models.registry import ROBOTS, list_robots, robot_for_tool
+from stimnav.app.access import install_gate
+from stimnav.app.control import Control
+from stimnav.app.live import LiveLoop
+from stimnav.app.panels.teleop import TeleopStation
+from stimnav.app.plan_ctl import PlanController
+from stimnav.app.pointer import SimulatedPointer
+from stimnav.app.registration_ctl import RegistrationController
+from stimnav.app.robot_ctl import RobotController
+from stimnav.app.room import SimulatedRoom
+from stimnav.app.run import RobotRun
+from stimnav.app.scene import SliceScene, SubjectScene, TargetScene, ToolScene, TrackedFrames, configure_view
+from stimnav.app.session import Session, SessionError
+from stimnav.app.subject_ctl import SubjectController, apply_landmark_overrides, subject_meshes
+from stimnav.app.slices import SliceSampler, Window, default_window
+from stimnav.app.targets_ctl import TargetsController
+from stimnav.app.ui import ClientUI
+from stimnav.app.view_ctl import SliceViewState, ViewController
+from stimnav.planning.subject import load_subject
+from stimnav.robots.models.registry import ROBOTS, list_robots, robot_for_tool
 
 TOOLS = ("coil", "transducer")
 

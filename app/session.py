@@ -21,7 +21,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from robots.io.record import dumps
+from stimnav.robots.io.record import dumps
 
 SESSION_FILE = "session.json"
 RECORD_FILE = "record.jsonl"

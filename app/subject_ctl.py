@@ -29,23 +29,23 @@ from pathlib import Path
 
 import numpy as np
 
-from app.folder_input import check_dicom_folder, copy_flat
-from app.plan_ctl import PlanController
-from app.pointer import SimulatedPointer
-from app.registration_ctl import RegistrationController
-from app.room import SimulatedRoom
-from app.run import RobotRun
-from app.scene import LANDMARK_RGB, SubjectScene
-from app.session import Session, _atomic_write
-from app.slices import SliceSampler, Window, default_window
-from app.ui import ClientUI
-from app.uploads import UploadError, check_nifti, check_size, safe_name
-from assets import SUBJECTS_DIR
-from planning.dicom import list_series
-from planning.mounting import mount_for
-from planning.planner import build_plan
-from planning.subject import MANIFEST, SubjectError, builtin_subjects, load_subject, read_manifest
-from planning.subject_build import build_subject
+from stimnav.app.folder_input import check_dicom_folder, copy_flat
+from stimnav.app.plan_ctl import PlanController
+from stimnav.app.pointer import SimulatedPointer
+from stimnav.app.registration_ctl import RegistrationController
+from stimnav.app.room import SimulatedRoom
+from stimnav.app.run import RobotRun
+from stimnav.app.scene import LANDMARK_RGB, SubjectScene
+from stimnav.app.session import Session, _atomic_write
+from stimnav.app.slices import SliceSampler, Window, default_window
+from stimnav.app.ui import ClientUI
+from stimnav.app.uploads import UploadError, check_nifti, check_size, safe_name
+from stimnav.assets import SUBJECTS_DIR
+from stimnav.planning.dicom import list_series
+from stimnav.planning.mounting import mount_for
+from stimnav.planning.planner import build_plan
+from stimnav.planning.subject import MANIFEST, SubjectError, builtin_subjects, load_subject, read_manifest
+from stimnav.planning.subject_build import build_subject
 
 SUBJECTS_SUB = "subjects"  # built subjects, inside the session the server started with
 SESSIONS_SUB = "subject-sessions"  # the sessions of the other subjects

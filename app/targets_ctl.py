@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.picking import first_hit
+from stimnav.app.picking import first_hit
 
 
 class TargetsController:

@@ -30,23 +30,23 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from planning.aiming import AimingTolerance, aiming_errors
-from planning.coil import CoilGeometry, coil_poses_at, solve_contact
-from planning.coils import get_coil
-from planning.efield import efield_at, fit_head_sphere
-from planning.named_targets import m1_hand
-from planning.scalp import surface_of
-from robots.control.supervisor import Supervisor
-from robots.io.record import SessionRecord
-from robots.stimulation import hotspot as hs
-from robots.stimulation import mapping, threshold
-from robots.stimulation.gate import PulseGate, StimulationTolerance
-from robots.stimulation.mep import MepModel
-from robots.stimulation.positioning import PlacementError
-from robots.stimulation.stimulator import MEP_CRITERION_UV, Sample, Stimulator
-from planning.formats import brainsight, localite
-from planning.formats.records import ImportedPose, SampleRecord
-from planning.subject import load_subject
+from stimnav.planning.aiming import AimingTolerance, aiming_errors
+from stimnav.planning.coil import CoilGeometry, coil_poses_at, solve_contact
+from stimnav.planning.coils import get_coil
+from stimnav.planning.efield import efield_at, fit_head_sphere
+from stimnav.planning.named_targets import m1_hand
+from stimnav.planning.scalp import surface_of
+from stimnav.robots.control.supervisor import Supervisor
+from stimnav.robots.io.record import SessionRecord
+from stimnav.robots.stimulation import hotspot as hs
+from stimnav.robots.stimulation import mapping, threshold
+from stimnav.robots.stimulation.gate import PulseGate, StimulationTolerance
+from stimnav.robots.stimulation.mep import MepModel
+from stimnav.robots.stimulation.positioning import PlacementError
+from stimnav.robots.stimulation.stimulator import MEP_CRITERION_UV, Sample, Stimulator
+from stimnav.planning.formats import brainsight, localite
+from stimnav.planning.formats.records import ImportedPose, SampleRecord
+from stimnav.planning.subject import load_subject
 
 DIDT_AT_100_A_PER_US = 140.0  # assumed: a Magstim-200-class stimulator with a 70 mm figure-of-eight
 INTER_PULSE_S = 5.0  # single pulses at rest, 0.2 Hz (Rossini et al. 2015 recommend > 4 s apart)

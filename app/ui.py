@@ -14,13 +14,13 @@ from typing import TYPE_CHECKING, TypeVar
 import numpy as np
 import viser
 
-from app.panel_host import PanelHost
-from app.panels import PANELS
-from app.panels.subject import SubjectPanel
-from app.panels.targets import TargetsPanel
+from stimnav.app.panel_host import PanelHost
+from stimnav.app.panels import PANELS
+from stimnav.app.panels.subject import SubjectPanel
+from stimnav.app.panels.targets import TargetsPanel
 
 if TYPE_CHECKING:  # typing only: app.server imports this module
-    from app.server import StimnavApp
+    from stimnav.app.server import StimnavApp
 
 P = TypeVar("P")
 

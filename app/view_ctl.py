@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.slices import PLANES, Window, oblique, with_axis_marks, with_crosshair
+from stimnav.app.slices import PLANES, Window, oblique, with_axis_marks, with_crosshair
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """Build the built-in subjects in assets/subjects/ from the source files in assets/source/.
 
-    python -m assets.build            # rebuild every built-in subject
+    python -m stimnav.assets.build            # rebuild every built-in subject
 
 The outputs are committed, so nothing here runs when stimnav starts. Colin27's source files
 are unchanged copies from SPM12 (see assets/source/colin27/README.md and NOTICE).
@@ -14,7 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from assets import ASSETS_DIR, SUBJECTS_DIR
+from stimnav.assets import ASSETS_DIR, SUBJECTS_DIR
 
 SOURCE = ASSETS_DIR / "source"
 
@@ -25,9 +25,9 @@ COLIN27_DESCRIPTION = (
 
 
 def build_colin27(out: Path = SUBJECTS_DIR / "colin27") -> Path:
-    from planning.landmarks import LANDMARK_METHOD, find_landmarks
-    from planning.subject import load_subject, write_manifest
-    from planning.subject_build import build_subject
+    from stimnav.planning.landmarks import LANDMARK_METHOD, find_landmarks
+    from stimnav.planning.subject import load_subject, write_manifest
+    from stimnav.planning.subject_build import build_subject
 
     src = SOURCE / "colin27"
     if out.exists():
@@ -73,9 +73,9 @@ def build_fsaverage(out: Path = SUBJECTS_DIR / "fsaverage") -> Path:
     import numpy as np
     import trimesh
 
-    from planning.landmarks import FSAVERAGE_FIDUCIALS_MNI305, MNI152_FROM_MNI305, find_landmarks
-    from planning.meshio import save_mesh
-    from planning.subject import SubjectManifest, load_subject, write_manifest
+    from stimnav.planning.landmarks import FSAVERAGE_FIDUCIALS_MNI305, MNI152_FROM_MNI305, find_landmarks
+    from stimnav.planning.meshio import save_mesh
+    from stimnav.planning.subject import SubjectManifest, load_subject, write_manifest
 
     mne_dir = Path(mne.__file__).parent / "data" / "fsaverage"
     nl_dir = Path(__import__("nilearn").__file__).parent / "datasets" / "data"

@@ -3,7 +3,7 @@
 - colin27: the built-in subject's skin and landmarks; brain points = every 200th vertex of
   its FreeSurfer cortex.
 - IXI (real people, ../shared/reference/real_heads/ixi): the skin by planning.skin.extract_skin
-  from planning.volume.load_volume (scanner space, RAS mm; the files' voxel order is PSR,
+  from stimnav.planning.volume.load_volume (scanner space, RAS mm; the files' voxel order is PSR,
   the affine maps it); landmarks placed by registration.landmark_transfer (colin27's
   carried over by a similarity ICP of the skins, the nasion snapped to the notch of the face's
   midline profile); brain points = skin vertices above the ear line (head frame z > 10 mm,
@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from registration import frames
-from registration.digitisation import head_frame
-from registration.digitisation_model import DigitisationModel, digitise
-from registration.points import fit_points
+from stimnav.registration import frames
+from stimnav.registration.digitisation import head_frame
+from stimnav.registration.digitisation_model import DigitisationModel, digitise
+from stimnav.registration.points import fit_points
 
 LANDMARKS = ("nasion", "lpa", "rpa")
 
@@ -41,7 +41,7 @@ class Head:
 
 @lru_cache(maxsize=1)
 def colin27() -> Head:
-    from planning.subject import load_subject
+    from stimnav.planning.subject import load_subject
 
     s = load_subject("colin27")
     return Head("colin27", s.skin, {k: np.asarray(v, float) for k, v in s.landmarks.items()},
@@ -50,9 +50,9 @@ def colin27() -> Head:
 
 @lru_cache(maxsize=4)
 def ixi(path: str) -> Head:
-    from planning.skin import extract_skin
-    from planning.volume import load_volume
-    from registration.landmark_transfer import transfer_landmarks
+    from stimnav.planning.skin import extract_skin
+    from stimnav.planning.volume import load_volume
+    from stimnav.registration.landmark_transfer import transfer_landmarks
 
     skin = extract_skin(load_volume(path))
     template = colin27()

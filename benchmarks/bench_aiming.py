@@ -21,13 +21,13 @@ from benchmarks._timing import fmt, per_call  # noqa: E402
 
 
 def main() -> None:
-    from app.aiming_draw import bullseye, reslice_along_axis
-    from app.slices import default_window
-    from planning.aiming import AimingTolerance, aiming_errors
-    from planning.subject import load_subject
-    from robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
-    from robots.sim.manual import Operator
-    from registration.frames import exp_so3, make_pose
+    from stimnav.app.aiming_draw import bullseye, reslice_along_axis
+    from stimnav.app.slices import default_window
+    from stimnav.planning.aiming import AimingTolerance, aiming_errors
+    from stimnav.planning.subject import load_subject
+    from stimnav.robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
+    from stimnav.robots.sim.manual import Operator
+    from stimnav.registration.frames import exp_so3, make_pose
 
     P = make_pose(exp_so3(np.array([2.6, 0.3, 0.2])), np.array([-40.0, -20.0, 60.0]))
     L = P @ make_pose(exp_so3(np.array([0.05, -0.03, 0.1])), np.array([3.0, -2.0, 1.0]))

@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.server import AppConfig, StimnavApp  # noqa: E402
+from stimnav.app.server import AppConfig, StimnavApp  # noqa: E402
 from tests.app_harness import CHROMIUM, CHROMIUM_ARGS, VIEWPORT, decode_viser_frame, wait_frames, wait_scene_node  # noqa: E402
 
 

@@ -21,10 +21,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _timing import fmt, per_call  # noqa: E402
 
-from robots.control import controllers as C  # noqa: E402
-from robots.experiments import papers as X  # noqa: E402
-from robots.models.registry import get_robot  # noqa: E402
-from registration.frames import exp_so3, make_pose  # noqa: E402
+from stimnav.robots.control import controllers as C  # noqa: E402
+from stimnav.robots.experiments import papers as X  # noqa: E402
+from stimnav.robots.models.registry import get_robot  # noqa: E402
+from stimnav.registration.frames import exp_so3, make_pose  # noqa: E402
 
 
 def row(name: str, fn) -> None:

@@ -23,9 +23,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from planning import named_targets as nt  # noqa: E402
-from planning.eeg import eeg_positions  # noqa: E402
-from planning.subject import load_subject  # noqa: E402
+from stimnav.planning import named_targets as nt  # noqa: E402
+from stimnav.planning.eeg import eeg_positions  # noqa: E402
+from stimnav.planning.subject import load_subject  # noqa: E402
 
 TABLE = ROOT / "tests" / "data" / "eeg1010_ui_mni_simnibs.csv"
 REAL = ROOT.parent / "shared" / "reference" / "real_heads" / "ixi"
@@ -50,7 +50,7 @@ def real_heads() -> list[tuple[str, Path]]:
 def build_real_head(src: Path, folder: Path, name: str):
     """The participant pipeline as a user runs it: `build_subject` (skin, own brain, skull, the
     ANTs warp of Colin 27 and the landmarks it finds on this skin: planning.auto_landmarks)."""
-    from planning.subject_build import build_subject
+    from stimnav.planning.subject_build import build_subject
 
     return build_subject(src, folder, name=name).subject
 

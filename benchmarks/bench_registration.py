@@ -19,13 +19,13 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._timing import per_call  # noqa: E402
-from planning.subject import load_subject  # noqa: E402
-from registration import frames  # noqa: E402
-from registration.points import fit_points  # noqa: E402
-from registration.skin_index import SkinIndex, skin_index  # noqa: E402
-from registration.surface import refine_on_surface  # noqa: E402
-from registration.svd_fit import rigid_fit  # noqa: E402
-from registration.tre import predicted_tre  # noqa: E402
+from stimnav.planning.subject import load_subject  # noqa: E402
+from stimnav.registration import frames  # noqa: E402
+from stimnav.registration.points import fit_points  # noqa: E402
+from stimnav.registration.skin_index import SkinIndex, skin_index  # noqa: E402
+from stimnav.registration.surface import refine_on_surface  # noqa: E402
+from stimnav.registration.svd_fit import rigid_fit  # noqa: E402
+from stimnav.registration.tre import predicted_tre  # noqa: E402
 
 
 def main() -> None:

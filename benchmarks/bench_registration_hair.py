@@ -48,10 +48,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._real_heads import LANDMARKS, colin27, ixi, trial, tre  # noqa: E402
-from registration.digitisation_model import DigitisationModel  # noqa: E402
-from registration.headshape import register_head_shape  # noqa: E402
-from registration.points import fit_points  # noqa: E402
-from registration.surface import refine_on_surface  # noqa: E402
+from stimnav.registration.digitisation_model import DigitisationModel  # noqa: E402
+from stimnav.registration.headshape import register_head_shape  # noqa: E402
+from stimnav.registration.points import fit_points  # noqa: E402
+from stimnav.registration.surface import refine_on_surface  # noqa: E402
 
 IXI = Path(__file__).resolve().parents[2] / "shared" / "reference" / "real_heads" / "ixi"
 HAIR_MM = (0.0, 1.5, 3.0, 5.0)

@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robots.models.registry import get_robot, list_robots  # noqa: E402
+from stimnav.robots.models.registry import get_robot, list_robots  # noqa: E402
 
 
 def random_configs(robot, n: int, seed: int = 0) -> list[np.ndarray]:

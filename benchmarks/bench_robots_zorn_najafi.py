@@ -16,9 +16,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robots.models.base import pose_from_point_axis  # noqa: E402
-from robots.models.najafi2009 import Najafi2009  # noqa: E402
-from robots.models.zorn2012 import Zorn2012  # noqa: E402
+from stimnav.robots.models.base import pose_from_point_axis  # noqa: E402
+from stimnav.robots.models.najafi2009 import Najafi2009  # noqa: E402
+from stimnav.robots.models.zorn2012 import Zorn2012  # noqa: E402
 
 
 def per_call_us(fn, args, repeat: int = 3) -> float:

@@ -23,10 +23,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from robots.control import controllers as C  # noqa: E402
-from robots.experiments import papers as X  # noqa: E402
-from robots.sim.head_motion import Delayed, SeatedDrift  # noqa: E402
-from robots.models.registry import get_robot  # noqa: E402
+from stimnav.robots.control import controllers as C  # noqa: E402
+from stimnav.robots.experiments import papers as X  # noqa: E402
+from stimnav.robots.sim.head_motion import Delayed, SeatedDrift  # noqa: E402
+from stimnav.robots.models.registry import get_robot  # noqa: E402
 
 
 def main() -> None:

@@ -9,10 +9,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._timing import fmt  # noqa: E402
-from planning.phantom import head_phantom  # noqa: E402
-from planning.skin import extract_skin  # noqa: E402
-from planning.subject import load_subject  # noqa: E402
-from planning.volume import Volume  # noqa: E402
+from stimnav.planning.phantom import head_phantom  # noqa: E402
+from stimnav.planning.skin import extract_skin  # noqa: E402
+from stimnav.planning.subject import load_subject  # noqa: E402
+from stimnav.planning.volume import Volume  # noqa: E402
 
 
 def timed(volume: Volume, repeats: int) -> tuple[float, int]:

@@ -19,9 +19,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robots.models.registry import get_robot  # noqa: E402
-from robots.control.supervisor import Supervisor, check_safe  # noqa: E402
-from robots.control.tracking import HEAD, TOOL, Measurement  # noqa: E402
+from stimnav.robots.models.registry import get_robot  # noqa: E402
+from stimnav.robots.control.supervisor import Supervisor, check_safe  # noqa: E402
+from stimnav.robots.control.tracking import HEAD, TOOL, Measurement  # noqa: E402
 
 N = 3000  # calls per batch
 REPEATS = 7

@@ -29,11 +29,11 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planning.subject import load_subject  # noqa: E402
-from registration import frames  # noqa: E402
-from registration.digitisation import protocol_points  # noqa: E402
-from registration.points import fit_points  # noqa: E402
-from registration.surface import refine_on_surface  # noqa: E402
+from stimnav.planning.subject import load_subject  # noqa: E402
+from stimnav.registration import frames  # noqa: E402
+from stimnav.registration.digitisation import protocol_points  # noqa: E402
+from stimnav.registration.points import fit_points  # noqa: E402
+from stimnav.registration.surface import refine_on_surface  # noqa: E402
 
 M1_MNI = np.array([-37.0, -21.0, 58.0])
 LANDMARKS = ("nasion", "lpa", "rpa")

@@ -14,9 +14,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robots.models.najafi2009 import Najafi2009  # noqa: E402
-from robots.teleop.loop import TeleopConfig, run_simulated  # noqa: E402
-from robots.teleop.master import DOF_NAMES  # noqa: E402
+from stimnav.robots.models.najafi2009 import Najafi2009  # noqa: E402
+from stimnav.robots.teleop.loop import TeleopConfig, run_simulated  # noqa: E402
+from stimnav.robots.teleop.master import DOF_NAMES  # noqa: E402
 
 DEG = 180 / math.pi
 
@@ -130,7 +130,7 @@ def main() -> None:
             print(f"{mode:>10} {str(pc):>5} {n:>3g} {d:>6} {str(r['stable']):>7} {st['final_hold_peak_to_peak']['slide_mm']:>12.2f} "
                   f"{r['tracking_error']['palpation']['steady_state_mm']:>10.2f} {ratio:>12.2f} {st['max_channel_excess_mj']:>9.2f}")
 
-    from robots.teleop.udp import run_udp
+    from stimnav.robots.teleop.udp import run_udp
 
     for d in (200,):
         t = time.perf_counter()

@@ -20,13 +20,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robots.sim.head_motion import HeadMotion, SeatedDrift, Shift  # noqa: E402
-from robots.io.igtl import TrackerClient, TrackerPublisher  # noqa: E402
-from robots.io.record import SessionRecord  # noqa: E402
-from registration.frames import exp_so3, make_pose  # noqa: E402
-from robots.control.supervisor import Supervisor  # noqa: E402
-from robots.sim.tracker_sim import SimulatedTracker  # noqa: E402
-from robots.control.tracking import HEAD, POINTER, TOOL, Measurement  # noqa: E402
+from stimnav.robots.sim.head_motion import HeadMotion, SeatedDrift, Shift  # noqa: E402
+from stimnav.robots.io.igtl import TrackerClient, TrackerPublisher  # noqa: E402
+from stimnav.robots.io.record import SessionRecord  # noqa: E402
+from stimnav.registration.frames import exp_so3, make_pose  # noqa: E402
+from stimnav.robots.control.supervisor import Supervisor  # noqa: E402
+from stimnav.robots.sim.tracker_sim import SimulatedTracker  # noqa: E402
+from stimnav.robots.control.tracking import HEAD, POINTER, TOOL, Measurement  # noqa: E402
 
 
 def per_call(fn, n: int, repeats: int = 5) -> float:

@@ -40,8 +40,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from robots.models.kim2016 import Kim2016  # noqa: E402
-from robots.models.kim2016_design import (  # noqa: E402
+from stimnav.robots.models.kim2016 import Kim2016  # noqa: E402
+from stimnav.robots.models.kim2016_design import (  # noqa: E402
     evaluate_placement,
     min_spread_centre,
     postcentral_design_points,
@@ -67,7 +67,7 @@ def load_head() -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.nda
     """(cortex, skin) as (vertices, faces): the built-in subject's skin (extracted from the
     MRI by planning.subject) when available, else SPM's BEM scalp; SPM's cortex either way."""
     try:
-        from planning.subject import load_subject
+        from stimnav.planning.subject import load_subject
 
         s = load_subject("colin27")
         return ((np.asarray(s.cortex.vertices, float), np.asarray(s.cortex.faces)),
@@ -215,7 +215,7 @@ def main() -> int:
     dl = lim(allq[:, 4], 15.0)
     limits = [("theta1", "revolute", *t1), ("theta2", "revolute", *t2), ("theta3", "revolute", -35.0, 35.0),
               ("theta4", "revolute", -35.0, 35.0), ("d", "prismatic", *dl)]
-    from robots.models import kim2016_constants as K
+    from stimnav.robots.models import kim2016_constants as K
 
     # the values robots/ uses are kept in robots/models/kim2016_constants.py (by hand, from a
     # run of this script); this run says whether they still reproduce

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from planning.landmarks import find_landmarks
+from stimnav.planning.landmarks import find_landmarks
 
 METHOD = (
     "Found automatically (planning.auto_landmarks): Colin 27's landmarks carried onto this head by "

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from planning.skin import decimate, largest_component, orient_outward
-from planning.volume import Volume
+from stimnav.planning.skin import decimate, largest_component, orient_outward
+from stimnav.planning.volume import Volume
 
 
 class BrainError(ValueError):

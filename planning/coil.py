@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planning.scalp import Surface, angle_of, frames, handle_direction
+from stimnav.planning.scalp import Surface, angle_of, frames, handle_direction
 
 DEFAULT_COIL_RADIUS_MM = 35.0  # half the footprint of a 70 mm figure-of-eight wing pair
 

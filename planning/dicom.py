@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planning.subject import SubjectError
+from stimnav.planning.subject import SubjectError
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numba
 import numpy as np
 
-from planning.coils import CoilModel
+from stimnav.planning.coils import CoilModel
 
 MU0_OVER_4PI = 1e-7  # H/m
 

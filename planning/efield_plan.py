@@ -20,9 +20,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from planning.coils import CoilModel
-from planning.efield import Sphere, efield_at, normal_component, rotate_about_axis
-from planning.scalp import angle_of
+from stimnav.planning.coils import CoilModel
+from stimnav.planning.efield import Sphere, efield_at, normal_component, rotate_about_axis
+from stimnav.planning.scalp import angle_of
 
 DENG_HEAD_RADIUS_MM = 85.0
 DENG_BRAIN_RADIUS_MM = 70.0
@@ -127,7 +127,7 @@ def sweep_orientation(
 def subject_sphere(subject, image_from_coil: np.ndarray, patch_radius_mm: float = 50.0) -> Sphere:
     """The head sphere under the coil, fitted to the subject's inner skull (its skin when it
     has none) — the surface that bounds the conductor's charges in the sphere model."""
-    from planning.efield import fit_head_sphere
+    from stimnav.planning.efield import fit_head_sphere
 
     role = "inner_skull" if subject.has_mesh("inner_skull") else "skin"
     return fit_head_sphere(subject.mesh(role).vertices, image_from_coil, patch_radius_mm)
@@ -170,9 +170,9 @@ def plan_efield(
     `planning.coil` places it) and its field there; with `optimise`, the self-rotation (and,
     with `search_radius_mm`, the axis point within that radius of the target) that
     maximises the objective at the target."""
-    from planning.coil import DEFAULT_COIL_RADIUS_MM, CoilGeometry, place_coils
-    from planning.efield import coil_dipoles
-    from planning.scalp import surface_of
+    from stimnav.planning.coil import DEFAULT_COIL_RADIUS_MM, CoilGeometry, place_coils
+    from stimnav.planning.efield import coil_dipoles
+    from stimnav.planning.scalp import surface_of
 
     t = np.asarray(target_mm, float)
     skin = surface_of(subject.skin)

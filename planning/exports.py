@@ -27,7 +27,7 @@ from typing import Literal
 
 import numpy as np
 
-from planning.plan import Plan, PlanPose, Residuals
+from stimnav.planning.plan import Plan, PlanPose, Residuals
 
 SLICER_SCHEMA_URL = (
     "https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadable/Markups/Resources/Schema/"

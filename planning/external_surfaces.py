@@ -13,8 +13,8 @@ from pathlib import Path
 
 import trimesh
 
-from planning.meshio import MeshError, load_mesh
-from planning.subject import SubjectError
+from stimnav.planning.meshio import MeshError, load_mesh
+from stimnav.planning.subject import SubjectError
 
 
 def _first(folder: Path, *candidates: str) -> Path | None:

@@ -23,8 +23,8 @@ from typing import Literal
 import numpy as np
 import trimesh
 
-from planning.coil import CoilGeometry, CoilPlacement, coil_poses_at, place_coils
-from planning.scalp import Surface, surface_of
+from stimnav.planning.coil import CoilGeometry, CoilPlacement, coil_poses_at, place_coils
+from stimnav.planning.scalp import Surface, surface_of
 
 
 @dataclass

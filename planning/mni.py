@@ -173,7 +173,7 @@ def _brain_affine(fixed, moving, start: np.ndarray, template_brain, o: Registrat
     """The affine fitted inside the brain region from each pitched start; the best one's file."""
     import ants
 
-    from registration.frames import make_pose, rx
+    from stimnav.registration.frames import make_pose, rx
 
     centre = np.asarray(template_brain.centroid, float)
     about = np.eye(4)
@@ -212,7 +212,7 @@ def _region(image, mesh, margin_mm: float):
     """An ANTs mask on `image`'s grid: the voxels inside `mesh` (RAS mm), grown by `margin_mm`."""
     from scipy import ndimage
 
-    from planning.brain import mesh_mask
+    from stimnav.planning.brain import mesh_mask
 
     grid = np.eye(4)
     grid[:3, :3] = np.asarray(image.direction) * np.asarray(image.spacing)

@@ -55,13 +55,13 @@ def _polar_rotation(M: np.ndarray) -> np.ndarray:
 
 def subject_from_builtin(subject, builtin=None) -> np.ndarray:
     """Rigid 4x4 mapping the built-in head's image frame onto this subject's image frame."""
-    from planning.subject import load_subject
+    from stimnav.planning.subject import load_subject
 
     builtin = builtin if builtin is not None else load_subject(BUILTIN)
     a, b = subject.landmarks, builtin.landmarks
     common = [k for k in a if k in b]
     if len(common) >= 3:
-        from registration.points import fit_points
+        from stimnav.registration.points import fit_points
 
         res = fit_points({k: a[k] for k in common}, {k: b[k] for k in common}, labels=("subject", "built-in head"))
         return np.asarray(res.a_from_b, float)
@@ -89,8 +89,8 @@ def brain_mesh(subject):
 
 
 def kim2016_mount(subject, builtin=None) -> Mount:
-    from robots.models.kim2016_constants import HEAD_FROM_ROBOT, P0_HEAD_MM
-    from robots.models.kim2016_design import min_spread_centre, postcentral_design_points
+    from stimnav.robots.models.kim2016_constants import HEAD_FROM_ROBOT, P0_HEAD_MM
+    from stimnav.robots.models.kim2016_design import min_spread_centre, postcentral_design_points
 
     A = subject_from_builtin(subject, builtin)
     H = np.eye(4)
@@ -112,7 +112,7 @@ def kim2016_mount(subject, builtin=None) -> Mount:
 
 
 def zorn2012_mount(subject, image_from_tool=None, *, rho0_mm: float = 150.0, stroke_mm: float = 80.0, builtin=None) -> Mount:
-    from robots.models.zorn2012 import COLIN27_HEAD_CENTRE_MM
+    from stimnav.robots.models.zorn2012 import COLIN27_HEAD_CENTRE_MM
 
     A = subject_from_builtin(subject, builtin)
     H = np.eye(4)
@@ -137,7 +137,7 @@ def zorn2012_mount(subject, image_from_tool=None, *, rho0_mm: float = 150.0, str
 
 def scalp_above_centre(subject, builtin=None) -> np.ndarray:
     """The scalp point straight above the head centre (the head's own 'up')."""
-    from robots.models.zorn2012 import COLIN27_HEAD_CENTRE_MM
+    from stimnav.robots.models.zorn2012 import COLIN27_HEAD_CENTRE_MM
 
     A = subject_from_builtin(subject, builtin)
     o = _apply(A, COLIN27_HEAD_CENTRE_MM)
@@ -150,7 +150,7 @@ def scalp_above_centre(subject, builtin=None) -> np.ndarray:
 
 
 def najafi2009_mount(subject, entry_mm=None, builtin=None) -> Mount:
-    from robots.models.najafi2009 import MOUNT_DOWN, Najafi2009
+    from stimnav.robots.models.najafi2009 import MOUNT_DOWN, Najafi2009
 
     A = subject_from_builtin(subject, builtin)
     R = A[:3, :3] @ MOUNT_DOWN

@@ -39,9 +39,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planning.coil import DEFAULT_COIL_RADIUS_MM, solve_contact
-from planning.eeg import EegError, EegPositions, eeg_positions, walk_along
-from planning.scalp import surface_of
+from stimnav.planning.coil import DEFAULT_COIL_RADIUS_MM, solve_contact
+from stimnav.planning.eeg import EegError, EegPositions, eeg_positions, walk_along
+from stimnav.planning.scalp import surface_of
 
 M1_HAND_MNI = np.array([-37.0, -21.0, 58.0])
 BEAM_X_PER_HC = 0.1154
@@ -167,7 +167,7 @@ def subject_eeg(subject) -> EegPositions:
 
 def eeg_target(subject, name: str) -> NamedTarget:
     e = subject_eeg(subject)
-    from planning.eeg import canonical_name
+    from stimnav.planning.eeg import canonical_name
 
     try:
         k = canonical_name(name, e.positions)
@@ -268,7 +268,7 @@ def landmark_warnings(subject) -> list[str]:
 
 def beam_f3(subject) -> NamedTarget:
     """F3 by the Beam 2009 formula from tape measurements on the skin, beside the 10-10 F3."""
-    from planning.paths import scalp_geodesic
+    from stimnav.planning.paths import scalp_geodesic
 
     e = subject_eeg(subject)
     m = beam_measurements(subject, e)

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planning.coil import CoilGeometry, CoilPlacement, coil_poses_at, place_coils
-from planning.scalp import Surface
+from stimnav.planning.coil import CoilGeometry, CoilPlacement, coil_poses_at, place_coils
+from stimnav.planning.scalp import Surface
 
 
 @dataclass

@@ -13,7 +13,7 @@ x along the handle (see `planning.targets` for `angle_deg`). Units sit in field 
 Versions: 2 adds the optional `poses[].skull` (the skull along a transducer's beam,
 `planning.skull`); version 1 files (without it) read unchanged.
 
-`python -m planning.plan --schema` prints the JSON Schema; `planning/plan.schema.json`
+`python -m stimnav.planning.plan --schema` prints the JSON Schema; `planning/plan.schema.json`
 is that output, checked by the tests to be current.
 """
 
@@ -303,12 +303,12 @@ def write_schema(path: Path = SCHEMA_PATH) -> Path:
     return path
 
 
-if __name__ == "__main__":  # python -m planning.plan --schema [--write]
+if __name__ == "__main__":  # python -m stimnav.planning.plan --schema [--write]
     if "--schema" in sys.argv[1:]:
         if "--write" in sys.argv[1:]:
             print(write_schema())
         else:
             print(json.dumps(plan_json_schema(), indent=1, sort_keys=True))
     else:
-        print("usage: python -m planning.plan --schema [--write]")
+        print("usage: python -m stimnav.planning.plan --schema [--write]")
         sys.exit(2)

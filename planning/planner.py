@@ -10,10 +10,10 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from planning.coil import CoilGeometry, CoilPlacement, place_coils
-from planning.grids import make_grid
-from planning.paths import plan_path
-from planning.plan import (
+from stimnav.planning.coil import CoilGeometry, CoilPlacement, place_coils
+from stimnav.planning.grids import make_grid
+from stimnav.planning.paths import plan_path
+from stimnav.planning.plan import (
     CoilTool,
     GridSpec,
     Metadata,
@@ -29,10 +29,10 @@ from planning.plan import (
     now_iso,
     stimnav_version,
 )
-from planning.scalp import surface_of
-from planning.subject import Subject
-from planning.targets import Target, validate_targets
-from planning.transducer import FocusMode, TransducerGeometry, place_transducer
+from stimnav.planning.scalp import surface_of
+from stimnav.planning.subject import Subject
+from stimnav.planning.targets import Target, validate_targets
+from stimnav.planning.transducer import FocusMode, TransducerGeometry, place_transducer
 
 
 @dataclass
@@ -179,7 +179,7 @@ def build_plan(
 
 def add_reachability(plan: Plan, robot, image_from_head: np.ndarray | None = None, **kw) -> Plan:
     """A copy of the plan with `reach` filled for every pose (see planning.reachability)."""
-    from planning.reachability import check_reachability
+    from stimnav.planning.reachability import check_reachability
 
     reach = check_reachability(robot, plan.pose_matrices(), image_from_head, **kw)
     out = plan.model_copy(deep=True)
@@ -189,7 +189,7 @@ def add_reachability(plan: Plan, robot, image_from_head: np.ndarray | None = Non
 
 
 def _is_builtin(subject: Subject) -> bool:
-    from assets import SUBJECTS_DIR
+    from stimnav.assets import SUBJECTS_DIR
 
     try:
         return subject.folder.resolve().parent == SUBJECTS_DIR.resolve()
@@ -232,7 +232,7 @@ def _coil_poses(
 
 
 def _skull_map(subject: Subject, skin, target_mm, transducer: TransducerGeometry, focus_mode: FocusMode):
-    from planning.skull import accessibility_map
+    from stimnav.planning.skull import accessibility_map
 
     if not (subject.has_mesh("outer_skull") and subject.has_mesh("inner_skull")):
         raise ValueError(f"subject {subject.name!r} has no outer/inner skull meshes: no skull map")
@@ -258,7 +258,7 @@ def _add_skull(poses: list[PlanPose], subject: Subject, transducer: TransducerGe
     """The skull along each beam (planning.skull), when the subject has both skull meshes."""
     if not poses or not (subject.has_mesh("outer_skull") and subject.has_mesh("inner_skull")):
         return
-    from planning.skull import skull_crossings
+    from stimnav.planning.skull import skull_crossings
 
     T = np.array([p.image_from_tool for p in poses], float)
     t = np.array([p.target_mm for p in poses], float)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robots.models.base import IKResult, IKStatus, Robot
+from stimnav.robots.models.base import IKResult, IKStatus, Robot
 
 
 @dataclass

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from planning.volume import Volume, VolumeError
+from stimnav.planning.volume import Volume, VolumeError
 
 
 @dataclass

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planning.scalp import Surface
+from stimnav.planning.scalp import Surface
 
 _EPS_MM = 1e-3
 

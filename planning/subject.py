@@ -17,8 +17,8 @@ import numpy as np
 import trimesh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from planning.meshio import MeshError, load_mesh
-from planning.volume import Volume, load_volume
+from stimnav.planning.meshio import MeshError, load_mesh
+from stimnav.planning.volume import Volume, load_volume
 
 MANIFEST = "subject.json"
 SUBJECT_FORMAT_VERSION = 1
@@ -105,7 +105,7 @@ class Subject:
         w = self.manifest.mni_warp
         if not w:
             return None
-        from planning.mni import MniWarp
+        from stimnav.planning.mni import MniWarp
 
         return MniWarp(folder=self.folder, affine=w["affine"], warp=w["warp"], inverse_warp=w["inverse_warp"])
 
@@ -140,13 +140,13 @@ class Subject:
 
 
 def builtin_subjects() -> list[str]:
-    from assets import SUBJECTS_DIR
+    from stimnav.assets import SUBJECTS_DIR
 
     return sorted(p.name for p in SUBJECTS_DIR.glob("*") if (p / MANIFEST).is_file())
 
 
 def resolve_subject_folder(name_or_folder: str | Path) -> Path:
-    from assets import SUBJECTS_DIR
+    from stimnav.assets import SUBJECTS_DIR
 
     s = str(name_or_folder)
     if (SUBJECTS_DIR / s / MANIFEST).is_file() and "/" not in s:

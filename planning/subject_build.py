@@ -21,12 +21,12 @@ from typing import Callable
 
 import numpy as np
 
-from planning.landmarks import read_landmarks
-from planning.meshio import MeshError, load_mesh, save_mesh
-from planning.named_targets import landmark_warnings
-from planning.skin import SkinOptions, extract_skin
-from planning.subject import MANIFEST, Subject, SubjectError, SubjectManifest, load_subject, write_manifest
-from planning.volume import VolumeError
+from stimnav.planning.landmarks import read_landmarks
+from stimnav.planning.meshio import MeshError, load_mesh, save_mesh
+from stimnav.planning.named_targets import landmark_warnings
+from stimnav.planning.skin import SkinOptions, extract_skin
+from stimnav.planning.subject import MANIFEST, Subject, SubjectError, SubjectManifest, load_subject, write_manifest
+from stimnav.planning.volume import VolumeError
 
 Progress = Callable[[str, float, "float | None"], None]
 
@@ -162,8 +162,8 @@ def _register(volume, skin, template, folder: Path):
     skin and first fitted inside the template's inner skull: heads lie up to ~30 deg pitched in the
     scanner, and from ANTs' centre-of-mass start the whole-head affine stopped 10-15 deg short on
     the IXI heads (the nasion on the nose)."""
-    from planning.mni import register_template
-    from registration.skin_fit import fit_skin_similarity
+    from stimnav.planning.mni import register_template
+    from stimnav.registration.skin_fit import fit_skin_similarity
 
     skin_from_template, _ = fit_skin_similarity(template.skin, skin)
     return register_template(volume, template.volume, folder, initial_mni_from_image=np.linalg.inv(skin_from_template),
@@ -173,7 +173,7 @@ def _register(volume, skin, template, folder: Path):
 def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmarks, landmark_method, description,
            notice, skin_options, segment) -> BuildReport:
     found_landmarks = False  # found here (checked for plausibility), not given by the user
-    from planning.t1_input import read_t1, write_clean_volume
+    from stimnav.planning.t1_input import read_t1, write_clean_volume
 
     # Read and check everything the user gave before any long work.
     t1 = st.run("read", read_t1, input, work, series)
@@ -184,7 +184,7 @@ def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmark
         raise SubjectError(str(e)) from None
     surfaces_from = ""
     if freesurfer or m2m:
-        from planning.external_surfaces import external_surfaces
+        from stimnav.planning.external_surfaces import external_surfaces
 
         given, surfaces_from = external_surfaces(freesurfer, m2m)
         extra = {**given, **extra}
@@ -209,7 +209,7 @@ def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmark
     mni_from_image = None
     brain_note = ""
     if segment:
-        from assets import SUBJECTS_DIR
+        from stimnav.assets import SUBJECTS_DIR
 
         template = load_subject(SUBJECTS_DIR / TEMPLATE)
         warp = st.run("register", _register, t1.volume, skin, template, stage_dir)
@@ -230,7 +230,7 @@ def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmark
             brain_note = surfaces_from or "brain surface given by the user"
             st.seconds["brain"] = 0.0
         else:
-            from planning.brain import BrainError, segment_brain
+            from stimnav.planning.brain import BrainError, segment_brain
 
             try:
                 res = st.run("brain", segment_brain, t1.volume, skulls["inner_skull"])
@@ -243,7 +243,7 @@ def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmark
         for r in ("inner_skull", "outer_skull"):
             extra.pop(r, None)
         if not lm:
-            from planning.auto_landmarks import METHOD, find_subject_landmarks
+            from stimnav.planning.auto_landmarks import METHOD, find_subject_landmarks
 
             lm = st.run("landmarks", find_subject_landmarks, skin, warp, template.landmarks)
             landmark_method = METHOD

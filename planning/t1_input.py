@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planning.subject import SubjectError
-from planning.volume import Volume, VolumeError, load_volume
+from stimnav.planning.subject import SubjectError
+from stimnav.planning.volume import Volume, VolumeError, load_volume
 
 
 @dataclass
@@ -49,7 +49,7 @@ def read_t1(path: str | Path, workdir: Path, series: int | None = None) -> T1Inp
     fmt = input_format(path)
     label = None
     if fmt in ("dicom", "dicom-zip"):
-        from planning.dicom import convert_dicom
+        from stimnav.planning.dicom import convert_dicom
 
         nii, chosen = convert_dicom(path, workdir, series=series)
         label = chosen.label()

@@ -28,8 +28,8 @@ from typing import Literal
 import numpy as np
 from scipy.optimize import minimize
 
-from planning.coil import solve_contact
-from planning.scalp import Surface, angle_of, frames, handle_direction
+from stimnav.planning.coil import solve_contact
+from stimnav.planning.scalp import Surface, angle_of, frames, handle_direction
 
 FocusMode = Literal["centroid", "near_edge", "far_edge"]
 FOCUS_MODES = ("centroid", "near_edge", "far_edge")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from registration import frames
+from stimnav.registration import frames
 
 # 3-D RMS definition + pointer error of a touched landmark (mm): the nasion is a sharp
 # notch, the ear points (tragus / preauricular) are ambiguous by several mm.

@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from registration import frames
-from registration.digitisation import head_frame, protocol_points
+from stimnav.registration import frames
+from stimnav.registration.digitisation import head_frame, protocol_points
 
 DEFAULT_LANDMARK_ERROR_MM = {"nasion": 2.0, "lpa": 5.0, "rpa": 5.0, "inion": 4.0, "vertex": 4.0}
 

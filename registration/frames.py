@@ -20,7 +20,7 @@ from typing import Mapping
 
 import numpy as np
 
-from registration.errors import HandEyeError
+from stimnav.registration.errors import HandEyeError
 
 
 def make_pose(R: np.ndarray | None = None, p=None) -> np.ndarray:

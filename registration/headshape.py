@@ -37,13 +37,13 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from registration import frames
-from registration.diagnosis import SHAPE_ERROR_MM, LandmarkDisagreement, diagnose, landmark_fle, landmark_offsets
-from registration.digitisation import head_frame
-from registration.digitisation_model import hair_mask
-from registration.errors import RegistrationWarning, SurfaceRefinementError
-from registration.skin_index import SkinIndex, skin_index
-from registration.surface import SurfaceRefinement, refine_on_surface
+from stimnav.registration import frames
+from stimnav.registration.diagnosis import SHAPE_ERROR_MM, LandmarkDisagreement, diagnose, landmark_fle, landmark_offsets
+from stimnav.registration.digitisation import head_frame
+from stimnav.registration.digitisation_model import hair_mask
+from stimnav.registration.errors import RegistrationWarning, SurfaceRefinementError
+from stimnav.registration.skin_index import SkinIndex, skin_index
+from stimnav.registration.surface import SurfaceRefinement, refine_on_surface
 
 BARE, HAIR, CAP = 0, 1, 2
 HAIRLINE_MM = 60.0  # assumed forehead hairline above the nasion (adults: ~50-70 mm)
@@ -277,7 +277,7 @@ def _rebase(res: SurfaceRefinement, start, max_mm, max_deg, on_exceed, diagnosed
     """The result measured from the landmark fit, with the bound applied as asked."""
     from dataclasses import replace
 
-    from registration.surface import _change, _clip
+    from stimnav.registration.surface import _change, _clip
 
     delta = res.refined @ frames.invert(start)
     p0 = frames.apply(start, pts)

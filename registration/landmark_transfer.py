@@ -26,9 +26,9 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from registration.skin_fit import anchor as _anchor
-from registration.skin_fit import turn as _turn
-from registration.skin_fit import upper_part as _upper
+from stimnav.registration.skin_fit import anchor as _anchor
+from stimnav.registration.skin_fit import turn as _turn
+from stimnav.registration.skin_fit import upper_part as _upper
 
 TRIM = 0.8
 ITERATIONS = 25

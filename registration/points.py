@@ -15,7 +15,7 @@ from typing import Mapping, Sequence, Union
 
 import numpy as np
 
-from registration.errors import (
+from stimnav.registration.errors import (
     CollinearError,
     DuplicateNameError,
     NameMismatchError,
@@ -25,8 +25,8 @@ from registration.errors import (
     RegistrationWarning,
     TooFewPairsError,
 )
-from registration.svd_fit import rigid_fit, to_matrix
-from registration.tre import DEFAULT_FLE_MM, fle_from_fre, predicted_tre, worst_tre_within
+from stimnav.registration.svd_fit import rigid_fit, to_matrix
+from stimnav.registration.tre import DEFAULT_FLE_MM, fle_from_fre, predicted_tre, worst_tre_within
 
 Landmarks = Union[Mapping[str, Sequence[float]], tuple[Sequence[str], np.ndarray]]
 

@@ -40,10 +40,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from registration import frames
-from registration.errors import RegistrationWarning, SurfaceRefinementError
-from registration.skin_index import SkinIndex, skin_index
-from registration.tre import DEFAULT_FLE_MM
+from stimnav.registration import frames
+from stimnav.registration.errors import RegistrationWarning, SurfaceRefinementError
+from stimnav.registration.skin_index import SkinIndex, skin_index
+from stimnav.registration.tre import DEFAULT_FLE_MM
 
 TUKEY_C = 4.685  # 95 % efficiency at Gaussian noise
 TUKEY_EFFICIENCY = 0.95

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from registration.svd_fit import rigid_fit
+from stimnav.registration.svd_fit import rigid_fit
 
 DEFAULT_FLE_MM = 2.0  # anatomical landmarks touched with a tracked pointer
 

@@ -107,7 +107,7 @@ class CappedBrowser:
 
 
 def start_app(tmp_dir: Path, **kw):
-    from app.server import AppConfig, StimnavApp
+    from stimnav.app.server import AppConfig, StimnavApp
 
     return StimnavApp(AppConfig(port=0, session_dir=tmp_dir / "session", **kw))
 
@@ -218,7 +218,7 @@ def canvas_rect(page) -> tuple[float, float, float, float]:
 def visible_skin_point(app, client, toward_mm) -> np.ndarray:
     """A skin vertex near `toward_mm` that the camera sees unobstructed: the first skin hit of
     the ray from the camera to the vertex is the vertex itself (ground truth for a click)."""
-    from app.picking import first_hit
+    from stimnav.app.picking import first_hit
 
     skin = app.meshes["skin"]
     cam = np.asarray(client.camera.position)

@@ -1,11 +1,11 @@
-"""A warm `python -m app` for the tests: the third-party libraries imported once, each CLI run
+"""A warm `python -m stimnav` for the tests: the third-party libraries imported once, each CLI run
 a fork of this process.
 
 A fresh interpreter spends about 1.5 s importing numpy, scipy, trimesh, nibabel, numba and
 friends before the CLI does any work; the quick loop ran the CLI some 150 times. Here each
 request forks a child that starts with those libraries loaded but none of stimnav's own modules
 (so the checkout's code is imported afresh, as by a new process), with its own cwd,
-environment, stdin (/dev/null) and stdout/stderr files, runs `app/__main__.py` as `python -m app`
+environment, stdin (/dev/null) and stdout/stderr files, runs `app/__main__.py` as `python -m stimnav`
 would, and exits as the interpreter does (SystemExit codes, an uncaught exception's traceback
 and exit 1, threads joined, atexit run). Its exit status is the run's return code.
 `tests/test_cli_runner.py` checks that this gives the bytes and codes of a real subprocess.
@@ -20,7 +20,7 @@ import json
 import os
 import sys
 
-OWN = ("app", "planning", "registration", "robots", "assets", "tests")
+OWN = ("stimnav", "app", "planning", "registration", "robots", "assets", "tests")
 PRELOAD = (
     "numpy", "scipy.spatial", "scipy.ndimage", "scipy.optimize", "scipy.linalg", "scipy.special",
     "scipy.interpolate", "scipy.sparse", "trimesh", "nibabel", "pydicom", "skimage.measure",
@@ -56,7 +56,7 @@ def _child(req: dict, private: tuple[int, ...]) -> None:
         sys.path[0] = os.getcwd()  # `python -m` puts the working directory first
         sys.argv = ["-m", *req["argv"]]
         try:
-            runpy.run_module("app", run_name="__main__", alter_sys=True)
+            runpy.run_module("stimnav", run_name="__main__", alter_sys=True)
             code = 0
         except SystemExit as e:
             if e.code is None:

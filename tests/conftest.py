@@ -61,9 +61,9 @@ def _cli_env() -> dict[str, str]:
 
 
 def run_cli_subprocess(*args: str, cwd: Path | None = None, timeout: float = 300) -> CliResult:
-    """`python -m app ARGS...` in a new interpreter, from this checkout (not whatever copy is installed)."""
+    """`python -m stimnav ARGS...` in a new interpreter, from this checkout (not whatever copy is installed)."""
     p = subprocess.run(
-        [sys.executable, "-m", "app", *map(str, args)],
+        [sys.executable, "-m", "stimnav", *map(str, args)],
         cwd=cwd or REPO,
         env=_cli_env(),
         capture_output=True,
@@ -117,7 +117,7 @@ class _Zygote:
         if not done:  # as subprocess.run does: kill the run, then raise
             os.kill(pid, signal.SIGKILL)
             self._reply(proc, None)
-            raise subprocess.TimeoutExpired(["python", "-m", "app", *args], timeout)
+            raise subprocess.TimeoutExpired(["python", "-m", "stimnav", *args], timeout)
         # read as subprocess.run(text=True) decodes: locale encoding, universal newlines
         return CliResult(done["returncode"], out.read_text(), err.read_text())
 
@@ -192,7 +192,7 @@ def real_head_builds(tmp_path_factory, trio_dicom_zip):
     """Each real head of the reference data built once a test run, as a user builds it
     (`stimnav subject build INPUT --out DIR --json`): name ("IXI012-HH-1211", "IXI015-HH-1258",
     "dicom": the Trio zip) -> (the CLI's JSON, the Subject). Shared: a build takes ~30-50 s."""
-    from planning.subject import load_subject
+    from stimnav.planning.subject import load_subject
 
     inputs = {n: reference("real_heads", "ixi", f"{n}_T1.nii.gz") for n in ("IXI012-HH-1211", "IXI015-HH-1258")}
     inputs["dicom"] = trio_dicom_zip

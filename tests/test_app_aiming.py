@@ -8,16 +8,16 @@ import math
 import numpy as np
 import pytest
 
-from app.aiming_draw import bullseye, reslice_along_axis
-from app.slices import Window
-from planning.aiming import AimingTolerance, aiming_errors
-from planning.volume import Volume
-from registration.frames import exp_so3, invert, make_pose
+from stimnav.app.aiming_draw import bullseye, reslice_along_axis
+from stimnav.app.slices import Window
+from stimnav.planning.aiming import AimingTolerance, aiming_errors
+from stimnav.planning.volume import Volume
+from stimnav.registration.frames import exp_so3, invert, make_pose
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    from app.server import AppConfig, StimnavApp
+    from stimnav.app.server import AppConfig, StimnavApp
 
     a = StimnavApp(AppConfig(port=0, session_dir=tmp_path_factory.mktemp("aim") / "session"))
     yield a
@@ -26,7 +26,7 @@ def app(tmp_path_factory):
 
 @pytest.fixture
 def ctl(app):
-    from app.aiming import AimingController
+    from stimnav.app.aiming import AimingController
 
     c = AimingController.of(app)
     P = make_pose(exp_so3(np.array([2.6, 0.3, 0.2])), np.array([-40.0, -20.0, 60.0]))
@@ -120,8 +120,8 @@ def test_openigtlink_source_drives_the_errors(app, ctl):
     those poses (not the simulated hand)."""
     import time as _time
 
-    from robots.io.igtl import TrackerClient, TrackerPublisher
-    from robots.control.tracking import HEAD, TOOL, Measurement
+    from stimnav.robots.io.igtl import TrackerClient, TrackerPublisher
+    from stimnav.robots.control.tracking import HEAD, TOOL, Measurement
 
     P, target = ctl.planned()
     i_from_h, _ = ctl.image_from_head()
@@ -153,7 +153,7 @@ def test_openigtlink_source_drives_the_errors(app, ctl):
 
 
 def test_host_port_parsing():
-    from app.panels.aiming import parse_host_port
+    from stimnav.app.panels.aiming import parse_host_port
 
     assert parse_host_port("10.0.0.2:18944") == ("10.0.0.2", 18944)
     assert parse_host_port("18945") == ("127.0.0.1", 18945)

@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from planning.aiming import aiming_errors
-from registration.frames import exp_so3, invert, make_pose
+from stimnav.planning.aiming import aiming_errors
+from stimnav.registration.frames import exp_so3, invert, make_pose
 from tests.app_harness import UNCAPPED_JS, browser, page_xy, shot, start_app, wait_camera, wait_frames  # noqa: F401
 
 pytestmark = pytest.mark.browser
@@ -44,7 +44,7 @@ def page_ui(aim_app, browser):
 
 
 def _ctl(app):
-    from app.aiming import AimingController
+    from stimnav.app.aiming import AimingController
 
     return AimingController.of(app)
 
@@ -127,7 +127,7 @@ def test_errors_shown_match_the_tracker_pose(aim_app, page_ui):
 
 
 def test_fig9_bars_show_the_comparison(aim_app, page_ui):
-    from app.panels.aiming import AimingPanel
+    from stimnav.app.panels.aiming import AimingPanel
 
     page, ui = page_ui
     panel = next(s for s in ui.sections if isinstance(s, AimingPanel))
@@ -160,7 +160,7 @@ def test_sound_cue_fires_on_state_change_only_when_enabled(aim_app, page_ui):
     _wait_state(page, "on")
     assert page.evaluate("() => window.__stimnavBeeps || 0") == 0  # off by default
     page.get_by_label("Sound cue (on/off target)").check()
-    from app.panels.aiming import AimingPanel
+    from stimnav.app.panels.aiming import AimingPanel
 
     panel = next(s for s in ui.sections if isinstance(s, AimingPanel))
     t0 = time.monotonic()

@@ -121,7 +121,7 @@ def test_second_browser_sees_targets_but_needs_control(app, browser):
     shot(p2, "04_second_browser_viewing")
     # Forcing it from the viewer is refused server-side too.
     assert not app.control.take(ui2.client_id)
-    from app.control import ControlError
+    from stimnav.app.control import ControlError
 
     robot_panel = next(x for x in ui2.sections if type(x).__name__ == "RobotPanel")
     with pytest.raises(ControlError):
@@ -158,7 +158,7 @@ def test_download_the_session_record(app, browser):
 def test_register_plan_download_and_reject_a_bad_plan(app, browser):
     import jsonschema
 
-    from planning.plan import plan_from_dict, plan_json_schema
+    from stimnav.planning.plan import plan_from_dict, plan_json_schema
 
     page, ui, _ = open_page(browser, app, 1)
     if not app.session.state.targets:

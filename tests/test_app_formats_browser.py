@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planning.formats import read_file
+from stimnav.planning.formats import read_file
 from tests.app_harness import browser, open_page, running_app, select_option, upload, wait_notification  # noqa: F401
 from tests.conftest import reference
 

@@ -12,7 +12,7 @@ APP = Path(__file__).resolve().parents[1] / "app"
 
 def _module(path: Path) -> str:
     parts = path.relative_to(APP.parent).with_suffix("").parts
-    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+    return "stimnav." + ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
 def _top_level_app_imports(tree: ast.Module, name: str, modules: set[str]) -> set[str]:
@@ -72,7 +72,8 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_no_import_cycles_among_app_modules():
     graph = app_import_graph()
-    assert "app.server" in graph and "app.panels.targets" in graph["app.ui"] | graph["app.panels"]
+    assert "stimnav.app.server" in graph
+    assert "stimnav.app.panels.targets" in graph["stimnav.app.ui"] | graph["stimnav.app.panels"]
     assert find_cycles(graph) == []
 
 

@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.navigator_io import EXPORT_NAMES, import_navigator_file, navigator_file
-from app.server import AppConfig, StimnavApp
-from app.uploads import UploadError
-from planning.formats import read_file
+from stimnav.app.navigator_io import EXPORT_NAMES, import_navigator_file, navigator_file
+from stimnav.app.server import AppConfig, StimnavApp
+from stimnav.app.uploads import UploadError
+from stimnav.planning.formats import read_file
 from tests.conftest import reference
 
 LOC = ("nnav", "localite", "Session_20120925103137328")

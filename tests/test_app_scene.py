@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import viser.transforms as vtf
 
-from app.run import tool_errors
-from app.scene import coil_mesh, transducer_meshes, wxyz_of
+from stimnav.app.run import tool_errors
+from stimnav.app.scene import coil_mesh, transducer_meshes, wxyz_of
 
 
 def test_quaternion_of_rotation_matches_viser_including_half_turns():

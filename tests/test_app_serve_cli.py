@@ -16,7 +16,7 @@ from tests.conftest import REPO, assert_one_line_error, run_cli
 def test_serve_with_no_arguments_binds_loopback_with_the_builtin_head(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(REPO))
     p = subprocess.Popen(
-        [sys.executable, "-m", "app", "serve"], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-m", "stimnav", "serve"], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     try:
         url = None

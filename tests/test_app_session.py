@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from app.control import Control, ControlError
-from app.session import RECORD_FILE, SESSION_FILE, Session, SessionError
+from stimnav.app.control import Control, ControlError
+from stimnav.app.session import RECORD_FILE, SESSION_FILE, Session, SessionError
 
 
 def test_targets_autosave_and_resume(tmp_path):

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from app.picking import first_hit
-from app.slices import SliceSampler, Window, default_window, with_crosshair
-from planning.volume import Volume
+from stimnav.app.picking import first_hit
+from stimnav.app.slices import SliceSampler, Window, default_window, with_crosshair
+from stimnav.planning.volume import Volume
 
 
 def ramp_volume():
@@ -69,7 +69,7 @@ def test_pick_returns_the_first_hit_of_the_click_ray():
 
 
 def test_reslice_along_a_tool_axis_samples_the_right_points():
-    from app.slices import oblique, with_axis_marks
+    from stimnav.app.slices import oblique, with_axis_marks
 
     vol = ramp_volume()
     s = SliceSampler(vol, spacing_mm=1.0)

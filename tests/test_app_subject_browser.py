@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from tests.app_harness import browser, open_page, page_xy, select_option, shot, start_app, upload, visible_skin_point, wait_frames  # noqa: F401
-from app.panels.subject import SubjectPanel
-from app.panels.targets import TargetsPanel
+from stimnav.app.panels.subject import SubjectPanel
+from stimnav.app.panels.targets import TargetsPanel
 from tests.conftest import reference
 
 pytestmark = pytest.mark.browser
@@ -50,7 +50,7 @@ def _open_subject_folder(page):
 
 
 def _build_for_two_browsers(app, browser, filename, content, name, timeout_s=400.0):
-    from app.scene import display_mesh
+    from stimnav.app.scene import display_mesh
 
     pa, ua, _ = open_page(browser, app, 1)
     pb, ub, _ = open_page(browser, app, 2)

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from app.uploads import UploadError
+from stimnav.app.uploads import UploadError
 from tests.conftest import reference, trio_with_a_second_series
 
 TRIO = ("real_heads", "trio_mprage_dicom")

@@ -13,9 +13,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from app.access import COOKIE, is_loopback
-from app.subject_ctl import extract_zip, upload_kind
-from app.uploads import UploadError
+from stimnav.app.access import COOKIE, is_loopback
+from stimnav.app.subject_ctl import extract_zip, upload_kind
+from stimnav.app.uploads import UploadError
 from tests.conftest import reference, trio_with_a_second_series
 
 IXI = ("real_heads", "ixi", "IXI012-HH-1211_T1.nii.gz")
@@ -210,7 +210,7 @@ def test_serve_with_a_token_prints_it_and_gates_the_page(tmp_path):
     from tests.conftest import REPO, assert_one_line_error, run_cli
 
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    p = subprocess.Popen([sys.executable, "-m", "app", "serve", "--port", "0", "--token", "tok-123", "--session", str(tmp_path / "s")],
+    p = subprocess.Popen([sys.executable, "-m", "stimnav", "serve", "--port", "0", "--token", "tok-123", "--session", str(tmp_path / "s")],
                          cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         url = token_line = None

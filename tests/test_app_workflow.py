@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from app.server import AppConfig, StimnavApp
-from app.uploads import UploadError
+from stimnav.app.server import AppConfig, StimnavApp
+from stimnav.app.uploads import UploadError
 from tests.app_harness import running_app
 
 
@@ -58,7 +58,7 @@ def test_scalp_refinement_changes_the_registration_by_a_bounded_amount(app):
 
 
 def test_plan_exports_and_robot_posture(app, tmp_path):
-    from planning.plan import plan_from_dict
+    from stimnav.planning.plan import plan_from_dict
 
     app.plan.build()
     plan = app.plan.plan
@@ -119,7 +119,7 @@ def _registered_with_a_plan(a) -> None:
 
 @pytest.mark.slow
 def test_restart_resumes_targets_registration_and_plan(tmp_path):
-    from app.session import SessionError
+    from stimnav.app.session import SessionError
 
     a = StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s"))
     try:
@@ -143,9 +143,9 @@ def test_restart_resumes_targets_registration_and_plan(tmp_path):
 def test_landmarks_from_a_live_openigtlink_tracker(app):
     """A tracker streaming over OpenIGTLink (robots.io.igtl publisher on loopback) drives the
     same registration: the pointer held on each landmark, the fit recovers the truth."""
-    from robots.io.igtl import TrackerPublisher
-    from registration.frames import invert, make_pose
-    from robots.control.tracking import HEAD, POINTER, device_name
+    from stimnav.robots.io.igtl import TrackerPublisher
+    from stimnav.registration.frames import invert, make_pose
+    from stimnav.robots.control.tracking import HEAD, POINTER, device_name
 
     tracker_from_head = make_pose(np.eye(3), np.array([10.0, 20.0, 1200.0]))
     head_from_image = invert(app.room.image_from_head_true)
@@ -226,7 +226,7 @@ def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
         assert a.internal_errors == [], a.internal_errors
     finally:
         a.stop()
-    from robots.io.record import read_record
+    from stimnav.robots.io.record import read_record
 
     rec = read_record(runs[0])
     assert {"command", "supervisor"} <= set(rec.kinds())

@@ -44,8 +44,8 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _imports(path: Path) -> set[str]:
-    """Absolute names of every module `path` imports (relative imports resolved)."""
+def _raw_imports(path: Path) -> set[str]:
+    """Absolute names of every module `path` imports, as written (relative imports resolved)."""
     tree = ast.parse(path.read_text(), filename=str(path))
     here = _module_name(path).split(".")
     package = here if path.name == "__init__.py" else here[:-1]
@@ -62,6 +62,26 @@ def _imports(path: Path) -> set[str]:
             out.add(mod)
             out.update(f"{mod}.{a.name}" for a in node.names)  # `from robots import sim`
     return out
+
+
+def _imports(path: Path) -> set[str]:
+    """Names of every module `path` imports, rooms named as in the tree (`stimnav.` dropped)."""
+    return {n.removeprefix("stimnav.") for n in _raw_imports(path)}
+
+
+def _all_python() -> list[Path]:
+    skip = {".git", "__pycache__", "build"}
+    return sorted(p for p in ROOT.rglob("*.py") if not skip & set(p.relative_to(ROOT).parts))
+
+
+def test_one_import_name():
+    # the rooms are installed under stimnav.* only: a bare `from planning...` would work from the
+    # checkout's root but not from an installed copy
+    bare = ROOMS + ("assets",)
+    bad = [f"{p.relative_to(ROOT)} imports {n}" for p in _all_python() for n in sorted(_raw_imports(p))
+           if n.split(".")[0] in bare]
+    assert bad == []
+    assert "stimnav.robots.sim.room" in _raw_imports(ROOT / "robots/experiments/papers.py")
 
 
 def _modules(room: str) -> list[Path]:

@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from planning.plan import load_plan
+from stimnav.planning.plan import load_plan
 from tests.conftest import assert_one_line_error, reference, run_cli
 
 LOC = ("nnav", "localite", "Session_20120925103137328")

@@ -1,5 +1,5 @@
 """The tests' fast CLI runner (`run_cli`, a fork of the warm zygote `tests/cli_zygote.py`) gives
-what a new `python -m app` interpreter gives: the same return code, stdout and stderr."""
+what a new `python -m stimnav` interpreter gives: the same return code, stdout and stderr."""
 
 from __future__ import annotations
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from robots.io.record import read_record
+from stimnav.robots.io.record import read_record
 from tests.conftest import assert_one_line_error, run_cli
 
 
@@ -64,7 +64,7 @@ def test_the_samples_survive_a_kill_mid_session(tmp_path):
 
     folder = tmp_path / "rec"
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    p = subprocess.Popen([sys.executable, "-m", "app", "simulate", "--experiment", "tms-motor", "--seed", "5",
+    p = subprocess.Popen([sys.executable, "-m", "stimnav", "simulate", "--experiment", "tms-motor", "--seed", "5",
                           "--record", str(folder)], cwd=REPO, env=env, stdout=subprocess.DEVNULL,
                          stderr=subprocess.DEVNULL)
     path = folder / "session.jsonl"

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from pydantic import BaseModel
 
-from app.cli import print_json
-from app.session import RECORD_FILE, Session
-from robots.io.record import SessionRecord, dumps, read_record
+from stimnav.app.cli import print_json
+from stimnav.app.session import RECORD_FILE, Session
+from stimnav.robots.io.record import SessionRecord, dumps, read_record
 
 
 class _Kind(enum.Enum):

@@ -12,7 +12,7 @@ pytestmark = pytest.mark.browser
 
 
 def test_pick_f3_from_the_list_and_plan_it(app, browser):
-    from planning.named_targets import eeg_target
+    from stimnav.planning.named_targets import eeg_target
 
     page, ui, _ = open_page(browser, app, 1)
     page.get_by_text("Named targets", exact=True).first.wait_for()

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from planning.aiming import AimingTolerance, aiming_errors, swing_twist_z, tolerance_ratios
-from registration.frames import exp_so3, make_pose
+from stimnav.planning.aiming import AimingTolerance, aiming_errors, swing_twist_z, tolerance_ratios
+from stimnav.registration.frames import exp_so3, make_pose
 
 
 def _rz(a):

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from planning.coil import CoilGeometry, place_coils
-from planning.scalp import Surface, surface_of
-from planning.subject import load_subject
+from stimnav.planning.coil import CoilGeometry, place_coils
+from stimnav.planning.scalp import Surface, surface_of
+from stimnav.planning.subject import load_subject
 
 
 @pytest.fixture(scope="module")

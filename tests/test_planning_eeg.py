@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from planning.eeg import (
+from stimnav.planning.eeg import (
     CORONAL,
     MIDLINE,
     SUBSET_10_20,
@@ -19,7 +19,7 @@ from planning.eeg import (
     eeg_positions,
     section_arc,
 )
-from planning.subject import load_subject
+from stimnav.planning.subject import load_subject
 from tests.conftest import DATA
 
 R = 90.0

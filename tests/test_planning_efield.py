@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.special import roots_legendre, sph_harm_y
 
-from planning.coils import figure_of_eight_70, get_coil, round_90
-from planning.efield import (
+from stimnav.planning.coils import figure_of_eight_70, get_coil, round_90
+from stimnav.planning.efield import (
     Sphere,
     efield_at,
     efield_dipoles,
@@ -20,7 +20,7 @@ from planning.efield import (
     mso_percent,
     rotate_about_axis,
 )
-from planning.efield_plan import depth_focality, sweep_orientation, vertex_pose
+from stimnav.planning.efield_plan import depth_focality, sweep_orientation, vertex_pose
 from tests.conftest import assert_one_line_error, reference, run_cli
 
 MU0_4PI = 1e-7
@@ -177,9 +177,9 @@ def test_field_falls_with_depth_as_published():
 
 @pytest.fixture(scope="module")
 def colin():
-    from planning.coil import place_coils
-    from planning.scalp import surface_of
-    from planning.subject import load_subject
+    from stimnav.planning.coil import place_coils
+    from stimnav.planning.scalp import surface_of
+    from stimnav.planning.subject import load_subject
 
     s = load_subject("colin27")
     pl = place_coils(surface_of(s.skin), np.array([[-37.0, -21.0, 58.0]]), -45.0)
@@ -286,7 +286,7 @@ def test_cli_bad_input(args, words):
 
 
 def test_position_search_never_loses_and_stays_in_radius(colin):
-    from planning.efield_plan import plan_efield
+    from stimnav.planning.efield_plan import plan_efield
 
     s, _, _ = colin
     t = np.array([-37.0, -21.0, 58.0])
@@ -352,9 +352,9 @@ def test_coil_field_matches_wire_loops_in_a_sphere():
 
 def test_efield_pose_is_the_plans_pose(colin):
     """`stimnav efield --angle-deg A` places the coil exactly as `stimnav plan` does."""
-    from planning.efield_plan import plan_efield
-    from planning.planner import build_plan
-    from planning.targets import Target
+    from stimnav.planning.efield_plan import plan_efield
+    from stimnav.planning.planner import build_plan
+    from stimnav.planning.targets import Target
 
     s, _, _ = colin
     t = np.array([-37.0, -21.0, 58.0])

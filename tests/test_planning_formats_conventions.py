@@ -8,10 +8,10 @@ import re
 import numpy as np
 import pytest
 
-from planning.formats import check_against_skin, read_file
-from planning.formats.conventions import CONVENTIONS, from_tool, to_tool
-from planning.scalp import surface_of
-from planning.subject import load_subject
+from stimnav.planning.formats import check_against_skin, read_file
+from stimnav.planning.formats.conventions import CONVENTIONS, from_tool, to_tool
+from stimnav.planning.scalp import surface_of
+from stimnav.planning.subject import load_subject
 from tests.conftest import reference
 
 LOC = ("nnav", "localite", "Session_20120925103137328")

@@ -12,7 +12,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from planning.formats import FormatError, detect, read_file
+from stimnav.planning.formats import FormatError, detect, read_file
 
 
 def coil_transform(origin, handle, into):

@@ -12,7 +12,7 @@ import nibabel as nib
 import numpy as np
 import pytest
 
-from planning.formats import FormatError, brainsight, detect, read_file
+from stimnav.planning.formats import FormatError, brainsight, detect, read_file
 from tests.conftest import reference
 
 LOC = ("nnav", "localite", "Session_20120925103137328")
@@ -195,7 +195,7 @@ def test_world_equals_nifti_aligned_for_the_dicom_session():
 def test_nifti_worlds_map_through_the_subject_header(tmp_path):
     """A NIfTI whose sform (aligned, code 2) and qform (scanner, code 1) differ: a pose given
     in NIfTI:Scanner lands at affine @ inv(qform) in stimnav's image frame."""
-    from planning.formats.records import ImportedPose
+    from stimnav.planning.formats.records import ImportedPose
 
     sform = np.diag([1.0, 1.0, 1.0, 1.0])
     sform[:3, 3] = [-90.0, -126.0, -72.0]

@@ -10,12 +10,12 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from planning.formats import EXPORT_FORMATS, export_plan, plan_from_import, read_file
-from planning.formats import brainsight, localite
-from planning.formats.records import SampleRecord
-from planning.planner import GridRequest, PathRequest, build_plan
-from planning.subject import load_subject
-from planning.targets import Target
+from stimnav.planning.formats import EXPORT_FORMATS, export_plan, plan_from_import, read_file
+from stimnav.planning.formats import brainsight, localite
+from stimnav.planning.formats.records import SampleRecord
+from stimnav.planning.planner import GridRequest, PathRequest, build_plan
+from stimnav.planning.subject import load_subject
+from stimnav.planning.targets import Target
 from tests.conftest import reference
 
 LOC = ("nnav", "localite", "Session_20120925103137328")

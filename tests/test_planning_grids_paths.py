@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from planning.grids import make_grid, parse_grid_shape
-from planning.paths import plan_path, stimulation_speed_mm_s
-from planning.scalp import rotation_angle_deg, surface_of
-from planning.subject import load_subject
+from stimnav.planning.grids import make_grid, parse_grid_shape
+from stimnav.planning.paths import plan_path, stimulation_speed_mm_s
+from stimnav.planning.scalp import rotation_angle_deg, surface_of
+from stimnav.planning.subject import load_subject
 
 M1 = np.array([-38.0, -20.0, 58.0])
 FIVE = np.array([[-40, -20, 60], [-30, -5, 65], [-15, 10, 68], [0, 15, 70], [20, 5, 66.0]])

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from planning.meshio import save_mesh
-from planning.mounting import mount_for, subject_from_builtin
-from planning.subject import SubjectManifest, load_subject, write_manifest
-from robots.models.registry import get_robot
+from stimnav.planning.meshio import save_mesh
+from stimnav.planning.mounting import mount_for, subject_from_builtin
+from stimnav.planning.subject import SubjectManifest, load_subject, write_manifest
+from stimnav.robots.models.registry import get_robot
 
 COLIN_TARGETS = {  # left motor hand knob, left DLPFC, vertex-near SMA (image mm on Colin 27)
     "M1": (-37.0, -21.0, 58.0),
@@ -21,7 +21,7 @@ COLIN_TARGETS = {  # left motor hand knob, left DLPFC, vertex-near SMA (image mm
 
 
 def _rot(axis, deg):
-    from registration.frames import exp_so3
+    from stimnav.registration.frames import exp_so3
 
     a = np.asarray(axis, float)
     return exp_so3(a / np.linalg.norm(a) * math.radians(deg))
@@ -51,8 +51,8 @@ def moved(colin, tmp_path_factory):
 
 
 def _coil_poses(subject, targets_mm):
-    from planning.planner import build_plan
-    from planning.targets import Target
+    from stimnav.planning.planner import build_plan
+    from stimnav.planning.targets import Target
 
     plan = build_plan(subject, [Target(k, np.asarray(p, float)) for k, p in targets_mm.items()], "coil")
     return np.array([p.image_from_tool for p in plan.poses], float)

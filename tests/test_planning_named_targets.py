@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from planning import named_targets as nt
-from planning.subject import load_subject
+from stimnav.planning import named_targets as nt
+from stimnav.planning.subject import load_subject
 
 from tests.test_planning_eeg import R, _small_circle_point, _sph, _sphere
 
@@ -177,7 +177,7 @@ def test_five_cm_anterior_along_the_scalp(colin):
 
 
 def test_targets_csv_is_read_by_the_planner(tmp_path, colin):
-    from planning.targets import read_targets_csv, validate_targets
+    from stimnav.planning.targets import read_targets_csv, validate_targets
 
     ts = [nt.eeg_target(colin, "F3"), nt.m1_hand(colin)]
     path = nt.write_targets_csv(ts, tmp_path / "t.csv")

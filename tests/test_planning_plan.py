@@ -10,11 +10,11 @@ import jsonschema
 import numpy as np
 import pytest
 
-from planning.exports import CSV_FIELDS, export_csv, export_slicer, slicer_markups
-from planning.plan import PlanError, SCHEMA_PATH, load_plan, plan_json_schema, save_plan
-from planning.planner import GridRequest, PathRequest, build_plan
-from planning.subject import load_subject
-from planning.targets import Target
+from stimnav.planning.exports import CSV_FIELDS, export_csv, export_slicer, slicer_markups
+from stimnav.planning.plan import PlanError, SCHEMA_PATH, load_plan, plan_json_schema, save_plan
+from stimnav.planning.planner import GridRequest, PathRequest, build_plan
+from stimnav.planning.subject import load_subject
+from stimnav.planning.targets import Target
 from tests.conftest import assert_one_line_error, run_cli
 
 TARGETS = [
@@ -151,7 +151,7 @@ def test_nan_is_rejected(plan, tmp_path):
         load_plan(f)
     # a NaN that reaches the model another way (a Python dict) is refused there too
     raw["poses"][0]["target_mm"][0] = float("nan")
-    from planning.plan import plan_from_dict
+    from stimnav.planning.plan import plan_from_dict
 
     with pytest.raises(PlanError, match="target_mm"):
         plan_from_dict(raw)
@@ -159,7 +159,7 @@ def test_nan_is_rejected(plan, tmp_path):
 
 def test_published_schema_is_current():
     assert json.loads(SCHEMA_PATH.read_text()) == json.loads(json.dumps(plan_json_schema(), sort_keys=True)), (
-        "planning/plan.schema.json is stale: run python -m planning.plan --schema --write"
+        "planning/plan.schema.json is stale: run python -m stimnav.planning.plan --schema --write"
     )
     s = plan_json_schema()
     assert {"format", "version", "subject", "tool", "targets", "poses", "metadata"} <= set(s["properties"])
@@ -300,7 +300,7 @@ def test_schema_module_prints_the_published_schema():
 
     from tests.conftest import REPO
 
-    out = subprocess.run([sys.executable, "-m", "planning.plan", "--schema"], cwd=REPO, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "stimnav.planning.plan", "--schema"], cwd=REPO, capture_output=True, text=True)
     assert out.returncode == 0 and json.loads(out.stdout) == json.loads(SCHEMA_PATH.read_text())
 
 

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from planning.coil import place_coils
-from planning.reachability import check_reachability, robot_from_image
-from planning.scalp import surface_of
-from planning.subject import load_subject
-from robots.models.base import IKResult, IKStatus, Joint, Robot
-from robots.models.zorn2012 import COLIN27_HEAD_CENTRE_MM, Zorn2012
+from stimnav.planning.coil import place_coils
+from stimnav.planning.reachability import check_reachability, robot_from_image
+from stimnav.planning.scalp import surface_of
+from stimnav.planning.subject import load_subject
+from stimnav.robots.models.base import IKResult, IKStatus, Joint, Robot
+from stimnav.robots.models.zorn2012 import COLIN27_HEAD_CENTRE_MM, Zorn2012
 
 
 def _rot(yaw, pitch, roll):
@@ -167,9 +167,9 @@ def test_non_finite_poses_rejected():
 
 @pytest.mark.slow
 def test_plan_gets_reachability_and_keeps_it_on_disk(tmp_path):
-    from planning.plan import load_plan, save_plan
-    from planning.planner import add_reachability, build_plan
-    from planning.targets import Target
+    from stimnav.planning.plan import load_plan, save_plan
+    from stimnav.planning.planner import add_reachability, build_plan
+    from stimnav.planning.targets import Target
 
     s = load_subject("colin27")
     plan = build_plan(s, [Target("a", [-38.0, -20, 58]), Target("b", [20.0, 5, 66])], "coil")
@@ -185,8 +185,8 @@ def test_plan_gets_reachability_and_keeps_it_on_disk(tmp_path):
 @pytest.mark.slow
 def test_zorn2012_robot_marks_poses_and_says_why():
     # The real TMS robot model (robots/zorn2012.py) at its default place, centred on the head.
-    from planning.planner import build_plan
-    from planning.targets import Target
+    from stimnav.planning.planner import build_plan
+    from stimnav.planning.targets import Target
 
     s = load_subject("colin27")
     plan = build_plan(

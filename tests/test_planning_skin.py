@@ -8,10 +8,10 @@ import nibabel as nib
 import numpy as np
 import pytest
 
-from planning.phantom import head_phantom
-from planning.subject import load_subject
-from planning.skin import extract_skin
-from planning.volume import Volume
+from stimnav.planning.phantom import head_phantom
+from stimnav.planning.subject import load_subject
+from stimnav.planning.skin import extract_skin
+from stimnav.planning.volume import Volume
 from tests.conftest import assert_one_line_error, run_cli
 
 
@@ -87,7 +87,7 @@ def test_build_with_cortex_and_landmarks(tmp_path):
 def test_gifti_and_freesurfer_surfaces(tmp_path):
     import trimesh
 
-    from planning.meshio import load_mesh
+    from stimnav.planning.meshio import load_mesh
 
     s = trimesh.creation.icosphere(subdivisions=2, radius=40.0)
     g = nib.gifti.GiftiImage(

@@ -12,11 +12,11 @@ import pytest
 import trimesh
 from trimesh.ray.ray_triangle import RayMeshIntersector
 
-from planning.plan import load_plan
-from planning.scalp import surface_of
-from planning.skull import Media, accessibility_map, skull_crossings
-from planning.subject import load_subject
-from planning.transducer import TransducerGeometry
+from stimnav.planning.plan import load_plan
+from stimnav.planning.scalp import surface_of
+from stimnav.planning.skull import Media, accessibility_map, skull_crossings
+from stimnav.planning.subject import load_subject
+from stimnav.planning.transducer import TransducerGeometry
 from tests.conftest import reference, run_cli
 
 
@@ -210,9 +210,9 @@ def test_plan_skull_entry_lowers_incidence(tmp_path):
 def test_csv_export_carries_the_skull(colin, tmp_path):
     import csv as _csv
 
-    from planning.exports import export_csv
-    from planning.planner import build_plan
-    from planning.targets import Target
+    from stimnav.planning.exports import export_csv
+    from stimnav.planning.planner import build_plan
+    from stimnav.planning.targets import Target
 
     s, outer, inner = colin
     plan = build_plan(s, [Target(name="m1", point_mm=np.array([-37.0, -21.0, 58.0]))], "transducer")

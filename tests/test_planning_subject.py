@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from assets import ASSETS_DIR
-from planning.subject import SubjectError, load_subject
+from stimnav.assets import ASSETS_DIR
+from stimnav.planning.subject import SubjectError, load_subject
 from tests.conftest import assert_one_line_error, run_cli
 
 SPM_SCALP = ASSETS_DIR / "source" / "colin27" / "scalp_2562.surf.gii"
@@ -75,7 +75,7 @@ def test_landmarks_on_skin_and_anatomically_placed(colin):
 
 
 def test_builtin_assets_rebuild_identically(tmp_path):
-    from assets.build import build_colin27
+    from stimnav.assets.build import build_colin27
 
     out = build_colin27(tmp_path / "colin27")
     rebuilt = load_subject(out)

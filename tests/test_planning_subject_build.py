@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from planning.meshio import load_mesh
-from planning.subject import load_subject
+from stimnav.planning.meshio import load_mesh
+from stimnav.planning.subject import load_subject
 from tests.conftest import assert_one_line_error, reference, run_cli
 
 DICOM = reference("real_heads", "trio_mprage_dicom")
@@ -64,7 +64,7 @@ def colin_new(tmp_path_factory):
     src = nib.load(str(COLIN_T1))
     t1 = root / "colin_scanner.nii.gz"
     nib.save(nib.Nifti1Image(np.asarray(src.dataobj), SCANNER_FROM_MNI @ src.affine), str(t1))
-    from planning.subject_build import build_subject
+    from stimnav.planning.subject_build import build_subject
 
     calls = []
     report = build_subject(t1, root / "subject", progress=lambda *a: calls.append(a))
@@ -122,8 +122,8 @@ def test_dicom_temple_marker_comes_out_on_the_left(built):
     # is a small bump on the head: what a 5 mm morphological opening of the head removes.
     from scipy import ndimage
 
-    from planning.skin import head_mask
-    from planning.volume import Volume
+    from stimnav.planning.skin import head_mask
+    from stimnav.planning.volume import Volume
 
     _, s = built("dicom")
     v = s.volume
@@ -181,7 +181,7 @@ def test_dicom_subject_holds_nothing_identifying(built):
 
 @pytest.mark.slow
 def test_dicom_folder_and_zip_give_the_same_volume(built, tmp_path):
-    from planning.t1_input import read_t1
+    from stimnav.planning.t1_input import read_t1
 
     _, s = built("dicom")
     t = read_t1(DICOM, tmp_path)
@@ -233,7 +233,7 @@ def brain_vs_cortex_envelope(ours: trimesh.Trimesh, cortex: trimesh.Trimesh, sca
     from scipy import ndimage
     from skimage.measure import marching_cubes
 
-    from planning.brain import mesh_mask
+    from stimnav.planning.brain import mesh_mask
 
     lo = cortex.bounds[0] - 10
     n = tuple(int(x) for x in np.ceil(cortex.bounds[1] - cortex.bounds[0] + 20))
@@ -260,7 +260,7 @@ def test_initial_affine_is_written_as_itk_reads_it(tmp_path):
     import ants
     from scipy.spatial.transform import Rotation
 
-    from planning.mni import _itk_affine, mni_from_image_affine
+    from stimnav.planning.mni import _itk_affine, mni_from_image_affine
 
     M = np.eye(4)
     M[:3, :3] = 0.96 * Rotation.from_euler("xyz", [-23, 5, 12], degrees=True).as_matrix()
@@ -287,8 +287,8 @@ def test_builtin_colin_has_brain_role_and_identity_mni():
 def test_warp_round_trip_and_direction(tmp_path):
     """A registration of Colin 27 to itself shifted by a known translation: image -> MNI is the
     known shift back, and mni_to_image inverts image_to_mni."""
-    from planning.mni import RegistrationOptions, register_template
-    from planning.volume import Volume
+    from stimnav.planning.mni import RegistrationOptions, register_template
+    from stimnav.planning.volume import Volume
 
     colin = load_subject("colin27").volume
     shift = np.array([14.0, -9.0, 6.0])
@@ -303,7 +303,7 @@ def test_warp_round_trip_and_direction(tmp_path):
 
 
 def test_freesurfer_and_m2m_folders_give_their_surfaces(tmp_path):
-    from planning.external_surfaces import external_surfaces
+    from stimnav.planning.external_surfaces import external_surfaces
 
     cras = np.array([3.0, -7.0, 11.0])
     lh = trimesh.creation.icosphere(3, 30.0)
@@ -374,8 +374,8 @@ def _series_copy(dest: Path, n: int, number: int, uid_suffix: str, description: 
 def test_several_series_are_listed_and_one_is_chosen(tmp_path):
     import pydicom
 
-    from planning.dicom import list_series
-    from planning.t1_input import read_t1
+    from stimnav.planning.dicom import list_series
+    from stimnav.planning.t1_input import read_t1
 
     folder = tmp_path / "dicom"
     shutil.copytree(DICOM, folder)
@@ -437,7 +437,7 @@ def test_bad_inputs_one_line_exit_2_nothing_written(tmp_path):
 
 
 def test_mgz_input_reads_with_its_orientation(tmp_path):
-    from planning.t1_input import read_t1
+    from stimnav.planning.t1_input import read_t1
 
     src = nib.load(str(IXI["IXI012-HH-1211"]))
     data = np.asarray(src.dataobj).astype(np.float32)

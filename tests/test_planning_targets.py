@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from planning.scalp import angle_of, handle_direction, reference_direction
-from planning.subject import load_subject
-from planning.targets import Target, TargetError, pick, read_targets_csv, target_from_click, validate_targets
+from stimnav.planning.scalp import angle_of, handle_direction, reference_direction
+from stimnav.planning.subject import load_subject
+from stimnav.planning.targets import Target, TargetError, pick, read_targets_csv, target_from_click, validate_targets
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planning.scalp import surface_of
-from planning.subject import load_subject
-from planning.transducer import TransducerGeometry, incidence, place_transducer
+from stimnav.planning.scalp import surface_of
+from stimnav.planning.subject import load_subject
+from stimnav.planning.transducer import TransducerGeometry, incidence, place_transducer
 
 
 @pytest.fixture(scope="module")

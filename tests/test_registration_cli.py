@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from planning.subject import load_subject
-from registration import frames
+from stimnav.planning.subject import load_subject
+from stimnav.registration import frames
 from tests.conftest import DATA, assert_one_line_error, run_cli
 
 TRUTH = frames.make_pose(frames.axis_angle([0.3, -1.0, 0.5], 2.1), [120.0, -340.0, 910.0])  # image_from_tracker
@@ -97,8 +97,8 @@ def test_head_points_refine(tmp_path):
 @pytest.mark.slow
 def test_head_points_joint_with_the_landmarks(tmp_path):
     """--joint: the landmarks and the head points in one weighted fit, as the Python API does."""
-    from registration.digitisation import protocol_points
-    from registration.surface import refine_on_surface
+    from stimnav.registration.digitisation import protocol_points
+    from stimnav.registration.surface import refine_on_surface
 
     subject = load_subject("colin27")
     rng = np.random.default_rng(8)

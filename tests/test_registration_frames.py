@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from registration import frames
-from registration.errors import HandEyeError
+from stimnav.registration import frames
+from stimnav.registration.errors import HandEyeError
 
 
 def rnd(rng, scale=300.0):

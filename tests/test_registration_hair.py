@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 from benchmarks._real_heads import LANDMARKS, colin27, ixi, trial, tre
-from registration import frames
-from registration.digitisation import head_frame
-from registration.digitisation_model import DigitisationModel, digitise, hair_mask
-from registration.errors import SurfaceRefinementError
-from registration.headshape import BARE, HAIR, _landmark_weights, register_head_shape, scalp_regions
-from registration.points import fit_points
-from registration.surface import _balance_weights, refine_on_surface
+from stimnav.registration import frames
+from stimnav.registration.digitisation import head_frame
+from stimnav.registration.digitisation_model import DigitisationModel, digitise, hair_mask
+from stimnav.registration.errors import SurfaceRefinementError
+from stimnav.registration.headshape import BARE, HAIR, _landmark_weights, register_head_shape, scalp_regions
+from stimnav.registration.points import fit_points
+from stimnav.registration.surface import _balance_weights, refine_on_surface
 from tests.conftest import reference
 
 
@@ -51,7 +51,7 @@ def test_digitisation_model_puts_hair_on_the_vault_only():
     assert np.all((d.lift_mm[d.on_hair] >= 4.0 * 0.7 - 1e-9) & (d.lift_mm[d.on_hair] <= 4.0 * 1.3 + 1e-9))
     assert np.all(d.lift_mm[~d.on_hair] == 0)
     # the points sit lift_mm off the skin along its normal
-    from registration.skin_index import skin_index
+    from stimnav.registration.skin_index import skin_index
 
     off = skin_index(head.skin).signed_distance(d.points_tracker)
     assert np.abs(off - d.lift_mm).max() < 0.3
@@ -72,7 +72,7 @@ def test_digitisation_model_errors_and_cap_have_the_stated_size():
     # 3-D RMS: definition error and 1 mm pointer noise add in quadrature
     assert rms(lpa) == pytest.approx(np.hypot(5.0, 1.0), rel=0.25)  # 30 draws: ~13 % SD of an RMS
     assert rms(nasion) == pytest.approx(np.hypot(2.0, 1.0), rel=0.25)
-    from registration.skin_index import skin_index
+    from stimnav.registration.skin_index import skin_index
 
     e = np.vstack(elec)
     assert len(e) >= 8 * 25 and np.median(skin_index(head.skin).signed_distance(e)) == pytest.approx(6.0, abs=0.5)
@@ -220,7 +220,7 @@ def test_ixi_landmarks_sit_where_a_head_has_them():
     assert abs(hp["nasion"][0]) < 6 and 80 < hp["nasion"][1] < 120
     assert 130 < np.linalg.norm(lm["rpa"] - lm["lpa"]) < 175
     assert hp["inion"][1] < -80 and abs(hp["inion"][0]) < 15
-    from registration.skin_index import skin_index
+    from stimnav.registration.skin_index import skin_index
 
     assert np.abs(skin_index(head.skin).signed_distance(np.array(list(lm.values())))).max() < 0.5
 

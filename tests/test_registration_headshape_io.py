@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from benchmarks._real_heads import LANDMARKS, colin27, trial, tre
-from registration import frames
-from registration.digitisation_model import DigitisationModel
-from registration.headshape_io import HeadShapeFileError, read_head_shape
+from stimnav.registration import frames
+from stimnav.registration.digitisation_model import DigitisationModel
+from stimnav.registration.headshape_io import HeadShapeFileError, read_head_shape
 from tests.conftest import assert_one_line_error, run_cli
 
 

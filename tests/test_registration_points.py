@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from registration import frames
-from registration.errors import (
+from stimnav.registration import frames
+from stimnav.registration.errors import (
     CollinearError,
     DuplicateNameError,
     NameMismatchError,
@@ -20,7 +20,7 @@ from registration.errors import (
     RegistrationWarning,
     TooFewPairsError,
 )
-from registration.points import fit_points
+from stimnav.registration.points import fit_points
 from tests.conftest import DATA
 
 

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from planning.subject import load_subject
-from registration.frames import rotation_angle
-from registration.skin_fit import fit_skin_similarity
+from stimnav.planning.subject import load_subject
+from stimnav.registration.frames import rotation_angle
+from stimnav.registration.skin_fit import fit_skin_similarity
 
 
 def _similarity(euler_deg, scale, t) -> np.ndarray:

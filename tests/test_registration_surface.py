@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import trimesh
 
-from planning.subject import load_subject
-from registration import frames
-from registration.digitisation import PROTOCOL, head_frame, protocol_points
-from registration.errors import RegistrationWarning, SurfaceRefinementError
-from registration.points import fit_points
-from registration.skin_index import SkinIndex, skin_index
-from registration.surface import refine_on_surface
-from registration.tre import predicted_tre
+from stimnav.planning.subject import load_subject
+from stimnav.registration import frames
+from stimnav.registration.digitisation import PROTOCOL, head_frame, protocol_points
+from stimnav.registration.errors import RegistrationWarning, SurfaceRefinementError
+from stimnav.registration.points import fit_points
+from stimnav.registration.skin_index import SkinIndex, skin_index
+from stimnav.registration.surface import refine_on_surface
+from stimnav.registration.tre import predicted_tre
 
 LANDMARKS = ("nasion", "lpa", "rpa")
 

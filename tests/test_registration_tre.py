@@ -7,10 +7,10 @@ import warnings
 import numpy as np
 import pytest
 
-from registration import frames
-from registration.points import fit_points
-from registration.svd_fit import rigid_fit
-from registration.tre import (
+from stimnav.registration import frames
+from stimnav.registration.points import fit_points
+from stimnav.registration.svd_fit import rigid_fit
+from stimnav.registration.tre import (
     fle_from_fre,
     predicted_tre,
     simulate_tre,

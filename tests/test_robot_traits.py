@@ -11,12 +11,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from registration.frames import make_pose, rx, ry, rz
-from robots.control import controllers as C
-from robots.experiments import papers as X
-from robots.models import registry
-from robots.models.base import IKResult, IKStatus, Joint, Robot
-from robots.sim.hardware import ErrorModel, SimulatedRobot, default_errors
+from stimnav.registration.frames import make_pose, rx, ry, rz
+from stimnav.robots.control import controllers as C
+from stimnav.robots.experiments import papers as X
+from stimnav.robots.models import registry
+from stimnav.robots.models.base import IKResult, IKStatus, Joint, Robot
+from stimnav.robots.sim.hardware import ErrorModel, SimulatedRobot, default_errors
 
 NAME = "gantry6test"
 STROKE_MM = 200.0
@@ -166,8 +166,8 @@ def test_open_and_closed_loop_in_the_room(gantry):
 
 
 def test_cli_paths_that_take_a_robot_name(gantry, tmp_path, capsys):
-    from app.cli import main
-    from app.server import resolve_robot_tool
+    from stimnav.app.cli import main
+    from stimnav.app.server import resolve_robot_tool
 
     assert resolve_robot_tool(NAME, None) == (NAME, "coil")
     assert main(["robot", "fk", NAME, "--joints", "10,0,-20,30,0,0", "--json"]) == 0

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from robots.models.kim2016 import Kim2016
-from robots.models.registry import ROBOTS, get_robot, list_robots
+from stimnav.robots.models.kim2016 import Kim2016
+from stimnav.robots.models.registry import ROBOTS, get_robot, list_robots
 from tests.conftest import assert_one_line_error, run_cli
 
 Q_USER = [120.0, -20.0, 3.0, 9.0, 62.0]  # deg, deg, deg, deg, mm

@@ -4,11 +4,11 @@ in the room, and the stop reaching the joints."""
 import numpy as np
 import pytest
 
-from robots.control import controllers as C
-from robots.experiments import papers as X
-from robots.sim.hardware import ErrorModel, PlaneSkin
-from robots.models.registry import get_robot
-from registration.frames import exp_so3, make_pose
+from stimnav.robots.control import controllers as C
+from stimnav.robots.experiments import papers as X
+from stimnav.robots.sim.hardware import ErrorModel, PlaneSkin
+from stimnav.robots.models.registry import get_robot
+from stimnav.registration.frames import exp_so3, make_pose
 
 
 @pytest.mark.parametrize("name,kind", [("zorn2012", "pose"), ("kim2016", "beam"), ("zorn2012", "tangential")])

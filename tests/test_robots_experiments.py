@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from robots.experiments import papers as X
-from robots.models.registry import get_robot
-from robots.control.supervisor import StopReason
+from stimnav.robots.experiments import papers as X
+from stimnav.robots.models.registry import get_robot
+from stimnav.robots.control.supervisor import StopReason
 
 
 @pytest.mark.slow

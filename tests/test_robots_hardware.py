@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from robots.sim.hardware import (
+from stimnav.robots.sim.hardware import (
     DT,
     ContactModel,
     ErrorModel,
@@ -17,10 +17,10 @@ from robots.sim.hardware import (
     SimulatedRobot,
     default_errors,
 )
-from robots.models.najafi2009 import THESIS_SERVOS, najafi_gains
-from robots.models.registry import get_robot
-from registration.frames import invert, pose_difference
-from robots.control.supervisor import Supervisor
+from stimnav.robots.models.najafi2009 import THESIS_SERVOS, najafi_gains
+from stimnav.robots.models.registry import get_robot
+from stimnav.registration.frames import invert, pose_difference
+from stimnav.robots.control.supervisor import Supervisor
 
 
 def reference_servo(g: ServoGains, q0, r, ticks, v0=None):

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from robots.sim.head_motion import (
+from stimnav.robots.sim.head_motion import (
     HeadMotion,
     Jump,
     Oscillation,
@@ -13,7 +13,7 @@ from robots.sim.head_motion import (
     minimum_jerk,
     standard_motion,
 )
-from registration.frames import exp_so3, make_pose, pose_difference
+from stimnav.registration.frames import exp_so3, make_pose, pose_difference
 
 T0 = make_pose(exp_so3([0.2, -0.1, 0.3]), [20.0, -35.0, 1100.0])
 

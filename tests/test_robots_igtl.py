@@ -5,10 +5,10 @@ import numpy as np
 import pyigtl
 import pytest
 
-from robots.io.igtl import TrackerClient, TrackerPublisher, transform_message
-from registration.frames import exp_so3, make_pose
-from robots.sim.tracker_sim import FacingAway, SimulatedTracker, TrackerConfig
-from robots.control.tracking import HEAD, POINTER, TOOL, device_name
+from stimnav.robots.io.igtl import TrackerClient, TrackerPublisher, transform_message
+from stimnav.registration.frames import exp_so3, make_pose
+from stimnav.robots.sim.tracker_sim import FacingAway, SimulatedTracker, TrackerConfig
+from stimnav.robots.control.tracking import HEAD, POINTER, TOOL, device_name
 
 WAIT = 10.0  # every wait is bounded; on a loaded machine messages still arrive in ms
 
@@ -188,7 +188,7 @@ def test_bad_arguments():
 
 
 def test_device_names():
-    from robots.control.tracking import marker_name
+    from stimnav.robots.control.tracking import marker_name
 
     assert device_name(HEAD) == "HeadMarkerToTracker" and device_name("ToolToTracker") == "ToolToTracker"
     assert marker_name("PointerToTracker") == POINTER and marker_name("StylusToReference") == "StylusToReference"

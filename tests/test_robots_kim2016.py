@@ -12,10 +12,10 @@ import pytest
 import yourdfpy
 from scipy.optimize import least_squares
 
-from planning.subject import load_subject
+from stimnav.planning.subject import load_subject
 
-from robots.models.base import IKStatus, Joint
-from robots.models.kim2016 import (
+from stimnav.robots.models.base import IKStatus, Joint
+from stimnav.robots.models.kim2016 import (
     _RX_PI,
     ClosureError,
     Kim2016,
@@ -26,8 +26,8 @@ from robots.models.kim2016 import (
     transmissibility_index,
     transmissibility_map,
 )
-from robots.models.kim2016_constants import DESIGN_POINTS_HEAD_MM, HEAD_FROM_ROBOT, P0_HEAD_MM
-from robots.models.kim2016_design import min_spread_centre, postcentral_design_points, radial_poses, spm_link_directions
+from stimnav.robots.models.kim2016_constants import DESIGN_POINTS_HEAD_MM, HEAD_FROM_ROBOT, P0_HEAD_MM
+from stimnav.robots.models.kim2016_design import min_spread_centre, postcentral_design_points, radial_poses, spm_link_directions
 
 COLIN = Path(__file__).resolve().parents[1] / "assets" / "source" / "colin27"
 

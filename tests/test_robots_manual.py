@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from planning.aiming import aiming_errors
-from robots.sim.manual import ASSUMPTIONS, Operator, OperatorModel, mean_errors, run_manual, split_errors
-from registration.frames import exp_so3, invert, make_pose
-from robots.sim.tracker_sim import SimulatedTracker, TrackerConfig
+from stimnav.planning.aiming import aiming_errors
+from stimnav.robots.sim.manual import ASSUMPTIONS, Operator, OperatorModel, mean_errors, run_manual, split_errors
+from stimnav.registration.frames import exp_so3, invert, make_pose
+from stimnav.robots.sim.tracker_sim import SimulatedTracker, TrackerConfig
 
 NOISELESS = dict(gain_sd=0.0, direction_sd_deg=0.0, floor_mm=0.0, floor_deg=0.0, slide_tilt_deg_per_mm=0.0,
                  tremor_mm=0.0, tremor_deg=0.0, lock_shift_mm=0.0, lock_shift_deg=0.0, reaction_log_sd=0.0)

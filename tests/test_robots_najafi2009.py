@@ -9,8 +9,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robots.models.base import IKStatus
-from robots.models.najafi2009 import PD_GAINS, Najafi2009, beta2_eq26
+from stimnav.robots.models.base import IKStatus
+from stimnav.robots.models.najafi2009 import PD_GAINS, Najafi2009, beta2_eq26
 
 RNG_SEED = 2009
 

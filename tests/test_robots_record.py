@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robots.io.record import SessionRecord, read_record, replay, to_jsonable
-from registration.frames import make_pose
-from robots.control.supervisor import State, StopReason, Supervisor
-from robots.control.tracking import HEAD, Measurement
+from stimnav.robots.io.record import SessionRecord, read_record, replay, to_jsonable
+from stimnav.registration.frames import make_pose
+from stimnav.robots.control.supervisor import State, StopReason, Supervisor
+from stimnav.robots.control.tracking import HEAD, Measurement
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -131,7 +131,7 @@ CHILD = textwrap.dedent(
     """
     import sys
     import numpy as np
-    from robots.io.record import SessionRecord
+    from stimnav.robots.io.record import SessionRecord
     rec = SessionRecord(sys.argv[1], fsync="never")
     i = 0
     while True:

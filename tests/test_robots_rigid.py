@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from registration.frames import exp_so3, invert, is_rigid, make_pose, pose_difference, rotation_angle
+from stimnav.registration.frames import exp_so3, invert, is_rigid, make_pose, pose_difference, rotation_angle
 
-from robots.rigid import log_so3
+from stimnav.robots.rigid import log_so3
 
 
 def rz(a):
@@ -41,7 +41,7 @@ def test_pose_helpers():
 
 
 def test_exp_many_matches_exp():
-    from registration.frames import exp_so3_many
+    from stimnav.registration.frames import exp_so3_many
 
     rng = np.random.default_rng(2)
     w = rng.normal(size=(20, 3)) * rng.choice([1e-9, 1e-3, 1.0, 3.0], size=(20, 1))

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from robots.experiments import papers as X
-from robots.models.registry import get_robot
-from registration.frames import exp_so3, make_pose, rotation_angle
-from robots.control.context import mean_pose, nearest_rotation
+from stimnav.robots.experiments import papers as X
+from stimnav.robots.models.registry import get_robot
+from stimnav.registration.frames import exp_so3, make_pose, rotation_angle
+from stimnav.robots.control.context import mean_pose, nearest_rotation
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +60,7 @@ def test_mean_pose_and_nearest_rotation():
 @pytest.mark.parametrize("name", ["zorn2012", "kim2016"])
 def test_measured_tools_and_targets_equal_the_per_frame_ones(name):
     """The stacked version the compensation uses against the per-frame one, floor and worn."""
-    from robots.control.context import Frame
+    from stimnav.robots.control.context import Frame
 
     r = get_robot(name)
     poses, skins = X.sphere_targets(1)
@@ -76,7 +76,7 @@ def test_measured_tools_and_targets_equal_the_per_frame_ones(name):
 
 
 def test_prepared_head_poses_equal_the_motion_and_follow_a_new_component():
-    from robots.sim.head_motion import Jump, SeatedDrift
+    from stimnav.robots.sim.head_motion import Jump, SeatedDrift
 
     r = get_robot("zorn2012")
     poses, skins = X.sphere_targets(1)

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from robots.io.record import read_record
+from stimnav.robots.io.record import read_record
 from tests.conftest import REPO, assert_one_line_error, run_cli
 
 
@@ -95,7 +95,7 @@ def test_bad_input_is_one_line():
 def test_record_survives_sigkill(tmp_path):
     rec = tmp_path / "session.jsonl"
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    p = subprocess.Popen([sys.executable, "-m", "app", "simulate", "--robot", "zorn2012", "--experiment",
+    p = subprocess.Popen([sys.executable, "-m", "stimnav", "simulate", "--robot", "zorn2012", "--experiment",
                           "zorn2012-table1", "--targets", "5", "--record", str(rec)],
                          cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

@@ -4,10 +4,10 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from robots.models.base import IKResult, IKStatus, Joint, Robot
-from robots.sim.head_motion import HeadMotion, Jump, SeatedDrift, Shift
-from registration.frames import exp_so3, make_pose
-from robots.control.supervisor import (
+from stimnav.robots.models.base import IKResult, IKStatus, Joint, Robot
+from stimnav.robots.sim.head_motion import HeadMotion, Jump, SeatedDrift, Shift
+from stimnav.registration.frames import exp_so3, make_pose
+from stimnav.robots.control.supervisor import (
     Gate,
     SafeCommand,
     SafetyLimits,
@@ -16,8 +16,8 @@ from robots.control.supervisor import (
     Supervisor,
     check_safe,
 )
-from robots.sim.tracker_sim import Dropout, SimulatedTracker, TrackerConfig
-from robots.control.tracking import HEAD, TOOL, Measurement
+from stimnav.robots.sim.tracker_sim import Dropout, SimulatedTracker, TrackerConfig
+from stimnav.robots.control.tracking import HEAD, TOOL, Measurement
 
 
 class Cartesian3(Robot):
@@ -202,7 +202,7 @@ def test_tracker_loss_after_timeout_not_before():
 
 
 def test_latency_spike_makes_the_tracker_stale():
-    from robots.sim.tracker_sim import LatencySpike
+    from stimnav.robots.sim.tracker_sim import LatencySpike
 
     cfg = TrackerConfig(latency_spikes=(LatencySpike(1.0, 1.5, 0.4),))
     sup = Supervisor(ROBOT)
@@ -346,7 +346,7 @@ def test_bad_limits():
 
 
 # --- fault injection -------------------------------------------------------------------
-from robots.sim.fault_injection import run_faults  # noqa: E402
+from stimnav.robots.sim.fault_injection import run_faults  # noqa: E402
 
 
 @pytest.mark.slow

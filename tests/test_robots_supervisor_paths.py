@@ -12,12 +12,12 @@ from collections import deque
 import numpy as np
 import pytest
 
-from robots.control import supervisor as S
-from robots.io.record import to_jsonable
-from robots.models.registry import get_robot
-from registration.frames import exp_so3, make_pose
-from robots.control.supervisor import SafetyLimits, StopReason, Supervisor, check_safe
-from robots.control.tracking import HEAD, TOOL, Measurement
+from stimnav.robots.control import supervisor as S
+from stimnav.robots.io.record import to_jsonable
+from stimnav.robots.models.registry import get_robot
+from stimnav.registration.frames import exp_so3, make_pose
+from stimnav.robots.control.supervisor import SafetyLimits, StopReason, Supervisor, check_safe
+from stimnav.robots.control.tracking import HEAD, TOOL, Measurement
 
 ROBOT = get_robot("zorn2012")
 LO, HI, VMAX = (np.asarray(a, float) for a in (ROBOT.lower, ROBOT.upper, ROBOT.max_speed))

@@ -3,11 +3,11 @@ import math
 import numpy as np
 import pytest
 
-from registration.frames import exp_so3, make_pose
+from stimnav.registration.frames import exp_so3, make_pose
 
-from robots.rigid import log_so3
-from robots.sim.tracker_sim import Dropout, FacingAway, LatencySpike, SimulatedTracker, TrackerConfig
-from robots.control.tracking import HEAD, POINTER, TOOL
+from stimnav.robots.rigid import log_so3
+from stimnav.robots.sim.tracker_sim import Dropout, FacingAway, LatencySpike, SimulatedTracker, TrackerConfig
+from stimnav.robots.control.tracking import HEAD, POINTER, TOOL
 
 
 def facing_camera(p, tilt_deg=0.0, flip=False):
@@ -188,7 +188,7 @@ def test_bad_truth():
 def test_next_event_lets_a_loop_skip_ticks():
     import numpy as np
 
-    from robots.sim.tracker_sim import SimulatedTracker, TrackerConfig
+    from stimnav.robots.sim.tracker_sim import SimulatedTracker, TrackerConfig
 
     tr = SimulatedTracker(TrackerConfig(rate_hz=50.0, latency_s=0.03), seed=0)
     assert tr.next_event_s() is None

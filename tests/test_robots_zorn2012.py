@@ -9,9 +9,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robots.models.base import IKStatus, pose_from_point_axis
-from registration.frames import ry, rz
-from robots.models.zorn2012 import Zorn2012, _R_WRIST0
+from stimnav.robots.models.base import IKStatus, pose_from_point_axis
+from stimnav.registration.frames import ry, rz
+from stimnav.robots.models.zorn2012 import Zorn2012, _R_WRIST0
 from tests.test_robots_najafi2009 import finite_difference_jacobian
 
 RNG_SEED = 20120601

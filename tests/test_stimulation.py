@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 from scipy.special import ndtr
 
-from registration.frames import axis_angle, make_pose
-from robots.control.supervisor import Supervisor
-from robots.io.record import SessionRecord, read_record
-from robots.models.registry import get_robot
-from robots.stimulation import hotspot as hs
-from robots.stimulation import mapping, threshold
-from robots.stimulation.gate import PulseGate, StimulationTolerance, pose_error
-from robots.stimulation.mep import MepModel
-from robots.stimulation.stimulator import Protocol, Stimulator
+from stimnav.registration.frames import axis_angle, make_pose
+from stimnav.robots.control.supervisor import Supervisor
+from stimnav.robots.io.record import SessionRecord, read_record
+from stimnav.robots.models.registry import get_robot
+from stimnav.robots.stimulation import hotspot as hs
+from stimnav.robots.stimulation import mapping, threshold
+from stimnav.robots.stimulation.gate import PulseGate, StimulationTolerance, pose_error
+from stimnav.robots.stimulation.mep import MepModel
+from stimnav.robots.stimulation.stimulator import Protocol, Stimulator
 
 TARGET = make_pose(axis_angle([0.3, 1.0, 0.2], 0.7), np.array([-40.0, -20.0, 75.0]))
 
@@ -152,7 +152,7 @@ def test_lsl_emg_and_trigger_markers_over_a_loopback_outlet(tmp_path):
     fs = 2000.0
     emg_out = pylsl.StreamOutlet(pylsl.StreamInfo(f"emg-{tag}", "EMG", 1, fs, "float32", f"emg-{tag}"))
     mk_out = pylsl.StreamOutlet(pylsl.StreamInfo(f"mk-{tag}", "Markers", 1, 0, "string", f"mk-{tag}"))
-    from robots.stimulation.lsl import LslEmg
+    from stimnav.robots.stimulation.lsl import LslEmg
 
     emg = LslEmg(emg_name=f"emg-{tag}", marker_name=f"mk-{tag}", timeout_s=10.0)
     stim = Stimulator(PulseGate(None), lambda: TARGET, respond=emg.respond_to)
@@ -178,8 +178,8 @@ def test_lsl_emg_and_trigger_markers_over_a_loopback_outlet(tmp_path):
 
 
 def test_samples_export_to_localite_and_brainsight(tmp_path):
-    from app.tms_motor import export_samples
-    from planning.formats import brainsight, localite
+    from stimnav.app.tms_motor import export_samples
+    from stimnav.planning.formats import brainsight, localite
 
     poses = [_offset(TARGET, 0.3 * i, 0.2 * i) for i in range(4)]
     it = iter(poses)

@@ -16,7 +16,7 @@ def app(tmp_path_factory):
 
 
 def test_threshold_hunt_samples_and_heat_map(app, browser):
-    from robots.io.record import read_record
+    from stimnav.robots.io.record import read_record
 
     page, ui, _ = open_page(browser, app, 1)
     page.get_by_text("Stimulation (TMS motor)", exact=True).first.click()
@@ -44,7 +44,7 @@ def test_threshold_hunt_samples_and_heat_map(app, browser):
     shot(page, "stimulation_heat_map")
 
     # hand-held: the aiming view's tool on the planned pose fires; 6 mm off, the gate refuses
-    from app.aiming import AimingController
+    from stimnav.app.aiming import AimingController
 
     ctl = AimingController.of(app)
     plan = st["site"].pose(0.0, 0.0, 0.0)

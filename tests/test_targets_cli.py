@@ -77,7 +77,7 @@ def test_out_csv_plans(tmp_path):
 
 
 def _no_landmarks(tmp_path):
-    from assets import SUBJECTS_DIR
+    from stimnav.assets import SUBJECTS_DIR
 
     src = SUBJECTS_DIR / "colin27"
     dst = tmp_path / "nolm"

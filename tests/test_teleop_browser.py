@@ -19,7 +19,7 @@ from tests.app_harness import ARTIFACTS, browser, page_xy, wait_camera  # noqa: 
 def teleop_page(browser):
     import viser
 
-    from app.panels.teleop import add_teleop_panel, look_at_teleop
+    from stimnav.app.panels.teleop import add_teleop_panel, look_at_teleop
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     server.gui.configure_theme(show_share_button=False)

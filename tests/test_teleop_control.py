@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import viser
 
-from app.control import Control, ControlError
-from app.panels.teleop import TeleopStation
-from app.panel_host import from_user
+from stimnav.app.control import Control, ControlError
+from stimnav.app.panels.teleop import TeleopStation
+from stimnav.app.panel_host import from_user
 
 
 @pytest.fixture()

@@ -13,7 +13,7 @@ import pytest
 from viser import GuiEvent
 from viser._scene_handles import TransformControlsEvent
 
-from app.panels.teleop import TeleopPanel
+from stimnav.app.panels.teleop import TeleopPanel
 from tests.app_harness import browser, open_page, running_app, shot, wait_notification  # noqa: F401
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from robots.models.najafi2009 import Najafi2009
-from robots.teleop.link import LinkImpairment, SimLink
-from robots.teleop.loop import MasterSide, SlaveSide, TeleopConfig, master_from_wrist, run_simulated, wrist_from_master
-from robots.teleop.master import Script
+from stimnav.robots.models.najafi2009 import Najafi2009
+from stimnav.robots.teleop.link import LinkImpairment, SimLink
+from stimnav.robots.teleop.loop import MasterSide, SlaveSide, TeleopConfig, master_from_wrist, run_simulated, wrist_from_master
+from stimnav.robots.teleop.master import Script
 
 DEG = math.pi / 180
 
@@ -201,7 +201,7 @@ def test_virtual_surface_keeps_the_contact_light_and_stable(wrist):
 
 
 def test_wrist_at_entry_puts_the_rcm_on_the_scalp_point():
-    from robots.teleop.live import wrist_at_entry
+    from stimnav.robots.teleop.live import wrist_at_entry
 
     entry, inward = np.array([-40.0, -10.0, 80.0]), np.array([0.45, 0.1, -0.9])
     w = wrist_at_entry(entry, inward)

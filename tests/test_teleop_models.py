@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from robots.models.najafi2009 import THESIS_SERVOS, Najafi2009
-from robots.sim.hardware import ForceSensor, JointServos
-from robots.teleop.contact import ScalpContact, VirtualSurface
-from robots.teleop.link import COMMAND, LinkImpairment, Packet, Receiver, SimLink
-from robots.teleop.master import SCRIPTS, HandController, script
+from stimnav.robots.models.najafi2009 import THESIS_SERVOS, Najafi2009
+from stimnav.robots.sim.hardware import ForceSensor, JointServos
+from stimnav.robots.teleop.contact import ScalpContact, VirtualSurface
+from stimnav.robots.teleop.link import COMMAND, LinkImpairment, Packet, Receiver, SimLink
+from stimnav.robots.teleop.master import SCRIPTS, HandController, script
 
 DEG = math.pi / 180
 SERVOS = list(THESIS_SERVOS.values())  # yaw, pitch, roll, palpation: the wrist's joint order

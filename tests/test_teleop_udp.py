@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robots.teleop.loop import TeleopConfig
-from robots.teleop.udp import run_udp
+from stimnav.robots.teleop.loop import TeleopConfig
+from stimnav.robots.teleop.udp import run_udp
 
 
 @pytest.mark.slow

@@ -13,7 +13,7 @@ import os
 import sys
 from typing import Any, Sequence
 
-from robots.io.record import dumps
+from stimnav.robots.io.record import dumps
 
 # Modules under app.cli that contribute subcommands, in the order `--help` lists them.
 SUBCOMMAND_MODULES = [
@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name in SUBCOMMAND_MODULES:
-        importlib.import_module(f"app.cli.{name}").add_parser(sub)
+        importlib.import_module(f"stimnav.app.cli.{name}").add_parser(sub)
     return parser
 
 

@@ -9,7 +9,7 @@ import argparse
 
 import numpy as np
 
-from app.cli import CliError, print_json
+from stimnav.app.cli import CliError, print_json
 
 
 def add_parser(sub) -> None:
@@ -53,10 +53,10 @@ def cmd_efield(args: argparse.Namespace) -> int:
         raise CliError(f"--angles {args.angles}: give 2-720")
     if not (0 <= args.search_radius_mm <= 30):
         raise CliError(f"--search-radius-mm {args.search_radius_mm}: give 0-30 mm")
-    from planning.coils import get_coil
-    from planning.efield import mso_percent, normal_component
-    from planning.efield_plan import cortex_normal_at, depth_focality, plan_efield
-    from planning.subject import load_subject
+    from stimnav.planning.coils import get_coil
+    from stimnav.planning.efield import mso_percent, normal_component
+    from stimnav.planning.efield_plan import cortex_normal_at, depth_focality, plan_efield
+    from stimnav.planning.subject import load_subject
 
     subject = load_subject(args.subject)
     coil = get_coil(args.coil)

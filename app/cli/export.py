@@ -10,7 +10,7 @@ import argparse
 import json
 from pathlib import Path
 
-from app.cli import CliError, print_json
+from stimnav.app.cli import CliError, print_json
 
 FORMATS = ["localite", "localite-triggers", "brainsight", "navinibs", "slicer", "csv"]
 
@@ -25,7 +25,7 @@ def add_parser(sub) -> None:
 
 
 def load_plan_or_session(path: str):
-    from planning.plan import load_plan, plan_from_dict
+    from stimnav.planning.plan import load_plan, plan_from_dict
 
     p = Path(path)
     if p.is_dir():
@@ -45,7 +45,7 @@ def load_plan_or_session(path: str):
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from planning.formats import export_plan
+    from stimnav.planning.formats import export_plan
 
     plan = load_plan_or_session(args.plan)
     out = export_plan(plan, args.format, args.out)

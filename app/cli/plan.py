@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.cli import CliError, print_json
+from stimnav.app.cli import CliError, print_json
 
 
 def add_parser(sub) -> None:
@@ -54,13 +54,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
     elif args.frequency_hz is not None or args.pulses is not None:
         raise CliError("--frequency-hz and --pulses apply to --path; add --path")
 
-    from planning.coil import DEFAULT_COIL_RADIUS_MM, CoilGeometry
-    from planning.grids import parse_grid_shape
-    from planning.plan import save_plan
-    from planning.planner import GridRequest, PathRequest, build_plan
-    from planning.subject import load_subject
-    from planning.targets import read_targets_csv
-    from planning.transducer import TransducerGeometry
+    from stimnav.planning.coil import DEFAULT_COIL_RADIUS_MM, CoilGeometry
+    from stimnav.planning.grids import parse_grid_shape
+    from stimnav.planning.plan import save_plan
+    from stimnav.planning.planner import GridRequest, PathRequest, build_plan
+    from stimnav.planning.subject import load_subject
+    from stimnav.planning.targets import read_targets_csv
+    from stimnav.planning.transducer import TransducerGeometry
 
     subject = load_subject(args.subject)
     targets = read_targets_csv(args.targets, tool=args.tool)
@@ -74,13 +74,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
     plan = build_plan(subject, targets, args.tool, coil=coil, transducer=tx, focus_mode=args.focus,
                       use_skull=args.skull, skull_entry=args.skull_entry, grid=grid, path=path)
     if args.skull_map:
-        from planning.planner import skull_maps
-        from planning.skull import write_accessibility_csv
+        from stimnav.planning.planner import skull_maps
+        from stimnav.planning.skull import write_accessibility_csv
 
         write_accessibility_csv(skull_maps(subject, targets, tx, args.focus), args.skull_map)
     if args.robot:
-        from planning.planner import add_reachability
-        from robots.models.registry import get_robot
+        from stimnav.planning.planner import add_reachability
+        from stimnav.robots.models.registry import get_robot
 
         plan = add_reachability(plan, get_robot(args.robot))
     if args.out:

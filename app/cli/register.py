@@ -11,7 +11,7 @@ import math
 import warnings
 from pathlib import Path
 
-from app.cli import CliError, print_json
+from stimnav.app.cli import CliError, print_json
 
 LABELS = ("image", "tracker")  # how errors name the two landmark files
 
@@ -98,7 +98,7 @@ def _fle(value: str) -> float | None:
 def cmd_register(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from registration.points import fit_points
+    from stimnav.registration.points import fit_points
 
     fle = _fle(args.fle_mm)
     if args.head_points and not args.subject:
@@ -176,7 +176,7 @@ def _check_targets(targets) -> None:
 
 
 def _read_head(args):
-    from registration.headshape_io import read_head_shape
+    from stimnav.registration.headshape_io import read_head_shape
 
     head = read_head_shape(args.head_points, unit=args.head_points_unit)
     if len(head.points_mm) == 0:
@@ -185,7 +185,7 @@ def _read_head(args):
 
 
 def _subject(args):
-    from planning.subject import load_subject
+    from stimnav.planning.subject import load_subject
 
     if not hasattr(args, "_subject"):
         args._subject = load_subject(args.subject)
@@ -196,7 +196,7 @@ def _head_shape(args, image_from_tracker, head, image_lm: dict, tracker_lm: dict
     """The hair-aware head-shape registration (registration.headshape) with its diagnosis."""
     import numpy as np
 
-    from registration.headshape import register_head_shape
+    from stimnav.registration.headshape import register_head_shape
 
     subject = _subject(args)
     image_lm = {**{k: np.asarray(v, float) for k, v in subject.landmarks.items()},
@@ -235,7 +235,7 @@ def _shape_extras(shape) -> dict:
 
 
 def _refine(args, image_from_tracker, points, targets, joint=None) -> dict:
-    from registration.surface import refine_on_surface
+    from stimnav.registration.surface import refine_on_surface
 
     skin = _subject(args).skin
     extra = {} if joint is None else dict(landmarks=joint[:2], fle_mm=joint[2], point_noise_mm=args.point_noise_mm)

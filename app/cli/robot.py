@@ -16,7 +16,7 @@ import math
 import re
 from pathlib import Path
 
-from app.cli import CliError, print_json
+from stimnav.app.cli import CliError, print_json
 
 _NEG_HINT = "a leading minus sign is fine: --joints -10,20,..."
 # Let values like "-0.5,1,2" follow an option (argparse would take them for an option
@@ -74,13 +74,13 @@ def _numbers(text: str, what: str, count: int | None = None) -> list[float]:
 
 
 def _robot(name: str):
-    from robots.models.registry import get_robot
+    from stimnav.robots.models.registry import get_robot
 
     return get_robot(name)
 
 
 def _list(args: argparse.Namespace) -> int:
-    from robots.models.registry import ROBOTS
+    from stimnav.robots.models.registry import ROBOTS
 
     rows = [dict(name=n, title=c.title, task=c.task, tool=c.tool) for n, c in ROBOTS.items()]
     if args.json:

@@ -23,11 +23,11 @@ def add_parser(sub) -> None:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from app.server import AppConfig, StimnavApp
+    from stimnav.app.server import AppConfig, StimnavApp
 
     if not 0 <= args.port <= 65535:
         raise ValueError(f"--port {args.port}: give a port number 0-65535")
-    from app.access import is_loopback, new_token
+    from stimnav.app.access import is_loopback, new_token
 
     token = args.token
     if token is not None and not token.strip():

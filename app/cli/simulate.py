@@ -18,7 +18,7 @@ import argparse
 import math
 from pathlib import Path
 
-from app.cli import CliError, print_json
+from stimnav.app.cli import CliError, print_json
 
 EXPERIMENTS = ("kim2016-fig9", "zorn2012-table1", "zorn2012-repeatability", "zorn2012-compensation",
                "zorn2012-force", "fault-injection")
@@ -55,11 +55,11 @@ def zorn_targets(n: int, robot=None):
     the scalp's tangent plane under it; for zorn2012 the self-rotation at mid-range J7."""
     import numpy as np
 
-    from planning.coil import CoilGeometry, place_coils
-    from planning.scalp import surface_of
-    from planning.subject import load_subject
-    from robots.experiments.papers import self_rotation_mid_range, sphere_targets
-    from robots.sim.hardware import PlaneSkin
+    from stimnav.planning.coil import CoilGeometry, place_coils
+    from stimnav.planning.scalp import surface_of
+    from stimnav.planning.subject import load_subject
+    from stimnav.robots.experiments.papers import self_rotation_mid_range, sphere_targets
+    from stimnav.robots.sim.hardware import PlaneSkin
 
     skin = load_subject("colin27").skin
     surface = surface_of(skin)
@@ -77,7 +77,7 @@ def zorn_targets(n: int, robot=None):
 def _plan_poses(path: Path):
     import numpy as np
 
-    from planning.plan import load_plan
+    from stimnav.planning.plan import load_plan
 
     plan = load_plan(path)
     poses = [np.array(p.image_from_tool, float) for p in plan.poses]
@@ -136,8 +136,8 @@ def _print_table(out: dict) -> None:
 
 
 def _tms_motor(args: argparse.Namespace, robot) -> int:
-    from app import tms_motor
-    from planning.subject import SubjectError, load_subject
+    from stimnav.app import tms_motor
+    from stimnav.planning.subject import SubjectError, load_subject
 
     if robot.name != "zorn2012":
         raise CliError(f"experiment tms-motor holds a coil: use --robot zorn2012 (got {robot.name})")
@@ -164,9 +164,9 @@ def _tms_motor(args: argparse.Namespace, robot) -> int:
 
 
 def _default_robot(args: argparse.Namespace) -> str:
-    from planning.plan import load_plan
-    from robots.experiments.papers import EXPERIMENT_ROBOTS
-    from robots.models.registry import robot_for_tool
+    from stimnav.planning.plan import load_plan
+    from stimnav.robots.experiments.papers import EXPERIMENT_ROBOTS
+    from stimnav.robots.models.registry import robot_for_tool
 
     if args.experiment == "tms-motor":
         return "zorn2012"
@@ -178,10 +178,10 @@ def _default_robot(args: argparse.Namespace) -> str:
 def _simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from robots.experiments import papers as X
-    from robots.sim.hardware import PlaneSkin
-    from robots.io.record import SessionRecord
-    from robots.models.registry import get_robot
+    from stimnav.robots.experiments import papers as X
+    from stimnav.robots.sim.hardware import PlaneSkin
+    from stimnav.robots.io.record import SessionRecord
+    from stimnav.robots.models.registry import get_robot
 
     robot = get_robot(args.robot or _default_robot(args))
     for name in ("targets", "repetitions"):
@@ -222,7 +222,7 @@ def _simulate(args: argparse.Namespace) -> int:
             out = {"experiment": None, "plan": str(args.plan), "robot": robot.name, "seed": args.seed,
                    "targets": rows, "summary": {strategy: X.summarise(rows, X.event_dicts(room))}}
         elif exp == "kim2016-manual-vs-robot":  # robots/experiments/manual_vs_robot.py
-            from robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
+            from stimnav.robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
             out = kim2016_manual_vs_robot(robot, repetitions=args.repetitions or 5, seed=args.seed)
         elif exp == "kim2016-fig9":
             out = X.kim2016_fig9(robot, repetitions=args.repetitions or 25, seed=args.seed, record=record,

@@ -9,7 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from app.cli import CliError, print_json
+from stimnav.app.cli import CliError, print_json
 
 
 def add_parser(sub) -> None:
@@ -78,7 +78,7 @@ def describe(subject) -> dict:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from planning.subject import load_subject
+    from stimnav.planning.subject import load_subject
 
     d = describe(load_subject(args.subject))
     if args.json:
@@ -104,7 +104,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from planning.subject_build import build_subject
+    from stimnav.planning.subject_build import build_subject
 
     meshes: dict[str, str] = {}
     if args.cortex:

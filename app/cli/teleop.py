@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 
-from app.cli import CliError, print_json
+from stimnav.app.cli import CliError, print_json
 
 MASTER_SCRIPTS = ("kidney-scan", "step", "sinusoid", "press")
 
@@ -48,13 +48,13 @@ def cmd_teleop(args) -> int:
     if not 0 < args.speed <= 20:
         raise CliError(f"--speed {args.speed:g}: give a factor in (0, 20]")
 
-    from robots.teleop.loop import TeleopConfig, run_simulated
+    from stimnav.robots.teleop.loop import TeleopConfig, run_simulated
 
     cfg = TeleopConfig(delay_ms=args.delay_ms, jitter_ms=args.jitter_ms, loss=args.loss, force_scale=args.force_scale,
                        virtual_surface=args.virtual_surface, passivity=args.passivity, seed=args.seed,
                        reflection=args.reflection)
     if args.link == "udp":
-        from robots.teleop.udp import run_udp
+        from stimnav.robots.teleop.udp import run_udp
 
         run = run_udp(args.master, cfg, speed=args.speed)
     else:

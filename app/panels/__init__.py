@@ -23,19 +23,19 @@ How a panel plugs in (one new module plus one line in `PANELS`):
 
 from __future__ import annotations
 
-from app.panels.aiming import AimingPanel
-from app.panels.efield import EfieldPanel
-from app.panels.export import ExportPanel
-from app.panels.formats import FormatsPanel
-from app.panels.header import HeaderPanel
-from app.panels.named_targets import NamedTargetsPanel
-from app.panels.registration import RegistrationPanel
-from app.panels.robot import RobotPanel
-from app.panels.stimulation import StimulationPanel
-from app.panels.subject import SubjectPanel
-from app.panels.targets import TargetsPanel
-from app.panels.teleop import teleop_panel
-from app.panels.view import ViewPanel
+from stimnav.app.panels.aiming import AimingPanel
+from stimnav.app.panels.efield import EfieldPanel
+from stimnav.app.panels.export import ExportPanel
+from stimnav.app.panels.formats import FormatsPanel
+from stimnav.app.panels.header import HeaderPanel
+from stimnav.app.panels.named_targets import NamedTargetsPanel
+from stimnav.app.panels.registration import RegistrationPanel
+from stimnav.app.panels.robot import RobotPanel
+from stimnav.app.panels.stimulation import StimulationPanel
+from stimnav.app.panels.subject import SubjectPanel
+from stimnav.app.panels.targets import TargetsPanel
+from stimnav.app.panels.teleop import teleop_panel
+from stimnav.app.panels.view import ViewPanel
 
 PANELS: list = [
     HeaderPanel,

@@ -19,10 +19,10 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from app.aiming import AimingController
-from app.panels.view import ViewPanel
-from robots.io.igtl import TrackerClient
-from robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
+from stimnav.app.aiming import AimingController
+from stimnav.app.panels.view import ViewPanel
+from stimnav.robots.io.igtl import TrackerClient
+from stimnav.robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
 
 ROWS = (  # (key in AimingErrors, label, unit, tolerance attribute or None)
     ("scalp_mm", "Along the scalp", "mm", "scalp_mm"),

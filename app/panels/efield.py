@@ -7,8 +7,8 @@ cortex normal) and the coil's dI/dt, and reads out the peak field on the cortex.
 
 from __future__ import annotations
 
-from app.efield_view import QUANTITIES, EfieldView
-from planning.coils import COILS
+from stimnav.app.efield_view import QUANTITIES, EfieldView
+from stimnav.planning.coils import COILS
 
 
 class EfieldPanel:

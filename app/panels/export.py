@@ -4,7 +4,7 @@ before it replaces anything."""
 
 from __future__ import annotations
 
-from app.uploads import safe_name
+from stimnav.app.uploads import safe_name
 
 
 class ExportPanel:

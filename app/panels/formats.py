@@ -2,8 +2,8 @@
 file as the session's plan; download the plan in their formats (see app.navigator_io)."""
 
 from __future__ import annotations
-from app.navigator_io import import_navigator_file
-from app.navigator_io import navigator_file
+from stimnav.app.navigator_io import import_navigator_file
+from stimnav.app.navigator_io import navigator_file
 
 LABELS = {
     "localite": "Localite InstrumentMarkers (.xml)",

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from planning.eeg import SUBSET_10_20, position_names
-from planning.named_targets import anterior_of, eeg_target, mni_target, parse_mni, preset_target, subject_eeg, target_at_scalp
+from stimnav.planning.eeg import SUBSET_10_20, position_names
+from stimnav.planning.named_targets import anterior_of, eeg_target, mni_target, parse_mni, preset_target, subject_eeg, target_at_scalp
 
 SHOW = ("off", "10-20", "10-10")
 PRESETS = {"Beam F3 (Beam 2009)": "beam-f3", "M1 hand knob (MNI -37, -21, 58)": "m1-hand"}

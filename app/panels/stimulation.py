@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from robots.stimulation.stimulator import MEP_CRITERION_UV
-from app import tms_motor as tm
-from robots.io.record import SessionRecord
-from robots.models.registry import get_robot
-from app.aiming import AimingController
-from robots.stimulation.mapping import interpolate
+from stimnav.robots.stimulation.stimulator import MEP_CRITERION_UV
+from stimnav.app import tms_motor as tm
+from stimnav.robots.io.record import SessionRecord
+from stimnav.robots.models.registry import get_robot
+from stimnav.app.aiming import AimingController
+from stimnav.robots.stimulation.mapping import interpolate
 
 _RAMP = np.array([[255, 240, 80], [255, 150, 40], [220, 30, 30]], float)
 _MAP_RADIUS_MM = 24.0

@@ -31,12 +31,12 @@ import trimesh
 import viser
 import viser.transforms as vtf
 
-from app.control import Control
-from app.panel_host import PanelHost
-from robots.models.najafi2009 import Najafi2009
-from robots.teleop.live import LiveState, LiveTeleop
-from robots.teleop.loop import TeleopConfig
-from robots.teleop.master import HandController
+from stimnav.app.control import Control
+from stimnav.app.panel_host import PanelHost
+from stimnav.robots.models.najafi2009 import Najafi2009
+from stimnav.robots.teleop.live import LiveState, LiveTeleop
+from stimnav.robots.teleop.loop import TeleopConfig
+from stimnav.robots.teleop.master import HandController
 
 GRIP_LENGTH_MM = 60.0
 REFLECTIONS = ("model-mediated", "direct (thesis)")
@@ -368,7 +368,7 @@ def look_at_teleop(client, panel: TeleopStation, distance_mm: float = 420.0) -> 
     client.camera.look_at = c
 
 
-def main() -> None:  # a stand-alone tele-operation page: python -m app.panels.teleop
+def main() -> None:  # a stand-alone tele-operation page: python -m stimnav.panels.teleop
     server = viser.ViserServer(host="127.0.0.1", port=8080)
     server.gui.configure_theme(show_share_button=False)
     panel = add_teleop_panel(server, draw_scalp=True)

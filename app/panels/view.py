@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.slices import PLANES
+from stimnav.app.slices import PLANES
 
 # Which image axis each plane's slider moves: sagittal = x, coronal = y, axial = z.
 SLIDER_AXIS = {"sagittal": 0, "coronal": 1, "axial": 2}

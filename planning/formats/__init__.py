@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from planning.formats import brainsight, localite, navinibs, slicer, stimnav_csv
-from planning.formats.conventions import CONVENTIONS, from_tool, to_tool
-from planning.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord
+from stimnav.planning.formats import brainsight, localite, navinibs, slicer, stimnav_csv
+from stimnav.planning.formats.conventions import CONVENTIONS, from_tool, to_tool
+from stimnav.planning.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord
 
 KINDS = ("localite-instrument-markers", "localite-entry-target", "localite-trigger-markers", "brainsight",
          "navinibs", "slicer-markups", "stimnav-csv")
@@ -90,8 +90,8 @@ def nearest_rotation(R: np.ndarray) -> tuple[np.ndarray, float]:
 def check_against_skin(subject, image_from_tool: np.ndarray) -> list[dict]:
     """Per pose (N, 4, 4): skin contact along the coil axis, the coil centre's gap to it,
     the tilt from the scalp patch normal, and warnings (a pose far off the skin)."""
-    from planning.coil import DEFAULT_COIL_RADIUS_MM
-    from planning.scalp import surface_of
+    from stimnav.planning.coil import DEFAULT_COIL_RADIUS_MM
+    from stimnav.planning.scalp import surface_of
 
     skin = surface_of(subject.skin)
     T = np.asarray(image_from_tool, float).reshape(-1, 4, 4)
@@ -132,10 +132,10 @@ def plan_from_import(result: ImportResult, subject, source: str = "", include_sa
                      depth_mm: float = DEFAULT_DEPTH_MM):
     """A plan whose targets and poses are the imported poses: orientation and coil angle kept
     (the pose is only re-orthonormalised), each checked against the subject's skin."""
-    from planning.coil import DEFAULT_COIL_RADIUS_MM
-    from planning.plan import CoilTool, Metadata, Plan, PlanPose, PlanTarget, Residuals, SubjectRef, now_iso, stimnav_version
-    from planning.planner import _is_builtin
-    from planning.scalp import angle_of
+    from stimnav.planning.coil import DEFAULT_COIL_RADIUS_MM
+    from stimnav.planning.plan import CoilTool, Metadata, Plan, PlanPose, PlanTarget, Residuals, SubjectRef, now_iso, stimnav_version
+    from stimnav.planning.planner import _is_builtin
+    from stimnav.planning.scalp import angle_of
 
     poses = entries_of(result, include_samples)
     if not poses:
@@ -205,7 +205,7 @@ def export_plan(plan, fmt: str, path: str | Path) -> Path:
     """Write a plan's poses for another navigator: localite (InstrumentMarkers),
     localite-triggers (TriggerMarkers, one per pose), brainsight (targets), navinibs
     (.navinibs session with targets), slicer (markups), csv."""
-    from planning.exports import export
+    from stimnav.planning.exports import export
 
     path = Path(path)
     if fmt in ("slicer", "csv"):

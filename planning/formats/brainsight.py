@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planning.formats.conventions import from_tool, to_tool
-from planning.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord
+from stimnav.planning.formats.conventions import from_tool, to_tool
+from stimnav.planning.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord
 
 NULL = "(null)"
 POSE_COLUMNS = ["Loc. X", "Loc. Y", "Loc. Z"] + [f"m{i}n{j}" for i in range(3) for j in range(3)]

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planning.formats.conventions import RAS_FROM_LPS, from_tool, to_tool
-from planning.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord, unit
+from stimnav.planning.formats.conventions import RAS_FROM_LPS, from_tool, to_tool
+from stimnav.planning.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord, unit
 
 ROOTS = {
     "InstrumentMarkerList": "localite-instrument-markers",
@@ -126,7 +126,7 @@ def _point(el: ET.Element, path: Path, what: str) -> np.ndarray:
 
 
 def _read_entry_target(root: ET.Element, world: np.ndarray, path: Path, res: ImportResult) -> None:
-    from planning.scalp import frames, handle_direction
+    from stimnav.planning.scalp import frames, handle_direction
 
     entries = {e.get("index"): e for e in root.findall("Entry")}
     for t in root.findall("Target"):

@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planning.formats.conventions import from_tool, to_tool
-from planning.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord, unit
+from stimnav.planning.formats.conventions import from_tool, to_tool
+from stimnav.planning.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord, unit
 
 CONFIG = "SessionConfig.json"
 FORMAT_VERSION = "0.0.2"
@@ -125,7 +125,7 @@ def _vec(v, where: str) -> np.ndarray | None:
 
 
 def read(path: str | Path) -> ImportResult:
-    from planning.scalp import frames, handle_direction
+    from stimnav.planning.scalp import frames, handle_direction
 
     path = Path(path)
     cfg, targets, samples = _parts(path)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planning.formats.records import FormatError, ImportedPose, ImportResult
+from stimnav.planning.formats.records import FormatError, ImportedPose, ImportResult
 
 _M = {"LPS": np.diag([-1.0, -1.0, 1.0]), "RAS": np.eye(3)}
 

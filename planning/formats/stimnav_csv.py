@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planning.formats.records import FormatError, ImportedPose, ImportResult
+from stimnav.planning.formats.records import FormatError, ImportedPose, ImportResult
 
 _M = [f"m{r}{c}" for r in range(4) for c in range(4)]
 

@@ -19,8 +19,8 @@ from typing import Callable, Literal, NamedTuple, Protocol, Sequence
 import numpy as np
 from numba import njit
 
-from registration.frames import invert
-from robots.models.base import Robot
+from stimnav.registration.frames import invert
+from stimnav.robots.models.base import Robot
 
 class Frame(NamedTuple):
     """One tracker frame in which both the head and the tool marker were seen."""

@@ -37,10 +37,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from registration.frames import exp_so3
+from stimnav.registration.frames import exp_so3
 
-from robots.rigid import log_so3, log_so3_floats
-from robots.control.context import ControlContext, mean_pose
+from stimnav.robots.rigid import log_so3, log_so3_floats
+from stimnav.robots.control.context import ControlContext, mean_pose
 
 
 # --- task spaces ----------------------------------------------------------------------

@@ -40,8 +40,8 @@ from typing import Callable, Iterable, Literal, Protocol
 
 import numpy as np
 
-from registration.frames import pose_difference
-from robots.control.tracking import HEAD, Measurement, marker_name
+from stimnav.registration.frames import pose_difference
+from stimnav.robots.control.tracking import HEAD, Measurement, marker_name
 
 class State(str, Enum):
     IDLE = "idle"

@@ -8,9 +8,9 @@ from typing import Mapping
 
 import numpy as np
 
-from robots.experiments import papers as X
-from robots.models.kim2016 import Kim2016
-from robots.sim.manual import ASSUMPTIONS, OperatorModel, mean_errors, run_manual
+from stimnav.robots.experiments import papers as X
+from stimnav.robots.models.kim2016 import Kim2016
+from stimnav.robots.sim.manual import ASSUMPTIONS, OperatorModel, mean_errors, run_manual
 
 # --- the comparison of Kim & Lee 2016, Fig. 9 ---------------------------------------------------
 PAPER_FIG9 = {  # Kim & Lee 2016 Sec. IV-B: mean position (mm) and orientation (deg) errors

@@ -33,18 +33,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robots.control import controllers as C
-from robots.models.base import Robot, pose_from_point_axis
-from robots.models.kim2016 import Kim2016
-from robots.models.zorn2012 import Zorn2012
-from robots.sim.hardware import ErrorModel, ForceSensor, PlaneSkin, SimulatedRobot, Skin, perturb_pose
-from robots.sim.head_motion import Delayed, HeadMotion, Jump, Shift, standard_motion
-from robots.io.record import SessionRecord
-from registration.frames import invert, make_pose, rotation_angle
-from robots.sim.room import Room
-from robots.control.supervisor import SafetyLimits, StopReason
-from robots.sim.tracker_sim import Dropout, SimulatedTracker, TrackerConfig, random_faults
-from robots.control.tracking import TOOL
+from stimnav.robots.control import controllers as C
+from stimnav.robots.models.base import Robot, pose_from_point_axis
+from stimnav.robots.models.kim2016 import Kim2016
+from stimnav.robots.models.zorn2012 import Zorn2012
+from stimnav.robots.sim.hardware import ErrorModel, ForceSensor, PlaneSkin, SimulatedRobot, Skin, perturb_pose
+from stimnav.robots.sim.head_motion import Delayed, HeadMotion, Jump, Shift, standard_motion
+from stimnav.robots.io.record import SessionRecord
+from stimnav.registration.frames import invert, make_pose, rotation_angle
+from stimnav.robots.sim.room import Room
+from stimnav.robots.control.supervisor import SafetyLimits, StopReason
+from stimnav.robots.sim.tracker_sim import Dropout, SimulatedTracker, TrackerConfig, random_faults
+from stimnav.robots.control.tracking import TOOL
 
 STRATEGIES = ("open-loop", "closed-loop", "corrected")
 # the robot each paper's experiment runs on (and so the default robot for it)
@@ -160,7 +160,7 @@ def event_dicts(room: Room, kinds=("stop", "reset")) -> list[dict]:
 def kim_targets(robot: Robot, indices=(0, 9, 20, 27)) -> list[np.ndarray]:
     """Four of the design points on the left postcentral gyrus (the robot's design targets),
     spread over the strip, the beam pointing to the SPM centre P0 (Sec. III-E)."""
-    from robots.models.kim2016_constants import DESIGN_POINTS_HEAD_MM, P0_HEAD_MM
+    from stimnav.robots.models.kim2016_constants import DESIGN_POINTS_HEAD_MM, P0_HEAD_MM
 
     return [pose_from_point_axis(DESIGN_POINTS_HEAD_MM[i], P0_HEAD_MM - DESIGN_POINTS_HEAD_MM[i]) for i in indices]
 

@@ -31,7 +31,7 @@ import numpy as np
 import pyigtl
 from pyigtl.messages import CRC64
 
-from robots.control.tracking import Measurement, device_name
+from stimnav.robots.control.tracking import Measurement, device_name
 
 HEADER_SIZE = pyigtl.MessageBase.IGTL_HEADER_SIZE  # 58 bytes
 _HEADER = struct.Struct(">H12s20sIIQQ")

@@ -18,7 +18,7 @@ from typing import Literal, Mapping
 import numpy as np
 import pinocchio as pin
 
-from registration.frames import exp_so3
+from stimnav.registration.frames import exp_so3
 
 
 @dataclass(frozen=True)

@@ -31,8 +31,8 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from registration.frames import make_pose, rx, ry, rz
-from robots.models.base import IKResult, IKStatus, Joint, Robot
+from stimnav.registration.frames import make_pose, rx, ry, rz
+from stimnav.robots.models.base import IKResult, IKStatus, Joint, Robot
 
 # The design for the built-in head (Colin27, MNI-like image mm), kept in its own module so
 # robots/ needs no mesh at run time; the method is in robots/models/kim2016_design.py:
@@ -42,7 +42,7 @@ from robots.models.base import IKResult, IKStatus, Joint, Robot
 # Joint limits (user units): the SPM ranges the strip needs plus 20 deg; the RRP tilts
 # +-35 deg about P3 (normal incidence on the scalp departs < 20 deg from radial over the
 # strip); d spans the stroke that puts the focus at cortical depth, plus 15 mm.
-from robots.models.kim2016_constants import (
+from stimnav.robots.models.kim2016_constants import (
     ARC_RADIUS_MM,
     D1_MM,
     D2_MM,

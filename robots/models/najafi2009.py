@@ -60,9 +60,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from registration.frames import rx, rz
-from robots.models import urdf_draw as ud
-from robots.models.base import IKResult, IKStatus, Joint, Robot, ServoGains, perturb_placements, pose_from_point_axis
+from stimnav.registration.frames import rx, rz
+from stimnav.robots.models import urdf_draw as ud
+from stimnav.robots.models.base import IKResult, IKStatus, Joint, Robot, ServoGains, perturb_placements, pose_from_point_axis
 
 # alpha: the +-25 deg yaw/pitch box fits the +-35 deg motor range of Fig. 2-9 (module notes)
 ALPHA_DEG_DEFAULT = 20.0

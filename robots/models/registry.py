@@ -6,13 +6,13 @@ from __future__ import annotations
 import importlib
 from collections.abc import Mapping
 
-from robots.models.base import Robot
+from stimnav.robots.models.base import Robot
 
 # name -> "module:Class"; imported lazily so listing names stays cheap.
 _ENTRIES: dict[str, str | type[Robot]] = {
-    "kim2016": "robots.models.kim2016:Kim2016",
-    "zorn2012": "robots.models.zorn2012:Zorn2012",
-    "najafi2009": "robots.models.najafi2009:Najafi2009",
+    "kim2016": "stimnav.robots.models.kim2016:Kim2016",
+    "zorn2012": "stimnav.robots.models.zorn2012:Zorn2012",
+    "najafi2009": "stimnav.robots.models.najafi2009:Najafi2009",
 }
 
 

@@ -67,9 +67,9 @@ from typing import Literal
 import numpy as np
 import pinocchio as pin
 
-from registration.frames import ry, rz
-from robots.models import urdf_draw as ud
-from robots.models.base import IKResult, IKStatus, Joint, Robot, perturb_placements
+from stimnav.registration.frames import ry, rz
+from stimnav.robots.models import urdf_draw as ud
+from stimnav.robots.models.base import IKResult, IKStatus, Joint, Robot, perturb_placements
 
 Redundancy = Literal["fixed_j3", "null_space"]
 

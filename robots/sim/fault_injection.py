@@ -9,7 +9,7 @@ spikes and operator stops/resets, checked independently of the supervisor's own 
   limit, while the head has had no fresh frame for longer than the timeout, and within a
   few frames of a head jump.
 
-`python -m robots.sim.fault_injection --runs 1000` runs the full sample; the tests run 50.
+`python -m stimnav.robots.sim.fault_injection --runs 1000` runs the full sample; the tests run 50.
 """
 
 from __future__ import annotations
@@ -22,11 +22,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robots.sim.head_motion import HeadMotion, Jump, SeatedDrift
-from registration.frames import exp_so3, make_pose
-from robots.control.supervisor import JointLimited, SafetyLimits, StopReason, Supervisor, SupervisorEvent, check_safe
-from robots.sim.tracker_sim import SimulatedTracker, TrackerConfig, random_faults
-from robots.control.tracking import HEAD
+from stimnav.robots.sim.head_motion import HeadMotion, Jump, SeatedDrift
+from stimnav.registration.frames import exp_so3, make_pose
+from stimnav.robots.control.supervisor import JointLimited, SafetyLimits, StopReason, Supervisor, SupervisorEvent, check_safe
+from stimnav.robots.sim.tracker_sim import SimulatedTracker, TrackerConfig, random_faults
+from stimnav.robots.control.tracking import HEAD
 
 
 @dataclass

@@ -43,10 +43,10 @@ from typing import Protocol
 import numpy as np
 from numba import njit
 
-from robots.models.base import Robot, ServoGains
-from robots.models.registry import ROBOTS
-from registration.frames import exp_so3, make_pose
-from robots.control.supervisor import check_safe
+from stimnav.robots.models.base import Robot, ServoGains
+from stimnav.robots.models.registry import ROBOTS
+from stimnav.registration.frames import exp_so3, make_pose
+from stimnav.robots.control.supervisor import check_safe
 
 DT = 1e-3  # the servo rate: 1 kHz
 

@@ -25,7 +25,7 @@ from typing import Iterable
 
 import numpy as np
 
-from registration.frames import exp_so3, exp_so3_many, is_rigid
+from stimnav.registration.frames import exp_so3, exp_so3_many, is_rigid
 
 
 def _unit(v: Iterable[float], what: str) -> np.ndarray:

@@ -52,9 +52,9 @@ from typing import Mapping
 
 import numpy as np
 
-from registration.frames import exp_so3, invert, make_pose
-from robots.sim.tracker_sim import SimulatedTracker, TrackerConfig
-from robots.control.tracking import HEAD, TOOL
+from stimnav.registration.frames import exp_so3, invert, make_pose
+from stimnav.robots.sim.tracker_sim import SimulatedTracker, TrackerConfig
+from stimnav.robots.control.tracking import HEAD, TOOL
 
 ASSUMPTIONS = (
     "Manual operator model (robots/sim/manual.py): reads the tracker-measured errors (0.25 mm RMS "

@@ -30,15 +30,15 @@ from typing import Callable, Generator, Literal
 import numpy as np
 from numba import njit
 
-from robots.control.context import Frame, TrackedContext
-from robots.sim.hardware import DT, ContactModel, ForceSensor, SimulatedRobot, Skin
-from robots.sim.head_motion import HeadMotion
-from robots.io.record import SessionRecord
-from registration.frames import invert
-from robots.rigid import log_so3
-from robots.control.supervisor import SafetyLimits, SafeCommand, Supervisor
-from robots.sim.tracker_sim import SimulatedTracker
-from robots.control.tracking import HEAD, TOOL, Measurement
+from stimnav.robots.control.context import Frame, TrackedContext
+from stimnav.robots.sim.hardware import DT, ContactModel, ForceSensor, SimulatedRobot, Skin
+from stimnav.robots.sim.head_motion import HeadMotion
+from stimnav.robots.io.record import SessionRecord
+from stimnav.registration.frames import invert
+from stimnav.robots.rigid import log_so3
+from stimnav.robots.control.supervisor import SafetyLimits, SafeCommand, Supervisor
+from stimnav.robots.sim.tracker_sim import SimulatedTracker
+from stimnav.robots.control.tracking import HEAD, TOOL, Measurement
 
 Task = Generator[np.ndarray | None, None, object]
 

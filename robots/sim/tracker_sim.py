@@ -29,8 +29,8 @@ from typing import Callable, Iterable, Mapping
 import numpy as np
 from numba import njit
 
-from registration.frames import exp_so3_many
-from robots.control.tracking import TOOL, Measurement
+from stimnav.registration.frames import exp_so3_many
+from stimnav.robots.control.tracking import TOOL, Measurement
 
 OcclusionRule = Callable[[np.ndarray], bool]  # True: the marker is hidden at this true pose
 

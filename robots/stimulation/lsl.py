@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from robots.stimulation.stimulator import MEP_CRITERION_UV, Pulse
+from stimnav.robots.stimulation.stimulator import MEP_CRITERION_UV, Pulse
 
 WINDOW_S = (0.015, 0.060)
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import griddata
 
-from robots.stimulation.stimulator import MEP_CRITERION_UV
+from stimnav.robots.stimulation.stimulator import MEP_CRITERION_UV
 
 CELL_MM = 0.5
 

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.optimize import brentq
 from scipy.special import ndtr
 
-from robots.stimulation.stimulator import MEP_CRITERION_UV
+from stimnav.robots.stimulation.stimulator import MEP_CRITERION_UV
 
 _GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(48)  # probabilists' nodes: E[f(z)], z ~ N(0, 1)
 _GH_W = _GH_W / _GH_W.sum()

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from registration.frames import axis_angle
+from stimnav.registration.frames import axis_angle
 
 
 @dataclass(frozen=True)

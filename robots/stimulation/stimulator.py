@@ -23,7 +23,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from robots.stimulation.gate import GateDecision, PulseGate
+from stimnav.robots.stimulation.gate import GateDecision, PulseGate
 
 MEP_CRITERION_UV = 50.0  # Rossini et al. 2015: a response of at least 50 uV peak-to-peak at rest
 

@@ -12,16 +12,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from robots.teleop.link import LinkImpairment, SimLink
-from robots.teleop.loop import MasterSide, SlaveSide, TeleopConfig, master_from_wrist, wrist_from_master
+from stimnav.robots.teleop.link import LinkImpairment, SimLink
+from stimnav.robots.teleop.loop import MasterSide, SlaveSide, TeleopConfig, master_from_wrist, wrist_from_master
 
 
 def wrist_at_entry(entry_mm, inward) -> "object":
     """A najafi2009 wrist whose remote centre sits on the scalp entry point (head frame, mm)
     with its probe axis at home along the scalp's inward normal there: the placement the
     tele-operation assumes (contact begins at palpation 0; tilting pivots on the skin)."""
-    from robots.models.base import pose_from_point_axis
-    from robots.models.najafi2009 import Najafi2009
+    from stimnav.robots.models.base import pose_from_point_axis
+    from stimnav.robots.models.najafi2009 import Najafi2009
 
     R = pose_from_point_axis(np.asarray(entry_mm, float), np.asarray(inward, float))[:3, :3]
     return Najafi2009(Najafi2009.carriage_placement(entry_mm, R))

@@ -58,12 +58,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robots.control.supervisor import SafetyLimits, Supervisor, check_safe
-from robots.sim.hardware import ForceSensor, JointServos
-from robots.teleop.contact import ScalpContact, VirtualSurface
-from robots.teleop.link import COMMAND, FEEDBACK, LinkImpairment, Packet, Receiver, SimLink
-from robots.teleop.master import DOF_NAMES, SLIDE, HandController, OperatorHand, Script, script
-from robots.teleop.passivity import MasterPassivityController, SlavePassivityController
+from stimnav.robots.control.supervisor import SafetyLimits, Supervisor, check_safe
+from stimnav.robots.sim.hardware import ForceSensor, JointServos
+from stimnav.robots.teleop.contact import ScalpContact, VirtualSurface
+from stimnav.robots.teleop.link import COMMAND, FEEDBACK, LinkImpairment, Packet, Receiver, SimLink
+from stimnav.robots.teleop.master import DOF_NAMES, SLIDE, HandController, OperatorHand, Script, script
+from stimnav.robots.teleop.passivity import MasterPassivityController, SlavePassivityController
 
 
 @dataclass
@@ -314,7 +314,7 @@ def run_simulated(master_script: str | Script, config: TeleopConfig | None = Non
     """Both sides on one simulated clock through a `SimLink` (delay, jitter, loss)."""
     cfg = config or TeleopConfig()
     if wrist is None:
-        from robots.models.najafi2009 import Najafi2009
+        from stimnav.robots.models.najafi2009 import Najafi2009
 
         wrist = Najafi2009()
     master = MasterSide(wrist, cfg)

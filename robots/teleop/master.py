@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from registration.frames import rx, ry, rz
+from stimnav.registration.frames import rx, ry, rz
 
 YAW, PITCH, ROLL, SLIDE = 0, 1, 2, 3
 DOF_NAMES = ("yaw", "pitch", "roll", "palpation")

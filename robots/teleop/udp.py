@@ -16,13 +16,13 @@ import time
 
 import numpy as np
 
-from robots.teleop.link import BYE, Packet, UdpEndpoint
-from robots.teleop.loop import MasterSide, SlaveSide, TeleopConfig, TeleopRun, master_from_wrist, wrist_from_master
-from robots.teleop.master import script as make_script
+from stimnav.robots.teleop.link import BYE, Packet, UdpEndpoint
+from stimnav.robots.teleop.loop import MasterSide, SlaveSide, TeleopConfig, TeleopRun, master_from_wrist, wrist_from_master
+from stimnav.robots.teleop.master import script as make_script
 
 
 def _slave_main(cfg_dict: dict, master_port: int, t_end: float, q0: list, out: "mp.Queue", inbox: "mp.Queue") -> None:
-    from robots.models.najafi2009 import Najafi2009
+    from stimnav.robots.models.najafi2009 import Najafi2009
 
     cfg = TeleopConfig(**cfg_dict)
     wrist = Najafi2009()
@@ -88,7 +88,7 @@ def _get(q: "mp.Queue", proc, timeout_s: float):
 def run_udp(master_script: str, config: TeleopConfig | None = None, *, duration_s: float | None = None,
             speed: float = 1.0, timeout_s: float = 60.0) -> TeleopRun:
     """Run `master_script` with the slave in a child process over UDP on 127.0.0.1."""
-    from robots.models.najafi2009 import Najafi2009
+    from stimnav.robots.models.najafi2009 import Najafi2009
 
     cfg = config or TeleopConfig()
     wrist = Najafi2009()

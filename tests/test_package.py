@@ -1,0 +1,47 @@
+"""One import name: `import stimnav` works from any folder, its public API resolves, a checkout
+runs its own code, and the rooms are not installed as top-level names."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import stimnav
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_public_api_resolves_and_runs():
+    for name in stimnav.__all__:
+        assert getattr(stimnav, name) is not None, name
+    subject = stimnav.load_subject("colin27")
+    hand = stimnav.preset_target(subject, "m1-hand")
+    dose = stimnav.plan_efield(subject, hand.cortex_mm, stimnav.get_coil("fig8-70"))
+    e = np.asarray(dose.e_at_target)
+    assert e.shape == (3,) and np.all(np.isfinite(e)) and np.linalg.norm(e) > 0
+
+
+def test_from_another_folder_only_stimnav_is_importable(tmp_path):
+    code = (
+        "import importlib.util, stimnav.planning.subject as s, stimnav.app.cli as c\n"
+        "print(s.__file__); print(c.__file__)\n"
+        "print([n for n in ('app', 'planning', 'registration', 'robots', 'assets')"
+        " if importlib.util.find_spec(n) is not None])\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    sub, cli, bare = p.stdout.splitlines()
+    # this checkout's modules, not another copy's
+    assert Path(sub) == REPO / "planning" / "subject.py"
+    assert Path(cli) == REPO / "app" / "cli" / "__init__.py"
+    assert bare == "[]"
+
+
+def test_python_dash_m_stimnav_is_the_cli(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "stimnav", "robot", "list"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "kim2016" in p.stdout and "zorn2012" in p.stdout
