@@ -25,7 +25,7 @@ from viser import transforms as vtf
 
 from stimnav.app.aiming_draw import bullseye, reslice_along_axis
 from stimnav.app.scene import set_pose, wxyz_of
-from stimnav.planning.aiming import AimingErrors, AimingTolerance, aiming_errors
+from stimnav.planning.placement.aiming import AimingErrors, AimingTolerance, aiming_errors
 from stimnav.registration.frames import exp_so3, invert, make_pose
 from stimnav.robots.sim.tracker_sim import SimulatedTracker, TrackerConfig
 from stimnav.robots.control.tracking import HEAD, TOOL, device_name

@@ -15,7 +15,7 @@ import math
 import cv2
 import numpy as np
 
-from stimnav.planning.aiming import AimingErrors, AimingTolerance
+from stimnav.planning.placement.aiming import AimingErrors, AimingTolerance
 
 GREEN = (40, 170, 60)
 RED = (210, 40, 40)

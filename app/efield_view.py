@@ -3,7 +3,7 @@
 One per app (the scene is shared by every browser): a point cloud on the displayed cortex
 vertices (lifted 0.4 mm along their normals so it sits on the surface) whose colours are
 the field of the live coil pose (or the planned one when nothing is tracked), in the sphere
-fitted under the coil (`planning.efield`). Only the colours travel to the browser on an
+fitted under the coil (`planning.dose.sphere`). Only the colours travel to the browser on an
 update. The live loop calls `tick` at 10 Hz; a pose that has not moved is not recomputed,
 and the field is computed on a worker thread (one at a time) so the 60 Hz pose stream is
 never held up by it.
@@ -15,13 +15,13 @@ import threading
 
 import numpy as np
 
-from stimnav.planning.coils import COILS, get_coil
-from stimnav.planning.efield import efield_at, normal_component
+from stimnav.planning.dose.coil_models import COILS, get_coil
+from stimnav.planning.dose.sphere import efield_at, normal_component
 from stimnav.app.scene import display_mesh
 import trimesh
 from stimnav.app.scene import coil_mesh
 import traceback
-from stimnav.planning.efield_plan import subject_sphere
+from stimnav.planning.dose.efield import subject_sphere
 
 QUANTITIES = ("magnitude", "normal")
 _LIFT_MM = 0.4

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from stimnav.app.uploads import UploadError
-from stimnav.planning.dicom import list_series
+from stimnav.planning.subject.dicom import list_series
 
 MAX_FOLDER_FILES = 50_000  # a whole archive (or "/") typed by mistake is refused, not walked on
-MIN_SLICES_3D = 8  # as planning.dicom: fewer slices is a 2-D series
+MIN_SLICES_3D = 8  # as planning.subject.dicom: fewer slices is a 2-D series
 
 
 @dataclass(frozen=True)
@@ -30,7 +30,7 @@ class FolderInput:
 
 
 def _files(folder: Path, limit_bytes: float) -> tuple[list[Path], int]:
-    """Regular, non-hidden files under `folder` (as planning.dicom reads them), stopping as soon
+    """Regular, non-hidden files under `folder` (as planning.subject.dicom reads them), stopping as soon
     as the count or the size is over the limits."""
     files, total = [], 0
     for root, dirs, names in os.walk(folder, onerror=_raise):

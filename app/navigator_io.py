@@ -5,8 +5,8 @@ upload, so a bad file changes nothing), and the plan is handed out in their form
 from __future__ import annotations
 
 from stimnav.app.uploads import UploadError, check_size, safe_name
-from stimnav.planning.formats import FormatError, plan_from_import, read_file
-from stimnav.planning.formats import export_plan
+from stimnav.planning.plan.formats import FormatError, plan_from_import, read_file
+from stimnav.planning.plan.formats import export_plan
 
 EXPORT_NAMES = {"localite": "InstrumentMarkers.xml", "localite-triggers": "TriggerMarkers.xml",
                 "brainsight": "brainsight.txt", "navinibs": "session.navinibs", "slicer": "plan.mrk.json",

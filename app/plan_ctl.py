@@ -10,16 +10,16 @@ import numpy as np
 
 from stimnav.app.session import Target as SessionTarget
 from stimnav.app.uploads import UploadError, check_size, safe_name
-from stimnav.planning.exports import export
-from stimnav.planning.plan import PlanError, plan_from_dict, save_plan
-from stimnav.planning.planner import add_reachability, build_plan
-from stimnav.planning.targets import Target
+from stimnav.planning.plan.exports import export
+from stimnav.planning.plan.schema import PlanError, plan_from_dict, save_plan
+from stimnav.planning.plan.planner import add_reachability, build_plan
+from stimnav.planning.targets.target import Target
 
 
 class PlanController:
     def __init__(self, app) -> None:
         self.app = app
-        self._plan = None  # planning.plan.Plan, parsed from the session on first use
+        self._plan = None  # planning.plan.schema.Plan, parsed from the session on first use
         self._last_request = (None, None)  # the grid / path requests of the last build
 
     def rebuild(self):

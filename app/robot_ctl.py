@@ -38,7 +38,7 @@ class RobotController:
         if self._model is None or self._mount_key != key:
             robot = self._model if self._model is not None else get_robot(self.name)
             # The mounting is fitted to this subject's head in its image frame
-            # (planning.mounting); in the simulated room the robot stands there relative to
+            # (planning.placement.mounting); in the simulated room the robot stands there relative to
             # the real head, so its mounting on the head marker is head_from_image (truth) @ that.
             robot.head_from_robot = self.app.subjects.image_from_robot(self.name)
             if self.app.room is not None:

@@ -98,7 +98,7 @@ class RobotRun:
             raise ValueError("register the head first (Registration panel): the robot places targets through it")
         truth = app.room.image_from_head_true
         nominal = get_robot(app.robot_name)
-        design = app.subjects.image_from_robot(app.robot_name)  # fitted to this head (planning.mounting), image frame
+        design = app.subjects.image_from_robot(app.robot_name)  # fitted to this head (planning.placement.mounting), image frame
         tfi = tracker_from_image_facing(-T_target[:3, 2], T_target[:3, 3])
         head = HeadMotion(tfi @ truth)
         if self.record is not None:
@@ -123,7 +123,7 @@ class RobotRun:
 
     def _key(self) -> tuple:
         """What the room depends on: the robot, the registration and the robot's mounting on
-        this head (planning.mounting; zorn2012's follows the targets)."""
+        this head (planning.placement.mounting; zorn2012's follows the targets)."""
         app = self.app
         reg = app.registration.image_from_head()
         mount = app.subjects.image_from_robot(app.robot_name)

@@ -13,7 +13,7 @@ import viser
 import viser.transforms as vtf
 
 from stimnav.app.slices import SliceImage
-from stimnav.planning.coils import figure_of_eight_70
+from stimnav.planning.dose.coil_models import figure_of_eight_70
 
 SKIN_RGB = (226, 188, 160)
 CORTEX_RGB = (236, 168, 168)
@@ -218,10 +218,10 @@ class TargetScene:
 
 
 def coil_mesh(model=None) -> trimesh.Trimesh:
-    """A TMS coil in the tool frame from its winding geometry (`planning.coils`, default the
+    """A TMS coil in the tool frame from its winding geometry (`planning.dose.coil_models`, default the
     70 mm figure-of-eight): each winding's annulus in a casing whose contact face is z = 0
     (z into the head, windings `winding_depth_mm` above it), and the handle along +x
-    (planning.targets' angle convention)."""
+    (planning.targets.target' angle convention)."""
 
     model = model or figure_of_eight_70()
     h = 2.0 * model.winding_depth_mm

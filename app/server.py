@@ -40,7 +40,7 @@ from stimnav.app.slices import SliceSampler, Window, default_window
 from stimnav.app.targets_ctl import TargetsController
 from stimnav.app.ui import ClientUI
 from stimnav.app.view_ctl import SliceViewState, ViewController
-from stimnav.planning.subject import load_subject
+from stimnav.planning.subject.model import load_subject
 from stimnav.robots.models.registry import ROBOTS, list_robots, robot_for_tool
 
 TOOLS = ("coil", "transducer")

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stimnav.planning.volume import Volume
+from stimnav.planning.subject.volume import Volume
 
 # Plane name -> (normal axis index, u axis, v axis). Axial is seen from above with anterior
 # up, coronal from the front, sagittal from the subject's right: anatomical "neurological"

@@ -2,7 +2,7 @@
 switching every browser to it, the subject list, landmark edits, and where the robots stand
 on the head.
 
-A build runs in a child process (planning.subject_build.build_subject, niced), so the pose
+A build runs in a child process (planning.subject.build.build_subject, niced), so the pose
 stream, the robot loop and the other browsers never wait on it; its progress (stage, fraction,
 time left) is shown in every browser's Subject panel. When it is done the new subject
 becomes the live one for every browser: meshes, MRI planes, landmarks, and its own session
@@ -41,11 +41,11 @@ from stimnav.app.slices import SliceSampler, Window, default_window
 from stimnav.app.ui import ClientUI
 from stimnav.app.uploads import UploadError, check_nifti, check_size, safe_name
 from stimnav.assets import SUBJECTS_DIR
-from stimnav.planning.dicom import list_series
-from stimnav.planning.mounting import mount_for
-from stimnav.planning.planner import build_plan
-from stimnav.planning.subject import MANIFEST, SubjectError, builtin_subjects, load_subject, read_manifest
-from stimnav.planning.subject_build import build_subject
+from stimnav.planning.subject.dicom import list_series
+from stimnav.planning.placement.mounting import mount_for
+from stimnav.planning.plan.planner import build_plan
+from stimnav.planning.subject.model import MANIFEST, SubjectError, builtin_subjects, load_subject, read_manifest
+from stimnav.planning.subject.build import build_subject
 
 SUBJECTS_SUB = "subjects"  # built subjects, inside the session the server started with
 SESSIONS_SUB = "subject-sessions"  # the sessions of the other subjects
@@ -152,7 +152,7 @@ def extract_zip(content: bytes, folder: Path, limit_bytes: float) -> int:
 
 
 def _series_choices(folder: Path) -> dict[str, int | None]:
-    """label -> series number of the image series in a DICOM folder (planning.dicom), or {}
+    """label -> series number of the image series in a DICOM folder (planning.subject.dicom), or {}
     where the folder holds none. Labels carry number, description and slice count only."""
     try:
         return {s.label(): s.number for s in list_series(folder)}
@@ -211,7 +211,7 @@ class SubjectController:
         self._last_refresh = 0.0
         self._mount_key = None
         self.switched = False  # the live subject is not the one the server started with
-        self.mount = None  # planning.mounting.Mount of the robot in use
+        self.mount = None  # planning.placement.mounting.Mount of the robot in use
 
     # --- the subject list ------------------------------------------------------------------
     def available(self) -> dict[str, str]:
@@ -585,7 +585,7 @@ class SubjectController:
 
     # --- the robot on this head ---------------------------------------------------------------
     def image_from_robot(self, robot_name: str) -> np.ndarray:
-        """Where `robot_name`'s base stands on the live subject (planning.mounting)."""
+        """Where `robot_name`'s base stands on the live subject (planning.placement.mounting)."""
 
         key = self.mount_key(robot_name)
         if self.mount is None or key != self._mount_key:

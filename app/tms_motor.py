@@ -3,7 +3,7 @@
 This is the layer that may join the rooms: the head, the hand-knob preset and the E-field
 come from planning/, the stimulator, gate, MEP model, threshold hunting and map statistics
 from robots/stimulation/, the supervisor from robots/control/. For every pulse the app
-computes the E-field at the hotspot (planning.efield, sphere fitted to the inner skull
+computes the E-field at the hotspot (planning.dose.sphere, sphere fitted to the inner skull
 under the coil) and hands its component along the preferred direction to the MEP model.
 
 Robot positioning: the coil is placed directly at each site with the robot's positioning
@@ -12,7 +12,7 @@ full simulated robot run per site (a room run per site would take seconds each);
 supervisor is real and is asked before every pulse.
 
 Coordinates of a site: (u, v) mm in the tangent plane of the M1 hand-knob preset
-(planning.named_targets.m1_hand) at its cortex point, u along the usual posterior-to-
+(planning.targets.named.m1_hand) at its cortex point, u along the usual posterior-to-
 anterior 45-deg current direction, v across it; the coil axis passes through that plane
 point. `angle_deg` turns the coil about its axis from the 45-deg orientation (coil -x, the
 direction of the induced current under the centre of a figure-of-eight, along u).
@@ -30,12 +30,12 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from stimnav.planning.aiming import AimingTolerance, aiming_errors
-from stimnav.planning.coil import CoilGeometry, coil_poses_at, solve_contact
-from stimnav.planning.coils import get_coil
-from stimnav.planning.efield import efield_at, fit_head_sphere
-from stimnav.planning.named_targets import m1_hand
-from stimnav.planning.scalp import surface_of
+from stimnav.planning.placement.aiming import AimingTolerance, aiming_errors
+from stimnav.planning.placement.coil import CoilGeometry, coil_poses_at, solve_contact
+from stimnav.planning.dose.coil_models import get_coil
+from stimnav.planning.dose.sphere import efield_at, fit_head_sphere
+from stimnav.planning.targets.named import m1_hand
+from stimnav.planning.placement.scalp import surface_of
 from stimnav.robots.control.supervisor import Supervisor
 from stimnav.robots.io.record import SessionRecord
 from stimnav.robots.stimulation import hotspot as hs
@@ -44,9 +44,9 @@ from stimnav.robots.stimulation.gate import PulseGate, StimulationTolerance
 from stimnav.robots.stimulation.mep import MepModel
 from stimnav.robots.stimulation.positioning import PlacementError
 from stimnav.robots.stimulation.stimulator import MEP_CRITERION_UV, Sample, Stimulator
-from stimnav.planning.formats import brainsight, localite
-from stimnav.planning.formats.records import ImportedPose, SampleRecord
-from stimnav.planning.subject import load_subject
+from stimnav.planning.plan.formats import brainsight, localite
+from stimnav.planning.plan.formats.records import ImportedPose, SampleRecord
+from stimnav.planning.subject.model import load_subject
 
 DIDT_AT_100_A_PER_US = 140.0  # assumed: a Magstim-200-class stimulator with a 70 mm figure-of-eight
 INTER_PULSE_S = 5.0  # single pulses at rest, 0.2 Hz (Rossini et al. 2015 recommend > 4 s apart)

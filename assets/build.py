@@ -25,9 +25,9 @@ COLIN27_DESCRIPTION = (
 
 
 def build_colin27(out: Path = SUBJECTS_DIR / "colin27") -> Path:
-    from stimnav.planning.landmarks import LANDMARK_METHOD, find_landmarks
-    from stimnav.planning.subject import load_subject, write_manifest
-    from stimnav.planning.subject_build import build_subject
+    from stimnav.planning.subject.landmarks import LANDMARK_METHOD, find_landmarks
+    from stimnav.planning.subject.model import load_subject, write_manifest
+    from stimnav.planning.subject.build import build_subject
 
     src = SOURCE / "colin27"
     if out.exists():
@@ -73,9 +73,9 @@ def build_fsaverage(out: Path = SUBJECTS_DIR / "fsaverage") -> Path:
     import numpy as np
     import trimesh
 
-    from stimnav.planning.landmarks import FSAVERAGE_FIDUCIALS_MNI305, MNI152_FROM_MNI305, find_landmarks
-    from stimnav.planning.meshio import save_mesh
-    from stimnav.planning.subject import SubjectManifest, load_subject, write_manifest
+    from stimnav.planning.subject.landmarks import FSAVERAGE_FIDUCIALS_MNI305, MNI152_FROM_MNI305, find_landmarks
+    from stimnav.planning.subject.meshio import save_mesh
+    from stimnav.planning.subject.model import SubjectManifest, load_subject, write_manifest
 
     mne_dir = Path(mne.__file__).parent / "data" / "fsaverage"
     nl_dir = Path(__import__("nilearn").__file__).parent / "datasets" / "data"
@@ -114,7 +114,7 @@ def build_fsaverage(out: Path = SUBJECTS_DIR / "fsaverage") -> Path:
         landmarks={k: [round(float(x), 3) for x in np.asarray(p)] for k, p in lm.items()},
         landmark_method=(
             "nasion, lpa, rpa: MNE's fsaverage fiducials mapped MNI305 -> MNI152 and moved to the "
-            "nearest skin point; inion and vertex as for colin27 (planning.landmarks.find_landmarks)."
+            "nearest skin point; inion and vertex as for colin27 (planning.subject.landmarks.find_landmarks)."
         ),
         notice="NOTICE-fsaverage.txt",
     )

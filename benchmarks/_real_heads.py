@@ -2,8 +2,8 @@
 
 - colin27: the built-in subject's skin and landmarks; brain points = every 200th vertex of
   its FreeSurfer cortex.
-- IXI (real people, ../shared/reference/real_heads/ixi): the skin by planning.skin.extract_skin
-  from stimnav.planning.volume.load_volume (scanner space, RAS mm; the files' voxel order is PSR,
+- IXI (real people, ../shared/reference/real_heads/ixi): the skin by planning.subject.skin_from_t1.extract_skin
+  from stimnav.planning.subject.volume.load_volume (scanner space, RAS mm; the files' voxel order is PSR,
   the affine maps it); landmarks placed by registration.landmark_transfer (colin27's
   carried over by a similarity ICP of the skins, the nasion snapped to the notch of the face's
   midline profile); brain points = skin vertices above the ear line (head frame z > 10 mm,
@@ -41,7 +41,7 @@ class Head:
 
 @lru_cache(maxsize=1)
 def colin27() -> Head:
-    from stimnav.planning.subject import load_subject
+    from stimnav.planning.subject.model import load_subject
 
     s = load_subject("colin27")
     return Head("colin27", s.skin, {k: np.asarray(v, float) for k, v in s.landmarks.items()},
@@ -50,8 +50,8 @@ def colin27() -> Head:
 
 @lru_cache(maxsize=4)
 def ixi(path: str) -> Head:
-    from stimnav.planning.skin import extract_skin
-    from stimnav.planning.volume import load_volume
+    from stimnav.planning.subject.skin_from_t1 import extract_skin
+    from stimnav.planning.subject.volume import load_volume
     from stimnav.registration.landmark_transfer import transfer_landmarks
 
     skin = extract_skin(load_volume(path))

@@ -23,8 +23,8 @@ from benchmarks._timing import fmt, per_call  # noqa: E402
 def main() -> None:
     from stimnav.app.aiming_draw import bullseye, reslice_along_axis
     from stimnav.app.slices import default_window
-    from stimnav.planning.aiming import AimingTolerance, aiming_errors
-    from stimnav.planning.subject import load_subject
+    from stimnav.planning.placement.aiming import AimingTolerance, aiming_errors
+    from stimnav.planning.subject.model import load_subject
     from stimnav.robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
     from stimnav.robots.sim.manual import Operator
     from stimnav.registration.frames import exp_so3, make_pose

@@ -24,14 +24,14 @@ from benchmarks._timing import fmt, per_call  # noqa: E402
 
 
 def main() -> None:
-    from stimnav.planning.coil import place_coils
-    from stimnav.planning.coils import get_coil
-    from stimnav.planning.efield import efield_at, fit_head_sphere
-    from stimnav.planning.efield_plan import depth_focality, sweep_orientation
-    from stimnav.planning.scalp import surface_of
-    from stimnav.planning.skull import accessibility_map, skull_crossings
-    from stimnav.planning.subject import load_subject
-    from stimnav.planning.transducer import TransducerGeometry
+    from stimnav.planning.placement.coil import place_coils
+    from stimnav.planning.dose.coil_models import get_coil
+    from stimnav.planning.dose.sphere import efield_at, fit_head_sphere
+    from stimnav.planning.dose.efield import depth_focality, sweep_orientation
+    from stimnav.planning.placement.scalp import surface_of
+    from stimnav.planning.dose.skull_beam import accessibility_map, skull_crossings
+    from stimnav.planning.subject.model import load_subject
+    from stimnav.planning.placement.transducer import TransducerGeometry
 
     s = load_subject("colin27")
     cortex = np.asarray(s.cortex.vertices)

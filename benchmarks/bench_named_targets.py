@@ -3,7 +3,7 @@ vs 10-10 F3 on the built-in and the real heads, the hand knob on the cortex, per
 
 Real heads (../shared/reference/real_heads: IXI012 and IXI015 NIfTIs, the Trio MPRAGE DICOM
 folder): each is built by `build_subject` as a user would (the ANTs warp of Colin 27, the
-landmarks found on the head's own skin by planning.auto_landmarks), once per run. Their head
+landmarks found on the head's own skin by planning.subject.landmarks), once per run. Their head
 measurements are checked against the adult range (NI, TT ~ 33-38 cm, HC ~ 53-60 cm); the warp
 is checked by an MNI -> subject -> MNI round trip over Colin 27's cortex points.
 
@@ -23,9 +23,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from stimnav.planning import named_targets as nt  # noqa: E402
-from stimnav.planning.eeg import eeg_positions  # noqa: E402
-from stimnav.planning.subject import load_subject  # noqa: E402
+from stimnav.planning.targets import named as nt  # noqa: E402
+from stimnav.planning.targets.eeg import eeg_positions  # noqa: E402
+from stimnav.planning.subject.model import load_subject  # noqa: E402
 
 TABLE = ROOT / "tests" / "data" / "eeg1010_ui_mni_simnibs.csv"
 REAL = ROOT.parent / "shared" / "reference" / "real_heads" / "ixi"
@@ -49,8 +49,8 @@ def real_heads() -> list[tuple[str, Path]]:
 
 def build_real_head(src: Path, folder: Path, name: str):
     """The participant pipeline as a user runs it: `build_subject` (skin, own brain, skull, the
-    ANTs warp of Colin 27 and the landmarks it finds on this skin: planning.auto_landmarks)."""
-    from stimnav.planning.subject_build import build_subject
+    ANTs warp of Colin 27 and the landmarks it finds on this skin: planning.subject.landmarks)."""
+    from stimnav.planning.subject.build import build_subject
 
     return build_subject(src, folder, name=name).subject
 
@@ -147,7 +147,7 @@ def main() -> None:
         for name, src in real_heads():
             t = time.perf_counter()
             s = build_real_head(src, Path(tmp) / name, name)
-            print(f"  ({name}: built by build_subject, landmarks by planning.auto_landmarks, in {time.perf_counter() - t:.0f} s)")
+            print(f"  ({name}: built by build_subject, landmarks by planning.subject.landmarks, in {time.perf_counter() - t:.0f} s)")
             beam_row(s)
             landmark_row(s)
             built.append(s)

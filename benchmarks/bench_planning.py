@@ -13,14 +13,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stimnav.planning.coil import place_coils  # noqa: E402
-from stimnav.planning.grids import make_grid  # noqa: E402
-from stimnav.planning.paths import plan_path  # noqa: E402
-from stimnav.planning.planner import build_plan  # noqa: E402
-from stimnav.planning.scalp import Surface, forget_surface, surface_of  # noqa: E402
-from stimnav.planning.subject import load_subject  # noqa: E402
-from stimnav.planning.targets import Target, pick  # noqa: E402
-from stimnav.planning.transducer import place_transducer  # noqa: E402
+from stimnav.planning.placement.coil import place_coils  # noqa: E402
+from stimnav.planning.targets.grids import make_grid  # noqa: E402
+from stimnav.planning.placement.paths import plan_path  # noqa: E402
+from stimnav.planning.plan.planner import build_plan  # noqa: E402
+from stimnav.planning.placement.scalp import Surface, forget_surface, surface_of  # noqa: E402
+from stimnav.planning.subject.model import load_subject  # noqa: E402
+from stimnav.planning.targets.target import Target, pick  # noqa: E402
+from stimnav.planning.placement.transducer import place_transducer  # noqa: E402
 
 
 def timeit(fn, repeat: int) -> float:

@@ -19,7 +19,7 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._timing import per_call  # noqa: E402
-from stimnav.planning.subject import load_subject  # noqa: E402
+from stimnav.planning.subject.model import load_subject  # noqa: E402
 from stimnav.registration import frames  # noqa: E402
 from stimnav.registration.points import fit_points  # noqa: E402
 from stimnav.registration.skin_index import SkinIndex, skin_index  # noqa: E402

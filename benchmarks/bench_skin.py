@@ -9,10 +9,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._timing import fmt  # noqa: E402
-from stimnav.planning.phantom import head_phantom  # noqa: E402
-from stimnav.planning.skin import extract_skin  # noqa: E402
-from stimnav.planning.subject import load_subject  # noqa: E402
-from stimnav.planning.volume import Volume  # noqa: E402
+from stimnav.planning.subject.phantom import head_phantom  # noqa: E402
+from stimnav.planning.subject.skin_from_t1 import extract_skin  # noqa: E402
+from stimnav.planning.subject.model import load_subject  # noqa: E402
+from stimnav.planning.subject.volume import Volume  # noqa: E402
 
 
 def timed(volume: Volume, repeats: int) -> tuple[float, int]:

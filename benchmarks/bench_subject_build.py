@@ -13,7 +13,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stimnav.planning.subject_build import build_subject  # noqa: E402
+from stimnav.planning.subject.build import build_subject  # noqa: E402
 
 DICOM = Path(__file__).resolve().parents[2] / "shared" / "reference" / "real_heads" / "trio_mprage_dicom"
 

@@ -29,7 +29,7 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stimnav.planning.subject import load_subject  # noqa: E402
+from stimnav.planning.subject.model import load_subject  # noqa: E402
 from stimnav.registration import frames  # noqa: E402
 from stimnav.registration.digitisation import protocol_points  # noqa: E402
 from stimnav.registration.points import fit_points  # noqa: E402

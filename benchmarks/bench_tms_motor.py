@@ -21,7 +21,7 @@ def main(n: int = 50) -> dict:
     """hotspot error: |found - true| of the coil-axis point at the hand knob's cortex depth;
     true = the coil site and angle that maximise the noise-free effective field."""
     from stimnav.app import tms_motor as tm
-    from stimnav.planning.subject import load_subject
+    from stimnav.planning.subject.model import load_subject
     from stimnav.robots.models.registry import get_robot
 
     site = tm.MotorSite(load_subject("colin27"))

@@ -65,9 +65,9 @@ def load_mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
 
 def load_head() -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], str]:
     """(cortex, skin) as (vertices, faces): the built-in subject's skin (extracted from the
-    MRI by planning.subject) when available, else SPM's BEM scalp; SPM's cortex either way."""
+    MRI by planning.subject.model) when available, else SPM's BEM scalp; SPM's cortex either way."""
     try:
-        from stimnav.planning.subject import load_subject
+        from stimnav.planning.subject.model import load_subject
 
         s = load_subject("colin27")
         return ((np.asarray(s.cortex.vertices, float), np.asarray(s.cortex.faces)),

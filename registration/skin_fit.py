@@ -1,6 +1,6 @@
 """A new head's pose and size from its skin: a template skin fitted onto it by a similarity
 transform (rotation, translation, one scale), e.g. to start an intensity registration of two
-heads that lie differently in their scanners (planning.mni).
+heads that lie differently in their scanners (planning.subject.mni).
 
 Trimmed ICP (point-to-plane, linearised, the closest 80 % of pairs each pass) run briefly from
 each of a grid of starting rotations (pitch +-40, yaw +-30, roll +-15 deg: a head's upper part is

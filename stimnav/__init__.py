@@ -28,34 +28,34 @@ if (_checkout / "pyproject.toml").is_file() and (_checkout / "planning" / "__ini
 # public name -> module that defines it
 _API = {
     # the subject: a built-in head, a participant's folder, or a build from their MRI
-    "Subject": "stimnav.planning.subject",
-    "load_subject": "stimnav.planning.subject",
-    "builtin_subjects": "stimnav.planning.subject",
-    "build_subject": "stimnav.planning.subject_build",
+    "Subject": "stimnav.planning.subject.model",
+    "load_subject": "stimnav.planning.subject.model",
+    "builtin_subjects": "stimnav.planning.subject.model",
+    "build_subject": "stimnav.planning.subject.build",
     # named targets: 10-10 positions, MNI points, presets (the hand knob, Beam F3)
-    "eeg_target": "stimnav.planning.named_targets",
-    "eeg_targets": "stimnav.planning.named_targets",
-    "mni_target": "stimnav.planning.named_targets",
-    "preset_target": "stimnav.planning.named_targets",
-    "read_targets_csv": "stimnav.planning.targets",
+    "eeg_target": "stimnav.planning.targets.named",
+    "eeg_targets": "stimnav.planning.targets.named",
+    "mni_target": "stimnav.planning.targets.named",
+    "preset_target": "stimnav.planning.targets.named",
+    "read_targets_csv": "stimnav.planning.targets.target",
     # registration: landmarks (Arun/Umeyama) and head shapes on real heads
     "fit_points": "stimnav.registration.points",
     "register_head_shape": "stimnav.registration.headshape",
     # the plan: tool poses per target, reachability, the one plan file
-    "build_plan": "stimnav.planning.planner",
-    "add_reachability": "stimnav.planning.planner",
-    "Plan": "stimnav.planning.plan",
-    "load_plan": "stimnav.planning.plan",
-    "save_plan": "stimnav.planning.plan",
+    "build_plan": "stimnav.planning.plan.planner",
+    "add_reachability": "stimnav.planning.plan.planner",
+    "Plan": "stimnav.planning.plan.schema",
+    "load_plan": "stimnav.planning.plan.schema",
+    "save_plan": "stimnav.planning.plan.schema",
     # the dose: the coil's E-field, best orientation, %MSO
-    "plan_efield": "stimnav.planning.efield_plan",
-    "get_coil": "stimnav.planning.coils",
+    "plan_efield": "stimnav.planning.dose.efield",
+    "get_coil": "stimnav.planning.dose.coil_models",
     # robots and the simulated room
     "get_robot": "stimnav.robots.models.registry",
     "Room": "stimnav.robots.sim.room",
     # other navigators' files in and out
-    "read_file": "stimnav.planning.formats",
-    "export_plan": "stimnav.planning.formats",
+    "read_file": "stimnav.planning.plan.formats",
+    "export_plan": "stimnav.planning.plan.formats",
 }
 
 __all__ = sorted(_API)

@@ -8,7 +8,7 @@ request forks a child that starts with those libraries loaded but none of stimna
 environment, stdin (/dev/null) and stdout/stderr files, runs `app/__main__.py` as `python -m stimnav`
 would, and exits as the interpreter does (SystemExit codes, an uncaught exception's traceback
 and exit 1, threads joined, atexit run). Its exit status is the run's return code.
-`tests/test_cli_runner.py` checks that this gives the bytes and codes of a real subprocess.
+`tests/app/cli/test_runner.py` checks that this gives the bytes and codes of a real subprocess.
 
 Protocol, one JSON object a line: request {argv, cwd, env, out, err} on stdin; replies
 {"pid": N} when the child starts and {"returncode": N} when it ends.

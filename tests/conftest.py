@@ -192,7 +192,7 @@ def real_head_builds(tmp_path_factory, trio_dicom_zip):
     """Each real head of the reference data built once a test run, as a user builds it
     (`stimnav subject build INPUT --out DIR --json`): name ("IXI012-HH-1211", "IXI015-HH-1258",
     "dicom": the Trio zip) -> (the CLI's JSON, the Subject). Shared: a build takes ~30-50 s."""
-    from stimnav.planning.subject import load_subject
+    from stimnav.planning.subject.model import load_subject
 
     inputs = {n: reference("real_heads", "ixi", f"{n}_T1.nii.gz") for n in ("IXI012-HH-1211", "IXI015-HH-1258")}
     inputs["dicom"] = trio_dicom_zip

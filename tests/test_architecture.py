@@ -128,7 +128,7 @@ def test_reader_catches_a_wrong_arrow(tmp_path):
     assert _robots_check("robots.sim.probe", "robots.experiments.papers")
     assert _robots_check("robots.sim.probe", "robots.teleop.loop")
     assert _robots_check("robots.sim.probe", "viser")
-    assert _robots_check("robots.sim.probe", "planning.plan")
+    assert _robots_check("robots.sim.probe", "planning.plan.schema")
     assert _robots_check("robots.newpart.probe", "robots.models.base")  # not in the table
     assert _robots_check("robots.experiments.probe", "robots.sim.room") is None
     assert _robots_check("robots.stimulation.probe", "robots.control.supervisor") is None

@@ -26,18 +26,25 @@ def test_public_api_resolves_and_runs():
 
 def test_from_another_folder_only_stimnav_is_importable(tmp_path):
     code = (
-        "import importlib.util, stimnav.planning.subject as s, stimnav.app.cli as c\n"
+        "import importlib.util, stimnav.planning.subject.model as s, stimnav.app.cli as c\n"
         "print(s.__file__); print(c.__file__)\n"
         "print([n for n in ('app', 'planning', 'registration', 'robots', 'assets')"
         " if importlib.util.find_spec(n) is not None])\n"
     )
     p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
-    sub, cli, bare = p.stdout.splitlines()
-    # this checkout's modules, not another copy's
-    assert Path(sub) == REPO / "planning" / "subject.py"
-    assert Path(cli) == REPO / "app" / "cli" / "__init__.py"
+    top, sub, cli, bare = p.stdout.splitlines()
+    # the rooms come from the installed checkout's own folders (the one `pip install -e` named)
+    root = Path(top).parents[1]
+    assert Path(sub) == root / "planning" / "subject" / "model.py"
+    assert Path(cli) == root / "app" / "cli" / "__init__.py"
     assert bare == "[]"
+
+
+def test_a_checkout_runs_its_own_code():
+    import stimnav.planning.subject.model as model
+
+    assert Path(model.__file__).resolve() == REPO / "planning" / "subject" / "model.py"
 
 
 def test_python_dash_m_stimnav_is_the_cli(tmp_path):

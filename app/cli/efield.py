@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
     p.add_argument("--target", required=True, help="X,Y,Z in image mm (--target=-37,-21,58 when X is negative)")
     p.add_argument("--coil", required=True, choices=["fig8-70", "round-90"])
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--angle-deg", type=float, default=None, help="handle angle (planning.targets convention; default 0)")
+    g.add_argument("--angle-deg", type=float, default=None, help="handle angle (planning.targets.target convention; default 0)")
     g.add_argument("--optimise", action="store_true", help="sweep the handle angle for the largest field at the target")
     p.add_argument("--angles", type=int, default=36, help="--optimise: number of angles (default 36)")
     p.add_argument("--objective", choices=["magnitude", "normal", "abs_normal"], default="magnitude",
@@ -53,10 +53,10 @@ def cmd_efield(args: argparse.Namespace) -> int:
         raise CliError(f"--angles {args.angles}: give 2-720")
     if not (0 <= args.search_radius_mm <= 30):
         raise CliError(f"--search-radius-mm {args.search_radius_mm}: give 0-30 mm")
-    from stimnav.planning.coils import get_coil
-    from stimnav.planning.efield import mso_percent, normal_component
-    from stimnav.planning.efield_plan import cortex_normal_at, depth_focality, plan_efield
-    from stimnav.planning.subject import load_subject
+    from stimnav.planning.dose.coil_models import get_coil
+    from stimnav.planning.dose.sphere import mso_percent, normal_component
+    from stimnav.planning.dose.efield import cortex_normal_at, depth_focality, plan_efield
+    from stimnav.planning.subject.model import load_subject
 
     subject = load_subject(args.subject)
     coil = get_coil(args.coil)

@@ -25,7 +25,7 @@ def add_parser(sub) -> None:
 
 
 def load_plan_or_session(path: str):
-    from stimnav.planning.plan import load_plan, plan_from_dict
+    from stimnav.planning.plan.schema import load_plan, plan_from_dict
 
     p = Path(path)
     if p.is_dir():
@@ -45,7 +45,7 @@ def load_plan_or_session(path: str):
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from stimnav.planning.formats import export_plan
+    from stimnav.planning.plan.formats import export_plan
 
     plan = load_plan_or_session(args.plan)
     out = export_plan(plan, args.format, args.out)

@@ -24,8 +24,8 @@ def add_parser(sub) -> None:
 
 
 def cmd_import(args: argparse.Namespace) -> int:
-    from stimnav.planning.formats import plan_from_import, read_file, result_json
-    from stimnav.planning.plan import save_plan
+    from stimnav.planning.plan.formats import plan_from_import, read_file, result_json
+    from stimnav.planning.plan.schema import save_plan
 
     if not (0.0 < args.depth_mm <= 100.0):
         raise CliError(f"--depth-mm {args.depth_mm:g}: give the target depth below the skin, 0-100 mm")
@@ -33,7 +33,7 @@ def cmd_import(args: argparse.Namespace) -> int:
         raise CliError("--out needs --subject S: the imported poses are checked against that subject's skin")
     subject = None
     if args.subject:
-        from stimnav.planning.subject import load_subject
+        from stimnav.planning.subject.model import load_subject
 
         subject = load_subject(args.subject)
     result = read_file(args.file, subject)

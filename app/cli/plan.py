@@ -54,13 +54,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
     elif args.frequency_hz is not None or args.pulses is not None:
         raise CliError("--frequency-hz and --pulses apply to --path; add --path")
 
-    from stimnav.planning.coil import DEFAULT_COIL_RADIUS_MM, CoilGeometry
-    from stimnav.planning.grids import parse_grid_shape
-    from stimnav.planning.plan import save_plan
-    from stimnav.planning.planner import GridRequest, PathRequest, build_plan
-    from stimnav.planning.subject import load_subject
-    from stimnav.planning.targets import read_targets_csv
-    from stimnav.planning.transducer import TransducerGeometry
+    from stimnav.planning.placement.coil import DEFAULT_COIL_RADIUS_MM, CoilGeometry
+    from stimnav.planning.targets.grids import parse_grid_shape
+    from stimnav.planning.plan.schema import save_plan
+    from stimnav.planning.plan.planner import GridRequest, PathRequest, build_plan
+    from stimnav.planning.subject.model import load_subject
+    from stimnav.planning.targets.target import read_targets_csv
+    from stimnav.planning.placement.transducer import TransducerGeometry
 
     subject = load_subject(args.subject)
     targets = read_targets_csv(args.targets, tool=args.tool)
@@ -74,12 +74,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
     plan = build_plan(subject, targets, args.tool, coil=coil, transducer=tx, focus_mode=args.focus,
                       use_skull=args.skull, skull_entry=args.skull_entry, grid=grid, path=path)
     if args.skull_map:
-        from stimnav.planning.planner import skull_maps
-        from stimnav.planning.skull import write_accessibility_csv
+        from stimnav.planning.plan.planner import skull_maps
+        from stimnav.planning.dose.skull_beam import write_accessibility_csv
 
         write_accessibility_csv(skull_maps(subject, targets, tx, args.focus), args.skull_map)
     if args.robot:
-        from stimnav.planning.planner import add_reachability
+        from stimnav.planning.plan.planner import add_reachability
         from stimnav.robots.models.registry import get_robot
 
         plan = add_reachability(plan, get_robot(args.robot))

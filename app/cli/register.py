@@ -185,7 +185,7 @@ def _read_head(args):
 
 
 def _subject(args):
-    from stimnav.planning.subject import load_subject
+    from stimnav.planning.subject.model import load_subject
 
     if not hasattr(args, "_subject"):
         args._subject = load_subject(args.subject)

@@ -55,9 +55,9 @@ def zorn_targets(n: int, robot=None):
     the scalp's tangent plane under it; for zorn2012 the self-rotation at mid-range J7."""
     import numpy as np
 
-    from stimnav.planning.coil import CoilGeometry, place_coils
-    from stimnav.planning.scalp import surface_of
-    from stimnav.planning.subject import load_subject
+    from stimnav.planning.placement.coil import CoilGeometry, place_coils
+    from stimnav.planning.placement.scalp import surface_of
+    from stimnav.planning.subject.model import load_subject
     from stimnav.robots.experiments.papers import self_rotation_mid_range, sphere_targets
     from stimnav.robots.sim.hardware import PlaneSkin
 
@@ -77,7 +77,7 @@ def zorn_targets(n: int, robot=None):
 def _plan_poses(path: Path):
     import numpy as np
 
-    from stimnav.planning.plan import load_plan
+    from stimnav.planning.plan.schema import load_plan
 
     plan = load_plan(path)
     poses = [np.array(p.image_from_tool, float) for p in plan.poses]
@@ -137,7 +137,7 @@ def _print_table(out: dict) -> None:
 
 def _tms_motor(args: argparse.Namespace, robot) -> int:
     from stimnav.app import tms_motor
-    from stimnav.planning.subject import SubjectError, load_subject
+    from stimnav.planning.subject.model import SubjectError, load_subject
 
     if robot.name != "zorn2012":
         raise CliError(f"experiment tms-motor holds a coil: use --robot zorn2012 (got {robot.name})")
@@ -164,7 +164,7 @@ def _tms_motor(args: argparse.Namespace, robot) -> int:
 
 
 def _default_robot(args: argparse.Namespace) -> str:
-    from stimnav.planning.plan import load_plan
+    from stimnav.planning.plan.schema import load_plan
     from stimnav.robots.experiments.papers import EXPERIMENT_ROBOTS
     from stimnav.robots.models.registry import robot_for_tool
 

@@ -78,7 +78,7 @@ def describe(subject) -> dict:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from stimnav.planning.subject import load_subject
+    from stimnav.planning.subject.model import load_subject
 
     d = describe(load_subject(args.subject))
     if args.json:
@@ -104,7 +104,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from stimnav.planning.subject_build import build_subject
+    from stimnav.planning.subject.build import build_subject
 
     meshes: dict[str, str] = {}
     if args.cortex:

@@ -38,8 +38,8 @@ def cmd_targets(args: argparse.Namespace) -> int:
     if args.eeg and args.anterior_cm is not None:
         raise CliError("--anterior-cm moves single targets; use it with --position, --mni or --preset")
 
-    from stimnav.planning import named_targets as nt
-    from stimnav.planning.subject import load_subject
+    from stimnav.planning.targets import named as nt
+    from stimnav.planning.subject.model import load_subject
 
     subject = load_subject(args.subject)
     if args.eeg:
@@ -48,7 +48,7 @@ def cmd_targets(args: argparse.Namespace) -> int:
         targets = [nt.eeg_target(subject, name) for name in args.position]
     elif args.mni or args.mni_csv:
         if args.mni_csv:
-            from stimnav.planning.targets import read_targets_csv
+            from stimnav.planning.targets.target import read_targets_csv
 
             points = [(t.name, t.point_mm.tolist()) for t in read_targets_csv(args.mni_csv)]
         else:

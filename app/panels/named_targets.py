@@ -1,14 +1,14 @@
 """Named targets: a 10-10 position picked from a list, MNI coordinates typed or pasted, the
 presets (Beam F3, the M1 hand knob) and "N cm anterior of the selected target". Each becomes
 an ordinary session target (cortex point + scalp entry, as a click on the skin makes), so it
-plans like a clicked one. The computations are `planning.named_targets`; this only wires them."""
+plans like a clicked one. The computations are `planning.targets.named`; this only wires them."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from stimnav.planning.eeg import SUBSET_10_20, position_names
-from stimnav.planning.named_targets import anterior_of, eeg_target, mni_target, parse_mni, preset_target, subject_eeg, target_at_scalp
+from stimnav.planning.targets.eeg import SUBSET_10_20, position_names
+from stimnav.planning.targets.named import anterior_of, eeg_target, mni_target, parse_mni, preset_target, subject_eeg, target_at_scalp
 
 SHOW = ("off", "10-20", "10-10")
 PRESETS = {"Beam F3 (Beam 2009)": "beam-f3", "M1 hand knob (MNI -37, -21, 58)": "m1-hand"}

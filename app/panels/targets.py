@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stimnav.planning.planner import GridRequest, PathRequest
+from stimnav.planning.plan.planner import GridRequest, PathRequest
 
 MODES = ("target on cortex", "target on skin", "entry on skin", "off")
 

@@ -11,7 +11,7 @@ back to P3 (A56 translates by -d along z); our tool frame is F6 turned half a tu
 its x axis, so the tool z is the beam (from the transducer toward the focus), the paper's
 s_d: robot_from_tool = A06 @ Rx(pi).
 
-Checked numerically (tests/test_robots_kim2016.py): Eq. 8 as printed equals
+Checked numerically (tests/robots/models/test_kim2016.py): Eq. 8 as printed equals
 n . w2 - cos(gamma) = 0 with the right leg's base axis u2 = Ry(eta) z0 and its elbow axis
 w2 = Ry(eta) Rz(theta2) Ry(delta) z0; Eq. 15 is the "+" root of a3 c + a4 s = p3z - a5;
 Eq. 17 is the "-" root of the right leg's elbow equation; and the "+" sign of Eq. 8 is

@@ -22,7 +22,7 @@ Motors (Sec. 2.3): theta1m = theta1 = atan(tan(beta1) / c_alpha) (Eq. 2.2), thet
 theta2 (pantograph 2's input angle), theta3m and theta4m through the universal telescoping
 joints (Eq. 2.9-2.12, 2.14), r = n P theta4 / (2 pi) with n = 1, P = 4 mm (Eq. 2.13).
 
-Checked numerically (tests/test_robots_najafi2009.py):
+Checked numerically (tests/robots/models/test_najafi2009.py):
 - Eq. 2.2 and Eq. 2.4 hold exactly for the two-plane geometry above.
 - Eq. 2.6a as printed (OCR) does not: it projects pantograph 2's direction onto plane 1
   instead of intersecting the planes, and disagrees with the mechanism's own symmetry

@@ -8,7 +8,7 @@ assumptions, and `ASSUMPTIONS` states them in words for the experiment's output)
 
 - The operator looks at the errors the navigator shows, i.e. the *tracker-measured* pose
   (simulated Polaris noise on the tool and head markers, `robots.sim.tracker_sim`) against the
-  plan, split as in `planning.aiming`: scalp offset, depth, tilt, self-rotation.
+  plan, split as in `planning.placement.aiming`: scalp offset, depth, tilt, self-rotation.
 - Each step: a reaction time (log-normal, median 0.5 s: reading four numbers and choosing
   what to do), then one corrective move on the error that is furthest beyond its tolerance
   (as a multiple of the tolerance) - "the largest error first". The move's duration follows
@@ -41,7 +41,7 @@ takes ~6 s (8.5 mm / 5.0 deg at 60 s, 4.3 mm / 3.1 deg without a limit): the exp
 prints that sweep (`sensitivity`) instead of tuning the defaults to the paper.
 
 Pure numpy (robots/ does not import planning/): the error split below mirrors
-`planning.aiming.aiming_errors` and is tested against it.
+`planning.placement.aiming.aiming_errors` and is tested against it.
 """
 
 from __future__ import annotations

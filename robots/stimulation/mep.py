@@ -4,7 +4,7 @@ cortical hotspot.
 - Hotspot: a cortical point with a preferred current direction u (unit, image axes; for
   the hand area about 45 deg to the midline, posterior-to-anterior). The effective field is
   the component of the induced field along u at the hotspot, E_eff = E(h) . u (V/m); the
-  caller computes E(h) (planning.efield: it carries the coil-to-cortex distance effect and
+  caller computes E(h) (planning.dose.sphere: it carries the coil-to-cortex distance effect and
   the orientation effect). Only a positive component excites (monophasic PA pulses).
 - Recruitment: a Boltzmann sigmoid of the field, the shape used for MEP input-output
   curves (Devanne, Lavoie & Capaday 1997, Exp Brain Res 114:329-338):

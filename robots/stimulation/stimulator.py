@@ -10,7 +10,7 @@ Simulated by default: the device here is the timing and intensity logic of a sti
 Wiring (all callables, so this module knows no plan or head):
 - `tool_pose()`: the live image_from_tool (4x4) or None when untracked;
 - `describe(tool, target)`: extra errors to the target for the sample (the app passes
-  planning.aiming's scalp offset / depth / tilt / twist / target-to-axis);
+  planning.placement.aiming's scalp offset / depth / tilt / twist / target-to-axis);
 - `respond(pulse)`: the response dict ({"amplitude_uv", "mep", ...}) to a fired pulse;
 - `robot_state()`: what the robot was doing (supervisor state, joints ...).
 """
@@ -47,7 +47,7 @@ class Protocol:
 
     @staticmethod
     def at_times(times_s: Iterable[float], name: str = "path") -> "Protocol":
-        """E.g. the sample times of a planning.paths.Path (`path.time_s`)."""
+        """E.g. the sample times of a planning.placement.paths.Path (`path.time_s`)."""
         t = tuple(float(x) for x in times_s)
         if not t or any(not math.isfinite(x) for x in t) or any(b < a for a, b in zip(t, t[1:])):
             raise ValueError("pulse times must be finite and non-decreasing")

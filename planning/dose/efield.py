@@ -1,0 +1,229 @@
+"""Planning with the coil's E-field: depth and focality figures, best orientation, % MSO.
+
+Depth and focality follow Deng, Lisanby & Peterchev 2013 (Brain Stimul 6:1, Sec. "Methods",
+"Electric field characterization"): a spherical head of radius 85 mm whose brain is the
+sphere of radius 70 mm (15 mm of scalp, skull and CSF); the coil tangent to the head
+surface over the vertex. E_max is the largest |E| on the brain surface;
+
+- d1/2 (half-value depth) = 70 mm - the radius of the deepest brain point where
+  |E| >= E_max / 2;
+- V1/2 = the brain volume where |E| >= E_max / 2; S1/2 (tangential spread) = V1/2 / d1/2.
+
+stimnav evaluates these on a spherical grid (0.5 mm shells x ~1.5 deg), with the coil's
+contact face on the 85 mm surface (its windings `winding_depth_mm` above).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from stimnav.planning.dose.coil_models import CoilModel
+from stimnav.planning.dose.sphere import Sphere, efield_at, normal_component, rotate_about_axis
+from stimnav.planning.placement.scalp import angle_of
+
+DENG_HEAD_RADIUS_MM = 85.0
+DENG_BRAIN_RADIUS_MM = 70.0
+
+
+@dataclass(frozen=True)
+class DepthFocality:
+    d_half_cm: float
+    s_half_cm2: float
+    v_half_cm3: float
+    e_max_v_m: float  # on the brain surface, per A/us
+
+
+def vertex_pose(head_radius_mm: float = DENG_HEAD_RADIUS_MM) -> np.ndarray:
+    """The coil on top of a sphere centred at the origin: face at z = R, axis -z."""
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # x stays, z points down into the head
+    T[2, 3] = head_radius_mm
+    return T
+
+
+@lru_cache(maxsize=8)
+def depth_focality(
+    coil: CoilModel,
+    head_radius_mm: float = DENG_HEAD_RADIUS_MM,
+    brain_radius_mm: float = DENG_BRAIN_RADIUS_MM,
+    dr_mm: float = 0.5,
+    dtheta_deg: float = 1.5,
+    theta_max_deg: float = 75.0,
+) -> DepthFocality:
+    """Deng et al. 2013's d1/2, V1/2 and S1/2 for the coil (module docstring)."""
+    sphere = Sphere(np.zeros(3), head_radius_mm)
+    T = vertex_pose(head_radius_mm)
+    th = np.radians(np.arange(dtheta_deg / 2, theta_max_deg, dtheta_deg))
+    nphi = int(round(360.0 / dtheta_deg))
+    ph = (np.arange(nphi) + 0.5) * 2 * np.pi / nphi
+    TH, PH = np.meshgrid(th, ph, indexing="ij")
+    u = np.stack([np.sin(TH) * np.cos(PH), np.sin(TH) * np.sin(PH), np.cos(TH)], -1).reshape(-1, 3)
+    surf = np.linalg.norm(efield_at(brain_radius_mm * u, T, coil, 1.0, sphere), axis=1)
+    e_max = float(surf.max())
+    half = 0.5 * e_max
+    r = np.arange(brain_radius_mm - dr_mm / 2, 0.3 * brain_radius_mm, -dr_mm)
+    dV = (r[:, None] ** 2) * dr_mm * np.sin(TH).reshape(1, -1) * np.radians(dtheta_deg) * (2 * np.pi / nphi)
+    vol = 0.0
+    deepest = brain_radius_mm
+    for k, rk in enumerate(r):
+        e = np.linalg.norm(efield_at(rk * u, T, coil, 1.0, sphere), axis=1)
+        inside = e >= half
+        if not inside.any():
+            break
+        vol += float(dV[k][inside].sum())
+        deepest = rk - dr_mm / 2
+        if np.any(inside & (TH.reshape(-1) > np.radians(theta_max_deg - 2 * dtheta_deg))):
+            raise ValueError("half-value region reaches the edge of the evaluation cap: widen theta_max_deg")
+    d_half = brain_radius_mm - deepest
+    return DepthFocality(d_half / 10.0, vol / d_half / 100.0, vol / 1000.0, e_max)
+
+
+@dataclass
+class OrientationSweep:
+    angles_deg: np.ndarray  # planning.targets.target convention (handle angle about the outward normal)
+    poses: np.ndarray  # (A, 4, 4)
+    e_at_target: np.ndarray  # (A, 3) V/m per A/us
+    score: np.ndarray  # (A,)
+    best: int
+
+    @property
+    def best_angle_deg(self) -> float:
+        return float(self.angles_deg[self.best])
+
+
+def sweep_orientation(
+    image_from_coil: np.ndarray,
+    target_mm: np.ndarray,
+    coil: CoilModel,
+    sphere: Sphere,
+    n_angles: int = 36,
+    objective: str = "magnitude",
+    target_normal: np.ndarray | None = None,
+) -> OrientationSweep:
+    """Turn the coil about its axis in `n_angles` steps; score each by |E| at the target
+    (`magnitude`) or by E along the target's cortex normal, inward (`normal`: current into
+    the sulcal wall / the crown, the sign that excites; use `abs_normal` for either sign)."""
+    if objective not in ("magnitude", "normal", "abs_normal"):
+        raise ValueError(f"objective {objective!r}: use magnitude, normal or abs_normal")
+    if objective != "magnitude" and target_normal is None:
+        raise ValueError("the normal-component objective needs the cortex normal at the target")
+    a = np.arange(n_angles) * 2 * np.pi / n_angles
+    poses = rotate_about_axis(image_from_coil, a)
+    t = np.asarray(target_mm, float)[None]
+    e = np.array([efield_at(t, P, coil, 1.0, sphere)[0] for P in poses])
+    if objective == "magnitude":
+        score = np.linalg.norm(e, axis=1)
+    else:
+        en = normal_component(e, np.broadcast_to(target_normal, e.shape))
+        score = -en if objective == "normal" else np.abs(en)
+    out = -poses[:, :3, 2]
+    ang = np.degrees(angle_of(out, poses[:, :3, 0]))
+    return OrientationSweep(ang, poses, e, score, int(np.argmax(score)))
+
+
+def subject_sphere(subject, image_from_coil: np.ndarray, patch_radius_mm: float = 50.0) -> Sphere:
+    """The head sphere under the coil, fitted to the subject's inner skull (its skin when it
+    has none) — the surface that bounds the conductor's charges in the sphere model."""
+    from stimnav.planning.dose.sphere import fit_head_sphere
+
+    role = "inner_skull" if subject.has_mesh("inner_skull") else "skin"
+    return fit_head_sphere(subject.mesh(role).vertices, image_from_coil, patch_radius_mm)
+
+
+def cortex_normal_at(subject, point_mm: np.ndarray) -> np.ndarray:
+    """Outward unit normal of the cortex mesh at its vertex nearest the point."""
+    cx = subject.cortex
+    i = int(np.argmin(np.linalg.norm(cx.vertices - np.asarray(point_mm, float), axis=1)))
+    n = np.asarray(cx.vertex_normals[i], float)
+    return n / np.linalg.norm(n)
+
+
+@dataclass
+class EfieldPlan:
+    image_from_coil: np.ndarray
+    sphere: Sphere
+    dipoles_mm: np.ndarray
+    moments: np.ndarray
+    e_at_target: np.ndarray  # V/m per A/us
+    best_angle_deg: float | None
+    angle_deg: float
+    sweep: OrientationSweep | None
+    contact_mm: np.ndarray
+
+
+def plan_efield(
+    subject,
+    target_mm,
+    coil: CoilModel,
+    angle_deg: float | None = 0.0,
+    optimise: bool = False,
+    objective: str = "magnitude",
+    n_angles: int = 36,
+    search_radius_mm: float = 0.0,
+    search_step_mm: float = 5.0,
+    gap_mm: float = 0.0,
+) -> EfieldPlan:
+    """The coil over the target (tangent to the scalp, axis through the target, as
+    `planning.placement.coil` places it) and its field there; with `optimise`, the self-rotation (and,
+    with `search_radius_mm`, the axis point within that radius of the target) that
+    maximises the objective at the target."""
+    from stimnav.planning.placement.coil import DEFAULT_COIL_RADIUS_MM, CoilGeometry, place_coils
+    from stimnav.planning.dose.sphere import coil_dipoles
+    from stimnav.planning.placement.scalp import surface_of
+
+    t = np.asarray(target_mm, float)
+    skin = surface_of(subject.skin)
+    geom = CoilGeometry(radius_mm=DEFAULT_COIL_RADIUS_MM, gap_mm=gap_mm)  # as `stimnav plan` places it
+    base = place_coils(skin, t[None], 0.0 if angle_deg is None else angle_deg, geom)
+    normal = cortex_normal_at(subject, t) if objective != "magnitude" else None
+    if not optimise:
+        T = base.image_from_tool[0]
+        sph = subject_sphere(subject, T)
+        d, m = coil_dipoles(coil, T)
+        e = efield_at(t[None], T, coil, 1.0, sph, exact=True)[0]
+        return EfieldPlan(T, sph, d, m, e, None, float(base.residuals["angle_deg"][0]), None, base.contact_mm[0])
+    # candidate axis points: the target and a hexagonal grid around it, in the plane
+    # tangent to the scalp over the target, at the target's depth
+    cands = [t]
+    if search_radius_mm > 0:
+        n_out = base.normal[0]
+        e1 = base.image_from_tool[0][:3, 0]
+        e2 = np.cross(n_out, e1)
+        k = int(search_radius_mm // search_step_mm)
+        for i in range(-k, k + 1):
+            for j in range(-k, k + 1):
+                off = search_step_mm * ((i + 0.5 * j) * e1 + (j * np.sqrt(3) / 2) * e2)
+                if 0 < np.linalg.norm(off) <= search_radius_mm + 1e-9:
+                    cands.append(t + off)
+    cands = np.array(cands)
+    pl = place_coils(skin, cands, 0.0, geom)
+    best = None
+    for c in range(len(cands)):
+        T0 = pl.image_from_tool[c]
+        sph = subject_sphere(subject, T0)
+        sw = sweep_orientation(T0, t, coil, sph, n_angles, objective, normal)
+        if best is None or sw.score[sw.best] > best[0].score[best[0].best]:
+            best = (sw, sph, pl.contact_mm[c])
+    sw, sph, contact = best
+    T = sw.poses[sw.best]
+    d, m = coil_dipoles(coil, T)
+    e = efield_at(t[None], T, coil, 1.0, sph, exact=True)[0]
+    return EfieldPlan(T, sph, d, m, e, sw.best_angle_deg, sw.best_angle_deg, sw, contact)
+
+
+__all__ = [
+    "EfieldPlan",
+    "cortex_normal_at",
+    "plan_efield",
+    "subject_sphere",
+    "DENG_BRAIN_RADIUS_MM",
+    "DENG_HEAD_RADIUS_MM",
+    "DepthFocality",
+    "OrientationSweep",
+    "depth_focality",
+    "sweep_orientation",
+    "vertex_pose",
+]

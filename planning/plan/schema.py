@@ -1,0 +1,314 @@
+"""The plan file: one versioned pydantic model shared by the CLI, the UI and the exports.
+
+    {"format": "stimnav-plan", "version": 2, "subject": {...}, "tool": {...},
+     "targets": [...], "poses": [...], "grid": {...} | null, "path": {...} | null,
+     "metadata": {...}}
+
+Frames: every point and pose is in the subject's `image` frame (the MRI's RAS world, mm).
+`image_from_tool` is a 4x4 row-major rigid transform mapping tool coordinates into image
+coordinates; the tool frame has its origin at the coil centre on its contact face (or at
+the transducer's focus) and z along the coil normal (or the beam) pointing into the head,
+x along the handle (see `planning.targets.target` for `angle_deg`). Units sit in field names.
+
+Versions: 2 adds the optional `poses[].skull` (the skull along a transducer's beam,
+`planning.dose.skull_beam`); version 1 files (without it) read unchanged.
+
+`python -m stimnav.planning.plan.schema --schema` prints the JSON Schema; `planning/plan/plan.schema.json`
+is that output, checked by the tests to be current.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Annotated, Literal, Union
+
+import numpy as np
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+PLAN_FORMAT = "stimnav-plan"
+PLAN_VERSION = 2
+SCHEMA_PATH = Path(__file__).with_name("plan.schema.json")
+
+FRAMES = {
+    "image": "the subject MRI's world frame (RAS), mm; every point and pose in this file",
+    "tool": "coil: centre of the contact face; transducer: focus. z into the head along the "
+    "coil normal / beam, x along the handle",
+}
+
+
+class PlanError(ValueError):
+    """A plan file cannot be read; the message names the problem."""
+
+
+def _finite(v: list[float]) -> list[float]:
+    if not all(np.isfinite(v)):
+        raise ValueError("must be finite numbers (no NaN or inf)")
+    return v
+
+
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_I3 = np.eye(3)
+
+
+def _rigid(m: list[list[float]]) -> list[list[float]]:
+    a = np.asarray(m, float)
+    if not np.all(np.isfinite(a)):
+        raise ValueError("must be finite numbers (no NaN or inf)")
+    if np.abs(a[3] - _LAST_ROW).max() > 1e-9:
+        raise ValueError("last row must be [0, 0, 0, 1]")
+    R = a[:3, :3]
+    if np.abs(R.T @ R - _I3).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise ValueError("is not a rigid transform: its 3x3 block must be a rotation (orthonormal, det +1)")
+    return m
+
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
+Row4 = Annotated[list[float], Field(min_length=4, max_length=4)]
+Matrix4 = Annotated[
+    list[Row4],
+    Field(min_length=4, max_length=4, description="4x4 rigid transform, row major"),
+    AfterValidator(_rigid),
+]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class SubjectRef(_Model):
+    name: str
+    folder: str | None = Field(None, description="subject folder, when not a built-in subject")
+    frame: Literal["image"] = "image"
+
+
+class PlanTarget(_Model):
+    name: str = Field(min_length=1)
+    point_mm: Vec3
+    entry_mm: Vec3 | None = Field(None, description="second point of the line of stimulation")
+    angle_deg: float = Field(0.0, description="self-rotation of the handle, see planning.targets.target")
+    tool: Literal["coil", "transducer"] = "coil"
+    notes: str = ""
+
+
+class CoilTool(_Model):
+    type: Literal["coil"] = "coil"
+    radius_mm: float = Field(gt=0, description="radius of the scalp patch the face is tangent to")
+    gap_mm: float = Field(ge=0, description="spacer/hair between scalp and coil face")
+
+
+class TransducerTool(_Model):
+    type: Literal["transducer"] = "transducer"
+    frequency_khz: float = Field(gt=0)
+    focal_distance_mm: float = Field(gt=0)
+    focal_zone_length_mm: float = Field(gt=0)
+    focal_zone_width_mm: float = Field(gt=0)
+    aperture_mm: float = Field(gt=0)
+    min_standoff_mm: float = Field(ge=0)
+    max_standoff_mm: float = Field(ge=0)
+    focus_mode: Literal["centroid", "near_edge", "far_edge"] = "centroid"
+
+
+Tool = Annotated[Union[CoilTool, TransducerTool], Field(discriminator="type")]
+
+
+class Residuals(_Model):
+    """What the placement achieved, measured from the pose itself (None: not applicable)."""
+
+    normal_angle_deg: float | None = Field(None, description="coil normal vs scalp patch normal")
+    local_normal_angle_deg: float | None = Field(None, description="coil normal vs facet-scale normal at contact")
+    axis_to_target_mm: float | None = Field(None, description="target to the tool axis")
+    scalp_gap_mm: float | None = Field(None, description="coil centre to scalp along the axis")
+    depth_mm: float | None = Field(None, description="coil centre to target")
+    clearance_mm: float | None = Field(None, description="min depth of scalp below the coil face; < 0: scalp rises through it")
+    incidence_skin_deg: float | None = None
+    incidence_skull_deg: float | None = None
+    skin_to_target_mm: float | None = None
+    focus_to_target_mm: float | None = Field(None, description="chosen focal-zone point to target")
+    standoff_mm: float | None = Field(None, description="transducer face to skin along the beam")
+
+
+class Reachability(_Model):
+    robot: str
+    reachable: bool
+    status: Literal["ok", "out_of_reach", "joint_limit", "singular", "no_convergence"]
+    message: str = ""
+
+
+class SkullAlongBeam(_Model):
+    """The skull along a transducer's beam axis (planning.dose.skull_beam; since plan version 2)."""
+
+    thickness_mm: float | None = Field(None, description="bone thickness at the entry, along the outer skull's normal")
+    incidence_outer_deg: float | None = Field(None, description="beam vs outer skull normal at the entry")
+    incidence_inner_deg: float | None = Field(None, description="beam vs inner skull normal at the exit")
+    path_mm: float | None = Field(None, description="length of the beam axis inside the bone")
+    transmission_estimate: float | None = Field(
+        None, ge=0, le=1, description="ESTIMATE of the intensity fraction through the bone (longitudinal plane waves)"
+    )
+    entry_mm: Vec3 | None = Field(None, description="beam axis on the outer skull")
+    exit_mm: Vec3 | None = Field(None, description="beam axis on the inner skull")
+
+
+class PlanPose(_Model):
+    target: str = Field(description="target name (or path sample name)")
+    source: Literal["target", "grid", "path"]
+    index: int = Field(ge=0)
+    image_from_tool: Matrix4
+    target_mm: Vec3
+    contact_mm: Vec3 = Field(description="scalp point under the coil centre, or the beam's skin entry")
+    angle_deg: float
+    residuals: Residuals
+    time_s: float | None = Field(None, ge=0, description="path samples: time from the path start")
+    speed_mm_s: float | None = Field(None, ge=0, description="path samples: tool speed along the scalp")
+    arc_mm: float | None = Field(None, ge=0, description="path samples: arc length from the path start")
+    warnings: list[str] = Field(default_factory=list)
+    reach: Reachability | None = None
+    skull: SkullAlongBeam | None = Field(None, description="transducer poses: the skull along the beam (version 2)")
+
+
+class GridSpec(_Model):
+    seed: str
+    rows: int = Field(ge=1)
+    cols: int = Field(ge=1)
+    spacing_mm: float = Field(gt=0)
+    orientation_deg: float = 0.0
+    target_on: Literal["depth", "cortex"] = "depth"
+
+
+class PathSpec(_Model):
+    targets: list[str] = Field(min_length=2, description="ordered targets the path runs through")
+    spacing_mm: float = Field(gt=0, description="arc between stimulation points")
+    frequency_hz: float = Field(gt=0)
+    pulses_per_point: int = Field(ge=1)
+    samples_per_point: int = Field(1, ge=1)
+    speed_mm_s: float = Field(gt=0, description="spacing_mm / (pulses_per_point / frequency_hz)")
+    length_mm: float = Field(ge=0)
+    duration_s: float = Field(ge=0)
+
+
+class Metadata(_Model):
+    created: str = Field(description="ISO 8601 UTC time the plan was made")
+    stimnav_version: str
+    generator: str = "stimnav"
+    notes: str = ""
+
+
+class Plan(_Model):
+    format: Literal["stimnav-plan"] = PLAN_FORMAT
+    version: Literal[1, 2] = PLAN_VERSION
+    frames: dict[str, str] = Field(default_factory=lambda: dict(FRAMES))
+    subject: SubjectRef
+    tool: Tool
+    targets: list[PlanTarget]
+    poses: list[PlanPose]
+    grid: GridSpec | None = None
+    path: PathSpec | None = None
+    metadata: Metadata
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "Plan":
+        names = [t.name for t in self.targets]
+        if len(set(names)) != len(names):
+            dup = next(n for n in names if names.count(n) > 1)
+            raise ValueError(f"target name {dup!r} appears twice")
+        known = set(names)
+        for i, p in enumerate(self.poses):
+            if p.source != "path" and p.target not in known:
+                raise ValueError(f"poses.{i} refers to target {p.target!r}, which is not in targets")
+        for ref in ([self.grid.seed] if self.grid else []) + (self.path.targets if self.path else []):
+            if ref not in known:
+                raise ValueError(f"grid/path refers to target {ref!r}, which is not in targets")
+        return self
+
+    def pose_matrices(self) -> np.ndarray:
+        return np.array([p.image_from_tool for p in self.poses], float).reshape(-1, 4, 4)
+
+
+def now_iso() -> str:
+    return datetime.now(timezone.utc).replace(microsecond=0).isoformat()
+
+
+def stimnav_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("stimnav")
+    except Exception:
+        return "0.1.0"
+
+
+def plan_json_schema() -> dict:
+    s = Plan.model_json_schema()
+    s["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    s["title"] = "stimnav plan"
+    return s
+
+
+def save_plan(plan: Plan, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(plan.model_dump_json(indent=1) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def plan_from_dict(raw, where: str = "plan") -> Plan:
+    if not isinstance(raw, dict):
+        raise PlanError(f"{where}: a plan is a JSON object, got {type(raw).__name__}")
+    fmt = raw.get("format")
+    if fmt != PLAN_FORMAT:
+        raise PlanError(f"{where}: not a stimnav plan (format is {fmt!r}, expected {PLAN_FORMAT!r})")
+    ver = raw.get("version")
+    if isinstance(ver, int) and not isinstance(ver, bool) and ver > PLAN_VERSION:
+        raise PlanError(
+            f"{where}: plan format version {ver} is newer than this stimnav reads ({PLAN_VERSION}): upgrade stimnav"
+        )
+    try:
+        return Plan.model_validate(raw)
+    except ValidationError as e:
+        err = e.errors()[0]
+        loc = ".".join(str(x) for x in err["loc"] if not str(x).startswith("function-after")) or "(top level)"
+        msg = err["msg"].removeprefix("Value error, ")
+        raise PlanError(f"{where}: field {loc}: {msg}") from None
+
+
+def load_plan(path: str | Path) -> Plan:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"plan file not found: {path}")
+    try:
+        raw = json.loads(path.read_text(), parse_constant=_reject_constant)
+    except json.JSONDecodeError as e:
+        raise PlanError(f"{path} is not valid JSON (line {e.lineno}: {e.msg})") from None
+    except UnicodeDecodeError:
+        raise PlanError(f"{path} is not a text (JSON) file") from None
+    except _NonFinite as e:
+        raise PlanError(f"{path}: {e} is not a number JSON allows; plans hold finite numbers only") from None
+    return plan_from_dict(raw, str(path))
+
+
+class _NonFinite(Exception):
+    pass
+
+
+def _reject_constant(name: str):
+    raise _NonFinite(name)
+
+
+def write_schema(path: Path = SCHEMA_PATH) -> Path:
+    path.write_text(json.dumps(plan_json_schema(), indent=1, sort_keys=True) + "\n")
+    return path
+
+
+if __name__ == "__main__":  # python -m stimnav.planning.plan.schema --schema [--write]
+    if "--schema" in sys.argv[1:]:
+        if "--write" in sys.argv[1:]:
+            print(write_schema())
+        else:
+            print(json.dumps(plan_json_schema(), indent=1, sort_keys=True))
+    else:
+        print("usage: python -m stimnav.planning.plan.schema --schema [--write]")
+        sys.exit(2)

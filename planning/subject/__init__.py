@@ -1,0 +1,1 @@
+"""A participant's head: the MRI read and checked, the skin, the MNI warp, the brain, the landmarks, and the subject folder that holds them."""

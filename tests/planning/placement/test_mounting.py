@@ -1,0 +1,109 @@
+"""Robots fitted to a subject's head (planning.placement.mounting): the built-in mount reproduced on
+Colin 27, the mount following a known rigid motion of the head, zorn2012's J4 at mid-stroke."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from stimnav.planning.subject.meshio import save_mesh
+from stimnav.planning.placement.mounting import mount_for, subject_from_builtin
+from stimnav.planning.subject.model import SubjectManifest, load_subject, write_manifest
+from stimnav.robots.models.registry import get_robot
+
+COLIN_TARGETS = {  # left motor hand knob, left DLPFC, vertex-near SMA (image mm on Colin 27)
+    "M1": (-37.0, -21.0, 58.0),
+    "DLPFC": (-42.0, 36.0, 30.0),
+    "SMA": (-4.0, -8.0, 62.0),
+}
+
+
+def _rot(axis, deg):
+    from stimnav.registration.frames import exp_so3
+
+    a = np.asarray(axis, float)
+    return exp_so3(a / np.linalg.norm(a) * math.radians(deg))
+
+
+@pytest.fixture(scope="module")
+def colin():
+    return load_subject("colin27")
+
+
+@pytest.fixture(scope="module")
+def moved(colin, tmp_path_factory):
+    """Colin 27 moved by a known rigid transform: skin, cortex and landmarks (no volume)."""
+    T = np.eye(4)
+    T[:3, :3] = _rot([0.2, -0.4, 1.0], 23.0)
+    T[:3, 3] = [31.0, -12.0, 47.0]
+    out = tmp_path_factory.mktemp("moved_colin")
+    files = {}
+    for role in ("skin", "cortex"):
+        m = colin.mesh(role).copy()
+        m.apply_transform(T)
+        save_mesh(m, out / f"{role}.ply")
+        files[role] = f"{role}.ply"
+    lm = {k: [float(x) for x in T[:3, :3] @ v + T[:3, 3]] for k, v in colin.landmarks.items()}
+    write_manifest(out, SubjectManifest(name="moved", meshes=files, landmarks=lm))
+    return load_subject(out), T
+
+
+def _coil_poses(subject, targets_mm):
+    from stimnav.planning.plan.planner import build_plan
+    from stimnav.planning.targets.target import Target
+
+    plan = build_plan(subject, [Target(k, np.asarray(p, float)) for k, p in targets_mm.items()], "coil")
+    return np.array([p.image_from_tool for p in plan.poses], float)
+
+
+def test_colin_reproduces_the_built_in_mounts(colin):
+    for name, tol_mm in (("kim2016", 0.01), ("zorn2012", 0.01), ("najafi2009", 1.5)):
+        m = mount_for(name, colin)
+        design = get_robot(name).head_from_robot
+        assert np.linalg.norm(m.image_from_robot[:3, 3] - design[:3, 3]) < tol_mm, (name, m.rule)
+        assert np.abs(m.image_from_robot[:3, :3] - design[:3, :3]).max() < 1e-6, name
+
+
+def test_the_mount_follows_a_moved_head(colin, moved):
+    subject, T = moved
+    A = subject_from_builtin(subject, colin)
+    assert np.abs(A - T).max() < 1e-6
+    for name in ("kim2016", "zorn2012", "najafi2009"):
+        want = T @ mount_for(name, colin).image_from_robot
+        got = mount_for(name, subject, builtin=colin).image_from_robot
+        # kim2016's P0 is found again on the moved cortex (design points re-picked there)
+        assert np.linalg.norm(got[:3, 3] - want[:3, 3]) < 1.0, name
+        assert np.abs(got[:3, :3] - want[:3, :3]).max() < 1e-6, name
+
+
+def test_zorn_j4_mid_stroke_for_the_planned_targets(colin, moved):
+    subject, T = moved
+    moved_targets = {k: T[:3, :3] @ np.asarray(p) + T[:3, 3] for k, p in COLIN_TARGETS.items()}
+    for subj, targets in ((colin, COLIN_TARGETS), (subject, moved_targets)):
+        poses = _coil_poses(subj, targets)
+        m = mount_for("zorn2012", subj, image_from_tool=poses, builtin=colin)
+        robot = get_robot("zorn2012")
+        robot.head_from_robot = m.image_from_robot
+        j4 = []
+        for P in poses:
+            res = robot.ik(np.linalg.inv(m.image_from_robot) @ P)
+            assert res.ok, res.message
+            j4.append(robot.to_user(res.q)[3])
+        j4 = np.array(j4)
+        # IK's J4 agrees with the mount's own figure, within the middle 40 % of the 80 mm stroke
+        assert np.allclose(j4, m.j4_mm, atol=1e-6)
+        assert np.all(np.abs(j4 - 40.0) < 16.0), j4
+        assert abs(j4.mean() - 40.0) < 6.0, j4
+
+
+def test_najafi_remote_centre_on_the_entry(colin):
+    entry = np.array([-45.0, -20.0, 80.0])
+    m = mount_for("najafi2009", colin, entry_mm=entry)
+    assert np.allclose(m.image_from_robot[:3, 3], entry)
+
+
+def test_unknown_robot_is_refused(colin):
+    with pytest.raises(ValueError, match="no mounting rule"):
+        mount_for("abc", colin)
