@@ -10,7 +10,7 @@ import numpy as np
 
 from stimnav.app.session import Target as SessionTarget
 from stimnav.app.uploads import UploadError, check_size, safe_name
-from stimnav.planning.plan.exports import export
+from stimnav.planning.plan.formats import export_plan
 from stimnav.planning.plan.schema import PlanError, plan_from_dict, save_plan
 from stimnav.planning.plan.planner import add_reachability, build_plan
 from stimnav.planning.targets.target import Target
@@ -100,7 +100,7 @@ class PlanController:
         if fmt == "json":
             save_plan(plan, out)
         else:
-            export(plan, fmt, out)
+            export_plan(plan, fmt, out)
         self.app.session.record("plan_exported", format=fmt, file=str(out))
         return name, out.read_bytes()
 

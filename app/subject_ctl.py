@@ -43,6 +43,7 @@ from stimnav.app.uploads import UploadError, check_nifti, check_size, safe_name
 from stimnav.assets import SUBJECTS_DIR
 from stimnav.planning.subject.dicom import list_series
 from stimnav.planning.placement.mounting import mount_for
+from stimnav.robots.models.registry import ROBOTS
 from stimnav.planning.plan.planner import build_plan
 from stimnav.planning.subject.model import MANIFEST, SubjectError, builtin_subjects, load_subject, read_manifest
 from stimnav.planning.subject.build import build_subject
@@ -591,11 +592,12 @@ class SubjectController:
         if self.mount is None or key != self._mount_key:
             kw = {}
             st = self.app.session.state
-            if robot_name == "zorn2012" and st.targets:
+            needs = ROBOTS[robot_name].mount_needs
+            if "coil_poses" in needs and st.targets:
                 poses = self._coil_poses()
                 if poses is not None:
                     kw["image_from_tool"] = poses
-            if robot_name == "najafi2009" and st.selected:
+            if "entry_mm" in needs and st.selected:
                 t = self.app.session.target(st.selected)
                 if t.entry_mm is not None:
                     kw["entry_mm"] = t.entry_mm
@@ -608,9 +610,10 @@ class SubjectController:
     def mount_key(self, robot_name: str):
         st = self.app.session.state
         key = [robot_name, str(self.app.subject.folder)]
-        if robot_name == "zorn2012":
+        needs = ROBOTS[robot_name].mount_needs
+        if "coil_poses" in needs:
             key += [(t.name, tuple(t.position_mm), tuple(t.entry_mm or ()), t.angle_deg) for t in st.targets]
-        elif robot_name == "najafi2009" and st.selected:
+        if "entry_mm" in needs and st.selected:
             t = next((t for t in st.targets if t.name == st.selected), None)
             key.append(None if t is None or t.entry_mm is None else tuple(t.entry_mm))
         return tuple(key)

@@ -4,7 +4,7 @@
   its FreeSurfer cortex.
 - IXI (real people, ../shared/reference/real_heads/ixi): the skin by planning.subject.skin_from_t1.extract_skin
   from stimnav.planning.subject.volume.load_volume (scanner space, RAS mm; the files' voxel order is PSR,
-  the affine maps it); landmarks placed by registration.landmark_transfer (colin27's
+  the affine maps it); landmarks placed by benchmarks.landmark_transfer (colin27's
   carried over by a similarity ICP of the skins, the nasion snapped to the notch of the face's
   midline profile); brain points = skin vertices above the ear line (head frame z > 10 mm,
   behind the forehead), moved 20 mm inward along the skin normal (cortex lies 12-20 mm under
@@ -52,7 +52,7 @@ def colin27() -> Head:
 def ixi(path: str) -> Head:
     from stimnav.planning.subject.skin_from_t1 import extract_skin
     from stimnav.planning.subject.volume import load_volume
-    from stimnav.registration.landmark_transfer import transfer_landmarks
+    from benchmarks.landmark_transfer import transfer_landmarks
 
     skin = extract_skin(load_volume(path))
     template = colin27()

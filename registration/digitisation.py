@@ -25,6 +25,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from stimnav.registration import frames
+
 REQUIRED_LANDMARKS = ("nasion", "lpa", "rpa", "inion")
 SAMPLES_PER_MM2 = 0.3  # density of the candidate sample the points are chosen from
 LLOYD_PASSES = 8
@@ -72,6 +74,22 @@ def head_frame(landmarks) -> np.ndarray:
     m[:3, :3] = rot
     m[:3, 3] = -rot @ origin
     return m
+
+
+def hair_mask(points_image, landmarks, hairline_mm: float = 60.0) -> np.ndarray:
+    """True where the skin at points (image mm) carries hair, on an adult head.
+
+    Head frame (origin between the ears, y to the nasion, z up): the front above the hairline
+    (hairline_mm above the nasion), the sides above the ears (z > 35 mm) behind the temples,
+    and the back of the head (y < -30 mm) down to the nape (z > -40 mm).
+    """
+    h = head_frame(landmarks)
+    hp = frames.apply(h, np.atleast_2d(points_image))
+    nas = frames.apply(h, np.asarray(landmarks["nasion"], float))
+    front = hp[:, 2] > nas[2] + hairline_mm
+    sides = (hp[:, 1] < nas[1] - 60.0) & (hp[:, 2] > 35.0)
+    back = (hp[:, 1] < -30.0) & (hp[:, 2] > -40.0)
+    return front | sides | back
 
 
 def protocol_points(skin: trimesh.Trimesh, landmarks, n: int = 40, rng=None, *,

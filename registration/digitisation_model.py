@@ -29,7 +29,7 @@ import numpy as np
 import trimesh
 
 from stimnav.registration import frames
-from stimnav.registration.digitisation import head_frame, protocol_points
+from stimnav.registration.digitisation import hair_mask, head_frame, protocol_points
 
 DEFAULT_LANDMARK_ERROR_MM = {"nasion": 2.0, "lpa": 5.0, "rpa": 5.0, "inion": 4.0, "vertex": 4.0}
 
@@ -56,22 +56,6 @@ class Digitisation:
     landmarks_tracker: dict  # name -> (3,) as touched
     electrodes_tracker: np.ndarray  # (M, 3), empty without a cap
     hairline_mm: float  # this head's forehead hairline above the nasion
-
-
-def hair_mask(points_image, landmarks, hairline_mm: float = 60.0) -> np.ndarray:
-    """True where the skin at points (image mm) carries hair, on an adult head.
-
-    Head frame (origin between the ears, y to the nasion, z up): the front above the hairline
-    (hairline_mm above the nasion), the sides above the ears (z > 35 mm) behind the temples,
-    and the back of the head (y < -30 mm) down to the nape (z > -40 mm).
-    """
-    h = head_frame(landmarks)
-    hp = frames.apply(h, np.atleast_2d(points_image))
-    nas = frames.apply(h, np.asarray(landmarks["nasion"], float))
-    front = hp[:, 2] > nas[2] + hairline_mm
-    sides = (hp[:, 1] < nas[1] - 60.0) & (hp[:, 2] > 35.0)
-    back = (hp[:, 1] < -30.0) & (hp[:, 2] > -40.0)
-    return front | sides | back
 
 
 def digitise(skin: trimesh.Trimesh, landmarks, model: DigitisationModel, image_from_tracker: np.ndarray,

@@ -5,7 +5,7 @@ a real person:
 
 1. Regions.  Each point is placed in the head frame of the image landmarks (through the
    landmark fit) and labelled by where it is (face, forehead, top, back, left, right) and
-   whether it is over hair (`digitisation_model.hair_mask`, hairline 60 mm above the nasion)
+   whether it is over hair (`digitisation.hair_mask`, hairline 60 mm above the nasion)
    unless the operator marked it (`on_hair`).  Points over hair share one unknown lift l >= 0
    (EEG electrodes, group 2, another), fitted with the pose (`surface.refine_on_surface`,
    `lift_groups`): the forehead, face and ears carry none and pin the head.  Points in the
@@ -40,7 +40,7 @@ import trimesh
 from stimnav.registration import frames
 from stimnav.registration.diagnosis import SHAPE_ERROR_MM, LandmarkDisagreement, diagnose, landmark_fle, landmark_offsets
 from stimnav.registration.digitisation import head_frame
-from stimnav.registration.digitisation_model import hair_mask
+from stimnav.registration.digitisation import hair_mask
 from stimnav.registration.errors import RegistrationWarning, SurfaceRefinementError
 from stimnav.registration.skin_index import SkinIndex, skin_index
 from stimnav.registration.surface import SurfaceRefinement, refine_on_surface

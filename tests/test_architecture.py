@@ -186,3 +186,102 @@ def test_only_app_imports_teleop():
     for room in ("planning", "registration"):
         bad += _violations(room, check)
     assert bad == []
+
+
+def _robot_names() -> set[str]:
+    from stimnav.robots.models.registry import list_robots
+
+    return set(list_robots())
+
+
+def _name_comparisons(path: Path, names: set[str]) -> list[str]:
+    """Places in `path` that compare something with a literal robot name (==, !=, in, match)."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        consts = []
+        if isinstance(node, ast.Compare):
+            for side in [node.left, *node.comparators]:
+                elts = side.elts if isinstance(side, (ast.Tuple, ast.List, ast.Set)) else [side]
+                consts += [e.value for e in elts if isinstance(e, ast.Constant)]
+        elif isinstance(node, ast.MatchValue) and isinstance(node.value, ast.Constant):
+            consts.append(node.value.value)
+        out += [f"{path.name}:{node.lineno} compares with {c!r}" for c in consts if c in names]
+    return out
+
+
+def test_no_robot_names_outside_the_models():
+    # a robot says what it is through its traits (mount, mount_rule, mount_needs, tool, ...):
+    # code that branches on a robot's name breaks for the next robot
+    names = _robot_names()
+    bad = [f"{p.parent.relative_to(ROOT)}/{hit}" for room in ROOMS for p in _modules(room)
+           if p.relative_to(ROOT).parts[:2] != ("robots", "models") for hit in _name_comparisons(p, names)]
+    assert bad == []
+
+
+def test_the_name_check_sees_a_comparison(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text("def f(r):\n    if r.name == 'zorn2012' or r in ('kim2016', 'x'):\n        return 1\n"
+                     "    if r.name == 'zorn2012x':\n        return 3\n"
+                     "    match r:\n        case 'najafi2009':\n            return 2\n")
+    hits = _name_comparisons(probe, _robot_names())
+    assert hits == ["probe.py:2 compares with 'zorn2012'", "probe.py:2 compares with 'kim2016'",
+                    "probe.py:7 compares with 'najafi2009'"]
+
+
+def _module_level_imports(tree: ast.Module, name: str, modules: set[str]) -> set[str]:
+    """Our modules imported at module level (not under `if TYPE_CHECKING:`, not in functions)."""
+    out: set[str] = set()
+    for node in tree.body:
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            continue
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            continue
+        for n in ast.walk(node):
+            if isinstance(n, ast.Import):
+                out |= {a.name.removeprefix("stimnav.") for a in n.names} & modules
+            elif isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
+                mod = n.module.removeprefix("stimnav.")
+                out |= ({mod} | {f"{mod}.{a.name}" for a in n.names}) & modules
+    out.discard(name)
+    return out
+
+
+def import_graph(rooms=ROOMS) -> dict[str, set[str]]:
+    files = {_module_name(p): p for room in rooms for p in _modules(room)}
+    # A package's __init__ is partly run when its submodules load: only an explicit import of
+    # the package (`from app.panels import PANELS`) is an edge to it.
+    return {name: _module_level_imports(ast.parse(p.read_text()), name, set(files)) for name, p in files.items()}
+
+
+def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Every elementary cycle reachable by depth-first search (one per back edge)."""
+    cycles, state, stack = [], {}, []
+
+    def visit(n: str) -> None:
+        state[n] = "open"
+        stack.append(n)
+        for m in sorted(graph.get(n, ())):
+            if state.get(m) == "open":
+                cycles.append(stack[stack.index(m):] + [m])
+            elif m not in state:
+                visit(m)
+        stack.pop()
+        state[n] = "done"
+
+    for n in sorted(graph):
+        if n not in state:
+            visit(n)
+    return cycles
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    g = {"app.a": {"app.b"}, "app.b": {"app.c"}, "app.c": {"app.a"}, "app.d": {"app.a"}}
+    assert find_cycles(g) == [["app.a", "app.b", "app.c", "app.a"]]
+    assert find_cycles({"app.a": {"app.b"}, "app.b": set()}) == []
+
+
+def test_no_import_cycle_in_any_package():
+    graph = import_graph()
+    assert "app.server" in graph and "planning.plan.schema" in graph["planning.plan.planner"]
+    assert "app.panels.targets" in graph["app.ui"] | graph["app.panels"]
+    assert find_cycles(graph) == []

@@ -139,8 +139,10 @@ def _tms_motor(args: argparse.Namespace, robot) -> int:
     from stimnav.app import tms_motor
     from stimnav.planning.subject.model import SubjectError, load_subject
 
-    if robot.name != "zorn2012":
-        raise CliError(f"experiment tms-motor holds a coil: use --robot zorn2012 (got {robot.name})")
+    from stimnav.robots.models.registry import robot_for_tool
+
+    if robot.tool != "coil":
+        raise CliError(f"experiment tms-motor holds a coil: use --robot {robot_for_tool('coil')} (got {robot.name}, which carries a {robot.tool})")
     try:
         subject = load_subject(args.subject or "colin27")
     except (SubjectError, FileNotFoundError, ValueError) as e:

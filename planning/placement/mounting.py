@@ -1,23 +1,26 @@
-"""Where each robot's base goes on a subject's head (image mm), from the subject alone.
+"""Where a robot's base goes on a subject's head (image mm), from the subject alone.
 
-The three robots' default mountings are designed on the built-in head, Colin 27. For another
-subject the same rules are applied to that subject:
+Each robot names its rule (`Robot.mount_rule`) and what the rule needs from the session
+(`Robot.mount_needs`); the rules are here, since they read the subject. The three robots'
+default mountings are designed on the built-in head, Colin 27; for another subject the same
+rules are applied to that subject:
 
-- kim2016 (worn): Kim & Lee 2016 Sec. III-C put the spherical five-bar's centre P0 where the
+- worn-least-spread (kim2016, worn): Kim & Lee 2016 Sec. III-C put the spherical five-bar's centre P0 where the
   spread of |P0 Q_i| over ~30 design points Q_i on the target strip (the left postcentral
   gyrus) is smallest (`robots.models.kim2016_design`). Here the design points are found on the
   subject's own brain surface (read in the built-in head's frame through the landmark fit,
   so `postcentral_design_points`' MNI-mm windows apply) and P0 is their least-spread centre;
   the base orientation is the built-in design's, turned with the head. Without a brain
   surface P0 is the built-in P0 carried by the landmark fit.
-- zorn2012 (floor): the spherical arm's centre goes where the planned coil poses put J4 at
+- floor-arm-centre (zorn2012, floor): the spherical arm's centre goes where the planned coil poses put J4 at
   mid-stroke with the wrist centred: for a coil centre p with normal z (into the head), the
   arm centre that gives J5 = J6 = 0 and J4 = stroke / 2 is p + (rho0 - stroke / 2) z; the
   mount takes the least-squares point of those (their mean). Without poses: the built-in
   head centre carried by the landmark fit. The arm's axes turn with the head.
-- najafi2009 (RCM wrist on an XYZ carriage): the remote centre on the entry point (the
+- rcm-on-entry (najafi2009, an RCM wrist on an XYZ carriage): the remote centre on the entry point (the
   selected target's entry, else the scalp straight above the head centre), the wrist above
   the head, turned with it.
+- a robot without a rule: its design `head_from_robot` carried by the landmark fit.
 
 "Carried by the landmark fit" is `subject_from_builtin`: the rigid Arun/Umeyama fit of the
 built-in head's landmarks onto the subject's (registration.points.fit_points); subjects
@@ -37,11 +40,11 @@ BUILTIN = "colin27"
 
 @dataclass
 class Mount:
-    robot: str
     image_from_robot: np.ndarray  # 4x4, the base (robot frame) in the subject's image mm
     rule: str  # how it was placed, one line
-    j4_mm: list[float] = field(default_factory=list)  # zorn2012: J4 per planned pose (mid-stroke = stroke / 2)
-    wrist_deg: list[float] = field(default_factory=list)  # zorn2012: coil normal vs the arm centre, per pose
+    j4_mm: list[float] = field(default_factory=list)  # floor-arm-centre: J4 per planned pose (mid-stroke = stroke / 2)
+    wrist_deg: list[float] = field(default_factory=list)  # floor-arm-centre: coil normal vs the arm centre, per pose
+    robot: str = ""  # the robot's name, set by mount_for
 
 
 def _polar_rotation(M: np.ndarray) -> np.ndarray:
@@ -88,7 +91,7 @@ def brain_mesh(subject):
     return None
 
 
-def kim2016_mount(subject, builtin=None) -> Mount:
+def worn_least_spread(subject, builtin=None) -> Mount:
     from stimnav.robots.models.kim2016_constants import HEAD_FROM_ROBOT, P0_HEAD_MM
     from stimnav.robots.models.kim2016_design import min_spread_centre, postcentral_design_points
 
@@ -108,10 +111,10 @@ def kim2016_mount(subject, builtin=None) -> Mount:
         except ValueError as e:  # a brain surface with holes where the strip should be
             rule += f"; the design points were not found ({e})"
     H[:3, 3] = p0
-    return Mount("kim2016", H, rule)
+    return Mount(H, rule)
 
 
-def zorn2012_mount(subject, image_from_tool=None, *, rho0_mm: float = 150.0, stroke_mm: float = 80.0, builtin=None) -> Mount:
+def floor_arm_centre(subject, image_from_tool=None, *, rho0_mm: float = 150.0, stroke_mm: float = 80.0, builtin=None) -> Mount:
     from stimnav.robots.models.zorn2012 import COLIN27_HEAD_CENTRE_MM
 
     A = subject_from_builtin(subject, builtin)
@@ -120,7 +123,7 @@ def zorn2012_mount(subject, image_from_tool=None, *, rho0_mm: float = 150.0, str
     poses = None if image_from_tool is None else np.reshape(np.asarray(image_from_tool, float), (-1, 4, 4))
     if poses is None or len(poses) == 0:
         H[:3, 3] = _apply(A, COLIN27_HEAD_CENTRE_MM)
-        return Mount("zorn2012", H, "arm centre = the built-in head centre through the landmark fit (no planned poses)")
+        return Mount(H, "arm centre = the built-in head centre through the landmark fit (no planned poses)")
     reach = rho0_mm - stroke_mm / 2.0
     p, z = poses[:, :3, 3], poses[:, :3, 2]
     c = np.mean(p + reach * z, axis=0)
@@ -130,7 +133,7 @@ def zorn2012_mount(subject, image_from_tool=None, *, rho0_mm: float = 150.0, str
     j4 = rho0_mm - dist
     wrist = np.degrees(np.arccos(np.clip(np.sum(to_c * z, axis=1) / np.maximum(dist, 1e-9), -1.0, 1.0)))
     return Mount(
-        "zorn2012", H, f"arm centre {reach:g} mm along the coil normals of {len(poses)} planned poses (J4 mid-stroke)",
+        H, f"arm centre {reach:g} mm along the coil normals of {len(poses)} planned poses (J4 mid-stroke)",
         j4_mm=[float(x) for x in j4], wrist_deg=[float(x) for x in wrist],
     )
 
@@ -149,7 +152,7 @@ def scalp_above_centre(subject, builtin=None) -> np.ndarray:
     return locs[np.argmax(t)]
 
 
-def najafi2009_mount(subject, entry_mm=None, builtin=None) -> Mount:
+def rcm_on_entry(subject, entry_mm=None, builtin=None) -> Mount:
     from stimnav.robots.models.najafi2009 import MOUNT_DOWN, Najafi2009
 
     A = subject_from_builtin(subject, builtin)
@@ -158,15 +161,35 @@ def najafi2009_mount(subject, entry_mm=None, builtin=None) -> Mount:
         e, rule = np.asarray(entry_mm, float), "remote centre on the target's entry point"
     else:
         e, rule = scalp_above_centre(subject, builtin), "remote centre on the scalp above the head centre (no entry point)"
-    return Mount("najafi2009", Najafi2009.carriage_placement(e, R), rule)
+    return Mount(Najafi2009.carriage_placement(e, R), rule)
 
 
-def mount_for(robot_name: str, subject, *, image_from_tool=None, entry_mm=None, builtin=None, **kw) -> Mount:
-    """The base pose of `robot_name` on this subject (see the module notes for each rule)."""
-    if robot_name == "kim2016":
-        return kim2016_mount(subject, builtin)
-    if robot_name == "zorn2012":
-        return zorn2012_mount(subject, image_from_tool, builtin=builtin, **kw)
-    if robot_name == "najafi2009":
-        return najafi2009_mount(subject, entry_mm, builtin)
-    raise ValueError(f"no mounting rule for robot {robot_name!r}; use kim2016, zorn2012 or najafi2009")
+RULES = {"worn-least-spread": worn_least_spread, "floor-arm-centre": floor_arm_centre, "rcm-on-entry": rcm_on_entry}
+
+
+def _robot_class(robot):
+    from stimnav.robots.models.base import Robot
+    from stimnav.robots.models.registry import ROBOTS
+
+    if isinstance(robot, str):
+        if robot not in ROBOTS:
+            raise ValueError(f"no mounting rule for robot {robot!r}: not a known robot ({', '.join(ROBOTS)})")
+        return ROBOTS[robot]
+    return robot if isinstance(robot, type) else type(robot) if isinstance(robot, Robot) else robot
+
+
+def mount_for(robot, subject, *, image_from_tool=None, entry_mm=None, builtin=None, **kw) -> Mount:
+    """The base pose of `robot` (a name, a Robot class or instance) on this subject, by the rule
+    the robot names (see the module notes for each rule). Inputs the rule does not need are ignored."""
+    cls = _robot_class(robot)
+    rule = RULES.get(cls.mount_rule)
+    if cls.mount_rule and rule is None:
+        raise ValueError(f"robot {cls.name!r} names mounting rule {cls.mount_rule!r}; known rules: {', '.join(RULES)}")
+    if rule is None:
+        T = subject_from_builtin(subject, builtin) @ np.asarray(cls().head_from_robot, float)
+        return Mount(T, "the design base pose through the landmark fit (the robot names no mounting rule)", robot=cls.name)
+    needs = {"coil_poses": {"image_from_tool": image_from_tool}, "entry_mm": {"entry_mm": entry_mm}}
+    args = {k: v for need in cls.mount_needs for k, v in needs[need].items()}
+    m = rule(subject, builtin=builtin, **args, **kw)
+    m.robot = cls.name
+    return m

@@ -163,7 +163,7 @@ def _register(volume, skin, template, folder: Path):
     scanner, and from ANTs' centre-of-mass start the whole-head affine stopped 10-15 deg short on
     the IXI heads (the nasion on the nose)."""
     from stimnav.planning.subject.mni import register_template
-    from stimnav.registration.skin_fit import fit_skin_similarity
+    from stimnav.planning.subject.skin_fit import fit_skin_similarity
 
     skin_from_template, _ = fit_skin_similarity(template.skin, skin)
     return register_template(volume, template.volume, folder, initial_mni_from_image=np.linalg.inv(skin_from_template),

@@ -103,6 +103,12 @@ class Robot(ABC):
     # the sizes of `robots.sim.hardware.ErrorModel` for a built prototype of this robot
     # (fields not given keep the model's defaults)
     hardware_errors: Mapping[str, float] = {}
+    # How its base is placed on a subject's head: the rule's name (the rules, which read the
+    # subject, live in planning.placement.mounting) and what the rule needs from the session
+    # besides the head: "coil_poses" (the planned coil poses), "entry_mm" (the selected
+    # target's entry point). "" : no rule; the design `head_from_robot` is carried to the head.
+    mount_rule: str = ""
+    mount_needs: tuple[str, ...] = ()
 
     def __init__(self, head_from_robot: np.ndarray | None = None) -> None:
         self.head_from_robot = np.eye(4) if head_from_robot is None else np.asarray(head_from_robot, float)

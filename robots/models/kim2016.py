@@ -201,6 +201,7 @@ def transmissibility_map(robot: "Kim2016", n: int = 41) -> tuple[np.ndarray, np.
 
 class Kim2016(Robot):
     name = "kim2016"
+    mount_rule = "worn-least-spread"  # planning.placement.mounting
     title = "Kim & Lee 2016 wearable 5-DOF focused-ultrasound robot (SPM + RRP)"
     task = "focus_beam"
     tool = "transducer"

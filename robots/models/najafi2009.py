@@ -212,6 +212,8 @@ def najafi_gains(robot: Robot) -> ServoGains:
 
 class Najafi2009(Robot):
     name = "najafi2009"
+    mount_rule = "rcm-on-entry"  # planning.placement.mounting
+    mount_needs = ("entry_mm",)
     title = "Najafi 2009 4-DOF RCM parallel ultrasound wrist"
     task = "pose"
     tool = "transducer"

@@ -120,6 +120,8 @@ def check_pose(T: np.ndarray) -> np.ndarray:
 
 class Zorn2012(Robot):
     name = "zorn2012"
+    mount_rule = "floor-arm-centre"  # planning.placement.mounting
+    mount_needs = ("coil_poses",)
     title = "Zorn et al. 2012 TMS robot (spherical RRR arm, prismatic J4, CG-CG-R RCM wrist)"
     task = "pose"
     tool = "coil"

@@ -15,7 +15,8 @@ import pytest
 from benchmarks._real_heads import LANDMARKS, colin27, ixi, trial, tre
 from stimnav.registration import frames
 from stimnav.registration.digitisation import head_frame
-from stimnav.registration.digitisation_model import DigitisationModel, digitise, hair_mask
+from stimnav.registration.digitisation import hair_mask
+from stimnav.registration.digitisation_model import DigitisationModel, digitise
 from stimnav.registration.errors import SurfaceRefinementError
 from stimnav.registration.headshape import BARE, HAIR, _landmark_weights, register_head_shape, scalp_regions
 from stimnav.registration.points import fit_points

@@ -205,11 +205,11 @@ def export_plan(plan, fmt: str, path: str | Path) -> Path:
     """Write a plan's poses for another navigator: localite (InstrumentMarkers),
     localite-triggers (TriggerMarkers, one per pose), brainsight (targets), navinibs
     (.navinibs session with targets), slicer (markups), csv."""
-    from stimnav.planning.plan.exports import export
-
     path = Path(path)
-    if fmt in ("slicer", "csv"):
-        return export(plan, fmt, path)
+    if fmt == "slicer":
+        return slicer.export_slicer(plan, path)
+    if fmt == "csv":
+        return stimnav_csv.export_csv(plan, path)
     if fmt == "localite":
         return localite.write_instrument_markers(plan_poses(plan), path)
     if fmt == "localite-triggers":

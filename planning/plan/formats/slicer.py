@@ -1,4 +1,19 @@
-"""3D Slicer markups (`.mrk.json`), read back: the writer is `planning.plan.exports.slicer_markups`.
+"""3D Slicer markups (`.mrk.json`) of a plan, written and read back.
+
+Writing (`slicer_markups`, `export_slicer`) follows Slicer's published `markups-schema-v1.0.3.json`
+(Slicer/Slicer, Modules/Loadable/Markups/Resources/Schema): top level `@schema` and
+`markups`; each markup has `type` (Fiducial, Line, Curve, ...), `name`,
+`coordinateSystem` (LPS or RAS), `coordinateUnits` (mm) and `controlPoints`, each with
+`id`, `label`, `description`, `position` (3 numbers), `orientation` (9 numbers: a 3x3
+matrix whose elements 0, 3, 6 are the object's x axis, i.e. the rotation flattened row
+major), `selected`, `locked`, `visibility`, `positionStatus` (defined). We write LPS,
+Slicer's default for files: image RAS (x, y, z) becomes (-x, -y, z) and each
+orientation R becomes diag(-1, -1, 1) @ R. What goes in: a `targets` point list (each target,
+oriented like its tool pose), a `tool poses` point list (tool origins with the tool's
+orientation: x handle, z into the head), one `Line` per pose from the tool origin to its target
+(the coil axis / beam), and, when the plan has a path, a `Curve` through its samples.
+
+Reading:
 
 Each Fiducial control point carries `position` and `orientation` (a 3x3 matrix flattened
 row major, Slicer's markups schema v1.0.3) in the markup's `coordinateSystem` (LPS or
@@ -13,10 +28,18 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
 from stimnav.planning.plan.formats.records import FormatError, ImportedPose, ImportResult
+from stimnav.planning.plan.schema import Plan, PlanPose
+
+SLICER_SCHEMA_URL = (
+    "https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadable/Markups/Resources/Schema/"
+    "markups-schema-v1.0.3.json#"
+)
+_LPS_FROM_RAS = np.diag([-1.0, -1.0, 1.0])
 
 _M = {"LPS": np.diag([-1.0, -1.0, 1.0]), "RAS": np.eye(3)}
 
@@ -89,4 +112,72 @@ def _point(cp: dict, space: str, path: Path):
     return M @ p, None if R is None else M @ R
 
 
-__all__ = ["read"]
+def slicer_markups(plan: Plan, coordinate_system: Literal["LPS", "RAS"] = "LPS") -> dict:
+    if coordinate_system not in ("LPS", "RAS"):
+        raise ValueError("coordinate system must be LPS or RAS")
+    M = _LPS_FROM_RAS if coordinate_system == "LPS" else np.eye(3)
+
+    def point(label: str, xyz, R, description: str = "", pid: str = "") -> dict:
+        return {
+            "id": pid or label,
+            "label": label,
+            "description": description,
+            "associatedNodeID": "",
+            "position": (M @ np.asarray(xyz, float)).tolist(),
+            "orientation": (M @ np.asarray(R, float)).ravel().tolist(),
+            "selected": True,
+            "locked": True,
+            "visibility": True,
+            "positionStatus": "defined",
+        }
+
+    def markup(kind: str, name: str, points: list[dict], color) -> dict:
+        return {
+            "type": kind,
+            "name": name,
+            "coordinateSystem": coordinate_system,
+            "coordinateUnits": "mm",
+            "locked": True,
+            "fixedNumberOfControlPoints": False,
+            "labelFormat": "%N-%d",
+            "controlPoints": points,
+            "measurements": [],
+            "display": {"visibility": True, "opacity": 1.0, "color": list(color), "selectedColor": list(color),
+                        "pointLabelsVisibility": kind == "Fiducial", "glyphType": "Sphere3D", "glyphSize": 3.0},
+        }
+
+    first_pose: dict[str, PlanPose] = {}
+    for p in plan.poses:
+        first_pose.setdefault(p.target, p)
+    targets = []
+    for t in plan.targets:
+        pose = first_pose.get(t.name)
+        R = np.eye(3) if pose is None else np.asarray(pose.image_from_tool, float)[:3, :3]
+        targets.append(point(t.name, t.point_mm, R, t.notes))
+    tools, lines = [], []
+    for p in plan.poses:
+        T = np.asarray(p.image_from_tool, float)
+        desc = ", ".join(f"{k}={v:.3f}" for k, v in p.residuals.model_dump().items() if v is not None)
+        label = f"{p.target}" if p.source != "path" else f"{p.target} t={p.time_s:.2f}s"
+        tools.append(point(label, T[:3, 3], T[:3, :3], desc, pid=str(p.index)))
+        lines.append(
+            markup("Line", f"axis {p.target}", [point(f"{p.target} tool", T[:3, 3], T[:3, :3]),
+                                               point(f"{p.target} target", p.target_mm, T[:3, :3])], (0.2, 0.4, 1.0))
+        )
+    out = [markup("Fiducial", "targets", targets, (1.0, 0.2, 0.2)), markup("Fiducial", "tool poses", tools, (0.2, 0.8, 0.2))]
+    out += lines
+    samples = [p for p in plan.poses if p.source == "path"]
+    if samples:
+        pts = [point(p.target, np.asarray(p.image_from_tool)[:3, 3], np.asarray(p.image_from_tool)[:3, :3],
+                     f"time_s={p.time_s}, speed_mm_s={p.speed_mm_s}") for p in samples]
+        out.append(markup("Curve", "path", pts, (1.0, 0.8, 0.0)))
+    return {"@schema": SLICER_SCHEMA_URL, "markups": out}
+
+
+def export_slicer(plan: Plan, path: str | Path, coordinate_system: Literal["LPS", "RAS"] = "LPS") -> Path:
+    path = Path(path)
+    path.write_text(json.dumps(slicer_markups(plan, coordinate_system), indent=1) + "\n")
+    return path
+
+
+__all__ = ["SLICER_SCHEMA_URL", "export_slicer", "read", "slicer_markups"]

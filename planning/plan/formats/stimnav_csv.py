@@ -1,5 +1,5 @@
-"""stimnav's own CSV of poses (`planning.plan.exports.export_csv`), read back: one pose per row
-from the `m<row><col>` entries of image_from_tool."""
+"""stimnav's own CSV of a plan's poses, written (`export_csv`) and read back: one pose per row,
+`m<row><col>` the entries of image_from_tool (image RAS mm)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,19 @@ from pathlib import Path
 import numpy as np
 
 from stimnav.planning.plan.formats.records import FormatError, ImportedPose, ImportResult
+from stimnav.planning.plan.schema import Plan, Residuals
 
 _M = [f"m{r}{c}" for r in range(4) for c in range(4)]
+RESIDUAL_FIELDS = list(Residuals.model_fields)
+SKULL_FIELDS = ["thickness_mm", "incidence_outer_deg", "incidence_inner_deg", "path_mm", "transmission_estimate"]
+CSV_FIELDS = (
+    ["target", "source", "index", "x_mm", "y_mm", "z_mm", "target_x_mm", "target_y_mm", "target_z_mm",
+     "contact_x_mm", "contact_y_mm", "contact_z_mm", "angle_deg", "time_s", "speed_mm_s", "arc_mm"]
+    + RESIDUAL_FIELDS
+    + [f"m{r}{c}" for r in range(4) for c in range(4)]
+    + ["reachable", "reach_status", "warnings"]
+    + [f"skull_{k}" for k in SKULL_FIELDS]
+)
 
 
 def looks_like(head: bytes) -> bool:
@@ -32,4 +43,33 @@ def read(path: str | Path) -> ImportResult:
     return res
 
 
-__all__ = ["read"]
+def export_csv(plan: Plan, path: str | Path) -> Path:
+    """One row per pose; `m<row><col>` are the entries of image_from_tool (image RAS mm)."""
+    path = Path(path)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(CSV_FIELDS)
+        for p in plan.poses:
+            T = np.asarray(p.image_from_tool, float)
+            res = p.residuals.model_dump()
+            w.writerow(
+                [p.target, p.source, p.index, *_fmt(T[:3, 3]), *_fmt(p.target_mm), *_fmt(p.contact_mm),
+                 _f(p.angle_deg), _f(p.time_s), _f(p.speed_mm_s), _f(p.arc_mm)]
+                + [_f(res[k]) for k in RESIDUAL_FIELDS]
+                + [_f(v) for v in T.ravel()]
+                + ["" if p.reach is None else str(p.reach.reachable).lower(),
+                   "" if p.reach is None else p.reach.status, "; ".join(p.warnings)]
+                + [_f(None if p.skull is None else getattr(p.skull, k)) for k in SKULL_FIELDS]
+            )
+    return path
+
+
+def _f(v) -> str:
+    return "" if v is None else repr(float(v))
+
+
+def _fmt(v) -> list[str]:
+    return [_f(x) for x in v]
+
+
+__all__ = ["CSV_FIELDS", "export_csv", "read"]

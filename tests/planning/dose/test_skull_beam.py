@@ -210,7 +210,7 @@ def test_plan_skull_entry_lowers_incidence(tmp_path):
 def test_csv_export_carries_the_skull(colin, tmp_path):
     import csv as _csv
 
-    from stimnav.planning.plan.exports import export_csv
+    from stimnav.planning.plan.formats.stimnav_csv import export_csv
     from stimnav.planning.plan.planner import build_plan
     from stimnav.planning.targets.target import Target
 

@@ -10,7 +10,8 @@ import jsonschema
 import numpy as np
 import pytest
 
-from stimnav.planning.plan.exports import CSV_FIELDS, export_csv, export_slicer, slicer_markups
+from stimnav.planning.plan.formats.slicer import export_slicer, slicer_markups
+from stimnav.planning.plan.formats.stimnav_csv import CSV_FIELDS, export_csv
 from stimnav.planning.plan.schema import PlanError, SCHEMA_PATH, load_plan, plan_json_schema, save_plan
 from stimnav.planning.plan.planner import GridRequest, PathRequest, build_plan
 from stimnav.planning.subject.model import load_subject

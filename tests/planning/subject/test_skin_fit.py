@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from stimnav.planning.subject.model import load_subject
 from stimnav.registration.frames import rotation_angle
-from stimnav.registration.skin_fit import fit_skin_similarity
+from stimnav.planning.subject.skin_fit import fit_skin_similarity
 
 
 def _similarity(euler_deg, scale, t) -> np.ndarray:

@@ -13,7 +13,7 @@ nasion): the nasion is the notch between forehead and nose, and a template witho
 (colin27's field of view cuts it) places it only to within a centimetre.  Accuracy is that of a 7-parameter head-shape match, a few mm: a landmark
 definition error of the kind the operator's own picking has, which the tests state.
 
-registration.skin_fit recovers a head's pose more exactly (point-to-plane from a grid of starts;
+planning.subject.skin_fit recovers a head's pose more exactly (point-to-plane from a grid of starts;
 this point-to-point match from seven starts is 12-23 deg off on a pitched copy of the template
 itself), and starts the subject pipeline's registration; but on IXI012 it puts these carried
 landmarks further from those the pipeline finds (up to 39 mm against 19 mm), so the hair
@@ -26,9 +26,9 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from stimnav.registration.skin_fit import anchor as _anchor
-from stimnav.registration.skin_fit import turn as _turn
-from stimnav.registration.skin_fit import upper_part as _upper
+from stimnav.planning.subject.skin_fit import anchor as _anchor
+from stimnav.planning.subject.skin_fit import turn as _turn
+from stimnav.planning.subject.skin_fit import upper_part as _upper
 
 TRIM = 0.8
 ITERATIONS = 25
