@@ -24,22 +24,22 @@ import numpy as np
 import viser
 
 from stimnav.app.access import install_gate
-from stimnav.app.control import Control
+from stimnav.app.controllers.control import Control
 from stimnav.app.live import LiveLoop
-from stimnav.app.panels.teleop import TeleopStation
-from stimnav.app.plan_ctl import PlanController
+from stimnav.app.controllers.teleop import TeleopStation
+from stimnav.app.controllers.plan import PlanController
 from stimnav.app.pointer import SimulatedPointer
-from stimnav.app.registration_ctl import RegistrationController
-from stimnav.app.robot_ctl import RobotController
+from stimnav.app.controllers.registration import RegistrationController
+from stimnav.app.controllers.robot import RobotController
 from stimnav.app.room import SimulatedRoom
-from stimnav.app.run import RobotRun
+from stimnav.app.controllers.run import RobotRun
 from stimnav.app.scene import SliceScene, SubjectScene, TargetScene, ToolScene, TrackedFrames, configure_view
 from stimnav.app.session import Session, SessionError
-from stimnav.app.subject_ctl import SubjectController, apply_landmark_overrides, subject_meshes
+from stimnav.app.controllers.subjects import SubjectController, apply_landmark_overrides, subject_meshes
 from stimnav.app.slices import SliceSampler, Window, default_window
-from stimnav.app.targets_ctl import TargetsController
+from stimnav.app.controllers.targets import TargetsController
 from stimnav.app.ui import ClientUI
-from stimnav.app.view_ctl import SliceViewState, ViewController
+from stimnav.app.controllers.view import SliceViewState, ViewController
 from stimnav.planning.subject.model import load_subject
 from stimnav.robots.models.registry import ROBOTS, list_robots, robot_for_tool
 

@@ -19,7 +19,7 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from stimnav.app.aiming import AimingController
+from stimnav.app.controllers.aiming import AimingController
 from stimnav.app.panels.view import ViewPanel
 from stimnav.robots.io.igtl import TrackerClient
 from stimnav.robots.experiments.manual_vs_robot import kim2016_manual_vs_robot

@@ -7,7 +7,7 @@ cortex normal) and the coil's dI/dt, and reads out the peak field on the cortex.
 
 from __future__ import annotations
 
-from stimnav.app.efield_view import QUANTITIES, EfieldView
+from stimnav.app.controllers.efield import QUANTITIES, EfieldView
 from stimnav.planning.dose.coil_models import COILS
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stimnav.app.control import Control
+from stimnav.app.controllers.control import Control
 
 
 class RobotPanel:

@@ -19,7 +19,7 @@ from stimnav.robots.stimulation.stimulator import MEP_CRITERION_UV
 from stimnav.app import tms_motor as tm
 from stimnav.robots.io.record import SessionRecord
 from stimnav.robots.models.registry import get_robot
-from stimnav.app.aiming import AimingController
+from stimnav.app.controllers.aiming import AimingController
 from stimnav.robots.stimulation.mapping import interpolate
 
 _RAMP = np.array([[255, 240, 80], [255, 150, 40], [220, 30, 30]], float)

@@ -44,7 +44,7 @@ def page_ui(aim_app, browser):
 
 
 def _ctl(app):
-    from stimnav.app.aiming import AimingController
+    from stimnav.app.controllers.aiming import AimingController
 
     return AimingController.of(app)
 

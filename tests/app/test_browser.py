@@ -121,7 +121,7 @@ def test_second_browser_sees_targets_but_needs_control(app, browser):
     shot(p2, "04_second_browser_viewing")
     # Forcing it from the viewer is refused server-side too.
     assert not app.control.take(ui2.client_id)
-    from stimnav.app.control import ControlError
+    from stimnav.app.controllers.control import ControlError
 
     robot_panel = next(x for x in ui2.sections if type(x).__name__ == "RobotPanel")
     with pytest.raises(ControlError):

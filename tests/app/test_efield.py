@@ -28,7 +28,7 @@ def _pose(app, target, angle=-45.0):
 
 
 def test_map_is_the_field_of_the_pose_and_follows_the_coil(app):
-    from stimnav.app.efield_view import EfieldView
+    from stimnav.app.controllers.efield import EfieldView
 
     v = EfieldView.of(app)
     assert EfieldView.of(app) is v  # one per app: the scene is shared
@@ -52,7 +52,7 @@ def test_map_is_the_field_of_the_pose_and_follows_the_coil(app):
 
 
 def test_tick_recomputes_only_when_the_pose_changes(app):
-    from stimnav.app.efield_view import EfieldView
+    from stimnav.app.controllers.efield import EfieldView
 
     v = EfieldView.of(app)
     T = _pose(app, [-37.0, -21.0, 58.0])
@@ -97,7 +97,7 @@ def test_panel_shows_the_map_in_the_browser(browser, app):
         shot(page, "efield_map")
     finally:
         app.pose_source = None
-        from stimnav.app.efield_view import EfieldView
+        from stimnav.app.controllers.efield import EfieldView
 
         EfieldView.of(app).configure(enabled=False)
         page.context.close()

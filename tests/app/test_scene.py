@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import viser.transforms as vtf
 
-from stimnav.app.run import tool_errors
+from stimnav.app.controllers.run import tool_errors
 from stimnav.app.scene import coil_mesh, transducer_meshes, wxyz_of
 
 

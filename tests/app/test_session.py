@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from stimnav.app.control import Control, ControlError
+from stimnav.app.controllers.control import Control, ControlError
 from stimnav.app.session import RECORD_FILE, SESSION_FILE, Session, SessionError
 
 

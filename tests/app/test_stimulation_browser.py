@@ -44,7 +44,7 @@ def test_threshold_hunt_samples_and_heat_map(app, browser):
     shot(page, "stimulation_heat_map")
 
     # hand-held: the aiming view's tool on the planned pose fires; 6 mm off, the gate refuses
-    from stimnav.app.aiming import AimingController
+    from stimnav.app.controllers.aiming import AimingController
 
     ctl = AimingController.of(app)
     plan = st["site"].pose(0.0, 0.0, 0.0)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from stimnav.app.access import COOKIE, is_loopback
-from stimnav.app.subject_ctl import extract_zip, upload_kind
+from stimnav.app.controllers.subjects import extract_zip, upload_kind
 from stimnav.app.uploads import UploadError
 from tests.conftest import reference, trio_with_a_second_series
 

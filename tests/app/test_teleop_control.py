@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import viser
 
-from stimnav.app.control import Control, ControlError
-from stimnav.app.panels.teleop import TeleopStation
+from stimnav.app.controllers.control import Control, ControlError
+from stimnav.app.controllers.teleop import TeleopStation
 from stimnav.app.panel_host import from_user
 
 

@@ -25,7 +25,7 @@ from stimnav.app.plots import RunSeries
 from stimnav.robots.control import controllers as C
 from stimnav.robots.experiments.papers import contact_sequence, tracker_from_image_facing
 from stimnav.robots.sim.hardware import PlaneSkin, SimulatedRobot
-from stimnav.robots.sim.head_motion import HeadMotion, standard_motion
+from stimnav.robots.sim.head_motion import Delayed, HeadMotion, standard_motion
 from stimnav.robots.io.record import SessionRecord
 from stimnav.robots.models.registry import get_robot
 from stimnav.robots.control.context import mean_pose

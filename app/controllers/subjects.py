@@ -30,11 +30,11 @@ from pathlib import Path
 import numpy as np
 
 from stimnav.app.folder_input import check_dicom_folder, copy_flat
-from stimnav.app.plan_ctl import PlanController
+from stimnav.app.controllers.plan import PlanController
 from stimnav.app.pointer import SimulatedPointer
-from stimnav.app.registration_ctl import RegistrationController
+from stimnav.app.controllers.registration import RegistrationController
 from stimnav.app.room import SimulatedRoom
-from stimnav.app.run import RobotRun
+from stimnav.app.controllers.run import RobotRun
 from stimnav.app.scene import LANDMARK_RGB, SubjectScene
 from stimnav.app.session import Session, _atomic_write
 from stimnav.app.slices import SliceSampler, Window, default_window
