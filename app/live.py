@@ -30,9 +30,15 @@ class LiveLoop:
         self.errors = errors if errors is not None else []  # bugs caught in tasks, for tests
         self.t0 = time.perf_counter()
 
-    def every(self, period_s: float, fn: Callable[[float], None]) -> None:
-        """Call fn(t) about every period_s seconds (t: seconds since the loop started)."""
-        self._tasks.append(_Task(fn, max(period_s, self.period_s)))
+    def every(self, period_s: float, fn: Callable[[float], None]) -> _Task:
+        """Call fn(t) about every period_s seconds (t: seconds since the loop started); the
+        returned task ends with `cancel`."""
+        task = _Task(fn, max(period_s, self.period_s))
+        self._tasks = [*self._tasks, task]  # a new list: the loop's thread iterates the old one
+        return task
+
+    def cancel(self, task: _Task) -> None:
+        self._tasks = [t for t in self._tasks if t is not task]
 
     def start(self) -> None:
         if self._thread is None:

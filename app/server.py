@@ -24,19 +24,21 @@ import numpy as np
 import viser
 
 from stimnav.app.access import install_gate
+from stimnav.app.controllers.aiming import AimingController
 from stimnav.app.controllers.control import Control
+from stimnav.app.controllers.efield import EfieldView
+from stimnav.app.controllers.stimulation import StimulationController
 from stimnav.app.live import LiveLoop
+from stimnav.app.live_subject import LiveSubject
 from stimnav.app.controllers.teleop import TeleopStation
 from stimnav.app.controllers.plan import PlanController
-from stimnav.app.pointer import SimulatedPointer
 from stimnav.app.controllers.registration import RegistrationController
 from stimnav.app.controllers.robot import RobotController
-from stimnav.app.room import SimulatedRoom
 from stimnav.app.controllers.run import RobotRun
 from stimnav.app.scene import SliceScene, SubjectScene, TargetScene, ToolScene, TrackedFrames, configure_view
-from stimnav.app.session import Session, SessionError
-from stimnav.app.controllers.subjects import SubjectController, apply_landmark_overrides, subject_meshes
-from stimnav.app.slices import SliceSampler, Window, default_window
+from stimnav.app.session import Session
+from stimnav.app.controllers.subjects import SubjectController, apply_landmark_overrides
+from stimnav.app.slices import SliceSampler
 from stimnav.app.controllers.targets import TargetsController
 from stimnav.app.ui import ClientUI
 from stimnav.app.controllers.view import SliceViewState, ViewController
@@ -78,38 +80,23 @@ class StimnavApp:
     def __init__(self, config: AppConfig | None = None, **kw) -> None:
         self.config = config = config or AppConfig(**kw)
         self.robot_name, self.tool = resolve_robot_tool(config.robot, config.tool)
-        self.subject = load_subject(config.subject)
-        session_dir = config.session_dir or Path("sessions") / self.subject.name
-        self.session = Session.open(session_dir, self.subject.name, self.robot_name, self.tool)
-        apply_landmark_overrides(self.subject, self.session.folder)
-        self.subjects = SubjectController(self)  # builds, switches and edits the live subject
+        self.sim_seed = config.sim_seed
+        subject = load_subject(config.subject)
+        session_dir = config.session_dir or Path("sessions") / subject.name
+        session = Session.open(session_dir, subject.name, self.robot_name, self.tool)
+        apply_landmark_overrides(subject, session.folder)
         self.internal_errors: list[str] = []  # bugs caught to keep the server up (tests check it stays empty)
         self.lock = threading.RLock()
         self._ready = threading.Condition(self.lock)
         self.control = Control()
         self.clients: dict[int, ClientUI] = {}
         self._listeners: list[Callable[[set[str]], None]] = []
-
-        meshes = subject_meshes(self.subject)
-        self.meshes = meshes
-        vol = self.subject.volume
-        if vol is None:
-            raise SessionError(f"subject {self.subject.name!r} has no MRI volume; build it with `stimnav subject build`")
-        self.sampler = SliceSampler(vol)
-        view = self.session.state.view
-        win = default_window(vol)
-        if view.window_level is not None and view.window_width:
-            win = Window(view.window_level, view.window_width)
-        self.default_window = default_window(vol)
-        point = np.asarray(view.slice_point_mm, float) if view.slice_point_mm else self.sampler.centre()
-        self.slices = SliceViewState(point_mm=point, window=win)
+        self._aiming: AimingController | None = None
 
         self.server = viser.ViserServer(host=config.host, port=config.port, verbose=config.verbose)
         if config.access_token:
             install_gate(self.server, config.access_token)
         self.server.gui.set_panel_label("stimnav")
-        configure_view(self.server, self.meshes["skin"].bounding_box.centroid, config.environment_map)
-        self.subject_scene = SubjectScene(self.server, meshes, self.subject.landmarks, view.skin_opacity)
         self.slice_scene = SliceScene(self.server)
         self.target_scene = TargetScene(self.server)
         self.tool_scene = ToolScene(self.server, self.tool)
@@ -121,26 +108,24 @@ class StimnavApp:
         self.live_tool: np.ndarray | None = None  # the tool's latest image_from_tool
         self.live = LiveLoop(rate_hz=60.0, errors=self.internal_errors)
 
+        # the subject in use and what belongs to it, swapped whole by `subjects.switch`
+        self.current = LiveSubject(self, subject, session, sim_speed=config.sim_speed)
+        configure_view(self.server, self.meshes["skin"].bounding_box.centroid, config.environment_map)
+        self.subjects = SubjectController(self)  # builds, switches and edits the live subject
         self.view = ViewController(self)
         self.view.update_slices()
         self.target_scene.sync(self.session.state.targets, self.session.state.selected)
         self.targets = TargetsController(self)
-        self.room = SimulatedRoom(self.meshes["skin"], seed=0)
-        self.registration = RegistrationController(self)
-        self.pointer = SimulatedPointer(self.room, self.registration.now)
-        self.plan = PlanController(self)
         self.robot = RobotController(self)
         self.robot.draw()
-        self.sim_seed = config.sim_seed
-        self.run = RobotRun(self, sim_speed=config.sim_speed)
         self._last_draw = 0.0
         self.live.every(0.0, self._stream_pose)
         self.live.every(0.25, self.view.follow_tool)
         self.live.every(0.25, self._publish_run)
 
         # najafi2009 is the tele-operated ultrasound wrist (Najafi 2009): its hand-controller
-        # and loop (app/panels/teleop.py, robots.teleop) are shared by every browser; only the
-        # browser holding control drives it.
+        # and loop (app/controllers/teleop.py, robots.teleop) are shared by every browser; only
+        # the browser holding control drives it.
         self.teleop: TeleopStation | None = None
         if ROBOTS[self.robot_name].teleoperated:
             self.teleop = TeleopStation(self.server, self.control, errors=self.internal_errors)
@@ -149,6 +134,71 @@ class StimnavApp:
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self.server.scene.on_click()(self._on_click)
+
+    # --- the live subject (app.live_subject.LiveSubject), read through the app ------------------
+    @property
+    def subject(self):
+        return self.current.subject
+
+    @property
+    def session(self) -> Session:
+        return self.current.session
+
+    @property
+    def meshes(self) -> dict:
+        return self.current.meshes
+
+    @property
+    def sampler(self) -> SliceSampler:
+        return self.current.sampler
+
+    @property
+    def slices(self) -> SliceViewState:
+        return self.current.slices
+
+    @property
+    def default_window(self):
+        return self.current.default_window
+
+    @property
+    def subject_scene(self) -> SubjectScene:
+        return self.current.subject_scene
+
+    @property
+    def room(self):
+        return self.current.room
+
+    @property
+    def pointer(self):
+        return self.current.pointer
+
+    @property
+    def registration(self) -> RegistrationController:
+        return self.current.registration
+
+    @property
+    def plan(self) -> PlanController:
+        return self.current.plan
+
+    @property
+    def run(self) -> RobotRun:
+        return self.current.run
+
+    @property
+    def stimulation(self) -> StimulationController:
+        return self.current.stimulation
+
+    @property
+    def efield(self) -> EfieldView:
+        return self.current.efield
+
+    @property
+    def aiming(self) -> AimingController:
+        """The hand-held tool's aiming view, shared by every browser (built on first use)."""
+        with self.lock:
+            if self._aiming is None:
+                self._aiming = AimingController(self)
+            return self._aiming
 
     # --- lifecycle ----------------------------------------------------------------------
     @property
@@ -165,10 +215,8 @@ class StimnavApp:
         if self.teleop is not None:
             self.teleop.close()
         self.live.stop()
-        self.run.close()
-        self.pointer.close()
         self.server.stop()
-        self.session.close()
+        self.current.close()
 
     def _stream_pose(self, t: float) -> None:
         if self.run.step():
@@ -222,6 +270,24 @@ class StimnavApp:
             self.on_controller_lost(client.client_id)
             self.refresh("control")
         self.session.record("client_disconnected", client_id=client.client_id)
+
+    def rebuild_guis(self) -> None:
+        """The panels are built for one subject (landmark lists, slice ranges, click modes):
+        after a switch every browser gets them anew."""
+        with self.lock:
+            uis = list(self.clients.values())
+        for ui in uis:
+            client = ui.client
+            if client.client_id not in self.server.get_clients():
+                continue
+            if self._aiming is not None:  # its panels of this browser go with the old GUI
+                self._aiming._drop_client(client)
+            client.gui.reset()
+            new = ClientUI(self, client)
+            with self.lock:
+                if client.client_id in self.clients:
+                    self.clients[client.client_id] = new
+        self.refresh("all")
 
     def on_controller_lost(self, client_id: int) -> None:
         """The browser holding control went away (closed, reloaded): nothing may keep

@@ -19,8 +19,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
+from stimnav.planning.versioned_json import read_versioned_json
 from stimnav.robots.io.record import dumps
 
 SESSION_FILE = "session.json"
@@ -267,18 +268,8 @@ def _lock_folder(folder: Path):
 
 
 def read_state(path: Path) -> SessionState:
-    try:
-        raw = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise SessionError(f"{path} is not valid JSON (line {e.lineno}: {e.msg}); restore it or use another --session") from None
-    if isinstance(raw, dict) and isinstance(raw.get("version"), int) and raw["version"] > SESSION_FORMAT_VERSION:
-        raise SessionError(f"{path} is session format {raw['version']}; this stimnav reads up to {SESSION_FORMAT_VERSION}")
-    try:
-        return SessionState.model_validate(raw)
-    except ValidationError as e:
-        err = e.errors()[0]
-        where = ".".join(str(x) for x in err["loc"]) or "(top level)"
-        raise SessionError(f"{path}: field {where}: {err['msg']}") from None
+    return read_versioned_json(path, SessionState, SESSION_FORMAT_VERSION, SessionError, what="session format",
+                               fix="restore it or use another --session")
 
 
 def _finite3(p, what: str) -> list[float]:

@@ -9,7 +9,7 @@ Python) carry `client=None` and are ignored, so a refresh never loops back into 
 from __future__ import annotations
 
 import traceback
-from typing import TYPE_CHECKING, TypeVar
+from typing import TypeVar
 
 import numpy as np
 import viser
@@ -19,14 +19,11 @@ from stimnav.app.panels import PANELS
 from stimnav.app.panels.subject import SubjectPanel
 from stimnav.app.panels.targets import TargetsPanel
 
-if TYPE_CHECKING:  # typing only: app.server imports this module
-    from stimnav.app.server import StimnavApp
-
 P = TypeVar("P")
 
 
 class ClientUI(PanelHost):
-    def __init__(self, app: "StimnavApp", client: viser.ClientHandle) -> None:
+    def __init__(self, app, client: viser.ClientHandle) -> None:  # app: the StimnavApp that serves this browser
         super().__init__(client, app.internal_errors)
         self.app = app
         self.sections: list = []

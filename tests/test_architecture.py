@@ -229,11 +229,10 @@ def test_the_name_check_sees_a_comparison(tmp_path):
 
 
 def _module_level_imports(tree: ast.Module, name: str, modules: set[str]) -> set[str]:
-    """Our modules imported at module level (not under `if TYPE_CHECKING:`, not in functions)."""
+    """Our modules imported at module level, under `if TYPE_CHECKING:` too (a circle for the
+    type checker is a circle in the design), not inside functions."""
     out: set[str] = set()
     for node in tree.body:
-        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
-            continue
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
             continue
         for n in ast.walk(node):
@@ -285,3 +284,39 @@ def test_no_import_cycle_in_any_package():
     assert "app.server" in graph and "planning.plan.schema" in graph["planning.plan.planner"]
     assert "app.panels.targets" in graph["app.ui"] | graph["app.panels"]
     assert find_cycles(graph) == []
+
+
+# Setting a private attribute of a library's module, where the library offers no other way:
+# ANTsPy reads its registration seed only from `ants.config._random_seed`, and its public
+# `set_ants_deterministic` also forces one thread and seeds numpy's global generator.
+PRIVATE_ALLOWED = {("planning/subject/mni.py", "ants.config._random_seed")}
+
+
+def _private_sets(path: Path) -> list[str]:
+    """Assignments to `x._name` where x is not self/cls, and setattr(x, "_name", ...)."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, (ast.AugAssign, ast.AnnAssign)) else []
+        for t in targets:
+            for e in t.elts if isinstance(t, (ast.Tuple, ast.List)) else [t]:
+                if (isinstance(e, ast.Attribute) and e.attr.startswith("_") and not e.attr.startswith("__")
+                        and not (isinstance(e.value, ast.Name) and e.value.id in ("self", "cls"))):
+                    out.append((node.lineno, ast.unparse(e)))
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "setattr"
+                and len(node.args) > 1 and isinstance(node.args[1], ast.Constant) and str(node.args[1].value).startswith("_")):
+            out.append((node.lineno, f"setattr({ast.unparse(node.args[0])}, {node.args[1].value!r})"))
+    return [f"{line}: {what}" for line, what in out]
+
+
+def test_nothing_sets_a_private_attribute_of_another_object():
+    # an object that attaches itself to another (app._efield_view = ...) is state nobody owns
+    bad = [f"{p.relative_to(ROOT)}:{hit}" for room in ROOMS for p in _modules(room) for hit in _private_sets(p)
+           if (str(p.relative_to(ROOT)), hit.split(": ", 1)[1]) not in PRIVATE_ALLOWED]
+    assert bad == []
+
+
+def test_the_private_check_sees_an_attachment(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text("def f(app, self):\n    app._view = 1\n    self._ok = 2\n    a.b, c._d = 3, 4\n"
+                     "    setattr(app, '_x', 5)\n    app.__dict__\n")
+    assert _private_sets(probe) == ["2: app._view", "4: c._d", "5: setattr(app, '_x')"]

@@ -52,3 +52,11 @@ def test_python_dash_m_stimnav_is_the_cli(tmp_path):
                        text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert "kim2016" in p.stdout and "zorn2012" in p.stdout
+
+
+def test_the_readme_python_example_runs(capsys):
+    text = (REPO / "README.md").read_text()
+    block = text.split("```python\n", 1)[1].split("```", 1)[0]
+    exec(compile(block, "README.md", "exec"), {})
+    depth, angle = map(float, capsys.readouterr().out.split())
+    assert 15.0 < depth < 40.0 and -180.0 <= angle <= 180.0

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 from typing import Any, Sequence
 
@@ -38,6 +39,15 @@ class CliError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    # Let values like "-0.5,1,2" follow an option (argparse would take them for an option
+    # name): argparse's own hook for negative numbers, widened to comma lists, for every
+    # subcommand (`--joints -10,20,...`, `--target -37,-21,58`).
+    NUMBERS = re.compile(r"^-(\d|\.\d)[\d.eE+\-]*(,[^,]*)*$")
+
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        self._negative_number_matcher = self.NUMBERS
+
     def error(self, message: str) -> None:  # one line, exit 2, like every other input error
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
 

@@ -184,12 +184,15 @@ def _read_head(args):
     return head
 
 
+_SUBJECTS: dict = {}  # one load per subject and run: the landmarks and the head shape share it
+
+
 def _subject(args):
     from stimnav.planning.subject.model import load_subject
 
-    if not hasattr(args, "_subject"):
-        args._subject = load_subject(args.subject)
-    return args._subject
+    if args.subject not in _SUBJECTS:
+        _SUBJECTS[args.subject] = load_subject(args.subject)
+    return _SUBJECTS[args.subject]
 
 
 def _head_shape(args, image_from_tracker, head, image_lm: dict, tracker_lm: dict):

@@ -13,15 +13,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 from pathlib import Path
 
 from stimnav.app.cli import CliError, print_json
 
 _NEG_HINT = "a leading minus sign is fine: --joints -10,20,..."
-# Let values like "-0.5,1,2" follow an option (argparse would take them for an option
-# name). argparse's own hook for negative numbers, widened to comma lists.
-_NEGATIVE_LIST = re.compile(r"^-(\d|\.\d)[\d.eE+\-]*(,[^,]*)*$")
 
 
 def add_parser(subparsers) -> None:
@@ -45,7 +41,6 @@ def add_parser(subparsers) -> None:
                     help=f"actuated joints in order, deg/mm ({_NEG_HINT})")
     fk.add_argument("--json", action="store_true", help="one JSON object on stdout")
     fk.set_defaults(func=_fk)
-    fk._negative_number_matcher = _NEGATIVE_LIST
 
     ik = sub.add_parser("ik", help="inverse kinematics: pose (or focus + beam) -> joints; exit 1 if not reached")
     ik.add_argument("name")
@@ -58,7 +53,6 @@ def add_parser(subparsers) -> None:
     ik.add_argument("--near", metavar="V1,...", help=f"seed joints, deg/mm: the nearest solution wins ({_NEG_HINT})")
     ik.add_argument("--json", action="store_true", help="one JSON object on stdout")
     ik.set_defaults(func=_ik)
-    ik._negative_number_matcher = _NEGATIVE_LIST
 
 
 def _numbers(text: str, what: str, count: int | None = None) -> list[float]:

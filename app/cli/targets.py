@@ -72,7 +72,7 @@ def cmd_targets(args: argparse.Namespace) -> int:
 def _json(subject, args, targets) -> dict:
     out = {"subject": subject.name}
     if args.eeg:
-        e = subject._stimnav_eeg
+        e = subject.derived["eeg"]  # computed by the 10-10 targets above
         out.update(
             system=args.eeg,
             positions={t.name: t.entry_mm.tolist() for t in targets},

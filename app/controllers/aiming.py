@@ -65,15 +65,6 @@ class Trial:
 class AimingController:
     """The hand-held tool of one app: its handle, the tracker that sees it, the live errors."""
 
-    @classmethod
-    def of(cls, app) -> "AimingController":
-        with app.lock:
-            c = getattr(app, "_aiming_controller", None)
-            if c is None:
-                c = cls(app)
-                app._aiming_controller = c
-            return c
-
     def __init__(self, app, seed: int = 0) -> None:
         self.app = app
         self.lock = threading.RLock()

@@ -39,21 +39,17 @@ def ramp(values: np.ndarray, lo: float, hi: float, table: np.ndarray) -> np.ndar
 
 
 class EfieldView:
-    @classmethod
-    def of(cls, app) -> "EfieldView":
-        v = getattr(app, "_efield_view", None)
-        if v is None:
-            v = app._efield_view = cls(app)
-        return v
+    """The live E-field map of one subject (`app.live_subject.LiveSubject.efield`)."""
 
-    def __init__(self, app) -> None:
-        self.app = app
+    def __init__(self, live) -> None:
+        self.live = live  # the subject whose cortex it colours
+        self.app = app = live.app
         self.lock = threading.Lock()
         self.enabled = False
         self.coil_name = "fig8-70"
         self.quantity = "magnitude"
         self.didt_a_per_us = 100.0
-        cortex = app.meshes["cortex"]
+        cortex = live.meshes["cortex"]
         v, f = display_mesh(cortex)
 
         m = trimesh.Trimesh(v.astype(float), f.astype(np.int64), process=False)
@@ -63,7 +59,16 @@ class EfieldView:
         self._busy = threading.Event()
         self._drawn_key = None
         self.last: dict = {}
-        app.live.every(0.1, self.tick)
+        self._task = app.live.every(0.1, self.tick)
+
+    def close(self) -> None:
+        """The subject is no longer live: stop colouring and take the map off the scene."""
+        self.app.live.cancel(self._task)
+        self.enabled = False
+        with self.lock:
+            if self.handle is not None:
+                self.handle.remove()
+                self.handle = None
 
     # --- settings (from any browser) ----------------------------------------------------
     def configure(self, *, enabled=None, coil=None, quantity=None, didt_a_per_us=None) -> None:
@@ -103,8 +108,8 @@ class EfieldView:
         T = getattr(self.app, "live_tool", None)
         if T is not None:
             return np.asarray(T, float)
-        sel = self.app.session.state.selected
-        pose = self.app.plan.pose_for(sel) if sel else None
+        sel = self.live.session.state.selected
+        pose = self.live.plan.pose_for(sel) if sel else None
         return None if pose is None else np.asarray(pose.image_from_tool, float)
 
     def tick(self, t: float = 0.0) -> None:
@@ -139,7 +144,7 @@ class EfieldView:
         coil = get_coil(coil_name or self.coil_name)
         quantity = quantity or self.quantity
         didt = self.didt_a_per_us if didt_a_per_us is None else didt_a_per_us
-        sphere = subject_sphere(self.app.subject, image_from_coil)
+        sphere = subject_sphere(self.live.subject, image_from_coil)
         e = efield_at(self.points, image_from_coil, coil, didt, sphere)
         mag = np.linalg.norm(e, axis=1)
         peak = float(mag.max())

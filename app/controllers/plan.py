@@ -17,8 +17,9 @@ from stimnav.planning.targets.target import Target
 
 
 class PlanController:
-    def __init__(self, app) -> None:
-        self.app = app
+    def __init__(self, live) -> None:
+        self.live = live  # the subject this controller serves (app.live_subject.LiveSubject)
+        self.app = live.app  # the server, the browsers, the robot: shared by every subject
         self._plan = None  # planning.plan.schema.Plan, parsed from the session on first use
         self._last_request = (None, None)  # the grid / path requests of the last build
 
@@ -28,7 +29,7 @@ class PlanController:
 
     @property
     def plan(self):
-        raw = self.app.session.state.plan
+        raw = self.live.session.state.plan
         if raw is None:
             self._plan = None
         elif self._plan is None:
@@ -37,7 +38,7 @@ class PlanController:
 
     def planning_targets(self):
         out = []
-        for t in self.app.session.state.targets:
+        for t in self.live.session.state.targets:
             out.append(
                 Target(t.name, np.asarray(t.position_mm), None if t.entry_mm is None else np.asarray(t.entry_mm), t.angle_deg, self.app.tool)
             )
@@ -49,10 +50,10 @@ class PlanController:
         targets = self.planning_targets()
         if not targets:
             raise ValueError("no targets to plan: click on the head to place one")
-        plan = build_plan(self.app.subject, targets, self.app.tool, grid=grid, path=path)
+        plan = build_plan(self.live.subject, targets, self.app.tool, grid=grid, path=path)
         self._last_request = (grid, path)
         # Reach depends on where the head is relative to the robot: known once registered.
-        reg = self.app.registration.image_from_head()
+        reg = self.live.registration.image_from_head()
         if reg is not None:
             plan = add_reachability(plan, self.app.robot.model, reg)
         self._set(plan, "plan_built")
@@ -62,18 +63,18 @@ class PlanController:
     def changed(self) -> None:
         """The plan (or the selection) changed: redraw the planned tool and the plan's extras
         (grid, path) in the shared scene and tell every browser."""
-        app = self.app
-        sel = app.session.state.selected
+        app, live = self.app, self.live
+        sel = live.session.state.selected
         pose = self.pose_for(sel) if sel else None
         app.tool_scene.show_planned(None if pose is None else np.asarray(pose.image_from_tool, float))
         app.target_scene.show_plan_extras(self.plan)
         app.refresh("plan")
 
     def _set(self, plan, kind: str, **extra) -> None:
-        with self.app.session.lock:
-            self.app.session.state.plan = json.loads(plan.model_dump_json())
+        with self.live.session.lock:
+            self.live.session.state.plan = json.loads(plan.model_dump_json())
             self._plan = plan
-            self.app.session.update(kind, poses=len(plan.poses), targets=[t.name for t in plan.targets], **extra)
+            self.live.session.update(kind, poses=len(plan.poses), targets=[t.name for t in plan.targets], **extra)
 
     def pose_for(self, target: str):
         plan = self.plan
@@ -95,13 +96,13 @@ class PlanController:
         if fmt not in ext:
             raise ValueError(f"unknown export format {fmt!r}; use json, csv or slicer")
         name = f"{safe_name(plan.subject.name)}-{ext[fmt]}"
-        out = self.app.session.folder / "exports" / name
+        out = self.live.session.folder / "exports" / name
         out.parent.mkdir(parents=True, exist_ok=True)
         if fmt == "json":
             save_plan(plan, out)
         else:
             export_plan(plan, fmt, out)
-        self.app.session.record("plan_exported", format=fmt, file=str(out))
+        self.live.session.record("plan_exported", format=fmt, file=str(out))
         return name, out.read_bytes()
 
     def load_upload(self, name: str, content: bytes) -> None:
@@ -122,20 +123,20 @@ class PlanController:
                 plan = plan_from_dict(raw, name)
             except PlanError as e:
                 raise UploadError(str(e)) from None
-            if plan.subject.name != self.app.subject.name:
-                raise UploadError(f"{name} is a plan for subject {plan.subject.name!r}, not {self.app.subject.name!r}; open that subject first")
+            if plan.subject.name != self.live.subject.name:
+                raise UploadError(f"{name} is a plan for subject {plan.subject.name!r}, not {self.live.subject.name!r}; open that subject first")
             if plan.tool.type != self.app.tool:
                 raise UploadError(f"{name} plans a {plan.tool.type}, but this session uses a {self.app.tool}; restart with --tool {plan.tool.type}")
         except UploadError as e:
-            self.app.session.record("upload_rejected", file_kind="plan", name=name, size_bytes=len(content), reason=str(e))
+            self.live.session.record("upload_rejected", file_kind="plan", name=name, size_bytes=len(content), reason=str(e))
             raise
         targets = [
             SessionTarget(name=t.name, position_mm=list(t.point_mm), surface="other", entry_mm=None if t.entry_mm is None else list(t.entry_mm), angle_deg=t.angle_deg)
             for t in plan.targets
         ]
-        with self.app.session.lock:
-            self.app.session.state.targets = targets
-            self.app.session.state.selected = targets[0].name if targets else None
+        with self.live.session.lock:
+            self.live.session.state.targets = targets
+            self.live.session.state.selected = targets[0].name if targets else None
             self._set(plan, "plan_uploaded", name=name)
         self.app.targets.changed()
 

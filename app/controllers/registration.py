@@ -20,8 +20,9 @@ from stimnav.registration.headshape import hair_groups
 
 
 class RegistrationController:
-    def __init__(self, app) -> None:
-        self.app = app
+    def __init__(self, live) -> None:
+        self.live = live  # the subject this controller serves (app.live_subject.LiveSubject)
+        self.app = live.app  # the server, the browsers, the robot: shared by every subject
         self.lock = threading.RLock()
         self.result = None  # registration.points.PointRegistration of the current fit
         self.refinement = None  # registration.surface.SurfaceRefinement, when refined
@@ -30,11 +31,11 @@ class RegistrationController:
 
     @property
     def state(self):
-        return self.app.session.state.registration
+        return self.live.session.state.registration
 
     @property
     def landmarks(self) -> dict[str, np.ndarray]:
-        return self.app.subject.landmarks
+        return self.live.subject.landmarks
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -42,17 +43,17 @@ class RegistrationController:
     # --- the pointer ----------------------------------------------------------------------
     @property
     def pointer_text(self) -> str:
-        return self.app.pointer.describe()
+        return self.live.pointer.describe()
 
     @property
     def pointer_kind(self) -> str:
-        return self.app.pointer.kind
+        return self.live.pointer.kind
 
     def use_pointer(self, source: str, address: str = "127.0.0.1:18944") -> None:
         """Take landmark touches from the simulated room or from a tracker over OpenIGTLink."""
-        app = self.app
+        app, live = self.app, self.live
         if source == "simulated":
-            new = SimulatedPointer(app.room, self.now)
+            new = SimulatedPointer(live.room, self.now)
         elif source == "openigtlink":
             host, sep, port = address.strip().rpartition(":")
             if not sep or not port.isdigit():
@@ -60,11 +61,11 @@ class RegistrationController:
             new = IgtlPointer(host or "127.0.0.1", int(port))
         else:
             raise ValueError(f"pointer source {source!r}: use simulated or openigtlink")
-        old, app.pointer = app.pointer, new
+        old, live.pointer = live.pointer, new
         old.close()
-        with app.session.lock:
+        with live.session.lock:
             self.state.source = new.kind
-            app.session.update("pointer_source", source=new.kind, description=new.describe())
+            live.session.update("pointer_source", source=new.kind, description=new.describe())
         app.refresh("registration")
 
     # --- acquisition ----------------------------------------------------------------------
@@ -72,14 +73,14 @@ class RegistrationController:
         lm = self.landmarks
         if name not in lm:
             raise ValueError(f"the subject has no landmark {name!r} (it has: {', '.join(lm) or 'none'})")
-        p_head = self.app.pointer.touch(lm[name])  # the pointer tip in the head-marker frame, as the tracker reports it
-        with self.app.session.lock:
+        p_head = self.live.pointer.touch(lm[name])  # the pointer tip in the head-marker frame, as the tracker reports it
+        with self.live.session.lock:
             self.state.acquired_head_mm[name] = [float(x) for x in p_head]
-            self.app.session.update("landmark_acquired", name=name, head_mm=p_head, source=self.state.source)
+            self.live.session.update("landmark_acquired", name=name, head_mm=p_head, source=self.state.source)
         return p_head
 
     def clear(self) -> None:
-        with self.app.session.lock:
+        with self.live.session.lock:
             st = self.state
             st.acquired_head_mm.clear()
             st.image_from_head = None
@@ -94,7 +95,7 @@ class RegistrationController:
             self.result = None
             self.refinement = None
             self.head_shape = None
-            self.app.session.update("registration_cleared")
+            self.live.session.update("registration_cleared")
 
     # --- fitting -----------------------------------------------------------------------------
     def fit(self):
@@ -102,7 +103,7 @@ class RegistrationController:
         image = {k: v for k, v in self.landmarks.items() if k in st.acquired_head_mm}
         head = {k: st.acquired_head_mm[k] for k in image}
         res = fit_points(image, head, labels=("image", "pointer"))
-        with self.app.session.lock:
+        with self.live.session.lock:
             self.result = res
             self.refinement = None
             self.head_shape = None
@@ -113,20 +114,20 @@ class RegistrationController:
             st.fre_mm = float(res.fre_mm)
             st.residuals_mm = {k: float(v) for k, v in res.residuals_mm.items()}
             st.refined = False
-            self.app.session.update(
+            self.live.session.update(
                 "registered", fre_mm=res.fre_mm, residuals_mm=res.residuals_mm, image_from_head=res.a_from_b, warnings=list(res.warnings)
             )
         return res
 
     def collect_head_points(self, n: int = 40, on_hair: bool = False) -> int:
-        pts = self.app.pointer.scalp_points(n)
-        with self.app.session.lock:
+        pts = self.live.pointer.scalp_points(n)
+        with self.live.session.lock:
             st = self.state
             # points collected before marks existed count as unmarked
             st.head_points_on_hair.extend([False] * (len(st.head_points_mm) - len(st.head_points_on_hair)))
             st.head_points_mm.extend([[float(x) for x in p] for p in pts])
             st.head_points_on_hair.extend([bool(on_hair)] * len(pts))
-            self.app.session.update("head_points_collected", n=len(pts), total=len(st.head_points_mm), on_hair=bool(on_hair))
+            self.live.session.update("head_points_collected", n=len(pts), total=len(st.head_points_mm), on_hair=bool(on_hair))
         return len(pts)
 
     def refine(self, use_landmarks: str = "auto"):
@@ -142,11 +143,11 @@ class RegistrationController:
         flags = st.head_points_on_hair + [False] * (len(st.head_points_mm) - len(st.head_points_on_hair))
         touched = {k: np.asarray(v, float) for k, v in st.acquired_head_mm.items()}
         res = register_head_shape(
-            start, np.asarray(st.head_points_mm), self.app.meshes["skin"],
+            start, np.asarray(st.head_points_mm), self.live.meshes["skin"],
             {k: np.asarray(v, float) for k, v in self.landmarks.items()}, touched,
             on_hair=flags if any(flags) else None, use_landmarks=use_landmarks)
         ref = res.refinement
-        with self.app.session.lock:
+        with self.live.session.lock:
             self.refinement = ref
             self.head_shape = res
             st.image_from_head = np.asarray(ref.refined).tolist()
@@ -154,7 +155,7 @@ class RegistrationController:
             st.lift_mm = float(res.lift_mm) if np.isfinite(res.lift_mm) else None
             st.diagnosis = [d.message for d in res.diagnosis]
             st.landmarks_used = list(res.landmarks_used)
-            self.app.session.update(
+            self.live.session.update(
                 "registration_refined", rms_before_mm=ref.rms_before_mm, rms_after_mm=ref.rms_after_mm,
                 change_mm=ref.change_mm, change_deg=ref.change_deg, image_from_head=ref.refined,
                 lift_mm=st.lift_mm, diagnosis=st.diagnosis, landmarks_used=st.landmarks_used,
@@ -191,7 +192,7 @@ class RegistrationController:
     def predicted_tre(self) -> dict[str, float]:
         """Target name -> predicted RMS TRE (mm) from the landmark configuration."""
         st = self.state
-        targets = self.app.session.state.targets
+        targets = self.live.session.state.targets
         if st.image_from_head is None or not targets:
             return {}
         names = [k for k in self.landmarks if k in st.acquired_head_mm]
@@ -206,8 +207,8 @@ class RegistrationController:
     def true_tre(self) -> dict[str, float]:
         """Simulation only: target name -> the registration's actual error at the target."""
         m = self.image_from_head()
-        targets = self.app.session.state.targets
-        room = self.app.room
+        targets = self.live.session.state.targets
+        room = self.live.room
         if m is None or not targets or room is None:
             return {}
         err = room.true_tre_mm(m, np.array([t.position_mm for t in targets]))
@@ -217,8 +218,8 @@ class RegistrationController:
         """The registration changed: plan again (reachability is relative to the registered
         head), move the robot's drawing (its place in the image follows the registration) and
         tell every browser."""
-        app = self.app
-        if app.session.state.plan is not None and app.session.state.targets:
-            app.plan.rebuild()
+        app, live = self.app, self.live
+        if live.session.state.plan is not None and live.session.state.targets:
+            live.plan.rebuild()
         app.robot.draw(app.robot.q)
         app.refresh("registration", "targets", "robot")

@@ -67,8 +67,9 @@ class RobotRun:
     """One simulated room for the session's robot runs (rebuilt when the robot or the
     registration changes). Thread-safe: the live loop steps it, GUI callbacks command it."""
 
-    def __init__(self, app, sim_speed: float = 1.0) -> None:
-        self.app = app
+    def __init__(self, live, sim_speed: float = 1.0) -> None:
+        self.live = live  # the subject this controller serves (app.live_subject.LiveSubject)
+        self.app = live.app  # the server, the browsers, the robot: shared by every subject
         self.lock = threading.RLock()
         self.room = None
         self.task = None
@@ -92,21 +93,21 @@ class RobotRun:
     def _build(self, T_target: np.ndarray) -> None:
         """A room whose camera faces the first target (the operator places the tracker so it
         sees the tool there); the head marker's registration is independent of the camera."""
-        app = self.app
-        reg = app.registration.image_from_head()
+        app, live = self.app, self.live
+        reg = live.registration.image_from_head()
         if reg is None:
             raise ValueError("register the head first (Registration panel): the robot places targets through it")
-        truth = app.room.image_from_head_true
+        truth = live.room.image_from_head_true
         nominal = get_robot(app.robot_name)
         design = app.subjects.image_from_robot(app.robot_name)  # fitted to this head (planning.placement.mounting), image frame
         tfi = tracker_from_image_facing(-T_target[:3, 2], T_target[:3, 3])
         head = HeadMotion(tfi @ truth)
         if self.record is not None:
             self.record.close(self.room.t if self.room is not None else None)
-        runs = app.session.folder / "runs"
+        runs = live.session.folder / "runs"
         runs.mkdir(exist_ok=True)
         path = runs / f"run-{time.strftime('%Y%m%d-%H%M%S')}-{len(list(runs.glob('run-*.jsonl'))) + 1}.jsonl"
-        self.record = SessionRecord(path, meta={"robot": app.robot_name, "subject": app.subject.name, "tool": app.tool})
+        self.record = SessionRecord(path, meta={"robot": app.robot_name, "subject": live.subject.name, "tool": app.tool})
         hw = SimulatedRobot(nominal, seed=app.sim_seed)
         if nominal.mount == "head":  # worn: strapped to the head, calibrated on the head marker
             kw = dict(mount="head", head_from_robot=np.linalg.inv(truth) @ design)
@@ -119,13 +120,13 @@ class RobotRun:
         self.room.contact_enabled = False
         self.reg = reg
         self._built_for = self._key()
-        app.session.record("room_built", robot=app.robot_name, record=str(path), mount=kw["mount"])
+        live.session.record("room_built", robot=app.robot_name, record=str(path), mount=kw["mount"])
 
     def _key(self) -> tuple:
         """What the room depends on: the robot, the registration and the robot's mounting on
         this head (planning.placement.mounting; zorn2012's follows the targets)."""
-        app = self.app
-        reg = app.registration.image_from_head()
+        app, live = self.app, self.live
+        reg = live.registration.image_from_head()
         mount = app.subjects.image_from_robot(app.robot_name)
         return (app.robot_name, None if reg is None else tuple(np.round(reg, 9).ravel()), tuple(np.round(mount, 9).ravel()))
 
@@ -134,10 +135,10 @@ class RobotRun:
 
     # --- commands (GUI threads) ---------------------------------------------------------------
     def start(self, kind: str, target: str) -> None:
-        pose = self.app.plan.pose_for(target)
+        pose = self.live.plan.pose_for(target)
         if pose is None:
             raise ValueError(f"no planned pose for {target!r}: press 'Plan tool poses' first")
-        if self.app.registration.image_from_head() is None:
+        if self.live.registration.image_from_head() is None:
             raise ValueError("register the head first (Registration panel): the robot places targets through it")
         if pose.reach is not None and not pose.reach.reachable:
             raise ValueError(f"{self.app.robot_name} cannot reach {target}: {pose.reach.message}")
@@ -176,7 +177,7 @@ class RobotRun:
             self._task_done = False
             self.result = None
             self._t_start = room.t
-            self.app.session.record("move_started", move=kind, target=target, t=room.t)
+            self.live.session.record("move_started", move=kind, target=target, t=room.t)
 
     def _contact(self, ctx, T: np.ndarray, pose):
         """Zorn 2012's sequence: open loop with the approach joint held back, approach under
@@ -211,7 +212,7 @@ class RobotRun:
             if self.room is None or not self.room.supervisor.stopped:
                 return
             self.room.supervisor.reset(self.room.t, operator=who)
-            self.app.session.record("stop_reset", by=who, t=self.room.t)
+            self.live.session.record("stop_reset", by=who, t=self.room.t)
 
     def set_head_motion(self, name: str) -> None:
         """Let the simulated head move (drift, shift, jump, oscillation) from now on."""
@@ -221,11 +222,11 @@ class RobotRun:
                 raise ValueError("move the robot to a target first; the head moves in the room of a run")
             r = self.room
             T0 = r.true_tracker_from_head()
-            up = T0[:3, :3] @ np.linalg.inv(self.app.room.image_from_head_true)[:3, :3] @ np.array([0.0, 0.0, 1.0])
+            up = T0[:3, :3] @ np.linalg.inv(self.live.room.image_from_head_true)[:3, :3] @ np.array([0.0, 0.0, 1.0])
             m = standard_motion(name, T0, self.app.sim_seed, start_s=1.0, direction=T0[:3, :3] @ np.array([1.0, 0.0, 0.0]), up=up)
             t0 = r.t
             r.head = HeadMotion(T0, *[Delayed(c, t0) for c in m.components])
-            self.app.session.record("head_motion", motion=name, t=t0)
+            self.live.session.record("head_motion", motion=name, t=t0)
 
     # --- the live loop (one thread) ------------------------------------------------------------
     def step(self) -> bool:
@@ -259,7 +260,7 @@ class RobotRun:
             row["message"] = res.message
         self.summary.append(row)
         self.record.error(self.room.t, **{k: v for k, v in row.items() if k.endswith(("_mm", "_deg"))}, move=self.task_name, target=self.target_name)
-        self.app.session.record("move_finished", **row)
+        self.live.session.record("move_finished", **row)
         self._announce(row)
 
     def _announce(self, row: dict) -> None:

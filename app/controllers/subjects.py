@@ -30,15 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from stimnav.app.folder_input import check_dicom_folder, copy_flat
-from stimnav.app.controllers.plan import PlanController
-from stimnav.app.pointer import SimulatedPointer
-from stimnav.app.controllers.registration import RegistrationController
-from stimnav.app.room import SimulatedRoom
-from stimnav.app.controllers.run import RobotRun
-from stimnav.app.scene import LANDMARK_RGB, SubjectScene
+from stimnav.app.live_subject import LiveSubject
+from stimnav.app.scene import LANDMARK_RGB
 from stimnav.app.session import Session, _atomic_write
-from stimnav.app.slices import SliceSampler, Window, default_window
-from stimnav.app.ui import ClientUI
 from stimnav.app.uploads import UploadError, check_nifti, check_size, safe_name
 from stimnav.assets import SUBJECTS_DIR
 from stimnav.planning.subject.dicom import list_series
@@ -74,20 +68,6 @@ class BuildStatus:
         if self.state == "done":
             return f"Built **{self.name}**: {self.message}"
         return f"Build of **{self.name}** failed: {self.message}"
-
-
-def subject_meshes(subject) -> dict:
-    """Meshes the app draws and picks on, by the app's roles: the brain surface (role `brain`,
-    or a built-in `cortex`) is drawn and picked as `cortex`."""
-    meshes = {"skin": subject.mesh("skin")}
-    for role in ("brain_full", "brain", "cortex"):  # full resolution where kept: the scene decimates for drawing
-        if subject.has_mesh(role):
-            meshes["cortex"] = subject.mesh(role)
-            break
-    for role in ("outer_skull", "inner_skull"):
-        if subject.has_mesh(role):
-            meshes[role] = subject.mesh(role)
-    return meshes
 
 
 def apply_landmark_overrides(subject, session_folder: Path) -> None:
@@ -184,17 +164,6 @@ def _build_child(input_path: str, out: str, name: str, q, series: int | None = N
         q.put(("failed", str(e).splitlines()[0] if str(e) else type(e).__name__))
     except Exception as e:  # a bug in the pipeline: say what, without a traceback in the page
         q.put(("error", f"{type(e).__name__}: {e}"))
-
-
-def _slice_defaults(sampler, view):
-    """The crosshair point, window and default window for a subject's session view."""
-
-    default = default_window(sampler.volume)
-    win = default
-    if view.window_level is not None and view.window_width:
-        win = Window(view.window_level, view.window_width)
-    point = np.asarray(view.slice_point_mm, float) if view.slice_point_mm else sampler.centre()
-    return point, win, default
 
 
 class SubjectController:
@@ -470,41 +439,29 @@ class SubjectController:
                 raise SubjectError(f"subject {subj.name!r} has no MRI volume; build it with `stimnav subject build`")
             folder = self.session_folder_for(subj)
             apply_landmark_overrides(subj, folder)
-            meshes = subject_meshes(subj)
-            sampler = SliceSampler(subj.volume)
             app.stop_robot(reason=f"subject changed to {subj.name}")
             with app.lock:
-                old = app.session
-                old.record("subject_switched", to=subj.name)
-                app.run.close()
+                old = app.current
+                old.session.record("subject_switched", to=subj.name)
+                old.run.close()
+                real_pointer = old.pointer if old.pointer.kind != "simulated" else None
+                old.remove_scene()
                 session = Session.open(folder, subj.name, app.robot_name, app.tool)
-                old.close()
-                app.session = session
-                app.subject, app.meshes, app.sampler = subj, meshes, sampler
-                point, win, default = _slice_defaults(sampler, session.state.view)
-                app.default_window = default
-                app.slices.point_mm, app.slices.window = point, win
-                for h in list(app.subject_scene.handles.values()) + [h for h in app.subject_scene.landmark_handles if not h.name.endswith("/label")]:
-                    h.remove()
-                app.subject_scene = SubjectScene(app.server, meshes, subj.landmarks, session.state.view.skin_opacity)
-                app.room = SimulatedRoom(meshes["skin"], seed=app.sim_seed)
-                app.registration = RegistrationController(app)
-                if app.pointer.kind == "simulated":
-                    app.pointer.close()
-                    app.pointer = SimulatedPointer(app.room, app.registration.now)
-                app.plan = PlanController(app)
-                app.run = RobotRun(app, sim_speed=app.run.sim_speed)
+                # the same constructor the app starts with: nothing of the old subject carries over
+                app.current = LiveSubject(app, subj, session, pointer=real_pointer, sim_speed=old.run.sim_speed)
+                old.close(keep_pointer=real_pointer is not None)
                 app.robot.forget()
                 app.robot.reset_model()
                 self._mount_key = None
+            live = app.current
             app.robot.draw()
             app.view.update_slices()
             app.target_scene.sync(session.state.targets, session.state.selected)
-            app.plan.changed()
-            self._aim_cameras(meshes["skin"])
+            live.plan.changed()
+            self._aim_cameras(live.meshes["skin"])
             self.switched = True
-            session.record("subject_opened", subject=subj.name, meshes=list(meshes), landmarks=list(subj.landmarks))
-            self._rebuild_guis()
+            session.record("subject_opened", subject=subj.name, meshes=list(live.meshes), landmarks=list(subj.landmarks))
+            app.rebuild_guis()
 
     def _aim_cameras(self, skin) -> None:
         c = np.asarray(skin.bounding_box.centroid, float)
@@ -516,27 +473,6 @@ class SubjectController:
             with client.atomic():
                 client.camera.position = tuple(c + np.array([-330.0, 380.0, 220.0]))
                 client.camera.look_at = tuple(c)
-
-    def _rebuild_guis(self) -> None:
-        """The panels are built for one subject (landmark lists, slice ranges, click modes):
-        every browser gets them anew."""
-
-        app = self.app
-        with app.lock:
-            uis = list(app.clients.values())
-        for ui in uis:
-            client = ui.client
-            if client.client_id not in app.server.get_clients():
-                continue
-            aiming = getattr(app, "_aiming_controller", None)
-            if aiming is not None:  # its panels of this browser go with the old GUI
-                aiming._drop_client(client)
-            client.gui.reset()
-            new = ClientUI(app, client)
-            with app.lock:
-                if client.client_id in app.clients:
-                    app.clients[client.client_id] = new
-        app.refresh("all")
 
     # --- landmarks -------------------------------------------------------------------------------
     def landmark_names(self) -> tuple[str, ...]:

@@ -7,11 +7,28 @@ from __future__ import annotations
 import numpy as np
 
 from stimnav.app.picking import first_hit
+from stimnav.planning.targets.named import subject_eeg
 
 
 class TargetsController:
     def __init__(self, app) -> None:
         self.app = app
+        self._eeg_nodes: list = []  # the 10-20 / 10-10 overlay, shared by every browser
+
+    def show_eeg(self, system: str | None) -> None:
+        """Draw the subject's 10-20 or 10-10 positions on the skin (None: hide them)."""
+        scene = self.app.server.scene
+        for h in self._eeg_nodes:
+            h.remove()
+        self._eeg_nodes = []
+        if system is None:
+            return
+        pos = subject_eeg(self.app.subject).subset(system)
+        pts = np.array(list(pos.values()), dtype=np.float32)
+        nodes = [scene.add_point_cloud("/eeg/points", pts, colors=(250, 200, 40), point_size=4.0, point_shape="circle")]
+        for name, p in pos.items():
+            nodes.append(scene.add_label(f"/eeg/{name}", text=name, position=tuple(float(v) for v in p)))
+        self._eeg_nodes = nodes
 
     # --- reading ------------------------------------------------------------------------------
     @property

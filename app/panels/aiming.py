@@ -19,7 +19,6 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from stimnav.app.controllers.aiming import AimingController
 from stimnav.app.panels.view import ViewPanel
 from stimnav.robots.io.igtl import TrackerClient
 from stimnav.robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
@@ -52,7 +51,7 @@ class AimingPanel:
         self.ui = ui
         app = self.app = ui.app
         gui = ui.gui
-        self.ctl = AimingController.of(app)
+        self.ctl = app.aiming
         self._last_state: bool | None = None
         self._beeps = 0
         # A tab next to the MRI slices in the left 2-D panel, so the bullseye and the 3-D view

@@ -1,13 +1,13 @@
 """E-field: the coil's induced field on the cortex (sphere model), live as the coil moves.
 
-Shown for coil sessions only. The map is shared by every browser (`app.efield_view`); this
+Shown for coil sessions only. The map is shared by every browser (`app.efield`, one per subject); this
 panel switches it on, picks the coil model, the quantity (|E| or the component along the
 cortex normal) and the coil's dI/dt, and reads out the peak field on the cortex.
 """
 
 from __future__ import annotations
 
-from stimnav.app.controllers.efield import QUANTITIES, EfieldView
+from stimnav.app.controllers.efield import QUANTITIES
 from stimnav.planning.dose.coil_models import COILS
 
 
@@ -16,7 +16,7 @@ class EfieldPanel:
         self.ui = ui
         app = self.app = ui.app
         gui = ui.gui
-        self.view = EfieldView.of(app) if app.tool == "coil" and "cortex" in app.meshes else None
+        self.view = app.efield if app.tool == "coil" and "cortex" in app.meshes else None
         with gui.add_folder("E-field", expand_by_default=False, visible=self.view is not None):
             self.show = ui.on(gui.add_checkbox("Show E-field on cortex", False), self._changed)
             self.coil = ui.on(gui.add_dropdown("Coil model", tuple(COILS), initial_value="fig8-70"), self._changed)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from stimnav.planning.targets.eeg import SUBSET_10_20, position_names
-from stimnav.planning.targets.named import anterior_of, eeg_target, mni_target, parse_mni, preset_target, subject_eeg, target_at_scalp
+from stimnav.planning.targets.named import anterior_of, eeg_target, mni_target, parse_mni, preset_target, target_at_scalp
 
 SHOW = ("off", "10-20", "10-10")
 PRESETS = {"Beam F3 (Beam 2009)": "beam-f3", "M1 hand knob (MNI -37, -21, 58)": "m1-hand"}
@@ -87,18 +87,7 @@ class NamedTargetsPanel:
         self._add(anterior_of(app.subject, base, 10.0 * float(self.anterior_cm.value)))
 
     def _show(self, event) -> None:
-        scene = self.app.server.scene
-        for h in getattr(self.app, "_eeg_nodes", []):
-            h.remove()
-        self.app._eeg_nodes = []
-        if self.show.value == "off":
-            return
-        pos = subject_eeg(self.app.subject).subset(self.show.value)
-        pts = np.array(list(pos.values()), dtype=np.float32)
-        nodes = [scene.add_point_cloud("/eeg/points", pts, colors=(250, 200, 40), point_size=4.0, point_shape="circle")]
-        for name, p in pos.items():
-            nodes.append(scene.add_label(f"/eeg/{name}", text=name, position=tuple(float(v) for v in p)))
-        self.app._eeg_nodes = nodes
+        self.ctl.show_eeg(None if self.show.value == "off" else self.show.value)
 
     def refresh(self, topics: set[str]) -> None:
         if not topics & {"all", "targets"}:

@@ -10,16 +10,11 @@ brainsight_samples.txt). The map's amplitudes are interpolated onto the cortex a
 
 from __future__ import annotations
 
-import threading
-from pathlib import Path
 
 import numpy as np
 
 from stimnav.robots.stimulation.stimulator import MEP_CRITERION_UV
 from stimnav.app import tms_motor as tm
-from stimnav.robots.io.record import SessionRecord
-from stimnav.robots.models.registry import get_robot
-from stimnav.app.controllers.aiming import AimingController
 from stimnav.robots.stimulation.mapping import interpolate
 
 _RAMP = np.array([[255, 240, 80], [255, 150, 40], [220, 30, 30]], float)
@@ -46,7 +41,6 @@ class StimulationPanel:
         app = self.app = ui.app
         gui = ui.gui
         self.available = app.tool == "coil" and "cortex" in app.meshes
-        self.state = getattr(app, "_stimulation", None)
         with gui.add_folder("Stimulation (TMS motor)", expand_by_default=False, visible=self.available):
             self.seed = gui.add_number("Simulated subject seed", 0, min=0, max=10_000, step=1)
             self.find = ui.on(gui.add_button("Find hotspot"), self._find)
@@ -57,30 +51,9 @@ class StimulationPanel:
             self.summary = gui.add_markdown("")
             self.table = gui.add_markdown("")
 
-    # --- the shared session (one per app, like the scene) ---------------------------------
+    # --- the shared session (one per subject, like the scene) --------------------------------
     def _session(self):
-        app = self.app
-        st = getattr(app, "_stimulation", None)
-        seed = int(self.seed.value)
-        if st is None or st["seed"] != seed or st["site"].subject is not app.subject:  # a new seed or a new live subject
-            if st is not None:
-                st["record"].close(None)
-            site = st["site"] if st is not None else tm.MotorSite(app.subject)
-            base = Path(app.session.folder) / "stimulation"
-            base.mkdir(parents=True, exist_ok=True)
-            k = 1
-            while (base / f"seed{seed}-{k}").exists():
-                k += 1
-            folder = base / f"seed{seed}-{k}"
-            folder.mkdir()
-            rec = SessionRecord(folder / "session.jsonl", meta={"command": "serve", "experiment": "tms-motor",
-                                                                "subject": app.subject.name, "seed": seed})
-            st = {"seed": seed, "site": site, "folder": folder, "record": rec, "lock": threading.Lock(),
-                  "hotspot": None, "rmt": None, "map": None}
-            # pulses are drawn in batches after each action (a message per pulse would flood the browser)
-            st["session"] = tm.MotorSession(site, seed, robot=get_robot("zorn2012"), record=rec)
-            app._stimulation = st
-        return st
+        return self.app.stimulation.session(int(self.seed.value))
 
     # --- actions ------------------------------------------------------------------------
     def _find(self, event) -> None:
@@ -121,7 +94,7 @@ class StimulationPanel:
         planned pose the aiming view shows; the gate refuses it off target."""
 
         st = self._session()
-        ctl = AimingController.of(self.app)
+        ctl = self.app.aiming
         plan = ctl.planned()
         if plan is None:
             raise ValueError("no planned pose to aim at: select a target and plan tool poses")

@@ -78,11 +78,7 @@ def stimulation_speed_mm_s(spacing_mm: float, frequency_hz: float, pulses_per_po
 def scalp_geodesic(skin: Surface, points_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A polyline on the skin through the given surface points, geodesic between each
     pair: (polyline (P, 3), index of each given point in it)."""
-    import potpourri3d as pp3d
-
-    solver = getattr(skin, "_geodesic_solver", None)
-    if solver is None:
-        solver = skin._geodesic_solver = pp3d.EdgeFlipGeodesicSolver(skin.vertices, skin.faces)
+    solver = skin.geodesic_solver()
     p = np.atleast_2d(points_mm)
     _, vi = skin.vertex_tree.query(p)
     pieces = [p[:1]]

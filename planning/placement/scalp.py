@@ -49,6 +49,15 @@ class Surface:
         self._q_tree = cKDTree(self._q_pos)
         self._vertex_normals = np.asarray(mesh.vertex_normals, float)
         self._vertex_patch: dict[float, np.ndarray] = {}
+        self._geodesic = None
+
+    def geodesic_solver(self):
+        """potpourri3d's edge-flip geodesic solver on this surface, built on first use."""
+        if self._geodesic is None:
+            import potpourri3d as pp3d  # deferred: only paths over the scalp need it
+
+            self._geodesic = pp3d.EdgeFlipGeodesicSolver(self.vertices, self.faces)
+        return self._geodesic
 
     # --- normals -----------------------------------------------------------------------
     def patch_normal(self, points: np.ndarray, radius_mm: float) -> np.ndarray:

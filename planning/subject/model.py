@@ -15,10 +15,11 @@ from typing import Literal
 
 import numpy as np
 import trimesh
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from stimnav.planning.subject.meshio import MeshError, load_mesh
 from stimnav.planning.subject.volume import Volume, load_volume
+from stimnav.planning.versioned_json import read_versioned_json
 
 MANIFEST = "subject.json"
 SUBJECT_FORMAT_VERSION = 1
@@ -62,6 +63,9 @@ class Subject:
     folder: Path
     manifest: SubjectManifest
     _meshes: dict[str, trimesh.Trimesh] = field(default_factory=dict, repr=False)
+    # what other rooms compute from this subject once and reuse (planning.targets' 10-10
+    # positions): dropped with the subject, never written to its folder
+    derived: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def name(self) -> str:
@@ -178,21 +182,7 @@ def load_subject(name_or_folder: str | Path) -> Subject:
 
 
 def read_manifest(path: Path) -> SubjectManifest:
-    try:
-        raw = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise SubjectError(f"{path} is not valid JSON (line {e.lineno}: {e.msg})") from None
-    if isinstance(raw, dict) and isinstance(raw.get("version"), int) and raw["version"] > SUBJECT_FORMAT_VERSION:
-        raise SubjectError(
-            f"{path} is subject format version {raw['version']}; this stimnav reads up to "
-            f"{SUBJECT_FORMAT_VERSION}: upgrade stimnav"
-        )
-    try:
-        m = SubjectManifest.model_validate(raw)
-    except ValidationError as e:
-        err = e.errors()[0]
-        where = ".".join(str(x) for x in err["loc"]) or "(top level)"
-        raise SubjectError(f"{path}: field {where}: {err['msg']}") from None
+    m = read_versioned_json(path, SubjectManifest, SUBJECT_FORMAT_VERSION, SubjectError, what="subject format")
     for name, xyz in m.landmarks.items():
         if len(xyz) != 3 or not np.all(np.isfinite(xyz)):
             raise SubjectError(f"{path}: landmark {name!r} must be three finite numbers [x, y, z] mm")

@@ -155,13 +155,13 @@ def eeg_targets(subject, system: str = "10-10", positions: EegPositions | None =
 
 
 def subject_eeg(subject) -> EegPositions:
-    cached = getattr(subject, "_stimnav_eeg", None)
+    cached = subject.derived.get("eeg")
     if cached is None:
         try:
             cached = eeg_positions(subject.skin, subject.landmarks)
         except EegError as e:
             raise NamedTargetError(f"subject {subject.name!r}: {e}") from None
-        subject._stimnav_eeg = cached
+        subject.derived["eeg"] = cached
     return cached
 
 

@@ -139,6 +139,10 @@ class SimLink:
         self.sent = [0, 0]
         self.dropped = [0, 0]
 
+    def set_impairment(self, to_slave: LinkImpairment, to_master: LinkImpairment) -> None:
+        """New network conditions; datagrams in flight keep their schedule."""
+        self._imp = (to_slave, to_master)
+
     def send(self, src: int, packet: Packet, t: float) -> None:
         dst = 1 - src
         self.sent[src] += 1

@@ -72,7 +72,7 @@ class LiveTeleop:
         """New network conditions (validated; datagrams in flight keep their schedule)."""
         up, down = LinkImpairment.from_round_trip(delay_ms, jitter_ms, loss, self.cfg.seed)
         with self._lock:
-            self.link._imp = (up, down)
+            self.link.set_impairment(up, down)
             self.cfg = replace(self.cfg, delay_ms=delay_ms, jitter_ms=jitter_ms, loss=loss)
 
     def set_force_scale(self, n: float) -> None:

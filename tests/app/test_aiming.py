@@ -26,9 +26,8 @@ def app(tmp_path_factory):
 
 @pytest.fixture
 def ctl(app):
-    from stimnav.app.controllers.aiming import AimingController
 
-    c = AimingController.of(app)
+    c = app.aiming
     P = make_pose(exp_so3(np.array([2.6, 0.3, 0.2])), np.array([-40.0, -20.0, 60.0]))
     c.set_plan(P, P[:3, 3])
     yield c

@@ -44,9 +44,8 @@ def page_ui(aim_app, browser):
 
 
 def _ctl(app):
-    from stimnav.app.controllers.aiming import AimingController
 
-    return AimingController.of(app)
+    return app.aiming
 
 
 def _wait_state(page, state: str, timeout_ms: float = 15000) -> None:

@@ -30,8 +30,8 @@ def _pose(app, target, angle=-45.0):
 def test_map_is_the_field_of_the_pose_and_follows_the_coil(app):
     from stimnav.app.controllers.efield import EfieldView
 
-    v = EfieldView.of(app)
-    assert EfieldView.of(app) is v  # one per app: the scene is shared
+    v = app.efield
+    assert app.efield is v  # one per app: the scene is shared
     T1 = _pose(app, [-37.0, -21.0, 58.0])
     out = v.draw(T1, "fig8-70", "magnitude", 100.0)
     want = np.linalg.norm(efield_at(v.points, T1, get_coil("fig8-70"), 100.0, subject_sphere(app.subject, T1)), axis=1)
@@ -54,7 +54,7 @@ def test_map_is_the_field_of_the_pose_and_follows_the_coil(app):
 def test_tick_recomputes_only_when_the_pose_changes(app):
     from stimnav.app.controllers.efield import EfieldView
 
-    v = EfieldView.of(app)
+    v = app.efield
     T = _pose(app, [-37.0, -21.0, 58.0])
     app.pose_source = lambda t: T
     try:
@@ -99,5 +99,5 @@ def test_panel_shows_the_map_in_the_browser(browser, app):
         app.pose_source = None
         from stimnav.app.controllers.efield import EfieldView
 
-        EfieldView.of(app).configure(enabled=False)
+        app.efield.configure(enabled=False)
         page.context.close()

@@ -22,7 +22,7 @@ def test_threshold_hunt_samples_and_heat_map(app, browser):
     page.get_by_text("Stimulation (TMS motor)", exact=True).first.click()
     page.get_by_role("button", name="Hunt motor threshold (ML-PEST)").click()
     wait_notification(page, "Resting motor threshold (ML-PEST)", timeout_ms=90000)
-    st = app._stimulation
+    st = app.stimulation.state
     samples = st["session"].stimulator.samples
     assert len(samples) == 20 and all(s.fired for s in samples)
     page.get_by_text("Samples: 20 pulses").first.wait_for()
@@ -46,7 +46,7 @@ def test_threshold_hunt_samples_and_heat_map(app, browser):
     # hand-held: the aiming view's tool on the planned pose fires; 6 mm off, the gate refuses
     from stimnav.app.controllers.aiming import AimingController
 
-    ctl = AimingController.of(app)
+    ctl = app.aiming
     plan = st["site"].pose(0.0, 0.0, 0.0)
     ctl.set_plan(plan, st["site"].plane_point(0.0, 0.0))
     ctl.move_hand(plan)

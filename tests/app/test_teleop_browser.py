@@ -50,6 +50,9 @@ def _gauge(page) -> float:
 def test_dragging_the_handle_moves_the_wrist_and_the_gauge_feels_the_scalp(teleop_page):
     page, panel, client = teleop_page
     wait_camera(client)
+    # the probe node exists from the start; its pose arrives with the station's first refresh
+    page.wait_for_function("() => window.__viserMutable.nodeRefFromName['/teleop/probe'].position.length() > 1",
+                           timeout=30000)
     tip0 = _probe_tip_in_browser(page)
     rcm = panel.scene_from_robot[:3, 3]
     # the probe starts 5 mm clear of the scalp, on the axis through the entry point
