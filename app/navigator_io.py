@@ -33,7 +33,11 @@ def import_navigator_file(app, name: str, content: bytes) -> dict:
     except UploadError as e:
         app.session.record("upload_rejected", file_kind="navigator", name=name, size_bytes=len(content), reason=str(e))
         raise
-    app.plan.load_upload(name + ".plan.json", plan.model_dump_json().encode())
+    try:
+        app.plan.adopt(plan, "plan_uploaded", name=name + ".plan.json")
+    except UploadError as e:
+        app.session.record("upload_rejected", file_kind="navigator", name=name, size_bytes=len(content), reason=str(e))
+        raise
     summary = {"name": name, "kind": res.kind, "coordinate_system": res.coordinate_system, "targets": len(plan.targets),
                "flagged": sum(1 for p in plan.poses if p.warnings), "skipped": sum(s.get("count", 1) for s in res.skipped)}
     app.session.record("navigator_imported", file_kind=summary["kind"], **{k: v for k, v in summary.items() if k != "kind"})

@@ -200,7 +200,7 @@ class TargetScene:
                         h.remove()
             for i, t in enumerate(targets):
                 key = f"/targets/t{i}"
-                p = np.asarray(t.position_mm, float)
+                p = np.asarray(t.point_mm, float)
                 hs = [
                     self.server.scene.add_icosphere(
                         key, radius=3.0 if t.name == selected else 2.2, color=SELECTED_RGB if t.name == selected else TARGET_RGB,

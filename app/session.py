@@ -19,8 +19,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_serializer
 
+from stimnav.planning.plan.schema import Plan
+from stimnav.planning.targets.target import Target
 from stimnav.planning.versioned_json import read_versioned_json
 from stimnav.robots.io.record import dumps
 
@@ -31,19 +33,6 @@ SESSION_FORMAT_VERSION = 1
 
 class SessionError(ValueError):
     """The session folder cannot be used; the message says why and what to do."""
-
-
-class Target(BaseModel):
-    """A stimulation target in image mm. `entry_mm` (optional) fixes the line of stimulation
-    (Kim & Lee 2016, Fig. 5c: red target sphere, blue entry sphere, the line between them)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    name: str
-    position_mm: list[float]
-    surface: Literal["cortex", "skin", "other"] = "cortex"
-    entry_mm: list[float] | None = None
-    angle_deg: float = 0.0  # coil handle rotation about the line of stimulation
 
 
 class RegistrationState(BaseModel):
@@ -82,11 +71,17 @@ class SessionState(BaseModel):
     subject: str
     robot: str
     tool: Literal["coil", "transducer"]
-    targets: list[Target] = Field(default_factory=list)
+    targets: list[Target] = Field(default_factory=list)  # the one target type (planning.targets.target)
     selected: str | None = None
     registration: RegistrationState = Field(default_factory=RegistrationState)
-    plan: dict[str, Any] | None = None  # the plan file contents (planning's schema)
+    plan: Plan | None = None  # the plan, typed end to end (written as the plan file's contents)
     view: ViewState = Field(default_factory=ViewState)
+
+    @field_serializer("targets")
+    def _targets_as_written(self, targets: list[Target]) -> list[dict]:
+        # the session file's own names (format 1): `position_mm`, and how each was placed
+        return [{"name": t.name, "position_mm": t.point_mm, "surface": t.surface, "entry_mm": t.entry_mm,
+                 "angle_deg": t.angle_deg} for t in targets]
 
 
 def _atomic_write(path: Path, text: str) -> None:
@@ -190,7 +185,7 @@ class Session:
             name = name or self.new_target_name()
             if any(t.name == name for t in self.state.targets):
                 raise SessionError(f"a target named {name!r} exists; choose another name")
-            t = Target(name=name, position_mm=p, surface=surface if surface in ("cortex", "skin") else "other", entry_mm=e)
+            t = Target(name=name, point_mm=p, surface=surface if surface in ("cortex", "skin") else "other", entry_mm=e)
             self.state.targets.append(t)
             self.state.selected = name
             self.record("target_added", name=name, position_mm=p, surface=t.surface, entry_mm=e)
@@ -201,7 +196,7 @@ class Session:
         e = _finite3(entry_mm, "entry point")
         with self.lock:
             t = self.target(name)
-            if np.linalg.norm(np.subtract(e, t.position_mm)) < 1.0:
+            if np.linalg.norm(np.subtract(e, t.point_mm)) < 1.0:
                 raise SessionError("the entry point must be at least 1 mm from the target; click elsewhere on the skin")
             t.entry_mm = e
             self.record("target_entry_set", name=name, entry_mm=e)

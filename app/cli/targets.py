@@ -50,7 +50,7 @@ def cmd_targets(args: argparse.Namespace) -> int:
         if args.mni_csv:
             from stimnav.planning.targets.target import read_targets_csv
 
-            points = [(t.name, t.point_mm.tolist()) for t in read_targets_csv(args.mni_csv)]
+            points = [(t.name, list(t.point_mm)) for t in read_targets_csv(args.mni_csv)]
         else:
             points = nt.parse_mni(args.mni)
         targets = [nt.mni_target(subject, xyz, name) for name, xyz in points]

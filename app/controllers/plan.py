@@ -8,10 +8,10 @@ import json
 
 import numpy as np
 
-from stimnav.app.session import Target as SessionTarget
+
 from stimnav.app.uploads import UploadError, check_size, safe_name
 from stimnav.planning.plan.formats import export_plan
-from stimnav.planning.plan.schema import PlanError, plan_from_dict, save_plan
+from stimnav.planning.plan.schema import Plan, PlanError, plan_from_dict, save_plan
 from stimnav.planning.plan.planner import add_reachability, build_plan
 from stimnav.planning.targets.target import Target
 
@@ -20,7 +20,6 @@ class PlanController:
     def __init__(self, live) -> None:
         self.live = live  # the subject this controller serves (app.live_subject.LiveSubject)
         self.app = live.app  # the server, the browsers, the robot: shared by every subject
-        self._plan = None  # planning.plan.schema.Plan, parsed from the session on first use
         self._last_request = (None, None)  # the grid / path requests of the last build
 
     def rebuild(self):
@@ -28,21 +27,12 @@ class PlanController:
         return self.build(*self._last_request)
 
     @property
-    def plan(self):
-        raw = self.live.session.state.plan
-        if raw is None:
-            self._plan = None
-        elif self._plan is None:
-            self._plan = plan_from_dict(raw, "session plan")
-        return self._plan
+    def plan(self) -> Plan | None:
+        return self.live.session.state.plan
 
-    def planning_targets(self):
-        out = []
-        for t in self.live.session.state.targets:
-            out.append(
-                Target(t.name, np.asarray(t.position_mm), None if t.entry_mm is None else np.asarray(t.entry_mm), t.angle_deg, self.app.tool)
-            )
-        return out
+    def planning_targets(self) -> list[Target]:
+        """The session's targets, for this session's tool."""
+        return [t.model_copy(update={"tool": self.app.tool}, deep=True) for t in self.live.session.state.targets]
 
     def build(self, grid=None, path=None):
         """Plan the tool pose for every target (and a grid around the selected target, or a
@@ -72,8 +62,7 @@ class PlanController:
 
     def _set(self, plan, kind: str, **extra) -> None:
         with self.live.session.lock:
-            self.live.session.state.plan = json.loads(plan.model_dump_json())
-            self._plan = plan
+            self.live.session.state.plan = plan
             self.live.session.update(kind, poses=len(plan.poses), targets=[t.name for t in plan.targets], **extra)
 
     def pose_for(self, target: str):
@@ -123,21 +112,27 @@ class PlanController:
                 plan = plan_from_dict(raw, name)
             except PlanError as e:
                 raise UploadError(str(e)) from None
-            if plan.subject.name != self.live.subject.name:
-                raise UploadError(f"{name} is a plan for subject {plan.subject.name!r}, not {self.live.subject.name!r}; open that subject first")
-            if plan.tool.type != self.app.tool:
-                raise UploadError(f"{name} plans a {plan.tool.type}, but this session uses a {self.app.tool}; restart with --tool {plan.tool.type}")
+            self._check_fits(plan, name)
         except UploadError as e:
             self.live.session.record("upload_rejected", file_kind="plan", name=name, size_bytes=len(content), reason=str(e))
             raise
-        targets = [
-            SessionTarget(name=t.name, position_mm=list(t.point_mm), surface="other", entry_mm=None if t.entry_mm is None else list(t.entry_mm), angle_deg=t.angle_deg)
-            for t in plan.targets
-        ]
+        self.adopt(plan, "plan_uploaded", name=name)
+
+    def _check_fits(self, plan: Plan, name: str) -> None:
+        if plan.subject.name != self.live.subject.name:
+            raise UploadError(f"{name} is a plan for subject {plan.subject.name!r}, not {self.live.subject.name!r}; open that subject first")
+        if plan.tool.type != self.app.tool:
+            raise UploadError(f"{name} plans a {plan.tool.type}, but this session uses a {self.app.tool}; restart with --tool {plan.tool.type}")
+
+    def adopt(self, plan: Plan, kind: str, **extra) -> None:
+        """Make `plan` (checked: for this subject and tool) the session's plan, its targets the
+        session's targets."""
+        self._check_fits(plan, extra.get("name", "the plan"))
+        targets = [t.model_copy(update={"surface": "other"}, deep=True) for t in plan.targets]
         with self.live.session.lock:
             self.live.session.state.targets = targets
             self.live.session.state.selected = targets[0].name if targets else None
-            self._set(plan, "plan_uploaded", name=name)
+            self._set(plan, kind, **extra)
         self.app.targets.changed()
 
 

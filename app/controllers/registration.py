@@ -199,7 +199,7 @@ class RegistrationController:
         if len(names) < 3:
             return {}
         fid = np.array([self.landmarks[k] for k in names])
-        pts = np.array([t.position_mm for t in targets])
+        pts = np.array([t.point_mm for t in targets])
         fle = self.result.fle_mm if self.result is not None else None
         tre = predicted_tre(fid, pts) if fle is None else predicted_tre(fid, pts, fle)
         return {t.name: float(v) for t, v in zip(targets, np.atleast_1d(tre))}
@@ -211,7 +211,7 @@ class RegistrationController:
         room = self.live.room
         if m is None or not targets or room is None:
             return {}
-        err = room.true_tre_mm(m, np.array([t.position_mm for t in targets]))
+        err = room.true_tre_mm(m, np.array([t.point_mm for t in targets]))
         return {t.name: float(e) for t, e in zip(targets, err)}
 
     def changed(self) -> None:

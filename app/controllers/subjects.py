@@ -548,7 +548,7 @@ class SubjectController:
         key = [robot_name, str(self.app.subject.folder)]
         needs = ROBOTS[robot_name].mount_needs
         if "coil_poses" in needs:
-            key += [(t.name, tuple(t.position_mm), tuple(t.entry_mm or ()), t.angle_deg) for t in st.targets]
+            key += [(t.name, tuple(t.point_mm), tuple(t.entry_mm or ()), t.angle_deg) for t in st.targets]
         if "entry_mm" in needs and st.selected:
             t = next((t for t in st.targets if t.name == st.selected), None)
             key.append(None if t is None or t.entry_mm is None else tuple(t.entry_mm))

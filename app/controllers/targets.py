@@ -97,7 +97,7 @@ class TargetsController:
         st = app.session.state
         app.target_scene.sync(st.targets, st.selected)
         if follow and st.view.follow == "target" and st.selected:
-            app.view.set_slice_point(app.session.target(st.selected).position_mm)
+            app.view.set_slice_point(app.session.target(st.selected).point_mm)
         else:
             app.view.update_slices()
             app.refresh("slices")

@@ -93,7 +93,7 @@ class ViewController:
             sls = [app.sampler.plane(name, p, win) for name in PLANES]
             app.slice_scene.show(sls, p, app.slices.visible)
             targets = app.session.state.targets
-            markers = [(np.asarray(t.position_mm), (230, 30, 30)) for t in targets]
+            markers = [(np.asarray(t.point_mm), (230, 30, 30)) for t in targets]
             markers += [(np.asarray(t.entry_mm), (40, 90, 240)) for t in targets if t.entry_mm]
             app.slices.images = {sl.plane: with_crosshair(sl, app.sampler, p, markers) for sl in sls}
 

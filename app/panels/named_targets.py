@@ -79,7 +79,7 @@ class NamedTargetsPanel:
         if sel is None:
             raise ValueError("no target selected: select the target to measure from (e.g. the motor hotspot)")
         t = self.ctl.target(sel)
-        scalp = np.asarray(t.entry_mm if t.entry_mm else t.position_mm, float)
+        scalp = np.asarray(t.entry_mm if t.entry_mm else t.point_mm, float)
         if not t.entry_mm:  # a target on the cortex: start from the scalp point nearest it
             q, _, _ = app.subject.skin.nearest.on_surface(scalp[None])
             scalp = q[0]

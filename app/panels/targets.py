@@ -108,7 +108,7 @@ class TargetsPanel:
         rows = ["| | name | placed | x, y, z (mm) | entry | depth (mm) | angle | TRE (mm) |", "|---|---|---|---|---|---|---|---|"]
         tre = self.app.registration.predicted_tre()
         for t in targets:
-            p = t.position_mm
+            p = t.point_mm
             mark = "▶" if t.name == selected else ""
             e = "yes" if t.entry_mm else "—"
             depth = f"{np.linalg.norm(np.subtract(t.entry_mm, p)):.1f}" if t.entry_mm else "—"  # scalp entry to target

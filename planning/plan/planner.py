@@ -20,7 +20,6 @@ from stimnav.planning.plan.schema import (
     PathSpec,
     Plan,
     PlanPose,
-    PlanTarget,
     Reachability,
     Residuals,
     SkullAlongBeam,
@@ -93,14 +92,14 @@ def build_plan(
         if skull_entry and not (subject.has_mesh("outer_skull") and subject.has_mesh("inner_skull")):
             raise ValueError(f"subject {subject.name!r} has no outer/inner skull meshes; drop the skull-entry option")
         for t in targets:
-            entry = t.entry_mm
+            entry = t.entry
             if skull_entry and entry is None:
-                entry = _skull_entry(subject, skin, t.point_mm, transducer, focus_mode)
+                entry = _skull_entry(subject, skin, t.point, transducer, focus_mode)
             p = place_transducer(
-                skin, t.point_mm, transducer, entry_mm=entry, focus_mode=focus_mode,
+                skin, t.point, transducer, entry_mm=entry, focus_mode=focus_mode,
                 angle_deg=t.angle_deg, skull=skull, skull_weight=1.0 if skull is not None else 0.0,
             )
-            poses.append(_transducer_pose(t.name, "target", len(poses), t.point_mm, p))
+            poses.append(_transducer_pose(t.name, "target", len(poses), t.point, p))
         tool_model = TransducerTool(
             frequency_khz=transducer.frequency_khz,
             focal_distance_mm=transducer.focal_distance_mm,
@@ -117,7 +116,7 @@ def build_plan(
         if seed is None:
             raise ValueError(f"grid seed {grid.seed!r} is not one of the targets")
         g = make_grid(
-            skin, seed.name, seed.point_mm, grid.rows, grid.cols, grid.spacing_mm,
+            skin, seed.name, seed.point, grid.rows, grid.cols, grid.spacing_mm,
             angle_deg=seed.angle_deg, orientation_deg=grid.orientation_deg, geometry=coil,
             target_on=grid.target_on, cortex=subject.cortex if grid.target_on == "cortex" else None,
         )
@@ -125,8 +124,8 @@ def build_plan(
         for name, p in zip(g.names, g.targets_mm):
             if name in taken:
                 raise ValueError(f"grid node name {name!r} clashes with a target; rename that target")
-            plan_targets.append(PlanTarget(name=name, point_mm=p.tolist(), angle_deg=seed.angle_deg, tool=tool,
-                                           notes=f"grid node around {seed.name}"))
+            plan_targets.append(Target(name=name, point_mm=p.tolist(), angle_deg=seed.angle_deg, tool=tool,
+                                       notes=f"grid node around {seed.name}"))
         if tool == "coil":
             poses += _coil_poses(g.placement, g.names, g.targets_mm, "grid", start=len(poses))
         else:
@@ -197,11 +196,8 @@ def _is_builtin(subject: Subject) -> bool:
         return False
 
 
-def _plan_target(t: Target, tool: str) -> PlanTarget:
-    return PlanTarget(
-        name=t.name, point_mm=t.point_mm.tolist(), entry_mm=None if t.entry_mm is None else t.entry_mm.tolist(),
-        angle_deg=t.angle_deg, tool=tool, notes=t.notes,
-    )
+def _plan_target(t: Target, tool: str) -> Target:
+    return t.model_copy(update={"tool": tool})
 
 
 def _num(v) -> float | None:
@@ -251,7 +247,7 @@ def skull_maps(subject: Subject, targets: Sequence[Target], transducer: Transduc
                focus_mode: FocusMode = "centroid") -> dict:
     """Target name -> its skull accessibility map (PlanTUS-like; planning.dose.skull_beam)."""
     skin = surface_of(subject.skin)
-    return {t.name: _skull_map(subject, skin, t.point_mm, transducer, focus_mode) for t in targets}
+    return {t.name: _skull_map(subject, skin, t.point, transducer, focus_mode) for t in targets}
 
 
 def _add_skull(poses: list[PlanPose], subject: Subject, transducer: TransducerGeometry) -> None:

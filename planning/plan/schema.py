@@ -28,6 +28,8 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from stimnav.planning.targets.target import Target
+
 PLAN_FORMAT = "stimnav-plan"
 PLAN_VERSION = 2
 SCHEMA_PATH = Path(__file__).with_name("plan.schema.json")
@@ -82,15 +84,6 @@ class SubjectRef(_Model):
     name: str
     folder: str | None = Field(None, description="subject folder, when not a built-in subject")
     frame: Literal["image"] = "image"
-
-
-class PlanTarget(_Model):
-    name: str = Field(min_length=1)
-    point_mm: Vec3
-    entry_mm: Vec3 | None = Field(None, description="second point of the line of stimulation")
-    angle_deg: float = Field(0.0, description="self-rotation of the handle, see planning.targets.target")
-    tool: Literal["coil", "transducer"] = "coil"
-    notes: str = ""
 
 
 class CoilTool(_Model):
@@ -201,7 +194,7 @@ class Plan(_Model):
     frames: dict[str, str] = Field(default_factory=lambda: dict(FRAMES))
     subject: SubjectRef
     tool: Tool
-    targets: list[PlanTarget]
+    targets: list[Target]  # the one target type (planning.targets.target)
     poses: list[PlanPose]
     grid: GridSpec | None = None
     path: PathSpec | None = None

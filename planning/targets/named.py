@@ -42,6 +42,7 @@ import numpy as np
 from stimnav.planning.placement.coil import DEFAULT_COIL_RADIUS_MM, solve_contact
 from stimnav.planning.targets.eeg import EegError, EegPositions, eeg_positions, walk_along
 from stimnav.planning.placement.scalp import surface_of
+from stimnav.planning.targets.target import Target
 
 M1_HAND_MNI = np.array([-37.0, -21.0, 58.0])
 BEAM_X_PER_HC = 0.1154
@@ -54,7 +55,10 @@ class NamedTargetError(ValueError):
 
 
 @dataclass
-class NamedTarget:
+class NamedSite:
+    """A named site on this head (a 10-10 position, an MNI point, a preset): the scalp point,
+    the cortex point below it and the distances between them; `target()` makes it a Target."""
+
     name: str
     entry_mm: np.ndarray  # scalp point
     cortex_mm: np.ndarray | None  # the cortex point it reaches (None: the subject has no cortex)
@@ -77,6 +81,15 @@ class NamedTarget:
             out["image_mm"] = self.image_mm.tolist()
         out.update(self.extra)
         return out
+
+    def target(self, **kw) -> Target:
+        """This site as the one target type (the planner's, the session's, the plan file's):
+        the cortex point with the scalp point as its entry (the line of stimulation), placed
+        under a scalp point; `kw` sets angle_deg, tool, notes."""
+        if self.cortex_mm is None:
+            raise NamedTargetError(f"{self.name}: no cortex point below the scalp (the subject has no cortex surface)")
+        kw.setdefault("notes", self.source)
+        return Target(name=self.name, point_mm=self.cortex_mm, entry_mm=self.entry_mm, surface="skin", **kw)
 
 
 def _cortex(subject):
@@ -125,20 +138,20 @@ def _on_skin(subject, points: np.ndarray) -> np.ndarray:
     return np.asarray(q, float)
 
 
-def target_at_scalp(subject, name: str, scalp_mm, source: str, **extra) -> NamedTarget:
+def target_at_scalp(subject, name: str, scalp_mm, source: str, **extra) -> NamedSite:
     """A target under a scalp point: the nearest cortex below it (as a click on the skin)."""
     p = np.asarray(scalp_mm, float)
     q, d, axis = scalp_to_cortex(subject, p)
     if q is None:
-        return NamedTarget(name, p, None, None, None, source, extra=extra)
-    return NamedTarget(name, p, q[0], float(d[0]), _f(axis[0]), source, extra=extra)
+        return NamedSite(name, p, None, None, None, source, extra=extra)
+    return NamedSite(name, p, q[0], float(d[0]), _f(axis[0]), source, extra=extra)
 
 
 def _f(x) -> float | None:
     return None if x is None or not np.isfinite(x) else float(x)
 
 
-def eeg_targets(subject, system: str = "10-10", positions: EegPositions | None = None) -> list[NamedTarget]:
+def eeg_targets(subject, system: str = "10-10", positions: EegPositions | None = None) -> list[NamedSite]:
     """Every position of the 10-20 or 10-10 system on this subject, with its cortex below."""
     e = positions or subject_eeg(subject)
     pos = e.subset(system)
@@ -148,9 +161,9 @@ def eeg_targets(subject, system: str = "10-10", positions: EegPositions | None =
     out = []
     for i, k in enumerate(names):
         if q is None:
-            out.append(NamedTarget(k, p[i], None, None, None, f"eeg {system}"))
+            out.append(NamedSite(k, p[i], None, None, None, f"eeg {system}"))
         else:
-            out.append(NamedTarget(k, p[i], q[i], float(d[i]), _f(axis[i]), f"eeg {system}"))
+            out.append(NamedSite(k, p[i], q[i], float(d[i]), _f(axis[i]), f"eeg {system}"))
     return out
 
 
@@ -165,7 +178,7 @@ def subject_eeg(subject) -> EegPositions:
     return cached
 
 
-def eeg_target(subject, name: str) -> NamedTarget:
+def eeg_target(subject, name: str) -> NamedSite:
     e = subject_eeg(subject)
     from stimnav.planning.targets.eeg import canonical_name
 
@@ -176,7 +189,7 @@ def eeg_target(subject, name: str) -> NamedTarget:
     return target_at_scalp(subject, k, e.positions[k], "eeg 10-10")
 
 
-def mni_target(subject, xyz_mni, name: str = "mni") -> NamedTarget:
+def mni_target(subject, xyz_mni, name: str = "mni") -> NamedSite:
     """An MNI152 point on this subject: projected to the nearest cortex, with the scalp entry
     whose coil axis passes through it."""
     m = np.asarray(xyz_mni, float).reshape(-1)
@@ -197,7 +210,7 @@ def mni_target(subject, xyz_mni, name: str = "mni") -> NamedTarget:
     return _target_below(subject, name, target, "mni", image_mm=p, mni=m.tolist())
 
 
-def _target_below(subject, name: str, target: np.ndarray, source: str, **extra) -> NamedTarget:
+def _target_below(subject, name: str, target: np.ndarray, source: str, **extra) -> NamedSite:
     """A target inside the head, with the coil's scalp entry above it."""
     skin = surface_of(subject.skin)
     s, n, conv = solve_contact(skin, target[None], DEFAULT_COIL_RADIUS_MM)
@@ -209,10 +222,10 @@ def _target_below(subject, name: str, target: np.ndarray, source: str, **extra) 
     image_mm = extra.pop("image_mm", None)
     _, d_skin, _ = subject.skin.nearest.on_surface(target[None])
     cortex = target if _cortex(subject) is not None else None
-    return NamedTarget(name, np.asarray(s[0], float), cortex, float(d_skin[0]), axis, source, image_mm, extra)
+    return NamedSite(name, np.asarray(s[0], float), cortex, float(d_skin[0]), axis, source, image_mm, extra)
 
 
-def m1_hand(subject) -> NamedTarget:
+def m1_hand(subject) -> NamedSite:
     t = mni_target(subject, M1_HAND_MNI, "m1-hand")
     t.source = "preset m1-hand"
     t.extra["reference"] = "Mayka et al. 2006 M1 centroid, MNI (-37, -21, 58)"
@@ -266,7 +279,7 @@ def landmark_warnings(subject) -> list[str]:
     return out
 
 
-def beam_f3(subject) -> NamedTarget:
+def beam_f3(subject) -> NamedSite:
     """F3 by the Beam 2009 formula from tape measurements on the skin, beside the 10-10 F3."""
     from stimnav.planning.placement.paths import scalp_geodesic
 
@@ -294,7 +307,7 @@ def beam_f3(subject) -> NamedTarget:
     )
 
 
-def preset_target(subject, preset: str) -> NamedTarget:
+def preset_target(subject, preset: str) -> NamedSite:
     if preset == "beam-f3":
         return beam_f3(subject)
     if preset == "m1-hand":
@@ -302,7 +315,7 @@ def preset_target(subject, preset: str) -> NamedTarget:
     raise NamedTargetError(f"unknown preset {preset!r}: use {' or '.join(PRESETS)}")
 
 
-def anterior_of(subject, target: NamedTarget, distance_mm: float, name: str | None = None) -> NamedTarget:
+def anterior_of(subject, target: NamedSite, distance_mm: float, name: str | None = None) -> NamedSite:
     """The target `distance_mm` anterior of another along the scalp (the 5 cm rule)."""
     if not (np.isfinite(distance_mm) and distance_mm > 0):
         raise NamedTargetError(f"the distance along the scalp must be > 0 mm (got {distance_mm})")
@@ -319,7 +332,7 @@ def anterior_of(subject, target: NamedTarget, distance_mm: float, name: str | No
     return out
 
 
-def write_targets_csv(targets: list[NamedTarget], path) -> "Path":
+def write_targets_csv(targets: list[NamedSite], path) -> "Path":
     """`name,x,y,z,entry_x,entry_y,entry_z` (image mm): the cortex point and its scalp entry,
     the file `stimnav plan --targets` reads."""
     import csv
@@ -344,7 +357,7 @@ def write_targets_csv(targets: list[NamedTarget], path) -> "Path":
 
 __all__ = [
     "M1_HAND_MNI",
-    "NamedTarget",
+    "NamedSite",
     "NamedTargetError",
     "PRESETS",
     "anterior_of",

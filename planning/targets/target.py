@@ -27,43 +27,96 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Annotated, Literal, Sequence
 
 import numpy as np
 import trimesh
+from pydantic import AfterValidator, AliasChoices, BaseModel, ConfigDict, Field, model_validator
+from pydantic.json_schema import SkipJsonSchema
 
 ToolType = Literal["coil", "transducer"]
 TOOL_TYPES = ("coil", "transducer")
+SURFACES = ("cortex", "skin", "other")
 
 
 class TargetError(ValueError):
     """A target is malformed or outside the head."""
 
 
-@dataclass
-class Target:
-    name: str
-    point_mm: np.ndarray
-    entry_mm: np.ndarray | None = None
-    angle_deg: float = 0.0
+def _finite(v: list[float]) -> list[float]:
+    if not all(math.isfinite(x) for x in v):
+        raise ValueError("must be finite numbers (no NaN or inf)")
+    return v
+
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
+_FIELDS = ("name", "point_mm", "entry_mm", "angle_deg", "tool", "notes")
+
+
+class Target(BaseModel):
+    """Where to stimulate, in image mm: the one target type of the planner, the app's session
+    and the plan file. `point_mm` is the target (the session file calls it `position_mm`);
+    `surface` says how it was placed (on the cortex, under a scalp point, from a file) and is
+    the session's, not written to plan files. Built from Python, a bad target raises
+    TargetError with one line; read from a file, the file's reader names the field."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True, validate_assignment=True)
+
+    name: str = Field(min_length=1)
+    point_mm: Vec3 = Field(validation_alias=AliasChoices("point_mm", "position_mm"))
+    entry_mm: Vec3 | None = Field(None, description="second point of the line of stimulation")
+    angle_deg: float = Field(0.0, description="self-rotation of the handle, see planning.targets.target")
     tool: ToolType = "coil"
     notes: str = ""
+    surface: SkipJsonSchema[Literal["cortex", "skin", "other"]] = Field("other", exclude=True)
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name.strip():
-            raise TargetError("a target needs a non-empty name")
-        self.point_mm = _vec3(self.point_mm, f"target {self.name!r} point")
-        if self.entry_mm is not None:
-            self.entry_mm = _vec3(self.entry_mm, f"target {self.name!r} entry")
-            if np.linalg.norm(self.entry_mm - self.point_mm) < 1e-6:
-                raise TargetError(f"target {self.name!r}: entry equals the target; give a distinct entry point")
-        if not math.isfinite(float(self.angle_deg)):
-            raise TargetError(f"target {self.name!r}: angle_deg must be a finite number")
-        self.angle_deg = float(self.angle_deg)
-        if self.tool not in TOOL_TYPES:
-            raise TargetError(f"target {self.name!r}: tool must be coil or transducer (got {self.tool!r})")
+    def __init__(self, *args, **kw) -> None:
+        if len(args) > len(_FIELDS):
+            raise TypeError(f"Target takes at most {len(_FIELDS)} positional arguments ({', '.join(_FIELDS)})")
+        kw.update(zip(_FIELDS, args))
+        if "position_mm" in kw:
+            kw["point_mm"] = kw.pop("position_mm")
+        super().__init__(**_checked(kw))
+
+    @model_validator(mode="after")
+    def _distinct_entry(self) -> "Target":
+        if self.entry_mm is not None and np.linalg.norm(np.subtract(self.entry_mm, self.point_mm)) < 1e-6:
+            raise ValueError("entry equals the target; give a distinct entry point")
+        return self
+
+    @property
+    def point(self) -> np.ndarray:
+        return np.asarray(self.point_mm, float)
+
+    @property
+    def entry(self) -> np.ndarray | None:
+        return None if self.entry_mm is None else np.asarray(self.entry_mm, float)
+
+
+def _checked(kw: dict) -> dict:
+    """The constructor's arguments checked with one-line messages, points as lists of floats."""
+    name = kw.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise TargetError("a target needs a non-empty name")
+    kw["point_mm"] = _vec3(kw.get("point_mm"), f"target {name!r} point").tolist()
+    if kw.get("entry_mm") is not None:
+        e = _vec3(kw["entry_mm"], f"target {name!r} entry")
+        if np.linalg.norm(e - np.asarray(kw["point_mm"])) < 1e-6:
+            raise TargetError(f"target {name!r}: entry equals the target; give a distinct entry point")
+        kw["entry_mm"] = e.tolist()
+    try:
+        angle = float(kw.get("angle_deg", 0.0))
+    except (TypeError, ValueError):
+        raise TargetError(f"target {name!r}: angle_deg must be a number") from None
+    if not math.isfinite(angle):
+        raise TargetError(f"target {name!r}: angle_deg must be a finite number")
+    kw["angle_deg"] = angle
+    if kw.get("tool", "coil") not in TOOL_TYPES:
+        raise TargetError(f"target {name!r}: tool must be coil or transducer (got {kw['tool']!r})")
+    if kw.get("surface", "other") not in SURFACES:
+        raise TargetError(f"target {name!r}: surface must be one of {', '.join(SURFACES)} (got {kw['surface']!r})")
+    return kw
 
 
 def _vec3(v, what: str) -> np.ndarray:
@@ -81,7 +134,7 @@ def _vec3(v, what: str) -> np.ndarray:
 def target_from_coordinates(
     name: str, xyz_mm, *, entry_mm=None, angle_deg: float = 0.0, tool: ToolType = "coil", notes: str = ""
 ) -> Target:
-    return Target(name, np.asarray(xyz_mm, float), entry_mm, angle_deg, tool, notes)
+    return Target(name, xyz_mm, entry_mm, angle_deg, tool, notes)
 
 
 def pick(mesh: trimesh.Trimesh, ray_origin, ray_direction) -> np.ndarray:
@@ -139,7 +192,7 @@ def read_targets_csv(path: str | Path, tool: ToolType = "coil") -> list[Target]:
             entry = nums[3:6] if len(nums) >= 6 else None
             angle = nums[6] if len(nums) == 7 else (nums[3] if len(nums) == 4 else 0.0)
             try:
-                out.append(Target(name, np.array(nums[:3]), None if entry is None else np.array(entry), angle, tool))
+                out.append(Target(name, nums[:3], entry, angle, tool))
             except TargetError as e:
                 raise TargetError(f"{where}: {e}") from None
     if not out:

@@ -53,9 +53,9 @@ def test_click_on_scalp_adds_target(app, browser):
     assert err < 2.0
     # The target is the cortex point nearest that scalp point.
     cortex = app.meshes["cortex"]
-    depth = float(np.linalg.norm(np.asarray(t.position_mm) - truth))
+    depth = float(np.linalg.norm(np.asarray(t.point_mm) - truth))
     print(f"target {depth:.1f} mm under the scalp")
-    assert cortex.nearest.on_surface(np.asarray([t.position_mm]))[1][0] < 1e-6
+    assert cortex.nearest.on_surface(np.asarray([t.point_mm]))[1][0] < 1e-6
     assert depth <= np.min(np.linalg.norm(cortex.vertices - truth, axis=1)) + 1e-6
     assert 5.0 < depth < 40.0
     page.context.close()
@@ -190,7 +190,7 @@ def test_register_plan_download_and_reject_a_bad_plan(app, browser):
     pose = app.plan.pose_for(sel)
     T = np.asarray(pose.image_from_tool)
     # Transducer: the focus is on the target.
-    assert np.linalg.norm(T[:3, 3] - np.asarray(app.session.target(sel).position_mm)) < 1.0
+    assert np.linalg.norm(T[:3, 3] - np.asarray(app.session.target(sel).point_mm)) < 1.0
     page.wait_for_function("() => !!window.__viserMutable.nodeRefFromName['/plan_tool']")
     shot(page, "06_planned")
 

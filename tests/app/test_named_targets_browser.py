@@ -22,7 +22,7 @@ def test_pick_f3_from_the_list_and_plan_it(app, browser):
     wait_notification(page, "F3: depth")
     t = app.session.target("F3")
     truth = eeg_target(app.subject, "F3")  # the construction, run here independently
-    assert np.allclose(t.entry_mm, truth.entry_mm) and np.allclose(t.position_mm, truth.cortex_mm)
+    assert np.allclose(t.entry_mm, truth.entry_mm) and np.allclose(t.point_mm, truth.cortex_mm)
     # the row in the targets table shows the depth
     depth = f"{truth.depth_mm:.1f}"
     page.get_by_role("cell", name=depth, exact=True).first.wait_for()
@@ -31,7 +31,7 @@ def test_pick_f3_from_the_list_and_plan_it(app, browser):
 
     # the same scalp point placed the way a click on the skin places it
     q = app.targets.under_scalp(np.asarray(t.entry_mm))
-    assert np.allclose(q, t.position_mm)
+    assert np.allclose(q, t.point_mm)
     app.session.add_target(q, surface="skin", name="clicked", entry_mm=t.entry_mm)
     app.targets.changed()
     page.get_by_role("button", name="Plan tool poses").click()

@@ -133,7 +133,8 @@ def plan_from_import(result: ImportResult, subject, source: str = "", include_sa
     """A plan whose targets and poses are the imported poses: orientation and coil angle kept
     (the pose is only re-orthonormalised), each checked against the subject's skin."""
     from stimnav.planning.placement.coil import DEFAULT_COIL_RADIUS_MM
-    from stimnav.planning.plan.schema import CoilTool, Metadata, Plan, PlanPose, PlanTarget, Residuals, SubjectRef, now_iso, stimnav_version
+    from stimnav.planning.plan.schema import CoilTool, Metadata, Plan, PlanPose, Residuals, SubjectRef, now_iso, stimnav_version
+    from stimnav.planning.targets.target import Target
     from stimnav.planning.plan.planner import _is_builtin
     from stimnav.planning.placement.scalp import angle_of
 
@@ -164,7 +165,7 @@ def plan_from_import(result: ImportResult, subject, source: str = "", include_sa
         if not p.handle_known:
             warns.append("the file gives the coil axis only: handle at angle 0 (stimnav reference)")
         rel = target - o
-        targets.append(PlanTarget(
+        targets.append(Target(
             name=name, point_mm=target.tolist(), entry_mm=None if p.entry_mm is None else np.asarray(p.entry_mm, float).tolist(),
             angle_deg=angle, notes=f"imported from {result.kind}" + (f": {p.notes}" if p.notes else "")))
         plan_poses.append(PlanPose(
