@@ -26,8 +26,8 @@ def test_public_api_resolves_and_runs():
 
 def test_from_another_folder_only_stimnav_is_importable(tmp_path):
     code = (
-        "import importlib.util, stimnav.planning.subject.model as s, stimnav.app.cli as c\n"
-        "print(s.__file__); print(c.__file__)\n"
+        "import importlib.util, stimnav, stimnav.planning.subject.model as s, stimnav.app.cli as c\n"
+        "print(stimnav.__file__); print(s.__file__); print(c.__file__)\n"
         "print([n for n in ('app', 'planning', 'registration', 'robots', 'assets')"
         " if importlib.util.find_spec(n) is not None])\n"
     )
