@@ -17,6 +17,7 @@ Inside robots/ the layers point one way, models <- control <- sim <- experiments
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -44,9 +45,15 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _raw_imports(path: Path) -> set[str]:
+@functools.lru_cache(maxsize=None)
+def _tree(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(), filename=str(path))
+
+
+@functools.lru_cache(maxsize=None)
+def _raw_imports(path: Path) -> frozenset[str]:
     """Absolute names of every module `path` imports, as written (relative imports resolved)."""
-    tree = ast.parse(path.read_text(), filename=str(path))
+    tree = _tree(path)
     here = _module_name(path).split(".")
     package = here if path.name == "__init__.py" else here[:-1]
     out: set[str] = set()
@@ -61,7 +68,7 @@ def _raw_imports(path: Path) -> set[str]:
                 mod = node.module or ""
             out.add(mod)
             out.update(f"{mod}.{a.name}" for a in node.names)  # `from robots import sim`
-    return out
+    return frozenset(out)
 
 
 def _imports(path: Path) -> set[str]:
@@ -197,7 +204,7 @@ def _robot_names() -> set[str]:
 def _name_comparisons(path: Path, names: set[str]) -> list[str]:
     """Places in `path` that compare something with a literal robot name (==, !=, in, match)."""
     out = []
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(_tree(path)):
         consts = []
         if isinstance(node, ast.Compare):
             for side in [node.left, *node.comparators]:
@@ -249,7 +256,7 @@ def import_graph(rooms=ROOMS) -> dict[str, set[str]]:
     files = {_module_name(p): p for room in rooms for p in _modules(room)}
     # A package's __init__ is partly run when its submodules load: only an explicit import of
     # the package (`from app.panels import PANELS`) is an edge to it.
-    return {name: _module_level_imports(ast.parse(p.read_text()), name, set(files)) for name, p in files.items()}
+    return {name: _module_level_imports(_tree(p), name, set(files)) for name, p in files.items()}
 
 
 def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -295,7 +302,7 @@ PRIVATE_ALLOWED = {("planning/subject/mni.py", "ants.config._random_seed")}
 def _private_sets(path: Path) -> list[str]:
     """Assignments to `x._name` where x is not self/cls, and setattr(x, "_name", ...)."""
     out = []
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(_tree(path)):
         targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, (ast.AugAssign, ast.AnnAssign)) else []
         for t in targets:
             for e in t.elts if isinstance(t, (ast.Tuple, ast.List)) else [t]:
@@ -320,3 +327,33 @@ def test_the_private_check_sees_an_attachment(tmp_path):
     probe.write_text("def f(app, self):\n    app._view = 1\n    self._ok = 2\n    a.b, c._d = 3, 4\n"
                      "    setattr(app, '_x', 5)\n    app.__dict__\n")
     assert _private_sets(probe) == ["2: app._view", "4: c._d", "5: setattr(app, '_x')"]
+
+
+def _one_letter_apart(a: str, b: str) -> bool:
+    """a and b differ by one inserted, deleted or changed letter (coil / coils)."""
+    if a == b or abs(len(a) - len(b)) > 1:
+        return False
+    if len(a) == len(b):
+        return sum(x != y for x, y in zip(a, b)) == 1
+    short, long_ = sorted((a, b), key=len)
+    return any(long_[:i] + long_[i + 1:] == short for i in range(len(long_)))
+
+
+def test_no_two_modules_of_a_package_differ_by_a_letter():
+    bad = []
+    for room in ROOMS + ("assets",):
+        for folder in {p.parent for p in _modules(room)}:
+            names = sorted(p.stem for p in folder.glob("*.py") if p.stem != "__init__")
+            names += sorted(p.name for p in folder.iterdir() if (p / "__init__.py").is_file())
+            bad += [f"{folder.relative_to(ROOT)}: {a} / {b}" for i, a in enumerate(names) for b in names[i + 1:]
+                    if _one_letter_apart(a, b)]
+    assert bad == []
+    assert _one_letter_apart("coil", "coils") and _one_letter_apart("skin", "skim") and not _one_letter_apart("skin", "scalp")
+
+
+def test_the_product_never_imports_the_digitisation_simulator():
+    # registration.digitisation_model simulates what a pointer meets on a head, with known
+    # truth: for tests and benchmarks; the product must not depend on a simulator
+    bad = [str(p.relative_to(ROOT)) for room in ROOMS for p in _modules(room)
+           if p.name != "digitisation_model.py" and "registration.digitisation_model" in _imports(p)]
+    assert bad == []
