@@ -18,7 +18,9 @@ import hmac
 import html
 import inspect
 import ipaddress
+import os
 import secrets
+import stat
 from urllib.parse import parse_qs, urlsplit
 from websockets.datastructures import Headers
 from websockets.http11 import Response
@@ -39,6 +41,34 @@ def is_loopback(host: str) -> bool:
 
 def new_token() -> str:
     return secrets.token_urlsafe(18)
+
+
+TOKEN_ENV = "STIMNAV_TOKEN"
+MAX_TOKEN_FILE_BYTES = 4096
+
+
+def token_from_file(path: str) -> str:
+    """The token in a file (its first line, spaces trimmed): kept out of the process list.
+    Refused when it is empty, or readable by other users (it would not be a secret)."""
+
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"--token-file {path} is not a file; give a file holding the token")
+        if st.st_mode & 0o077:
+            raise ValueError(f"--token-file {path} may be read by other users (mode {stat.S_IMODE(st.st_mode):o}); chmod 600 it")
+        if st.st_size > MAX_TOKEN_FILE_BYTES:
+            raise ValueError(f"--token-file {path} is {st.st_size} bytes; a token is one short line")
+        with open(path, encoding="utf-8") as f:
+            text = f.read(MAX_TOKEN_FILE_BYTES)
+    except FileNotFoundError:
+        raise ValueError(f"--token-file {path}: no such file; write the token into it (chmod 600)") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"--token-file {path} is not text; write the token into it as one line") from None
+    token = (text.splitlines() or [""])[0].strip()
+    if not token:
+        raise ValueError(f"--token-file {path} is empty; write the token into it as one line")
+    return token
 
 
 def _cookie_token(request) -> str | None:
@@ -72,15 +102,28 @@ def _response(status: int, reason: str, body: bytes = b"", **headers: str):
     return Response(status, reason, h, body)
 
 
-def gate_request(token: str, request):
-    """None when the request may go on to viser; else the response that stops it."""
+def over_tls(connection, request) -> bool:
+    """The page reached the browser over TLS: this socket is TLS, or the reverse proxy in front
+    says the browser's request was https (X-Forwarded-Proto, or Forwarded: proto=https)."""
+    transport = getattr(connection, "transport", None)
+    if transport is not None and transport.get_extra_info("ssl_object") is not None:
+        return True
+    if request.headers.get("X-Forwarded-Proto", "").split(",")[0].strip().lower() == "https":
+        return True
+    return "proto=https" in request.headers.get("Forwarded", "").replace(" ", "").lower()
+
+
+def gate_request(token: str, request, tls: bool = False):
+    """None when the request may go on to viser; else the response that stops it. Over TLS
+    the cookie is `Secure` (never sent back over plain http)."""
     if _same(_cookie_token(request), token):
         return None
     if request.headers.get("Upgrade", "").lower() == "websocket":
         return _response(403, "Forbidden", b"stimnav: access token required\n", Content_Type="text/plain")
     given = parse_qs(urlsplit(request.path).query).get("token", [None])[0]
     if given is not None and _same(given.strip(), token):
-        return _response(303, "See Other", b"", Location="/", Set_Cookie=f"{COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/")
+        secure = "; Secure" if tls else ""
+        return _response(303, "See Other", b"", Location="/", Set_Cookie=f"{COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/{secure}")
     msg = "That token is not right; copy it again from the terminal." if given is not None else ""
     return _response(401, "Unauthorized", _page(msg), Content_Type="text/html; charset=utf-8")
 
@@ -96,7 +139,7 @@ def install_gate(viser_server, token: str) -> None:
     inner = srv.process_request
 
     async def process_request(connection, request):
-        stop = gate_request(token, request)
+        stop = gate_request(token, request, tls=over_tls(connection, request))
         if stop is not None:
             return stop
         if inner is None:

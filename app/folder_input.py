@@ -10,7 +10,6 @@ and the user's folder is only ever read, never changed or deleted.
 from __future__ import annotations
 
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,14 +83,22 @@ def check_dicom_folder(text: str, limit_bytes: float) -> FolderInput:
     return FolderInput(path, tuple(files), total, tuple(s.label() for s in series))
 
 
-def copy_flat(files: tuple[Path, ...], dest: Path, progress=None) -> int:
-    """Copy `files` into `dest` as 000000.dcm, 000001.dcm, ... (no original name is kept);
-    `progress(k, n)` now and then. Raises UploadError (one line) if a file cannot be read."""
+def copy_flat(files: tuple[Path, ...], dest: Path, progress=None, limit_bytes: float = float("inf")) -> int:
+    """Copy `files` into `dest` as 000000.dcm, 000001.dcm, ... (no original name is kept, each
+    0600); `progress(k, n)` now and then. Raises UploadError (one line) if a file cannot be
+    read, or when the bytes copied pass `limit_bytes` (files may have grown since the check):
+    the copy stops there."""
     dest.mkdir(parents=True, exist_ok=True)
     n = len(files)
+    left = limit_bytes
     for k, f in enumerate(files):
         try:
-            shutil.copyfile(f, dest / f"{k:06d}.dcm")
+            with open(f, "rb") as src, os.fdopen(os.open(dest / f"{k:06d}.dcm", os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), "wb") as dst:
+                while chunk := src.read(1 << 20):
+                    left -= len(chunk)
+                    if left < 0:
+                        raise UploadError(f"that folder holds over {limit_bytes / 1e6:.0f} MB, the limit; give the folder of one DICOM series")
+                    dst.write(chunk)
         except OSError as e:
             raise UploadError(f"a file in that folder cannot be read ({type(e).__name__}); check the folder and build again") from None
         if progress is not None and (k % 20 == 0 or k == n - 1):

@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_serializer
 
 from stimnav.planning.plan.schema import Plan
 from stimnav.planning.targets.target import Target
-from stimnav.planning.versioned_json import read_versioned_json
+from stimnav.planning.files.versioned_json import read_versioned_json
 from stimnav.robots.io.record import dumps
 
 SESSION_FILE = "session.json"

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
+from stimnav.planning.files.atomic_write import atomic_open
 from stimnav.planning.placement.aiming import AimingTolerance, aiming_errors
 from stimnav.planning.placement.coil import CoilGeometry, coil_poses_at, solve_contact
 from stimnav.planning.dose.coil_models import get_coil
@@ -334,7 +335,7 @@ def export_samples(samples: list[Sample], folder: Path, targets: dict[str, np.nd
 
     folder = Path(folder)
     table = folder / "samples.csv"
-    with table.open("w", newline="") as f:
+    with atomic_open(table, "w", newline="") as f:  # whole or not at all: a kill leaves no short table
         w = csv.DictWriter(f, SAMPLE_COLUMNS)
         w.writeheader()
         for s in samples:
@@ -400,6 +401,10 @@ def run(subject_name: str = "colin27", robot=None, seed: int = 0, record_dir: Pa
         }
         rec.append("result", s.t, {k: out[k] for k in ("hotspot", "rmt", "map")})
         out["wall_s"] = time.perf_counter() - t_wall
-        return out
-    finally:
-        rec.close(None)
+    except BaseException as e:
+        rec.stopped(f"{type(e).__name__}: {e}")
+        if folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()  # refused before anything ran: no empty record folder left
+        raise
+    rec.close(None)
+    return out

@@ -18,13 +18,14 @@ from stimnav.app.panel_host import PanelHost
 from stimnav.app.panels import PANELS
 from stimnav.app.panels.subject import SubjectPanel
 from stimnav.app.panels.targets import TargetsPanel
+from stimnav.app.upload_gate import install_upload_gate
 
 P = TypeVar("P")
 
 
 class ClientUI(PanelHost):
     def __init__(self, app, client: viser.ClientHandle) -> None:  # app: the StimnavApp that serves this browser
-        super().__init__(client, app.internal_errors)
+        super().__init__(client, app.internal_errors, control=app.control)
         self.app = app
         self.sections: list = []
         with client.atomic():
@@ -32,6 +33,7 @@ class ClientUI(PanelHost):
                 panel = build(self)
                 if panel is not None:  # a panel's factory returns None when this app has no use for it
                     self.sections.append(panel)
+        install_upload_gate(self)
         self.refresh({"all"})
 
     def find(self, cls: type[P]) -> P | None:
@@ -39,6 +41,13 @@ class ClientUI(PanelHost):
         return next((s for s in self.sections if isinstance(s, cls)), None)
 
     def refresh(self, topics: set[str]) -> None:
+        self._refresh_panels(topics)
+        # After the panels: a viewer's widgets that change the session stay disabled whatever
+        # a panel set; when control is released they are enabled and the panels redraw theirs.
+        if self.apply_control_view():
+            self._refresh_panels({"all"})
+
+    def _refresh_panels(self, topics: set[str]) -> None:
         for s in self.sections:
             try:
                 s.refresh(topics)

@@ -65,12 +65,21 @@ def read_head_shape(path, unit: str = "auto") -> HeadShape:
                              "use .csv (x,y,z mm), Polhemus .pos/.hsp/.elp or MNE .fif")
 
 
+MAX_FILE_BYTES = 64_000_000  # a head shape is thousands of points, a few MB at most
+
+
 def _lines(path: Path) -> list[str]:
+    size = Path(path).stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise HeadShapeFileError(f"{Path(path).name} is {size / 1e6:.0f} MB, over the {MAX_FILE_BYTES / 1e6:.0f} MB a head shape takes; give the digitised points")
     return Path(path).read_text(encoding="utf-8-sig", errors="replace").splitlines()
 
 
 def _read_csv(path: Path) -> HeadShape:
-    rows = [r for r in csv.reader(_lines(path)) if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
+    try:
+        rows = [r for r in csv.reader(_lines(path)) if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
+    except csv.Error as e:
+        raise HeadShapeFileError(f"{Path(path).name}: not CSV ({e}); save it again as comma-separated text") from None
     if not rows:
         raise HeadShapeFileError(f"head-point file {path.name} is empty: expected a header x,y,z and one row per point")
     header = [h.strip().lower() for h in rows[0]]

@@ -43,6 +43,9 @@ def _child(req: dict, private: tuple[int, ...]) -> None:
         os.chdir(req["cwd"])
         os.environ.clear()
         os.environ.update(req["env"])
+        import tempfile
+
+        tempfile.tempdir = None  # a new process reads $TMPDIR afresh: so does each run
         fds = [os.open(os.devnull, os.O_RDONLY),
                os.open(req["out"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC),
                os.open(req["err"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC)]

@@ -201,8 +201,19 @@ def real_head_builds(tmp_path_factory, trio_dicom_zip):
 
     def get(name: str):
         if name not in cache:
-            r = run_cli("subject", "build", inputs[name], "--out", root / name, "--json", timeout=900)
+            tmp = root / f"{name}-tmpdir"  # the build's own $TMPDIR: it must leave nothing there (ANTs' maps went there once)
+            tmp.mkdir()
+            old = os.environ.get("TMPDIR")
+            os.environ["TMPDIR"] = str(tmp)
+            try:
+                r = run_cli("subject", "build", inputs[name], "--out", root / name, "--json", timeout=900)
+            finally:
+                if old is None:
+                    os.environ.pop("TMPDIR", None)
+                else:
+                    os.environ["TMPDIR"] = old
             assert r.returncode == 0, r.stderr
+            assert os.listdir(tmp) == [], f"the build of {name} left {os.listdir(tmp)} in $TMPDIR"
             cache[name] = (r.json(), load_subject(root / name))
         return cache[name]
 

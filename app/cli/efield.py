@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 
+from stimnav.app.cli.arg_types import finite_float, positive_int
+
 import numpy as np
 
 from stimnav.app.cli import CliError, print_json
@@ -18,16 +20,16 @@ def add_parser(sub) -> None:
     p.add_argument("--target", required=True, help="X,Y,Z in image mm (--target=-37,-21,58 when X is negative)")
     p.add_argument("--coil", required=True, choices=["fig8-70", "round-90"])
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--angle-deg", type=float, default=None, help="handle angle (planning.targets.target convention; default 0)")
+    g.add_argument("--angle-deg", type=finite_float, default=None, help="handle angle (planning.targets.target convention; default 0)")
     g.add_argument("--optimise", action="store_true", help="sweep the handle angle for the largest field at the target")
-    p.add_argument("--angles", type=int, default=36, help="--optimise: number of angles (default 36)")
+    p.add_argument("--angles", type=positive_int, default=36, help="--optimise: number of angles (default 36)")
     p.add_argument("--objective", choices=["magnitude", "normal", "abs_normal"], default="magnitude",
                    help="--optimise: |E|, E along the inward cortex normal, or its absolute value")
-    p.add_argument("--search-radius-mm", type=float, default=0.0,
+    p.add_argument("--search-radius-mm", type=finite_float, default=0.0,
                    help="--optimise: also move the coil axis within this radius of the target")
-    p.add_argument("--gap-mm", type=float, default=0.0, help="coil-to-scalp gap (hair, spacer)")
-    p.add_argument("--field-v-m", type=float, default=None, help="wanted |E| at the target: report the %%MSO it needs")
-    p.add_argument("--didt-max-a-per-us", type=float, default=100.0,
+    p.add_argument("--gap-mm", type=finite_float, default=0.0, help="coil-to-scalp gap (hair, spacer)")
+    p.add_argument("--field-v-m", type=finite_float, default=None, help="wanted |E| at the target: report the %%MSO it needs")
+    p.add_argument("--didt-max-a-per-us", type=finite_float, default=100.0,
                    help="the stimulator's dI/dt with this coil at 100 %% output (default 100 A/us)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=cmd_efield)

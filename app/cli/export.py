@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 from stimnav.app.cli import CliError, print_json
+from stimnav.planning.files.bounded_read import read_text
 
 FORMATS = ["localite", "localite-triggers", "brainsight", "navinibs", "slicer", "csv"]
 
@@ -34,7 +35,7 @@ def load_plan_or_session(path: str):
             raise CliError(f"{path} is a folder without session.json; give a plan file or a stimnav session folder")
     if p.is_file() and p.suffix == ".json":
         try:
-            raw = json.loads(p.read_text())
+            raw = json.loads(read_text(p))
         except (json.JSONDecodeError, UnicodeDecodeError):
             raw = None
         if isinstance(raw, dict) and raw.get("format") == "stimnav-session":

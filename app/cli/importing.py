@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+from stimnav.app.cli.arg_types import finite_float
+
 from stimnav.app.cli import CliError, print_json
 
 
@@ -18,7 +20,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", help="write a plan (JSON) whose targets are the imported poses (needs --subject)")
     p.add_argument("--samples", choices=["auto", "yes", "no"], default="auto",
                    help="plan targets from recorded samples too (auto: only when the file has no targets)")
-    p.add_argument("--depth-mm", type=float, default=20.0, help="target depth below the skin when the file gives no target point")
+    p.add_argument("--depth-mm", type=finite_float, default=20.0, help="target depth below the skin when the file gives no target point")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=cmd_import)
 

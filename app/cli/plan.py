@@ -6,6 +6,8 @@ from __future__ import annotations
 # so each command loads its rooms (numpy, trimesh, Pinocchio, viser...) only when it runs.
 
 import argparse
+
+from stimnav.app.cli.arg_types import finite_float, positive_int
 import sys
 
 from stimnav.app.cli import CliError, print_json
@@ -16,11 +18,11 @@ def add_parser(sub) -> None:
     p.add_argument("--subject", required=True, help="built-in subject name (e.g. colin27) or subject folder")
     p.add_argument("--targets", required=True, help="CSV: name,x,y,z[,entry_x,entry_y,entry_z][,angle_deg] (image mm)")
     p.add_argument("--tool", required=True, choices=["coil", "transducer"])
-    p.add_argument("--coil-radius-mm", type=float, default=None, help="scalp patch radius under the coil (default 35)")
-    p.add_argument("--gap-mm", type=float, default=0.0, help="coil-to-scalp gap: hair, spacer (default 0)")
+    p.add_argument("--coil-radius-mm", type=finite_float, default=None, help="scalp patch radius under the coil (default 35)")
+    p.add_argument("--gap-mm", type=finite_float, default=0.0, help="coil-to-scalp gap: hair, spacer (default 0)")
     p.add_argument("--focus", choices=["centroid", "near_edge", "far_edge"], default="centroid",
                    help="transducer: which part of the focal zone sits on the target")
-    p.add_argument("--focal-distance-mm", type=float, default=None, help="transducer focal distance (default 60)")
+    p.add_argument("--focal-distance-mm", type=finite_float, default=None, help="transducer focal distance (default 60)")
     p.add_argument("--skull", action="store_true", help="transducer: also seek normal incidence on the outer skull")
     p.add_argument("--skull-entry", action="store_true",
                    help="transducer: for targets without an entry, the entry keeping both skull incidences lowest (accessibility map)")
@@ -28,13 +30,13 @@ def add_parser(sub) -> None:
                    help="transducer: write the skull accessibility map (every skin entry within reach) per target")
     p.add_argument("--grid", metavar="ROWSxCOLS", help="a grid of targets around the first (or --grid-seed) target")
     p.add_argument("--grid-seed", help="target the grid is centred on (default: the first)")
-    p.add_argument("--grid-orientation-deg", type=float, default=0.0, help="grid columns vs the handle direction")
+    p.add_argument("--grid-orientation-deg", type=finite_float, default=0.0, help="grid columns vs the handle direction")
     p.add_argument("--grid-on", choices=["depth", "cortex"], default="depth",
                    help="grid node targets at the seed's depth below the scalp, or on the cortex")
-    p.add_argument("--spacing-mm", type=float, help="grid spacing, and path spacing between stimulation points")
+    p.add_argument("--spacing-mm", type=finite_float, help="grid spacing, and path spacing between stimulation points")
     p.add_argument("--path", action="store_true", help="a continuous path through the targets, in file order")
-    p.add_argument("--frequency-hz", type=float, help="path: stimulation frequency")
-    p.add_argument("--pulses", type=int, help="path: pulses per stimulation point")
+    p.add_argument("--frequency-hz", type=finite_float, help="path: stimulation frequency")
+    p.add_argument("--pulses", type=positive_int, help="path: pulses per stimulation point")
     p.add_argument("--robot", help="mark each pose reachable or not by this robot (see `stimnav robot list`)")
     p.add_argument("--out", help="write the plan file (JSON) here")
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object on stdout")

@@ -6,6 +6,8 @@ from __future__ import annotations
 # so each command loads its rooms (numpy, trimesh, Pinocchio, viser...) only when it runs.
 
 import argparse
+
+from stimnav.app.cli.arg_types import finite_float
 import csv
 import math
 import warnings
@@ -41,12 +43,12 @@ def add_parser(sub) -> None:
     p.add_argument("--targets", metavar="TARGETS.csv", help="targets in image space: name,x,y,z (mm)")
     p.add_argument("--fle-mm", default="2.0", metavar="MM",
                    help="RMS fiducial localisation error for the TRE prediction (default 2.0), or 'fre' to estimate it from the FRE")
-    p.add_argument("--max-change-mm", type=float, default=10.0, help="bound on the surface correction at the head (default 10)")
-    p.add_argument("--max-change-deg", type=float, default=10.0, help="bound on the surface correction's rotation (default 10)")
+    p.add_argument("--max-change-mm", type=finite_float, default=10.0, help="bound on the surface correction at the head (default 10)")
+    p.add_argument("--max-change-deg", type=finite_float, default=10.0, help="bound on the surface correction's rotation (default 10)")
     p.add_argument("--clip", action="store_true", help="clip a surface correction beyond the bound instead of refusing it")
     p.add_argument("--joint", action="store_true",
                    help="refine with the landmarks and the head points together (weighted by --fle-mm and --point-noise-mm)")
-    p.add_argument("--point-noise-mm", type=float, default=1.0, metavar="MM",
+    p.add_argument("--point-noise-mm", type=finite_float, default=1.0, metavar="MM",
                    help="RMS 3-D scatter of the head points about the skin, for --joint (default 1.0)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=cmd_register)
@@ -55,11 +57,15 @@ def add_parser(sub) -> None:
 def read_points(path: str, what: str, names_required: bool = True) -> tuple[list[str], list[list[float]]]:
     """Rows of a `name,x,y,z` CSV (or `x,y,z` when names are optional), kept as written.
 
-    Duplicates and NaN are passed on so the registration's own checks name them.
+    Duplicates are passed on so the registration's own checks name them; a NaN or inf is
+    refused here, naming the file and line.
     """
+    from stimnav.planning.files.bounded_read import read_text
+    from stimnav.planning.files.csv_rows import csv_rows
+
     # utf-8-sig: spreadsheets often start a CSV with a byte-order mark.
-    text = Path(path).read_text(encoding="utf-8-sig", errors="replace")  # FileNotFoundError -> exit 2
-    rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)
+    text = read_text(path, encoding="utf-8-sig", errors="replace", what=f"{what} file {Path(path).name}")
+    rows = [r for r in csv_rows(text.splitlines(), f"{what} file {Path(path).name}") if r and any(c.strip() for c in r)
             and not r[0].lstrip().startswith("#")]
     label = f"{what} file {Path(path).name}"
     if not rows:
@@ -77,6 +83,9 @@ def read_points(path: str, what: str, names_required: bool = True) -> tuple[list
             xyz.append([float(v) for v in r[-3:]])
         except ValueError:
             raise CliError(f"{label} line {i}: x, y, z must be numbers in mm (got {','.join(r[-3:])})") from None
+        if not all(math.isfinite(v) for v in xyz[-1]):
+            who = f" ({r[0].strip()})" if named else ""
+            raise CliError(f"{label} line {i}{who}: x, y, z must be finite numbers in mm (got {','.join(r[-3:])})")
         names.append(r[0].strip() if named else f"p{i - 1}")
     if not xyz:
         raise CliError(f"{label} has a header but no points")

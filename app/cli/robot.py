@@ -147,8 +147,10 @@ def _fk(args: argparse.Namespace) -> int:
 def _read_pose(path: Path):
     import numpy as np
 
+    from stimnav.planning.files.bounded_read import read_text
+
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(read_text(path, what=f"--pose-json {path}"))
     except json.JSONDecodeError as e:
         raise CliError(f"--pose-json {path} is not valid JSON ({e.msg} at line {e.lineno})") from None
     if not isinstance(data, dict):

@@ -17,7 +17,11 @@ def add_parser(sub) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
     p.add_argument("--session", default=None, help="session folder to resume or create (default: sessions/SUBJECT)")
-    p.add_argument("--token", default=None, help="access token browsers must give (default: a new one when --host is not loopback; none on loopback)")
+    tok = p.add_mutually_exclusive_group()
+    tok.add_argument("--token-file", default=None, metavar="FILE",
+                     help="read the access token browsers must give from FILE (chmod 600); or set STIMNAV_TOKEN. "
+                          "Default: a new one when --host is not loopback, none on loopback")
+    tok.add_argument("--token", default=None, help="the access token itself (visible to every local user in `ps`: prefer --token-file)")
     p.add_argument("--environment-map", action="store_true", help="image-based lighting (slow first frame without a GPU)")
     p.set_defaults(func=cmd_serve)
 
@@ -27,11 +31,23 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     if not 0 <= args.port <= 65535:
         raise ValueError(f"--port {args.port}: give a port number 0-65535")
-    from stimnav.app.access import is_loopback, new_token
+    import os
+    import sys
 
-    token = args.token
-    if token is not None and not token.strip():
-        raise ValueError("--token is empty; give a token, or leave --token out")
+    from stimnav.app.access import TOKEN_ENV, is_loopback, new_token, token_from_file
+
+    token, told = args.token, False
+    if token is not None:
+        if not token.strip():
+            raise ValueError("--token is empty; give a token, or leave --token out")
+        sys.stderr.write("stimnav serve: warning: --token is visible to every user of this machine in `ps`; "
+                         f"use --token-file FILE (chmod 600) or {TOKEN_ENV}\n")
+    elif args.token_file is not None:
+        token, told = token_from_file(args.token_file), True
+    elif os.environ.get(TOKEN_ENV) is not None:
+        token, told = os.environ[TOKEN_ENV].strip(), True
+        if not token:
+            raise ValueError(f"{TOKEN_ENV} is set but empty; give it the token, or unset it")
     if token is None and not is_loopback(args.host):
         token = new_token()  # reachable from other machines: nobody gets in without it
     app = StimnavApp(
@@ -42,7 +58,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     )
     resumed = "resumed" if app.session.resumed else "new"
     print(f"stimnav serving {app.subject.name} (robot {app.robot_name}, {app.tool}) at {app.url}", flush=True)
-    if token:
+    if token and told:  # the operator has it already: not echoed into logs
+        print("access token: the one given (--token-file or STIMNAV_TOKEN); the page asks for it", flush=True)
+    elif token:
         print(f"access token: {token} (the page asks for it; or open {app.url}?token={token})", flush=True)
     print(f"session ({resumed}): {app.session.folder}", flush=True)
     print("press Ctrl-C to stop", flush=True)

@@ -15,6 +15,8 @@ from __future__ import annotations
 # so each command loads its rooms (numpy, trimesh, Pinocchio, viser...) only when it runs.
 
 import argparse
+
+from stimnav.app.cli.arg_types import finite_float, nonneg_int, positive_int
 import math
 from pathlib import Path
 
@@ -39,10 +41,10 @@ def add_parser(subparsers) -> None:
                    help="for --plan and repeatability (default closed-loop for a plan); experiments compare their own")
     p.add_argument("--head-motion", choices=HEAD_MOTIONS, default=None,
                    help="head motion (compensation: default oscillation, the vertical motion of Fig. 18)")
-    p.add_argument("--seed", type=int, default=0, help="seeds the robot's errors, the tracker and the head")
-    p.add_argument("--targets", type=int, default=None, help="number of targets (table1: 75, repeatability: 50)")
-    p.add_argument("--repetitions", type=int, default=None, help="kim2016-fig9: 25; repeatability: 10 rounds; fault-injection: runs")
-    p.add_argument("--duration", type=float, default=None, help="compensation: seconds of head motion (default 45)")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seeds the robot's errors, the tracker and the head")
+    p.add_argument("--targets", type=positive_int, default=None, help="number of targets (table1: 75, repeatability: 50)")
+    p.add_argument("--repetitions", type=positive_int, default=None, help="kim2016-fig9: 25; repeatability: 10 rounds; fault-injection: runs")
+    p.add_argument("--duration", type=finite_float, default=None, help="compensation: seconds of head motion (default 45)")
     p.add_argument("--record", type=Path, help="session record (JSON lines) to write; must not exist "
                    "(tms-motor: a new or empty folder for the record, the samples table and the exports)")
     p.add_argument("--subject", default=None, help="tms-motor: built-in subject name or subject folder (default colin27)")
@@ -246,9 +248,12 @@ def _simulate(args: argparse.Namespace) -> int:
         else:  # fault-injection
             poses, skins = zorn_targets(1, robot)
             out = X.fault_injection(robot, poses[0], skins[0], runs=args.repetitions or 20, seed=args.seed)
-    finally:
+    except BaseException as e:
         if record is not None:
-            record.close(None)
+            record.stopped(f"{type(e).__name__}: {e}")
+        raise
+    if record is not None:
+        record.close(None)
     if args.json:
         print_json(out)
     else:

@@ -6,6 +6,8 @@ from __future__ import annotations
 # so each command loads its rooms (numpy, trimesh, Pinocchio, viser...) only when it runs.
 
 import argparse
+
+from stimnav.app.cli.arg_types import nonneg_int
 import sys
 from pathlib import Path
 
@@ -28,7 +30,7 @@ def add_parser(sub) -> None:
     build.add_argument("t1", help="whole-head T1: .nii/.nii.gz, FreeSurfer .mgz, a DICOM folder or a .zip of one")
     build.add_argument("--out", required=True, help="folder to create")
     build.add_argument("--name", help="subject name (default: the folder name)")
-    build.add_argument("--series", type=int, help="DICOM series number, when the folder holds several")
+    build.add_argument("--series", type=nonneg_int, help="DICOM series number, when the folder holds several")
     given = build.add_mutually_exclusive_group()
     given.add_argument("--freesurfer", metavar="DIR", help="FreeSurfer subject folder: use its surf/lh.pial, rh.pial")
     given.add_argument("--m2m", metavar="DIR", help="SimNIBS m2m_* folder: use its pial (charm) or gm.stl (headreco)")

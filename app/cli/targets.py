@@ -6,6 +6,8 @@ from __future__ import annotations
 # so each command loads its rooms only when it runs.
 
 import argparse
+
+from stimnav.app.cli.arg_types import finite_float
 import sys
 
 from stimnav.app.cli import CliError, print_json
@@ -22,7 +24,7 @@ def add_parser(sub) -> None:
                    help="an MNI152 point in mm, written --mni=-38,44,26 (repeatable, or several separated by ';')")
     g.add_argument("--mni-csv", metavar="FILE", help="MNI points from a CSV name,x,y,z (mm)")
     g.add_argument("--preset", choices=["beam-f3", "m1-hand"], help="F3 by Beam et al. 2009, or the M1 hand knob")
-    p.add_argument("--anterior-cm", type=float, metavar="N",
+    p.add_argument("--anterior-cm", type=finite_float, metavar="N",
                    help="move each target N cm anterior along the scalp (the 5 cm rule)")
     p.add_argument("--out", help="write name,x,y,z,entry_x,entry_y,entry_z (cortex and scalp, image mm) for `stimnav plan --targets`")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")

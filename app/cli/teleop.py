@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from stimnav.app.cli.arg_types import finite_float, nonneg_int
+
 # deferred imports: every subcommand module is imported to build the parser (app.cli.build_parser),
 # so each command loads its rooms (numpy, trimesh, Pinocchio, viser...) only when it runs.
 
@@ -21,18 +23,18 @@ def add_parser(sub) -> None:
         "whether the loop stayed stable. Delays are round trips, split evenly between the directions.",
     )
     p.add_argument("--master", required=True, metavar="SCRIPT", help=f"scripted operator: {', '.join(MASTER_SCRIPTS)}")
-    p.add_argument("--delay-ms", type=float, default=0.0, metavar="D", help="round-trip delay in ms (default 0)")
-    p.add_argument("--jitter-ms", type=float, default=0.0, metavar="J", help="round-trip jitter in ms (uniform)")
-    p.add_argument("--loss", type=float, default=0.0, metavar="P", help="packet-loss probability per datagram, 0 <= P < 1")
-    p.add_argument("--force-scale", type=float, default=1.0, metavar="N", help="reflected force scale n (thesis: 1)")
+    p.add_argument("--delay-ms", type=finite_float, default=0.0, metavar="D", help="round-trip delay in ms (default 0)")
+    p.add_argument("--jitter-ms", type=finite_float, default=0.0, metavar="J", help="round-trip jitter in ms (uniform)")
+    p.add_argument("--loss", type=finite_float, default=0.0, metavar="P", help="packet-loss probability per datagram, 0 <= P < 1")
+    p.add_argument("--force-scale", type=finite_float, default=1.0, metavar="N", help="reflected force scale n (thesis: 1)")
     p.add_argument("--reflection", choices=("model", "direct"), default="model",
                    help="model: model-mediated force reflection (delay-robust, default); direct: the measured force (thesis)")
     p.add_argument("--virtual-surface", action="store_true", help="render Sec. 3.7's 5 N/mm, 0.06 Ns/mm surface at the scalp")
     p.add_argument("--passivity", action="store_true", help="enable the two-port passivity controllers")
     p.add_argument("--link", choices=("sim", "udp"), default="sim",
                    help="sim: simulated clock, faster than real time; udp: two processes over UDP on 127.0.0.1, real time")
-    p.add_argument("--speed", type=float, default=1.0, help="play the script this many times faster (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the link's loss/jitter and the sensor noise")
+    p.add_argument("--speed", type=finite_float, default=1.0, help="play the script this many times faster (default 1)")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the link's loss/jitter and the sensor noise")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=cmd_teleop)
 

@@ -156,6 +156,15 @@ class AimingController:
         # async (no awaits): viser runs it on its event loop, so drag updates apply in order
 
         handle = event.target
+        holder = self.app.control.holder
+        if holder is not None and event.client_id != holder:  # the shared hand is the holder's while someone holds control
+            with self.lock:
+                handle.position, handle.wxyz = self.hand_pose[:3, 3], wxyz_of(self.hand_pose)
+            if event.client is not None:
+                event.client.add_notification("Cannot do that", f"this browser does not hold control of the robot and the session "
+                                              f"(browser {holder} does), so it cannot move the hand-held tool", color="red",
+                                              auto_close_seconds=8.0)
+            return
         T = np.eye(4)
         T[:3, :3] = vtf.SO3(np.asarray(handle.wxyz, float)).as_matrix()
         T[:3, 3] = np.asarray(handle.position, float)

@@ -15,7 +15,6 @@ the session keeps only the de-identified volume the build wrote and the name the
 
 from __future__ import annotations
 
-import io
 import json
 import multiprocessing as mp
 import os
@@ -23,7 +22,6 @@ import queue
 import shutil
 import threading
 import time
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +33,8 @@ from stimnav.app.scene import LANDMARK_RGB
 from stimnav.app.session import Session, _atomic_write
 from stimnav.app.uploads import UploadError, check_nifti, check_size, safe_name
 from stimnav.assets import SUBJECTS_DIR
+from stimnav.planning.files.bounded_zip import extract_flat
+from stimnav.planning.subject.build_folder import die_with_parent, new_build_folder, sweep_dead_builds
 from stimnav.planning.subject.dicom import list_series
 from stimnav.planning.placement.mounting import mount_for
 from stimnav.robots.models.registry import ROBOTS
@@ -107,29 +107,13 @@ def upload_kind(name: str, content: bytes) -> str:
 
 
 def extract_zip(content: bytes, folder: Path, limit_bytes: float) -> int:
-    """Unpack the regular files of a zip into `folder` (flat, neutral names: no path from the
-    archive is used, so nothing lands outside and no identifying folder names are kept).
-    Refuses a corrupt archive, an empty one and one that expands past `limit_bytes`."""
-
+    """Unpack the regular files of an uploaded zip into `folder`, flat, under neutral names
+    (planning.files.bounded_zip: member count, declared and written bytes bounded); refusals say
+    "the zip archive", never the file's name."""
     try:
-        zf = zipfile.ZipFile(io.BytesIO(content))
-    except zipfile.BadZipFile:
-        raise UploadError("the zip archive is damaged (no central directory); zip the DICOM folder again") from None
-    with zf:
-        infos = [i for i in zf.infolist() if not i.is_dir()]
-        if not infos:
-            raise UploadError("the zip archive holds no files; zip the folder of DICOM files")
-        total = sum(i.file_size for i in infos)
-        if total > limit_bytes:
-            raise UploadError(f"the zip expands to {total / 1e6:.0f} MB, over the {limit_bytes / 1e6:.0f} MB limit; send one series")
-        folder.mkdir(parents=True, exist_ok=True)
-        try:
-            for k, info in enumerate(infos):
-                with zf.open(info) as src, open(folder / f"{k:06d}.dcm", "wb") as dst:
-                    shutil.copyfileobj(src, dst)
-        except (zipfile.BadZipFile, OSError, EOFError) as e:
-            raise UploadError(f"the zip archive is damaged ({type(e).__name__}); zip the DICOM folder again") from None
-    return len(infos)
+        return extract_flat(content, folder, "the zip archive", limit_bytes=int(limit_bytes))
+    except ValueError as e:
+        raise UploadError(str(e).replace("corrupt zip", "damaged zip")) from None
 
 
 def _series_choices(folder: Path) -> dict[str, int | None]:
@@ -141,9 +125,13 @@ def _series_choices(folder: Path) -> dict[str, int | None]:
         return {}
 
 
-def _build_child(input_path: str, out: str, name: str, q, series: int | None = None) -> None:
+def _build_child(input_path: str, out: str, name: str, q, series: int | None = None, work: str | None = None,
+                 parent_pid: int | None = None) -> None:
     """The child process: build and report progress through the queue. Its own output (and
-    that of the converters it runs) goes nowhere: converters echo header text to the log."""
+    that of the converters it runs) goes nowhere: converters echo header text to the log.
+    It dies with the server (a build never runs on as an orphan), and every temporary file
+    stays inside `work`, the build's private folder."""
+    die_with_parent(parent_pid)
     try:
         os.nice(10)  # the live loop and the browsers come first
     except OSError:
@@ -157,7 +145,7 @@ def _build_child(input_path: str, out: str, name: str, q, series: int | None = N
 
     try:
         kw = {} if series is None else {"series": series}
-        report = build_subject(input_path, out, name=name, progress=progress, **kw)
+        report = build_subject(input_path, out, name=name, progress=progress, work=work, **kw)
         secs = {k: round(float(v), 2) for k, v in getattr(report, "seconds", {}).items()}
         q.put(("done", secs, list(report.subject.manifest.meshes), list(report.warnings)))
     except ValueError as e:
@@ -182,6 +170,9 @@ class SubjectController:
         self._mount_key = None
         self.switched = False  # the live subject is not the one the server started with
         self.mount = None  # planning.placement.mounting.Mount of the robot in use
+        sweep_dead_builds()  # what builds killed with an earlier server left in $TMPDIR
+        for old in (self.home / "uploads").glob(".build-*"):  # the work folders of versions before the private one
+            shutil.rmtree(old, ignore_errors=True)
 
     # --- the subject list ------------------------------------------------------------------
     def available(self) -> dict[str, str]:
@@ -225,15 +216,14 @@ class SubjectController:
                 check_size("the upload", content, limit_mb)
                 kind = upload_kind(filename, content)
                 name = self._new_name(subject_name)
-                work = self.home / "uploads" / f".build-{name}"
-                shutil.rmtree(work, ignore_errors=True)
+                work = new_build_folder()  # private (0700), in $TMPDIR, swept if the server is killed
                 if kind == "zip":
                     n = extract_zip(content, work / "dicom", limit_mb * 1e6 * MAX_UNZIPPED_FACTOR)
                     input_path = work / "dicom"
                 else:
-                    work.mkdir(parents=True, exist_ok=True)
                     input_path = work / {"nifti": "upload.nii.gz" if content[:2] == b"\x1f\x8b" else "upload.nii", "mgz": "upload.mgz"}[kind]
-                    input_path.write_bytes(content)
+                    with os.fdopen(os.open(input_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), "wb") as f:
+                        f.write(content)
                     n = 1
             except UploadError as e:
                 if work is not None:
@@ -265,8 +255,7 @@ class SubjectController:
                 if self.busy:
                     raise UploadError(f"a subject ({self.status.name}) is being built; wait until it is done")
                 name = self._new_name(subject_name)
-                work = self.home / "uploads" / f".build-{name}"
-                shutil.rmtree(work, ignore_errors=True)
+                work = new_build_folder()
                 self.status = BuildStatus("running", "copying the folder", 0.0, None, name, started=time.monotonic())
         except UploadError as e:
             app.session.record("upload_rejected", file_kind="dicom-folder", reason=str(e))
@@ -302,7 +291,7 @@ class SubjectController:
                 self._refresh()
 
             try:
-                copy_flat(copy, input_path, copied)
+                copy_flat(copy, input_path, copied, limit_bytes=float(getattr(self.app.config, "max_nifti_mb", 400.0)) * 1e6 * MAX_UNZIPPED_FACTOR)
             except BaseException as e:
                 shutil.rmtree(work, ignore_errors=True)
                 if not isinstance(e, UploadError):
@@ -311,7 +300,7 @@ class SubjectController:
                 return
         ctx = mp.get_context("spawn")
         q = ctx.Queue()
-        proc = ctx.Process(target=_build_child, args=(str(input_path), str(out), name, q, series), daemon=True)
+        proc = ctx.Process(target=_build_child, args=(str(input_path), str(out), name, q, series, str(work), os.getpid()), daemon=True)
         self._proc = proc
         proc.start()
         result = None
@@ -419,6 +408,10 @@ class SubjectController:
         if p is not None and p.is_alive():
             p.terminate()
             p.join(timeout=5)
+        with self.lock:
+            if self.pending is not None:  # an upload waiting for a series choice: its DICOM goes
+                shutil.rmtree(self.pending[3], ignore_errors=True)
+                self.pending = None
 
     def _refresh(self, force: bool = False) -> None:
         now = time.monotonic()

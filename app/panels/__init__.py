@@ -9,8 +9,11 @@ How a panel plugs in (one new module plus one line in `PANELS`):
   `control`, `teleop`; `ui.app.subject` is the subject, always read from there: it may be
   replaced while the app runs), and binds every user input with `ui.on(handle, callback)`.
   `ui.on` ignores values set from Python, turns `ValueError`/`PermissionError` into a red
-  notification in that browser, and records bugs. A callback that moves the robot first calls
-  `ui.app.control.require(ui.client_id)` (only the browser holding control may move it).
+  notification in that browser, and records bugs. Control is the default: a callback bound
+  with `ui.on` is refused (and its widget disabled) while another browser holds control;
+  only what changes this browser's view alone is bound `ui.on(h, fn, read_only=True)`
+  (slices, window, visibility, downloads, STOP, take/release). A callback that moves the
+  robot also calls `ui.app.control.require(ui.client_id)` (only the holder may move it).
 - `refresh(topics: set[str])` redraws what the panel shows when part of the session changed
   (`"all"` on connect; then the topics controllers announce with `app.refresh(...)`:
   `view`, `slices`, `targets`, `plan`, `registration`, `robot`, `run`, `tool`, `control`,

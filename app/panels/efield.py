@@ -18,10 +18,10 @@ class EfieldPanel:
         gui = ui.gui
         self.view = app.efield if app.tool == "coil" and "cortex" in app.meshes else None
         with gui.add_folder("E-field", expand_by_default=False, visible=self.view is not None):
-            self.show = ui.on(gui.add_checkbox("Show E-field on cortex", False), self._changed)
-            self.coil = ui.on(gui.add_dropdown("Coil model", tuple(COILS), initial_value="fig8-70"), self._changed)
-            self.quantity = ui.on(gui.add_dropdown("Quantity", QUANTITIES, initial_value="magnitude"), self._changed)
-            self.didt = ui.on(gui.add_number("dI/dt (A/us)", 100.0, min=0.1, max=1000.0, step=1.0), self._changed)
+            self.show = ui.on(gui.add_checkbox("Show E-field on cortex", False), self._changed, read_only=True)
+            self.coil = ui.on(gui.add_dropdown("Coil model", tuple(COILS), initial_value="fig8-70"), self._changed, read_only=True)
+            self.quantity = ui.on(gui.add_dropdown("Quantity", QUANTITIES, initial_value="magnitude"), self._changed, read_only=True)
+            self.didt = ui.on(gui.add_number("dI/dt (A/us)", 100.0, min=0.1, max=1000.0, step=1.0), self._changed, read_only=True)
             self.readout = gui.add_markdown("")
 
     def _changed(self, event) -> None:

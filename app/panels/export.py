@@ -15,10 +15,10 @@ class ExportPanel:
         with gui.add_folder("Export", expand_by_default=False):
             self.plan_buttons = {}
             for fmt, label in (("json", "Download plan (JSON)"), ("csv", "Download plan (CSV)"), ("slicer", "Download plan (Slicer markups)")):
-                self.plan_buttons[fmt] = ui.on(gui.add_button(label), self._download_plan(fmt))
-            self.upload = ui.on(gui.add_upload_button("Upload a plan (JSON)", mime_type="*/*"), self._upload_plan)
-            self.record = ui.on(gui.add_button("Download session record"), self._download_record)
-            self.run_record = ui.on(gui.add_button("Download the last robot run's record"), self._download_run)
+                self.plan_buttons[fmt] = ui.on(gui.add_button(label), self._download_plan(fmt), read_only=True)
+            self.upload = ui.on(gui.add_upload_button("Upload a plan (JSON)", mime_type="*/*"), self._upload_plan, max_upload_mb=float(app.config.max_plan_mb))
+            self.record = ui.on(gui.add_button("Download session record"), self._download_record, read_only=True)
+            self.run_record = ui.on(gui.add_button("Download the last robot run's record"), self._download_run, read_only=True)
             self.info = gui.add_markdown("")
 
     def _download_record(self, event) -> None:

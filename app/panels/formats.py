@@ -2,7 +2,7 @@
 file as the session's plan; download the plan in their formats (see app.navigator_io)."""
 
 from __future__ import annotations
-from stimnav.app.navigator_io import import_navigator_file
+from stimnav.app.navigator_io import MAX_IMPORT_MB, import_navigator_file
 from stimnav.app.navigator_io import navigator_file
 
 LABELS = {
@@ -19,9 +19,9 @@ class FormatsPanel:
         self.app = ui.app
         gui = ui.gui
         with gui.add_folder("Import / Export: other navigators", expand_by_default=False):
-            self.upload = ui.on(gui.add_upload_button("Import a navigator file", mime_type="*/*"), self._import)
+            self.upload = ui.on(gui.add_upload_button("Import a navigator file", mime_type="*/*"), self._import, max_upload_mb=MAX_IMPORT_MB)
             self.format = gui.add_dropdown("Format", options=list(LABELS.values()), initial_value=LABELS["localite"])
-            self.download = ui.on(gui.add_button("Download the plan in this format"), self._download)
+            self.download = ui.on(gui.add_button("Download the plan in this format"), self._download, read_only=True)
             self.info = gui.add_markdown("Localite XML, Brainsight .txt, NaviNIBS session/JSON, Slicer .mrk.json, stimnav CSV.")
 
     def _import(self, event) -> None:

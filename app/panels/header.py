@@ -8,10 +8,10 @@ class HeaderPanel:
         self.ui = ui
         gui = ui.gui
         app = ui.app
-        self.stop = ui.on(gui.add_button("STOP", color="red", icon=None, hint="Stop the robot now (any browser may stop it)"), self._stop)
+        self.stop = ui.on(gui.add_button("STOP", color="red", icon=None, hint="Stop the robot now (any browser may stop it)"), self._stop, read_only=True)
         self.status = gui.add_markdown("")
-        self.take = ui.on(gui.add_button("Take control", color="green"), self._take)
-        self.release = ui.on(gui.add_button("Release control", color="gray"), self._release)
+        self.take = ui.on(gui.add_button("Take control", color="green"), self._take, read_only=True)
+        self.release = ui.on(gui.add_button("Release control", color="gray"), self._release, read_only=True)
         self.app = app
         self.control = app.control
 

@@ -30,7 +30,7 @@ class NamedTargetsPanel:
             self.add_preset = ui.on(gui.add_button("Add preset"), self._add_preset)
             self.anterior_cm = gui.add_number("Anterior (cm)", 5.0, min=0.5, max=15.0, step=0.5)
             self.add_anterior = ui.on(gui.add_button("Add anterior of the selected target"), self._add_anterior)
-            self.show = ui.on(gui.add_dropdown("Show positions on the head", SHOW, initial_value="off"), self._show)
+            self.show = ui.on(gui.add_dropdown("Show positions on the head", SHOW, initial_value="off"), self._show, read_only=True)
             self.info = gui.add_markdown("")
 
     # --- actions ------------------------------------------------------------------------

@@ -22,7 +22,8 @@ class SubjectPanel:
             self.choice = gui.add_dropdown("Subject", labels, initial_value=app.subject.name if app.subject.name in labels else labels[0])
             self.open = ui.on(gui.add_button("Open this subject"), self._open)
             self.new_name = gui.add_text("New subject name", "")
-            self.upload = ui.on(gui.add_upload_button("Upload a DICOM .zip or a T1 (NIfTI) and build", icon=None, mime_type="*/*"), self._upload)
+            self.upload = ui.on(gui.add_upload_button("Upload a DICOM .zip or a T1 (NIfTI) and build", icon=None, mime_type="*/*"), self._upload,
+                               max_upload_mb=float(app.config.max_nifti_mb))
             # A DICOM folder on the computer running stimnav (viser uploads one file only): typed
             # here, the path stays in this browser; only the browser holding control may build.
             self.folder = gui.add_text("DICOM folder on this computer", "", hint="The full path of a DICOM series folder on the computer running stimnav")
@@ -70,6 +71,7 @@ class SubjectPanel:
         name = self._pick
         if name is None:
             return False
+        self.ui.require_control()  # control may have changed hands since the button was pressed
         p = self.app.targets.hit("skin", origin, direction)
         if p is None:
             self.ui.notify("Missed", f"the click did not hit the skin; click on the skin for {name}", color="yellow", seconds=4)

@@ -45,6 +45,7 @@ class TargetsPanel:
         mode = self.mode.value
         if mode == "off":
             return
+        self.ui.require_control()  # a click that places or moves a target changes the session
         role = "cortex" if mode == "target on cortex" else "skin"
         p = ctl.hit(role, origin, direction)
         if p is None:

@@ -65,7 +65,8 @@ class TeleopPanel:
         self.handle = ui.client.scene.add_transform_controls(
             f"{st.root}/handle", scale=40.0, line_width=4.0, disable_rotations=True,
             wxyz=_wxyz(st.scene_from_master[:3, :3]), position=st.tip_mm, visible=False)
-        ui.on(self.handle, self._drag)
+        # read_only here: _drag checks control itself and, when refused, puts the handle back
+        ui.on(self.handle, self._drag, read_only=True)
         self.controls = (self.delay, self.jitter, self.loss, self.roll, self.scale, self.reflection, self.home, self.reset)
         st.attach(self)
         self.refresh({"control"})

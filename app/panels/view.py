@@ -18,13 +18,13 @@ class ViewPanel:
         gui = ui.gui
         st = ctl.settings
         with gui.add_folder("View", expand_by_default=True):
-            self.skin = ui.on(gui.add_slider("Skin opacity", 0.0, 1.0, 0.05, st.skin_opacity), self._skin)
-            self.cortex = ui.on(gui.add_checkbox("Cortex", True), lambda e: ctl.set_surface_visible("cortex", self.cortex.value))
+            self.skin = ui.on(gui.add_slider("Skin opacity", 0.0, 1.0, 0.05, st.skin_opacity), self._skin, read_only=True)
+            self.cortex = ui.on(gui.add_checkbox("Cortex", True), lambda e: ctl.set_surface_visible("cortex", self.cortex.value), read_only=True)
             self.skull = ui.on(
                 gui.add_checkbox("Skull", False, disabled="outer_skull" not in app.meshes),
-                lambda e: ctl.set_surface_visible("outer_skull", self.skull.value),
+                lambda e: ctl.set_surface_visible("outer_skull", self.skull.value), read_only=True,
             )
-            self.follow = ui.on(gui.add_dropdown("Crosshair follows", ("target", "tool", "none"), initial_value=st.follow), self._follow)
+            self.follow = ui.on(gui.add_dropdown("Crosshair follows", ("target", "tool", "none"), initial_value=st.follow), self._follow, read_only=True)
         # The 2D views sit in their own window docked on the left, like the MRI planes of
         # Kim & Lee 2016, Fig. 5c, so the 3D view stays in the middle.
         self.panel = gui.add_panel()
@@ -36,16 +36,16 @@ class ViewPanel:
             for plane, ax in SLIDER_AXIS.items():
                 label = f"{plane.capitalize()} {'xyz'[ax]} (mm)"
                 s = gui.add_slider(label, float(np.floor(lo[ax])), float(np.ceil(hi[ax])), 1.0, float(np.round(p[ax])))
-                self.sliders[plane] = ui.on(s, self._slider(ax))
+                self.sliders[plane] = ui.on(s, self._slider(ax), read_only=True)
             w = app.slices.window
             vmax = float(app.sampler.volume.data.max()) or 1.0
             step = vmax / 200.0
-            self.level = ui.on(gui.add_slider("Window level", 0.0, vmax, step, float(np.clip(w.level, 0, vmax))), self._window)
-            self.width = ui.on(gui.add_slider("Window width", step, 2 * vmax, step, float(np.clip(w.width, step, 2 * vmax))), self._window)
-            self.reset = ui.on(gui.add_button("Reset window"), self._reset_window)
+            self.level = ui.on(gui.add_slider("Window level", 0.0, vmax, step, float(np.clip(w.level, 0, vmax))), self._window, read_only=True)
+            self.width = ui.on(gui.add_slider("Window width", step, 2 * vmax, step, float(np.clip(w.width, step, 2 * vmax))), self._window, read_only=True)
+            self.reset = ui.on(gui.add_button("Reset window"), self._reset_window, read_only=True)
             self.images = {pl: gui.add_image(app.slices.images[pl], label=pl, format="jpeg", jpeg_quality=85) for pl in PLANES}
             self.along = gui.add_image(np.zeros((8, 8), np.uint8), label="along the tool axis (planned or live)", format="jpeg", visible=False)
-            self.show = {pl: ui.on(gui.add_checkbox(f"Show {pl} plane in 3D", True), self._show(pl)) for pl in PLANES}
+            self.show = {pl: ui.on(gui.add_checkbox(f"Show {pl} plane in 3D", True), self._show(pl), read_only=True) for pl in PLANES}
         self.panel.dock_left()
         gui.main_panel.dock_right()
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stimnav.planning.files.atomic_write import atomic_open
 from stimnav.planning.placement.scalp import Surface
 
 _EPS_MM = 1e-3
@@ -218,7 +219,7 @@ def write_accessibility_csv(maps: dict[str, AccessibilityMap], path) -> "Path":
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
+    with atomic_open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(MAP_FIELDS)
         for name, m in maps.items():

@@ -28,7 +28,9 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from stimnav.planning.targets.target import Target
+from stimnav.planning.files.atomic_write import write_text
+from stimnav.planning.files.bounded_read import read_text
+from stimnav.planning.targets.target import MAX_COORD_MM, Target, Vec3
 
 PLAN_FORMAT = "stimnav-plan"
 PLAN_VERSION = 2
@@ -45,12 +47,6 @@ class PlanError(ValueError):
     """A plan file cannot be read; the message names the problem."""
 
 
-def _finite(v: list[float]) -> list[float]:
-    if not all(np.isfinite(v)):
-        raise ValueError("must be finite numbers (no NaN or inf)")
-    return v
-
-
 _LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
 _I3 = np.eye(3)
 
@@ -61,13 +57,14 @@ def _rigid(m: list[list[float]]) -> list[list[float]]:
         raise ValueError("must be finite numbers (no NaN or inf)")
     if np.abs(a[3] - _LAST_ROW).max() > 1e-9:
         raise ValueError("last row must be [0, 0, 0, 1]")
+    if np.abs(a[:3, 3]).max() > MAX_COORD_MM:
+        raise ValueError(f"translation must be within +-{MAX_COORD_MM:g} mm of the image origin (a head spans about +-150 mm)")
     R = a[:3, :3]
     if np.abs(R.T @ R - _I3).max() > 1e-6 or np.linalg.det(R) < 0:
         raise ValueError("is not a rigid transform: its 3x3 block must be a rotation (orthonormal, det +1)")
     return m
 
 
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
 Row4 = Annotated[list[float], Field(min_length=4, max_length=4)]
 Matrix4 = Annotated[
     list[Row4],
@@ -242,9 +239,7 @@ def plan_json_schema() -> dict:
 def save_plan(plan: Plan, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(plan.model_dump_json(indent=1) + "\n")
-    tmp.replace(path)
+    write_text(path, plan.model_dump_json(indent=1) + "\n")
     return path
 
 
@@ -273,7 +268,7 @@ def load_plan(path: str | Path) -> Plan:
     if not path.is_file():
         raise FileNotFoundError(f"plan file not found: {path}")
     try:
-        raw = json.loads(path.read_text(), parse_constant=_reject_constant)
+        raw = json.loads(read_text(path, what=str(path)), parse_constant=_reject_constant)
     except json.JSONDecodeError as e:
         raise PlanError(f"{path} is not valid JSON (line {e.lineno}: {e.msg})") from None
     except UnicodeDecodeError:

@@ -12,7 +12,6 @@ every stage succeeded, so a bad input leaves nothing behind.
 from __future__ import annotations
 
 import shutil
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ from typing import Callable
 
 import numpy as np
 
+from stimnav.planning.subject.build_folder import new_build_folder, private_temp, sweep_dead_builds
 from stimnav.planning.subject.landmarks import read_landmarks
 from stimnav.planning.subject.meshio import MeshError, load_mesh, save_mesh
 from stimnav.planning.targets.named import landmark_warnings
@@ -121,6 +121,7 @@ def build_subject(
     series: int | None = None,
     overwrite: bool = False,
     progress: Progress | None = None,
+    work: str | Path | None = None,
     meshes: dict[str, str | Path] | None = None,
     landmarks: str | Path | dict[str, np.ndarray] | None = None,
     landmark_method: str = "",
@@ -136,6 +137,10 @@ def build_subject(
     `freesurfer`/`m2m` folders, or `meshes` by role, supply surfaces instead of segmenting;
     `landmarks` (file or dict) instead of finding them. `segment=False` makes the skin only
     (plus what is given), as the built-in assets are made.
+
+    Every temporary file goes into one private build folder (planning.subject.build_folder): `work`,
+    made and removed by the caller (the app's upload lives there too), or else one made here,
+    after removing those killed builds left behind, and removed when the build ends or fails.
     """
     out = Path(out)
     if (out / MANIFEST).exists() and not overwrite:
@@ -144,15 +149,28 @@ def build_subject(
         raise SubjectError(f"--out {out} is a file; give a folder")
     stages = ["read", "skin"] + (["register", "brain", "skull", "landmarks"] if segment else []) + ["write"]
     st = _Stages(progress, stages)
-    work = Path(tempfile.mkdtemp(prefix="stimnav-build-"))
+    own = work is None
+    out_existed = out.exists()
+    if own:
+        sweep_dead_builds()
+        folder = new_build_folder()
+    else:
+        folder = Path(work)
     try:
-        report = _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmarks, landmark_method,
-                        description, notice, skin_options, segment)
+        with private_temp(folder):
+            stage = folder / "work"
+            stage.mkdir(exist_ok=True)
+            report = _build(input, out, stage, st, name, freesurfer, m2m, series, meshes, landmarks, landmark_method,
+                            description, notice, skin_options, segment)
     except BaseException:
         st.abort()
+        if not out_existed and out.exists() and not (out / MANIFEST).is_file():
+            shutil.rmtree(out, ignore_errors=True)  # no half subject folder (only one this build made)
         raise
     finally:
-        shutil.rmtree(work, ignore_errors=True)
+        shutil.rmtree(folder if own else folder / "work", ignore_errors=True)
+        if not own:
+            shutil.rmtree(folder / "tmp", ignore_errors=True)
     st.finish()
     return report
 

@@ -12,12 +12,13 @@ from __future__ import annotations
 import shutil
 import subprocess
 import tempfile
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from stimnav.planning.files.bounded_zip import extract_flat
+from stimnav.planning.subject.build_folder import die_with_parent
 from stimnav.planning.subject.model import SubjectError
 
 
@@ -48,22 +49,7 @@ def unpacked(path: str | Path, workdir: Path) -> Path:
     if path.suffix.lower() != ".zip":
         raise SubjectError(f"{path.name} is not a DICOM folder or .zip")
     dest = workdir / "unzipped"
-    dest.mkdir(parents=True, exist_ok=True)
-    try:
-        with zipfile.ZipFile(path) as z:
-            bad = z.testzip()
-            if bad is not None:
-                raise SubjectError(f"{path.name} is a corrupt zip (member {Path(bad).name} fails its CRC); zip the DICOM folder again")
-            root = dest.resolve()
-            for member in z.infolist():
-                target = (dest / member.filename).resolve()
-                if root not in target.parents and target != root:
-                    raise SubjectError(f"{path.name} has a member outside the archive ({member.filename}); refusing to unpack it")
-            z.extractall(dest)
-    except zipfile.BadZipFile:
-        raise SubjectError(f"{path.name} is not a readable zip (corrupt or truncated); zip the DICOM folder again") from None
-    except (OSError, EOFError, zipfile.LargeZipFile) as e:
-        raise SubjectError(f"{path.name} cannot be unpacked ({type(e).__name__}); zip the DICOM folder again") from None
+    extract_flat(path, dest, path.name)
     return dest
 
 
@@ -138,7 +124,8 @@ def convert_dicom(path: str | Path, workdir: Path, series: int | None = None) ->
     # (no %n/%i patient fields); -z n: nibabel compresses our clean rewrite.
     cmd = [exe, "-b", "n", "-ba", "y", "-z", "n", "-f", "vol", "-o", str(out), str(src)]
     try:
-        run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        # It dies with the build: a killed build leaves no converter writing into its folder.
+        run = subprocess.run(cmd, capture_output=True, text=True, timeout=300, preexec_fn=die_with_parent)
     except (OSError, subprocess.TimeoutExpired) as e:
         raise SubjectError(f"dcm2niix could not run ({type(e).__name__}); reinstall it with pip install dcm2niix") from None
     niis = sorted(out.glob("*.nii"))

@@ -13,6 +13,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from stimnav.planning.files.bounded_read import read_text
+from stimnav.planning.files.csv_rows import csv_rows
+
 # MNE's fsaverage fiducials (mne/data/fsaverage/fsaverage-fiducials.fif, MNI305 mm) mapped to
 # MNI152 with FreeSurfer's published MNI305 -> MNI152 matrix: priors for where the
 # pre-auricular points and the nasion sit on an MNI-space head.
@@ -132,7 +135,7 @@ def read_landmarks(path: str | Path) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.is_file():
         raise LandmarkError(f"landmarks file not found: {path}")
-    text = path.read_text(errors="replace")
+    text = read_text(path, errors="replace")
     try:
         if path.name.lower().endswith(".json"):
             out = _landmarks_from_json(json.loads(text), path.name)
@@ -149,7 +152,7 @@ def read_landmarks(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def _landmarks_from_csv(text: str, label: str) -> dict[str, np.ndarray]:
-    rows = [r for r in csv.reader(text.splitlines()) if r and not r[0].lstrip().startswith("#")]
+    rows = [r for r in csv_rows(text.splitlines(), label) if r and not r[0].lstrip().startswith("#")]
     if not rows:
         return {}
     header = [h.strip().lower() for h in rows[0]]

@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from stimnav.planning.subject.meshio import MeshError, load_mesh
 from stimnav.planning.subject.volume import Volume, load_volume
-from stimnav.planning.versioned_json import read_versioned_json
+from stimnav.planning.files.versioned_json import read_versioned_json
 
 MANIFEST = "subject.json"
 SUBJECT_FORMAT_VERSION = 1

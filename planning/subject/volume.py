@@ -47,6 +47,9 @@ class Volume:
         return map_coordinates(self.data, ijk.T, order=order, mode="constant", cval=0.0)
 
 
+MAX_VOXELS = 160_000_000  # 0.5 mm over a 256 x 256 x 300 mm field of view is ~157 million
+
+
 def load_volume(path: str | Path) -> Volume:
     """Read a 3-D NIfTI (.nii / .nii.gz). Raises VolumeError naming the problem."""
     import nibabel as nib
@@ -81,16 +84,56 @@ def load_volume(path: str | Path) -> Volume:
         raise VolumeError(f"{path.name} is only {tuple(shape)} voxels; a whole-head 3-D volume is needed")
     affine = np.asarray(img.affine, float)
     check_affine(affine, path.name)
+    n_voxels = int(np.prod([int(x) for x in shape]))
+    if n_voxels > MAX_VOXELS:  # checked on the header, before a byte of data is allocated
+        raise VolumeError(
+            f"{path.name}: its header says {'x'.join(str(int(x)) for x in shape)} voxels ({n_voxels / 1e6:.0f} million), over "
+            f"the {MAX_VOXELS / 1e6:.0f} million a whole-head T1 needs at 0.5 mm; the header is damaged or this is not a T1"
+        )
     try:
         data = np.asarray(img.dataobj, dtype=np.float32).reshape(shape)
+    except MemoryError:
+        raise VolumeError(f"{path.name}: not enough memory for its {n_voxels / 1e6:.0f} million voxels; free memory or resample the image") from None
     except Exception as e:
-        raise VolumeError(f"{path.name}: the image data cannot be read ({e}); the file may be truncated") from None
-    if not np.all(np.isfinite(data)):
-        bad = int(np.count_nonzero(~np.isfinite(data)))
-        data = np.nan_to_num(data, nan=0.0, posinf=0.0, neginf=0.0)
-        if bad > 0.5 * data.size:
-            raise VolumeError(f"{path.name}: {bad} of {data.size} voxels are NaN or inf; the image is unusable")
+        why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+        raise VolumeError(f"{path.name}: the image data cannot be read ({why}); the file is truncated or its header is damaged") from None
+    data = finite_head(data, path.name)
     return Volume(data=data, image_from_voxel=affine, path=path.resolve())
+
+
+def finite_head(data: np.ndarray, name: str) -> np.ndarray:
+    """The voxels with every NaN/inf refused inside the head, and set to 0 outside it.
+
+    A scanner's T1 has none; processing tools write NaN for "no data" in a masked background
+    (SPM, some defacing tools), which is air and is taken as 0. A NaN inside the head (any in
+    the box around the voxels brighter than a tenth of the 99th percentile) is
+    a hole in the anatomy the skin, the registration and the brain would silently go round:
+    refused, naming how many and the first voxel."""
+    bad = ~np.isfinite(data)
+    if not bad.any():
+        return data
+    n_bad = int(np.count_nonzero(bad))
+    finite = data[~bad]
+    if finite.size == 0:
+        raise VolumeError(f"{name}: every voxel is NaN or inf; the image is unusable, export it again")
+    hi = float(np.percentile(finite, 99.0))
+    fg = np.zeros(data.shape, bool)
+    fg[~bad] = finite > 0.1 * hi if hi > 0 else False
+    if fg.any():
+        idx = np.nonzero(fg)
+        lo_ijk = [int(a.min()) for a in idx]
+        hi_ijk = [int(a.max()) + 1 for a in idx]
+        box = tuple(slice(a, b) for a, b in zip(lo_ijk, hi_ijk))
+        inside = bad[box]
+        if inside.any():
+            first = tuple(int(a[0]) + o for a, o in zip(np.nonzero(inside), lo_ijk))
+            raise VolumeError(
+                f"{name}: {int(np.count_nonzero(inside))} voxels inside the head are NaN or inf (the first at voxel "
+                f"{first}); a scanner's T1 has none: export it again from the scanner or the converter"
+            )
+    if n_bad > 0.5 * data.size and not fg.any():
+        raise VolumeError(f"{name}: {n_bad} of {data.size} voxels are NaN or inf and no head is left; the image is unusable")
+    return np.where(bad, np.float32(0.0), data)
 
 
 def _check_raw_pixdim(path: Path) -> None:

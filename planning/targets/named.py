@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stimnav.planning.files.atomic_write import atomic_open
 from stimnav.planning.placement.coil import DEFAULT_COIL_RADIUS_MM, solve_contact
 from stimnav.planning.targets.eeg import EegError, EegPositions, eeg_positions, walk_along
 from stimnav.planning.placement.scalp import surface_of
@@ -115,6 +116,8 @@ def parse_mni(texts) -> list[tuple[str, list[float]]]:
             if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
                 raise NamedTargetError(f"MNI point {part!r}: write three finite numbers X,Y,Z in mm, e.g. -38,44,26")
             out.append((f"mni{len(out) + 1}", xyz))
+    if not out:  # `--mni=` or `--mni=";"`: asked for points, gave none
+        raise NamedTargetError("--mni is empty: write three numbers X,Y,Z in mm, e.g. --mni=-38,44,26")
     return out
 
 
@@ -345,13 +348,11 @@ def write_targets_csv(targets: list[NamedSite], path) -> "Path":
             "`stimnav subject build --cortex FILE` to write targets a plan can use"
         )
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as f:
+    with atomic_open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["name", "x", "y", "z", "entry_x", "entry_y", "entry_z"])
         for t in targets:
             w.writerow([t.name, *(f"{v:.3f}" for v in t.cortex_mm), *(f"{v:.3f}" for v in t.entry_mm)])
-    tmp.replace(path)
     return path
 
 

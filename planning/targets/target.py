@@ -25,7 +25,6 @@ A target is a point on or in the brain. Options:
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 from typing import Annotated, Literal, Sequence
@@ -34,6 +33,9 @@ import numpy as np
 import trimesh
 from pydantic import AfterValidator, AliasChoices, BaseModel, ConfigDict, Field, model_validator
 from pydantic.json_schema import SkipJsonSchema
+
+from stimnav.planning.files.bounded_read import read_text
+from stimnav.planning.files.csv_rows import csv_rows
 
 ToolType = Literal["coil", "transducer"]
 TOOL_TYPES = ("coil", "transducer")
@@ -44,9 +46,16 @@ class TargetError(ValueError):
     """A target is malformed or outside the head."""
 
 
+# A point this far out is no place on or near a head (which spans about +-150 mm); beyond it a
+# value like 1e308 would overflow every product an export makes.
+MAX_COORD_MM = 1e4
+
+
 def _finite(v: list[float]) -> list[float]:
     if not all(math.isfinite(x) for x in v):
         raise ValueError("must be finite numbers (no NaN or inf)")
+    if max(abs(float(x)) for x in v) > MAX_COORD_MM:
+        raise ValueError(f"must be within +-{MAX_COORD_MM:g} mm of the image origin (a head spans about +-150 mm)")
     return v
 
 
@@ -99,9 +108,9 @@ def _checked(kw: dict) -> dict:
     name = kw.get("name")
     if not isinstance(name, str) or not name.strip():
         raise TargetError("a target needs a non-empty name")
-    kw["point_mm"] = _vec3(kw.get("point_mm"), f"target {name!r} point").tolist()
+    kw["point_mm"] = _vec3(kw.get("point_mm"), f"target {name!r} point (point_mm)").tolist()
     if kw.get("entry_mm") is not None:
-        e = _vec3(kw["entry_mm"], f"target {name!r} entry")
+        e = _vec3(kw["entry_mm"], f"target {name!r} entry (entry_mm)")
         if np.linalg.norm(e - np.asarray(kw["point_mm"])) < 1e-6:
             raise TargetError(f"target {name!r}: entry equals the target; give a distinct entry point")
         kw["entry_mm"] = e.tolist()
@@ -128,6 +137,8 @@ def _vec3(v, what: str) -> np.ndarray:
         raise TargetError(f"{what} must be three numbers [x, y, z] mm (got {a.size})")
     if not np.all(np.isfinite(a)):
         raise TargetError(f"{what} must be finite (got NaN or inf)")
+    if np.abs(a).max() > MAX_COORD_MM:
+        raise TargetError(f"{what} must be within +-{MAX_COORD_MM:g} mm of the image origin (a head spans about +-150 mm)")
     return a
 
 
@@ -164,37 +175,37 @@ def read_targets_csv(path: str | Path, tool: ToolType = "coil") -> list[Target]:
         raise FileNotFoundError(f"targets file not found: {path}")
     out: list[Target] = []
     seen: dict[str, int] = {}
-    with path.open(newline="", encoding="utf-8-sig") as f:  # Excel writes a BOM
-        for lineno, row in enumerate(csv.reader(f), start=1):
-            row = [c.strip() for c in row]
-            if not row or not any(row) or row[0].startswith("#"):
-                continue
-            if lineno == 1 and row[0].lower() == "name":
-                continue
-            where = f"{path}:{lineno}"
-            if len(row) not in (4, 5, 7, 8):
-                raise TargetError(
-                    f"{where}: {len(row)} fields; write name,x,y,z[,entry_x,entry_y,entry_z][,angle_deg]"
-                )
-            try:
-                nums = [float(c) for c in row[1:]]
-            except ValueError:
-                bad = next(c for c in row[1:] if not _is_float(c))
-                raise TargetError(f"{where}: {bad!r} is not a number (coordinates in mm, angle in deg)") from None
-            if not all(math.isfinite(x) for x in nums):
-                raise TargetError(f"{where}: coordinates must be finite numbers (got NaN or inf)")
-            name = row[0]
-            if not name:
-                raise TargetError(f"{where}: empty target name")
-            if name in seen:
-                raise TargetError(f"{where}: target name {name!r} repeats line {seen[name]}; names must be unique")
-            seen[name] = lineno
-            entry = nums[3:6] if len(nums) >= 6 else None
-            angle = nums[6] if len(nums) == 7 else (nums[3] if len(nums) == 4 else 0.0)
-            try:
-                out.append(Target(name, nums[:3], entry, angle, tool))
-            except TargetError as e:
-                raise TargetError(f"{where}: {e}") from None
+    text = read_text(path, encoding="utf-8-sig", what=str(path))  # utf-8-sig: Excel writes a BOM
+    for lineno, row in enumerate(csv_rows(text.splitlines(), str(path)), start=1):
+        row = [c.strip() for c in row]
+        if not row or not any(row) or row[0].startswith("#"):
+            continue
+        if lineno == 1 and row[0].lower() == "name":
+            continue
+        where = f"{path}:{lineno}"
+        if len(row) not in (4, 5, 7, 8):
+            raise TargetError(
+                f"{where}: {len(row)} fields; write name,x,y,z[,entry_x,entry_y,entry_z][,angle_deg]"
+            )
+        try:
+            nums = [float(c) for c in row[1:]]
+        except ValueError:
+            bad = next(c for c in row[1:] if not _is_float(c))
+            raise TargetError(f"{where}: {bad!r} is not a number (coordinates in mm, angle in deg)") from None
+        if not all(math.isfinite(x) for x in nums):
+            raise TargetError(f"{where}: coordinates must be finite numbers (got NaN or inf)")
+        name = row[0]
+        if not name:
+            raise TargetError(f"{where}: empty target name")
+        if name in seen:
+            raise TargetError(f"{where}: target name {name!r} repeats line {seen[name]}; names must be unique")
+        seen[name] = lineno
+        entry = nums[3:6] if len(nums) >= 6 else None
+        angle = nums[6] if len(nums) == 7 else (nums[3] if len(nums) == 4 else 0.0)
+        try:
+            out.append(Target(name, nums[:3], entry, angle, tool))
+        except TargetError as e:
+            raise TargetError(f"{where}: {e}") from None
     if not out:
         raise TargetError(f"{path}: no targets (write name,x,y,z per line)")
     return out

@@ -173,6 +173,23 @@ class SessionRecord:
             os.close(fd)
             self._fd = None
 
+    def stopped(self, reason: str, t: float | None = None) -> None:
+        """The run ended early (an error, a refusal, ^C): the record says so in its last
+        event, `run_stopped`, and closes. A record holding only its header (nothing ran)
+        is removed instead, so a refused command leaves no file behind. (A kill -9 cannot
+        write: its record then ends without `run_stopped` and without the run's result.)"""
+        with self._lock:
+            only_header = self._seq <= 1
+        if only_header:
+            self.close()
+            try:
+                self.path.unlink()
+            except OSError:
+                pass
+            return
+        self.append("run_stopped", t, reason=str(reason).splitlines()[0] if str(reason) else "stopped")
+        self.close()
+
     def __enter__(self) -> "SessionRecord":
         return self
 

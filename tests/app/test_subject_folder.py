@@ -150,7 +150,7 @@ def test_the_trio_dicom_folder_becomes_the_live_subject_without_identifiers(live
         assert d < 3.0, (k, d)  # on the skin
     assert lm["lpa"][0] < lm["rpa"][0]  # left is left (RAS x < 0 side)
     assert subj.manifest.source["format"] == "dicom"
-    assert not any((home / "uploads").iterdir())  # the copy is gone
+    assert not any((home / "uploads").glob("*"))  # the copy is gone
     assert _tree(folder) == tree  # the user's folder is as it was
     for p in home.rglob("*"):
         if p.is_file():

@@ -102,7 +102,7 @@ def test_build_from_an_upload_becomes_the_live_subject_and_keeps_no_identifiers(
     assert app.sampler.volume.shape == (120, 120, 90)
     assert "p01" in app.subjects.available()
     # Only the de-identified volume the build wrote is kept: no upload, no file name.
-    assert not any((home / "uploads").iterdir())
+    assert not any((home / "uploads").glob("*"))
     for p in home.rglob("*"):
         if p.is_file():
             assert b"IXI012" not in p.read_bytes() and b"1211" not in p.read_bytes(), p
@@ -137,7 +137,7 @@ def test_a_failed_build_leaves_nothing_and_says_why(live):
     st = _wait_build(app)
     assert st.state == "failed" and "\n" not in st.message
     assert not (app.subjects.home / "subjects" / "bad1").exists()
-    assert not any((app.subjects.home / "uploads").iterdir())
+    assert not any((app.subjects.home / "uploads").glob("*"))
     print(f"\nrefused: {st.message}")
     assert sorted(str(p) for p in app.session.folder.parent.parent.rglob("*") if p.name != "record.jsonl") == before
 
@@ -248,7 +248,7 @@ def test_a_zip_with_two_series_asks_which_and_cancel_leaves_nothing(live, tmp_pa
     assert "in the upload" in st.message
     app.subjects.cancel_pending()
     assert app.subjects.status is None and app.subjects.pending is None
-    assert not any((app.subjects.home / "uploads").iterdir())  # the upload (its headers) is gone
+    assert not any((app.subjects.home / "uploads").glob("*"))  # the upload (its headers) is gone
     assert not (app.subjects.home / "subjects" / "p03").exists()
     with pytest.raises(ValueError, match="no upload is waiting"):
         app.subjects.build_series(labels[0])

@@ -26,10 +26,13 @@ Coordinate systems:
 from __future__ import annotations
 
 import datetime as dt
+import math
 from pathlib import Path
 
 import numpy as np
 
+from stimnav.planning.files.atomic_write import write_text
+from stimnav.planning.files.bounded_read import read_text
 from stimnav.planning.plan.formats.conventions import from_tool, to_tool
 from stimnav.planning.plan.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord
 
@@ -60,10 +63,18 @@ def looks_like(head: bytes) -> bool:
     return head.startswith(b"# Version:") and b"Coordinate system" in head[:400]
 
 
+class _Row(list):
+    """A table row's cells, with its line number in the file (for messages)."""
+
+    def __init__(self, cells: list[str], line: int) -> None:
+        super().__init__(cells)
+        self.line = line
+
+
 def parse(path: Path) -> tuple[dict[str, str], dict[str, tuple[list[str], list[list[str]]]]]:
     """Header key -> value, and section name -> (columns, rows)."""
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_text(path)
     except UnicodeDecodeError:
         raise FormatError(f"{path.name} is not UTF-8 text; Brainsight exports are UTF-8 tab-separated text") from None
     lines = text.split("\n")
@@ -97,7 +108,7 @@ def parse(path: Path) -> tuple[dict[str, str], dict[str, tuple[list[str], list[l
                 f"{path.name} line {n}: {len(cells)} values where the '{current[0][0]}' header has {len(current[0])}; "
                 "the file is truncated or edited, export it again from Brainsight"
             )
-        current[1].append(cells)
+        current[1].append(_Row(cells, n))
     if "version" not in header or "coordinate system" not in header:
         raise FormatError(f"{path.name}: no '# Version:' and '# Coordinate system:' header lines; not a Brainsight export")
     return header, sections
@@ -156,12 +167,15 @@ def read(path: str | Path, subject=None) -> ImportResult:
     header, sections = parse(path)
     system = header["coordinate system"]
     res = ImportResult(kind="brainsight", coordinate_system=system)
-    image_from_file = _image_from_file(system, subject, res)
+    try:
+        image_from_file = _image_from_file(system, subject, res)
+    except FormatError as e:
+        raise FormatError(f"{path.name}: {e}") from None
     res.notes.append(f"Brainsight file version {header['version']}, {header.get('created by', 'unknown creator')}")
     cols, rows = sections.get("Target Name", ([], []))
     for r in rows:
         c = dict(zip(cols, r))
-        T = _pose(c, path, c["Target Name"])
+        T = _pose(c, path, c["Target Name"], r.line)
         if T is None:
             res.skipped.append({"name": c["Target Name"], "reason": "no position or orientation ((null))"})
             continue
@@ -171,7 +185,7 @@ def read(path: str | Path, subject=None) -> ImportResult:
     missing = 0
     for r in rows:
         c = dict(zip(cols, r))
-        T = _pose(c, path, c["Sample Name"])
+        T = _pose(c, path, c["Sample Name"], r.line)
         if T is None:
             missing += 1
         stamp = _timestamp(c)
@@ -181,7 +195,7 @@ def read(path: str | Path, subject=None) -> ImportResult:
         res.samples.append(SampleRecord(
             name=c["Sample Name"], image_from_tool=None if T is None else image_from_file @ T,
             time_s=None if stamp is None else (stamp - t0).total_seconds(),
-            intensity_pct_mso=_float(power, path, "Stim. Power"),
+            intensity_pct_mso=_float(power, path, "Stim. Power", r.line),
             target=None if c.get("Assoc. Target", NULL) == NULL else c["Assoc. Target"],
             timestamp=None if stamp is None else stamp.isoformat(timespec="milliseconds"),
         ))
@@ -193,22 +207,26 @@ def read(path: str | Path, subject=None) -> ImportResult:
     return res
 
 
-def _float(v: str | None, path: Path, what: str) -> float | None:
+def _float(v: str | None, path: Path, what: str, line: int | None = None) -> float | None:
     if v is None or v == NULL:
         return None
+    where = f"{path.name} line {line}" if line is not None else path.name
     try:
-        return float(v)
+        x = float(v)
     except ValueError:
-        raise FormatError(f"{path.name}: {what} value {v!r} is not a number") from None
+        raise FormatError(f"{where}: {what} value {v!r} is not a number") from None
+    if not math.isfinite(x):  # float() takes 'nan' and 'inf'; a pose of them is no pose
+        raise FormatError(f"{where}: {what} value {v!r} is not a finite number; fix that row or export it again from Brainsight")
+    return x
 
 
-def _pose(c: dict, path: Path, name: str) -> np.ndarray | None:
+def _pose(c: dict, path: Path, name: str, line: int | None = None) -> np.ndarray | None:
     vals = [c.get(k) for k in POSE_COLUMNS]
     if any(v is None for v in vals):
         raise FormatError(f"{path.name}: {name}: columns {POSE_COLUMNS} expected; not a Brainsight pose table")
     if any(v == NULL for v in vals):
         return None
-    nums = [_float(v, path, name) for v in vals]
+    nums = [_float(v, path, f"{name} {k}", line) for k, v in zip(POSE_COLUMNS, vals)]
     T = np.eye(4)
     T[:3, 3] = nums[:3]
     T[:3, :3] = np.array(nums[3:]).reshape(3, 3).T  # m<i>n<j>: column i, row j
@@ -275,7 +293,7 @@ def write(targets: list[ImportedPose], samples: list[SampleRecord], path: str | 
     """Targets and per-pulse samples as a Brainsight export (for #18's stimulation records).
     Poses are in the subject NIfTI's world; `coordinate_system` names it for Brainsight."""
     path = Path(path)
-    path.write_text(brainsight_text(targets, samples, coordinate_system=coordinate_system), encoding="utf-8")
+    write_text(path, brainsight_text(targets, samples, coordinate_system=coordinate_system))
     return path
 
 

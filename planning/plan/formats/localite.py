@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from stimnav.planning.files.atomic_write import write_bytes
+from stimnav.planning.files.bounded_read import read_bytes
 from stimnav.planning.plan.formats.conventions import RAS_FROM_LPS, from_tool, to_tool
 from stimnav.planning.plan.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord, unit
 
@@ -51,7 +53,7 @@ _KEYS = [f"data{r}{c}" for r in range(4) for c in range(4)]
 
 def parse_root(path: Path) -> ET.Element:
     try:
-        return ET.parse(path).getroot()
+        return ET.fromstring(read_bytes(path))
     except ET.ParseError as e:
         line, col = e.position
         raise FormatError(
@@ -122,7 +124,10 @@ def _matrix(el: ET.Element, path: Path, what: str) -> np.ndarray:
 
 def _point(el: ET.Element, path: Path, what: str) -> np.ndarray:
     v = _child(_child(el, "Marker", path), "ColVec3D", path)
-    return np.array([_num(v, f"data{i}", path, what) for i in range(3)])
+    p = np.array([_num(v, f"data{i}", path, what) for i in range(3)])
+    if not np.all(np.isfinite(p)):
+        raise FormatError(f"{path.name}: {what}: ColVec3D is not three finite numbers; fix that marker or export it again")
+    return p
 
 
 def _read_entry_target(root: ET.Element, world: np.ndarray, path: Path, res: ImportResult) -> None:
@@ -246,14 +251,14 @@ def trigger_markers_xml(samples: list[SampleRecord], start_time: str = "00:00:00
 
 def write_instrument_markers(poses: list[ImportedPose], path: str | Path) -> Path:
     path = Path(path)
-    path.write_bytes(instrument_markers_xml(poses))
+    write_bytes(path, instrument_markers_xml(poses))
     return path
 
 
 def write_trigger_markers(samples: list[SampleRecord], path: str | Path, start_time: str = "00:00:00.000") -> Path:
     """Per-pulse samples as a Localite TriggerMarkers file (for #18's stimulation records)."""
     path = Path(path)
-    path.write_bytes(trigger_markers_xml(samples, start_time))
+    write_bytes(path, trigger_markers_xml(samples, start_time))
     return path
 
 

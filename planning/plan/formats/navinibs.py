@@ -30,6 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from stimnav.planning.files.atomic_write import write_bytes
+from stimnav.planning.files.bounded_read import MAX_TEXT_FILE_BYTES, read_bytes
+from stimnav.planning.files.bounded_zip import read_member
 from stimnav.planning.plan.formats.conventions import from_tool, to_tool
 from stimnav.planning.plan.formats.records import FormatError, ImportedPose, ImportResult, SampleRecord, unit
 
@@ -53,7 +56,8 @@ def _parts(path: Path) -> tuple[dict | None, list, list]:
                 names = {Path(n).as_posix().removeprefix("./"): n for n in z.namelist()}
                 if CONFIG not in names:
                     raise FormatError(f"{path.name}: a zip without {CONFIG}; not a NaviNIBS session file")
-                read = lambda n: z.read(names[n]) if n in names else None  # noqa: E731
+                # Bounded whatever the member's header claims: a small .navinibs may hold a huge JSON.
+                read = lambda n: read_member(z, names[n], MAX_TEXT_FILE_BYTES, f"{path.name}/{n}") if n in names else None  # noqa: E731
                 return _from_config(_load_json(read(CONFIG), f"{path.name}/{CONFIG}"), read, path.name)
         except zipfile.BadZipFile:
             raise FormatError(f"{path.name} is a truncated zip; copy the NaviNIBS session file again") from None
@@ -65,10 +69,10 @@ def _parts(path: Path) -> tuple[dict | None, list, list]:
 
         def read(n):
             p = folder / n
-            return p.read_bytes() if p.is_file() else None
+            return read_bytes(p) if p.is_file() else None
 
-        return _from_config(_load_json(cfg_path.read_bytes(), str(cfg_path)), read, str(folder))
-    raw = _load_json(path.read_bytes(), path.name)
+        return _from_config(_load_json(read_bytes(cfg_path), str(cfg_path)), read, str(folder))
+    raw = _load_json(read_bytes(path), path.name)
     if isinstance(raw, dict) and "formatVersion" in raw:
         raise FormatError(f"{path.name}: a NaviNIBS SessionConfig under another name; import the session folder or .navinibs file")
     if isinstance(raw, dict) and isinstance(raw.get("targets"), list):
@@ -225,7 +229,7 @@ def session_bytes(targets: list[ImportedPose], samples: list[SampleRecord] = (),
 
 def write(targets: list[ImportedPose], samples: list[SampleRecord], path: str | Path, subject_id: str = "") -> Path:
     path = Path(path)
-    path.write_bytes(session_bytes(targets, samples, subject_id=subject_id, filename=path.name))
+    write_bytes(path, session_bytes(targets, samples, subject_id=subject_id, filename=path.name))
     return path
 
 

@@ -32,6 +32,8 @@ from typing import Literal
 
 import numpy as np
 
+from stimnav.planning.files.bounded_read import read_text
+from stimnav.planning.files.atomic_write import write_text
 from stimnav.planning.plan.formats.records import FormatError, ImportedPose, ImportResult
 from stimnav.planning.plan.schema import Plan, PlanPose
 
@@ -51,7 +53,7 @@ def looks_like(head: bytes) -> bool:
 def read(path: str | Path) -> ImportResult:
     path = Path(path)
     try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
+        raw = json.loads(read_text(path))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise FormatError(f"{path.name} is truncated or not JSON ({e}); save the markups again from Slicer") from None
     markups = raw.get("markups") if isinstance(raw, dict) else None
@@ -108,6 +110,8 @@ def _point(cp: dict, space: str, path: Path):
         R = None if o is None else np.asarray(o, float).reshape(3, 3)
     except (KeyError, TypeError, ValueError):
         raise FormatError(f"{path.name}: control point {cp.get('label')!r} needs position [3] and orientation [9]") from None
+    if not np.all(np.isfinite(p)) or (R is not None and not np.all(np.isfinite(R))):
+        raise FormatError(f"{path.name}: control point {cp.get('label')!r}: position and orientation must be finite numbers")
     M = _M[space]
     return M @ p, None if R is None else M @ R
 
@@ -176,7 +180,7 @@ def slicer_markups(plan: Plan, coordinate_system: Literal["LPS", "RAS"] = "LPS")
 
 def export_slicer(plan: Plan, path: str | Path, coordinate_system: Literal["LPS", "RAS"] = "LPS") -> Path:
     path = Path(path)
-    path.write_text(json.dumps(slicer_markups(plan, coordinate_system), indent=1) + "\n")
+    write_text(path, json.dumps(slicer_markups(plan, coordinate_system), indent=1) + "\n")  # atomic
     return path
 
 

@@ -4,10 +4,13 @@
 from __future__ import annotations
 
 import csv
+import io
 from pathlib import Path
 
 import numpy as np
 
+from stimnav.planning.files.bounded_read import read_text
+from stimnav.planning.files.atomic_write import atomic_open
 from stimnav.planning.plan.formats.records import FormatError, ImportedPose, ImportResult
 from stimnav.planning.plan.schema import Plan, Residuals
 
@@ -31,14 +34,15 @@ def looks_like(head: bytes) -> bool:
 def read(path: str | Path) -> ImportResult:
     path = Path(path)
     res = ImportResult(kind="stimnav-csv", coordinate_system="image (RAS)")
-    with path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = list(csv.DictReader(io.StringIO(read_text(path), newline="")))
     for n, r in enumerate(rows, 2):
         try:
             T = np.array([float(r[k]) for k in _M]).reshape(4, 4)
             tgt = np.array([float(r[k]) for k in ("target_x_mm", "target_y_mm", "target_z_mm")])
         except (KeyError, TypeError, ValueError):
             raise FormatError(f"{path.name} line {n}: m00..m33 and target_x/y/z_mm must be numbers; the file is truncated or edited") from None
+        if not (np.all(np.isfinite(T)) and np.all(np.isfinite(tgt))):
+            raise FormatError(f"{path.name} line {n}: a pose or target value is not finite (nan or inf); fix that row or export it again")
         res.poses.append(ImportedPose(name=r["target"], image_from_tool=T, target_mm=tgt))
     return res
 
@@ -46,7 +50,7 @@ def read(path: str | Path) -> ImportResult:
 def export_csv(plan: Plan, path: str | Path) -> Path:
     """One row per pose; `m<row><col>` are the entries of image_from_tool (image RAS mm)."""
     path = Path(path)
-    with path.open("w", newline="") as f:
+    with atomic_open(path, "w", newline="") as f:  # whole or not at all
         w = csv.writer(f)
         w.writerow(CSV_FIELDS)
         for p in plan.poses:

@@ -10,6 +10,8 @@ from typing import TypeVar
 
 from pydantic import BaseModel, ValidationError
 
+from stimnav.planning.files.bounded_read import read_text
+
 M = TypeVar("M", bound=BaseModel)
 
 
@@ -20,11 +22,13 @@ def read_versioned_json(path: Path, model: type[M], max_version: int, error: typ
     names the format ("subject format"), `fix` says what to do with a broken file."""
     tail = f"; {fix}" if fix else ""
     try:
-        raw = json.loads(Path(path).read_text())
+        text = read_text(path, what=str(path))  # bounded: a file read whole
+    except ValueError as e:
+        raise error(f"{e}{tail}") from None
+    try:
+        raw = json.loads(text)
     except json.JSONDecodeError as e:
         raise error(f"{path} is not valid JSON (line {e.lineno}: {e.msg}){tail}") from None
-    except UnicodeDecodeError:
-        raise error(f"{path} is not a text (JSON) file{tail}") from None
     if isinstance(raw, dict) and isinstance(raw.get("version"), int) and raw["version"] > max_version:
         raise error(f"{path} is {what} version {raw['version']}; this stimnav reads up to {max_version}: upgrade stimnav")
     try:
