@@ -57,8 +57,11 @@ class LiveLoop:
             now = time.perf_counter()
             t = now - self.t0
             for task in self._tasks:
-                if t >= task.next_t:
-                    task.next_t = t + task.period_s
+                # due within half a tick: a task at the loop's own rate runs every tick (with
+                # `next_t = t + period` and a tick that came a hair early, it skipped every
+                # third tick: the 60 Hz pose stream went out at 40 Hz)
+                if t >= task.next_t - 0.5 * self.period_s:
+                    task.next_t = max(task.next_t + task.period_s, t + 0.5 * task.period_s)
                     try:
                         task.fn(t)
                     except Exception as e:

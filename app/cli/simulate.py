@@ -27,6 +27,23 @@ EXPERIMENTS = ("kim2016-fig9", "zorn2012-table1", "zorn2012-repeatability", "zor
 EXPERIMENTS += ("kim2016-manual-vs-robot",)  # robots/experiments/manual_vs_robot.py (manual vs robot, Fig. 9)
 EXPERIMENTS += ("tms-motor",)  # app/tms_motor.py: hotspot, motor threshold, motor map (issue 18)
 HEAD_MOTIONS = ("none", "drift", "shift", "jump", "oscillation")
+# following a moving head (robots/experiments/moving_head.py, issue 25): a plan's targets are
+# reached under a still head, then followed for --duration s while the head moves like this
+FOLLOW_MOTIONS = ("still", "free", "fast", "sneeze")
+
+
+def _head_motion(value: str) -> str:
+    if value in HEAD_MOTIONS or value in FOLLOW_MOTIONS or (value.startswith("file:") and len(value) > 5):
+        return value
+    raise argparse.ArgumentTypeError(f"invalid choice {value!r}: choose one of "
+                                     f"{', '.join(HEAD_MOTIONS + FOLLOW_MOTIONS)} or file:PATH (a CSV "
+                                     "t_s,x_mm,y_mm,z_mm,qw,qx,qy,qz)")
+
+
+def _on_off(value: str) -> bool:
+    if value in ("on", "off"):
+        return value == "on"
+    raise argparse.ArgumentTypeError(f"invalid choice {value!r}: use on or off")
 
 
 def add_parser(subparsers) -> None:
@@ -39,12 +56,27 @@ def add_parser(subparsers) -> None:
     src.add_argument("--experiment", choices=EXPERIMENTS)
     p.add_argument("--strategy", choices=("open-loop", "closed-loop", "corrected"),
                    help="for --plan and repeatability (default closed-loop for a plan); experiments compare their own")
-    p.add_argument("--head-motion", choices=HEAD_MOTIONS, default=None,
-                   help="head motion (compensation: default oscillation, the vertical motion of Fig. 18)")
+    p.add_argument("--head-motion", type=_head_motion, default=None, metavar="MOTION",
+                   help="head motion: none, drift, shift, jump, oscillation (compensation: default oscillation, "
+                   "the vertical motion of Fig. 18); with --plan also still, free, fast, sneeze or file:PATH "
+                   "(a recorded CSV t_s,x_mm,y_mm,z_mm,qw,qx,qy,qz): each target reached, then followed for "
+                   "--duration s while the head moves so")
+    p.add_argument("--head-peak-mm-s", type=finite_float, default=None,
+                   help="peak head speed of the still/free/fast/sneeze moves (default 35, 90, 86, 90 mm/s)")
+    p.add_argument("--tracker-hz", type=finite_float, default=None, help="tracker frame rate (default 60 Hz)")
+    p.add_argument("--tracker-latency-ms", type=finite_float, default=None, help="tracker latency (default 20 ms)")
+    p.add_argument("--tracker-jitter-ms", type=finite_float, default=None, help="sd of the extra delay per frame (default 0)")
+    p.add_argument("--tracker-drop", type=finite_float, default=None, help="fraction of frames lost (default 0)")
+    p.add_argument("--control-hz", type=finite_float, default=None,
+                   help="control rate: 1000 / a whole number of ms (default 50 Hz; following a head: 500 Hz, "
+                   "a command also on every head frame)")
+    p.add_argument("--predict", type=_on_off, default=None, metavar="on|off",
+                   help="following a head: predict its pose over the latency (on, default) or use the newest frame")
     p.add_argument("--seed", type=nonneg_int, default=0, help="seeds the robot's errors, the tracker and the head")
     p.add_argument("--targets", type=positive_int, default=None, help="number of targets (table1: 75, repeatability: 50)")
     p.add_argument("--repetitions", type=positive_int, default=None, help="kim2016-fig9: 25; repeatability: 10 rounds; fault-injection: runs")
-    p.add_argument("--duration", type=finite_float, default=None, help="compensation: seconds of head motion (default 45)")
+    p.add_argument("--duration", type=finite_float, default=None, help="compensation: seconds of head motion (default 45); "
+                   "following a head: seconds per target (default 20)")
     p.add_argument("--record", type=Path, help="session record (JSON lines) to write; must not exist "
                    "(tms-motor: a new or empty folder for the record, the samples table and the exports)")
     p.add_argument("--subject", default=None, help="tms-motor: built-in subject name or subject folder (default colin27)")
@@ -135,6 +167,20 @@ def _print_table(out: dict) -> None:
             print(f"  stop at {e['t']:.3f} s: {e['reason']}: {e['message']}")
     if "stop" in out:
         print(f"stop: {out['stop']}")
+    if "latency_ms" in out:
+        L, b, e, h, pu = out["latency_ms"], out["latency_breakdown_ms"], out["tracking_error_mm"], out["head_speed_mm_s"], out["pulses"]
+        print(f"following the head ({out['head_motion']}, {out['follow_s']:g} s per target, tracker {out['tracker_hz']:g} Hz / "
+              f"{out['tracker_latency_ms']:g} ms, control {out['control_hz']:g} Hz, prediction {out['prediction']}):")
+        print(f"  latency frame -> command: mean {L['mean']:.2f} ms, p95 {L['p95']:.2f}, max {L['max']:.2f} "
+              f"(tracker {b['tracker']['mean']:.2f} + wait {b['wait']['mean']:.2f} + compute {b['compute']['mean']:.3f} ms)")
+        print(f"  head speed at the target: peak {h['peak']:.1f} mm/s, p95 {h['p95']:.1f} mm/s")
+        f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+        print(f"  tracking error: RMS {f(e['rms'])} mm, max {f(e['max'])} mm, max while moving {f(e['max_while_moving'])} mm; "
+              f"limited by {out['limited_by']}")
+        print(f"  pulses: {pu['fired']} of {pu['requested']} fired (held: {pu['held'] or 'none'}); "
+              f"max true error of a fired pulse {f(pu['fired_true_error_max_mm'])} mm")
+        for st in out["stops"][:3]:
+            print(f"  stop at {st['t']:.3f} s into the following: {st['reason']}: {st['message']}")
 
 
 def _tms_motor(args: argparse.Namespace, robot) -> int:
@@ -167,6 +213,61 @@ def _tms_motor(args: argparse.Namespace, robot) -> int:
     return 0
 
 
+def _timing(args: argparse.Namespace, robot, follow: bool):
+    """The tracker's configuration and the control rate asked for, checked (CliError)."""
+    from stimnav.robots.sim.tracker_sim import TrackerConfig
+
+    def number(name: str, ok, want: str):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and ok(v)):
+            raise CliError(f"--{name.replace('_', '-')} {v:g} is out of range: give {want}")
+        return v
+
+    hz = number("tracker_hz", lambda v: 0 < v <= 1000, "a rate in (0, 1000] Hz (e.g. 60, 250, 335)")
+    lat = number("tracker_latency_ms", lambda v: 0 <= v < 1000, "a latency in [0, 1000) ms (e.g. 2-20)")
+    jit = number("tracker_jitter_ms", lambda v: 0 <= v < 100, "a jitter in [0, 100) ms")
+    drop = number("tracker_drop", lambda v: 0 <= v < 1, "a fraction in [0, 1) (e.g. 0.01)")
+    number("head_peak_mm_s", lambda v: 0 < v <= 1000, "a speed in (0, 1000] mm/s (e.g. 50 or 86)")
+    chz = number("control_hz", lambda v: 0 < v <= 1000, "a rate in (0, 1000] Hz")
+    if chz is None:
+        chz = min(500.0, robot.command_rate_hz) if follow else 50.0
+    ms = 1000.0 / chz
+    if abs(ms - round(ms)) > 1e-9:
+        raise CliError(f"--control-hz {chz:g} is not 1000 / a whole number of ms (the servos tick at 1 kHz): "
+                       "use e.g. 50, 100, 250 or 500")
+    if chz > robot.command_rate_hz:
+        raise CliError(f"--control-hz {chz:g}: {robot.name} takes joint commands at up to {robot.command_rate_hz:g} Hz; "
+                       "give at most that")
+    d = TrackerConfig()
+    cfg = None
+    if any(v is not None for v in (hz, lat, jit, drop)):
+        cfg = TrackerConfig(rate_hz=hz or d.rate_hz, latency_s=d.latency_s if lat is None else lat * 1e-3,
+                            jitter_s=(jit or 0.0) * 1e-3, drop_fraction=drop or 0.0)
+    return cfg, chz
+
+
+def _follow(args: argparse.Namespace, robot, poses, strategy: str, tracker_cfg, control_hz: float, record) -> dict:
+    """Each plan pose reached under a still head, then followed while the head moves."""
+    from stimnav.robots.experiments import papers as X
+    from stimnav.robots.experiments.moving_head import FollowConfig, follow_target, summarise_follow
+    from stimnav.robots.sim.tracker_sim import TrackerConfig
+
+    if args.head_motion.startswith("file:"):
+        from stimnav.robots.sim.head_motion_file import read_head_motion_csv
+        read_head_motion_csv(args.head_motion[5:])  # a bad file: one line, before any simulation
+    tc = tracker_cfg or TrackerConfig()
+    cfg = FollowConfig(head_motion=args.head_motion, peak_mm_s=args.head_peak_mm_s, duration_s=args.duration or 20.0,
+                       tracker_hz=tc.rate_hz, tracker_latency_ms=tc.latency_s * 1e3, tracker_jitter_ms=tc.jitter_s * 1e3,
+                       tracker_drop=tc.drop_fraction, control_hz=control_hz,
+                       predict=True if args.predict is None else args.predict, closed=strategy == "closed-loop")
+    runs = [follow_target(robot, T, cfg, seed=args.seed + i, record=record) for i, T in enumerate(poses)]
+    rows = [{"target": i, "strategy": strategy, "ok": r.reach_ok, **({"message": r.message} if r.message else {}),
+             **r.reached} for i, r in enumerate(runs)]
+    events = [{"t": e["t"], "kind": "stop", "reason": e["reason"], "message": e["message"]} for r in runs for e in r.stops]
+    return {"experiment": None, "plan": str(args.plan), "robot": robot.name, "seed": args.seed, "contact": False,
+            "targets": rows, "summary": {strategy: X.summarise(rows, events)}, **summarise_follow(runs, cfg)}
+
+
 def _default_robot(args: argparse.Namespace) -> str:
     from stimnav.planning.plan.schema import load_plan
     from stimnav.robots.experiments.papers import EXPERIMENT_ROBOTS
@@ -195,6 +296,17 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise CliError(f"--duration must be a positive number of seconds (got {args.duration})")
     exp = args.experiment
+    follow = args.head_motion is not None and (args.head_motion in FOLLOW_MOTIONS or args.head_motion.startswith("file:"))
+    timing_given = [f"--{k.replace('_', '-')}" for k in ("tracker_hz", "tracker_latency_ms", "tracker_jitter_ms",
+                                                         "tracker_drop", "control_hz", "predict", "head_peak_mm_s")
+                    if getattr(args, k) is not None]
+    if exp is not None and (follow or timing_given):
+        what = f"--head-motion {args.head_motion}" if follow else ", ".join(timing_given)
+        raise CliError(f"{what} applies to --plan runs (following a head): give --plan instead of --experiment")
+    if not follow and (args.predict is not None or args.head_peak_mm_s is not None):
+        raise CliError("--predict and --head-peak-mm-s apply to following a head: give --head-motion still, free, "
+                       "fast, sneeze or file:PATH")
+    tracker_cfg, control_hz = _timing(args, robot, follow)
     if exp == "tms-motor":
         return _tms_motor(args, robot)
     if args.subject is not None:
@@ -219,12 +331,15 @@ def _simulate(args: argparse.Namespace) -> int:
                 raise CliError(f"{robot.name} is {robot.closed_loop_unavailable}; use --strategy open-loop")
             poses = robot.aim_at_plan(poses, contacts)
             robot.prepare_for([np.linalg.inv(robot.head_from_robot) @ T for T in poses])
-            skins = [PlaneSkin(c, n) for c, n in contacts] if robot.force_axis is not None else None
-            scene = X.Scene(robot, poses, skins, seed=args.seed, head_motion=args.head_motion or "none",
-                            record=record)
-            rows, room = X.run_targets(scene, strategy)
-            out = {"experiment": None, "plan": str(args.plan), "robot": robot.name, "seed": args.seed,
-                   "targets": rows, "summary": {strategy: X.summarise(rows, X.event_dicts(room))}}
+            if follow:
+                out = _follow(args, robot, poses, strategy, tracker_cfg, control_hz, record)
+            else:
+                skins = [PlaneSkin(c, n) for c, n in contacts] if robot.force_axis is not None else None
+                scene = X.Scene(robot, poses, skins, seed=args.seed, head_motion=args.head_motion or "none",
+                                record=record, tracker=tracker_cfg, control_period_s=1.0 / control_hz)
+                rows, room = X.run_targets(scene, strategy)
+                out = {"experiment": None, "plan": str(args.plan), "robot": robot.name, "seed": args.seed,
+                       "targets": rows, "summary": {strategy: X.summarise(rows, X.event_dicts(room))}}
         elif exp == "kim2016-manual-vs-robot":  # robots/experiments/manual_vs_robot.py
             from stimnav.robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
             out = kim2016_manual_vs_robot(robot, repetitions=args.repetitions or 5, seed=args.seed)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,12 +26,21 @@ from stimnav.app.plots import RunSeries
 from stimnav.robots.control import controllers as C
 from stimnav.robots.experiments.papers import contact_sequence, tracker_from_image_facing
 from stimnav.robots.sim.hardware import PlaneSkin, SimulatedRobot
-from stimnav.robots.sim.head_motion import Delayed, HeadMotion, standard_motion
+from stimnav.robots.experiments.moving_head import follow_limits
+from stimnav.robots.sim.head_motion import SCENARIOS, Delayed, HeadMotion, standard_motion
 from stimnav.robots.io.record import SessionRecord
 from stimnav.robots.models.registry import get_robot
 from stimnav.robots.control.context import mean_pose
 from stimnav.robots.sim.room import Room
-from stimnav.robots.sim.tracker_sim import SimulatedTracker
+from stimnav.robots.sim.tracker_sim import SimulatedTracker, TrackerConfig
+
+# the simulated tracker of a run: (label, frame rate Hz, latency ms, control Hz, event-driven)
+TRACKERS = {
+    "Polaris-like, 60 Hz / 20 ms": (60.0, 20.0, 50.0, False),
+    "Polaris Vega-like, 250 Hz / 8 ms": (250.0, 8.0, 500.0, True),
+    "Atracsys-like, 335 Hz / 5 ms": (335.0, 5.0, 500.0, True),
+}
+HEAD_MOTIONS = ("none", "drift", "shift", "jump", "oscillation") + SCENARIOS
 
 
 @dataclass
@@ -88,6 +98,8 @@ class RobotRun:
         self.record = None
         self.reg: np.ndarray | None = None
         self._meas = None
+        self.tracker_name = next(iter(TRACKERS))
+        self.predict = True  # following the head: its pose predicted over the latency
 
     # --- the room -------------------------------------------------------------------------
     def _build(self, T_target: np.ndarray) -> None:
@@ -109,14 +121,20 @@ class RobotRun:
         path = runs / f"run-{time.strftime('%Y%m%d-%H%M%S')}-{len(list(runs.glob('run-*.jsonl'))) + 1}.jsonl"
         self.record = SessionRecord(path, meta={"robot": app.robot_name, "subject": live.subject.name, "tool": app.tool})
         hw = SimulatedRobot(nominal, seed=app.sim_seed)
+        hz, lat_ms, control_hz, event = TRACKERS[self.tracker_name]
+        control_hz = min(control_hz, nominal.command_rate_hz)
         if nominal.mount == "head":  # worn: strapped to the head, calibrated on the head marker
             kw = dict(mount="head", head_from_robot=np.linalg.inv(truth) @ design)
         else:  # on the floor, calibrated to the tracker
             kw = dict(mount="floor", tracker_from_robot=tfi @ design)
         self.room = Room(
-            hw, head, image_from_head=truth, image_from_head_registered=reg, tracker=SimulatedTracker(seed=app.sim_seed + 101),
-            record=self.record, record_every_cycle=False, seed=app.sim_seed, **kw,
+            hw, head, image_from_head=truth, image_from_head_registered=reg,
+            tracker=SimulatedTracker(TrackerConfig(rate_hz=hz, latency_s=lat_ms * 1e-3), seed=app.sim_seed + 101),
+            record=self.record, record_every_cycle=False, seed=app.sim_seed,
+            control_period_s=round(1000.0 / control_hz) * 1e-3, event_driven=event,
+            min_command_interval_s=round(1000.0 / nominal.command_rate_hz) * 1e-3 if event else None, **kw,
         )
+        self.room.latency_log = deque(maxlen=2000)  # the last few seconds, for the readout
         self.room.contact_enabled = False
         self.reg = reg
         self._built_for = self._key()
@@ -128,7 +146,8 @@ class RobotRun:
         app, live = self.app, self.live
         reg = live.registration.image_from_head()
         mount = app.subjects.image_from_robot(app.robot_name)
-        return (app.robot_name, None if reg is None else tuple(np.round(reg, 9).ravel()), tuple(np.round(mount, 9).ravel()))
+        return (app.robot_name, None if reg is None else tuple(np.round(reg, 9).ravel()), tuple(np.round(mount, 9).ravel()),
+                self.tracker_name)
 
     def _needs_build(self) -> bool:
         return self.room is None or self._key() != self._built_for
@@ -157,7 +176,9 @@ class RobotRun:
             elif kind == "closed_loop":
                 gen = C.closed_loop(ctx, T, skip_open_loop=self.target_name == target)
             elif kind == "follow_head":
-                gen = C.track(ctx, T, 3600.0)
+                cfg = C.TrackConfig(head_filter="kalman" if self.predict else "latest", correct_below_mm_s=5.0,
+                                    correction_window_s=0.5)
+                gen = C.track(ctx, T, 3600.0, cfg)
             elif kind == "contact":
                 if ctx.robot.force_axis is None:
                     raise ValueError(f"{self.app.robot_name} has no force-controlled approach joint: contact needs one "
@@ -215,18 +236,49 @@ class RobotRun:
             self.live.session.record("stop_reset", by=who, t=self.room.t)
 
     def set_head_motion(self, name: str) -> None:
-        """Let the simulated head move (drift, shift, jump, oscillation) from now on."""
-
+        """Let the simulated head move (drift, shift, jump, oscillation; or as people move:
+        still, free, fast, sneeze) from now on. The people's scenarios raise the supervisor's
+        head-speed stop above the speeds people reach (what stops then is a motion the
+        prediction cannot follow)."""
+        if name not in HEAD_MOTIONS:
+            raise ValueError(f"head motion {name!r}: choose one of {', '.join(HEAD_MOTIONS)}")
         with self.lock:
             if self.room is None:
                 raise ValueError("move the robot to a target first; the head moves in the room of a run")
             r = self.room
             T0 = r.true_tracker_from_head()
-            up = T0[:3, :3] @ np.linalg.inv(self.live.room.image_from_head_true)[:3, :3] @ np.array([0.0, 0.0, 1.0])
-            m = standard_motion(name, T0, self.app.sim_seed, start_s=1.0, direction=T0[:3, :3] @ np.array([1.0, 0.0, 0.0]), up=up)
+            R = T0[:3, :3] @ np.linalg.inv(self.live.room.image_from_head_true)[:3, :3]
+            forward = R @ np.array([0.0, 1.0, 0.0]) if name in SCENARIOS else T0[:3, :3] @ np.array([1.0, 0.0, 0.0])
+            m = standard_motion(name, T0, self.app.sim_seed, start_s=0.0 if name in SCENARIOS else 1.0,
+                                direction=forward, up=R @ np.array([0.0, 0.0, 1.0]))
             t0 = r.t
             r.head = HeadMotion(T0, *[Delayed(c, t0) for c in m.components])
+            r.invalidate_head()
+            if name in SCENARIOS:
+                r.supervisor.limits = follow_limits()
             self.live.session.record("head_motion", motion=name, t=t0)
+
+    def set_tracker(self, name: str, predict: bool) -> None:
+        """The simulated tracker (rate, latency; the room is rebuilt for it at the next move)
+        and whether following the head predicts its pose over the latency."""
+        if name not in TRACKERS:
+            raise ValueError(f"tracker {name!r}: choose one of {', '.join(TRACKERS)}")
+        with self.lock:
+            if name != self.tracker_name and not self.done:
+                raise ValueError(f"the robot is busy ({self.task_name}): change the tracker when it is idle")
+            self.tracker_name = name
+            self.predict = bool(predict)
+
+    def latency_ms(self) -> dict | None:
+        """Frame-to-command latency (simulated) of the last 2 s of commands: mean and max."""
+        with self.lock:
+            log = None if self.room is None else self.room.latency_log
+            if not log:
+                return None
+            L = np.array(list(log))
+        L = L[L[:, 0] >= L[-1, 0] - 2.0]
+        lat = (L[:, 0] - L[:, 1]) * 1e3
+        return {"mean": float(lat.mean()), "max": float(lat.max()), "commands_hz": len(L) / 2.0}
 
     # --- the live loop (one thread) ------------------------------------------------------------
     def step(self) -> bool:

@@ -113,6 +113,8 @@ class AimingPanel:
                 self._beeps += 1
                 self.beep.content = _beep_html(880.0 if on else 330.0, self._beeps)
             self._last_state = on
+        # send now: viser otherwise holds messages for its next window (up to ~16 ms later)
+        self.ui.client.flush()
         self._shown_seq = f.seq
 
     # --- trials ---------------------------------------------------------------------------

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from stimnav.app.controllers.control import Control
+from stimnav.app.controllers.run import HEAD_MOTIONS, TRACKERS
 
 
 class RobotPanel:
@@ -27,8 +28,12 @@ class RobotPanel:
             self.follow = ui.on(gui.add_button("Follow the head"), self._move("follow_head"))
             self.contact = ui.on(gui.add_button("Make contact (force control)", visible=app.tool == "coil"), self._move("contact"))
             self.release_contact = ui.on(gui.add_button("Release contact", visible=app.tool == "coil"), self._move("release"))
-            self.head_motion = gui.add_dropdown("Simulated head motion", ("none", "drift", "shift", "jump", "oscillation"), initial_value="none")
+            self.head_motion = gui.add_dropdown("Simulated head motion", HEAD_MOTIONS, initial_value="none")
             self.apply_motion = ui.on(gui.add_button("Start this head motion"), self._head_motion)
+            self.tracker = ui.on(gui.add_dropdown("Simulated tracker", tuple(TRACKERS), initial_value=self.run.tracker_name),
+                                 self._tracker)
+            self.predict = ui.on(gui.add_checkbox("Predict the head over the latency", initial_value=self.run.predict),
+                                 self._tracker)
             self.reset = ui.on(gui.add_button("Reset stop", color="orange"), self._reset)
             self.live = gui.add_markdown("")
             self.plot = gui.add_uplot(
@@ -65,6 +70,10 @@ class RobotPanel:
         self.control.require(self.ui.client_id)
         self.run.set_head_motion(self.head_motion.value)
 
+    def _tracker(self, event) -> None:
+        self.control.require(self.ui.client_id)
+        self.run.set_tracker(self.tracker.value, self.predict.value)
+
     def _reset(self, event) -> None:
         self.control.require(self.ui.client_id)
         self.run.reset(f"browser {self.ui.client_id}")
@@ -81,7 +90,8 @@ class RobotPanel:
         holds = self.control.holds(self.ui.client_id)
         st = run.state()
         busy = st is not None and st["busy"]
-        for b in (self.open_loop, self.closed_loop, self.follow, self.contact, self.release_contact, self.apply_motion, self.reset):
+        for b in (self.open_loop, self.closed_loop, self.follow, self.contact, self.release_contact, self.apply_motion, self.reset,
+                  self.tracker, self.predict):
             b.disabled = not holds
         for b in (self.open_loop, self.closed_loop, self.follow, self.contact, self.release_contact):
             b.disabled = (not holds) or busy
@@ -95,6 +105,10 @@ class RobotPanel:
         lines = [f"t = {st['t']:.1f} s · supervisor **{st['state']}**" + (f" ({st['stop_reason']})" if st["stop_reason"] else "")]
         if st["busy"]:
             lines.append(f"{st['move']} → {st['target']}")
+        lat = run.latency_ms()
+        if lat is not None:
+            lines.append(f"tracker frame → command: {lat['mean']:.1f} ms mean, {lat['max']:.1f} ms max "
+                         f"({lat['commands_hz']:.0f} commands/s; {run.tracker_name}, prediction {'on' if run.predict else 'off'})")
         if e:
             lines.append(f"**positioning error {e['positioning_mm']:.2f} mm**, {e['positioning_deg']:.2f}° (true tool vs target through the registration)")
             if e.get("measured_mm") is not None:

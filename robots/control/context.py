@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from stimnav.registration.frames import invert
+from stimnav.robots.control.prediction import HeadPredictor, PredictorConfig
 from stimnav.robots.models.base import Robot
 
 class Frame(NamedTuple):
@@ -59,6 +60,10 @@ class ControlContext(Protocol):
     def stopped(self) -> bool: ...  # the supervisor has stopped the robot
 
     def head_pose(self, window_s: float = 0.5) -> np.ndarray | None: ...
+
+    def head_predicted(self, t: float) -> tuple[np.ndarray, float] | None: ...
+
+    def head_latest(self) -> np.ndarray | None: ...
 
     def robot_from_tracker(self, tracker_from_head: np.ndarray | None = None) -> np.ndarray: ...
 
@@ -205,10 +210,21 @@ class TrackedContext:
         self.q_cmd = self.q.copy()  # the last command that reached the joints
         self.force_loop = None  # a controllers.ForceLoop when engaged (owns its joint)
         self.n_frames = 0
+        self.predictor: HeadPredictor | None = None  # `enable_prediction`: fed every head frame
+
+    @property
+    def image_from_head(self) -> np.ndarray:
+        """The registration as the controller knows it (what a navigator shows through)."""
+        return invert(self._head_from_image_reg)
 
     @property
     def dt(self) -> float:
+        """The time since the last control cycle (the period, unless cycles follow frames)."""
         return self._dt
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        self._dt = float(value)
 
     @property
     def stopped(self) -> bool:
@@ -224,6 +240,23 @@ class TrackedContext:
         self._h_t[i] = t
         self._h_T[i] = pose
         self._h_n += 1
+        if self.predictor is not None:
+            self.predictor.update(t, pose)
+
+    def enable_prediction(self, config: PredictorConfig | None = None) -> HeadPredictor:
+        """Keep a head predictor (`robots.control.prediction`) fed from now on."""
+        if self.predictor is None:
+            self.predictor = HeadPredictor(config)
+        return self.predictor
+
+    def head_predicted(self, t: float) -> tuple[np.ndarray, float] | None:
+        """(tracker_from_head predicted at t, its 3-D position sigma in mm) from the head
+        predictor over the latency of the newest frame; None without one or a frame."""
+        return None if self.predictor is None else self.predictor.predict(t)
+
+    def head_latest(self) -> np.ndarray | None:
+        """The newest head frame as measured (no filter, no prediction)."""
+        return self.heads[-1][1] if self.heads else None
 
     def head_pose(self, window_s: float = 0.5) -> np.ndarray | None:
         """tracker_from_head now: a straight-line fit over the last `window_s` of head frames,

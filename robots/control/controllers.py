@@ -612,13 +612,35 @@ def corrected(ctx: ControlContext, image_from_target: np.ndarray, table: Correct
 
 
 # --- head-motion compensation (Zorn 2012 Fig. 15) ---------------------------------------
+HEAD_FILTERS = ("line", "kalman", "latest")
+
+
 @dataclass
 class TrackConfig:
     head_window_s: float = 0.5  # straight-line fit of the head over this window
     closed: bool = True  # integral correction from the tool marker when it is seen
     correction_frames: int = 30  # frames averaged per correction update
+    # or (not None) every this long, over the frames sampled in it: the same averaging
+    # whatever the tracker's rate (30 frames are 0.5 s at 60 Hz but 90 ms at 335 Hz)
+    correction_window_s: float | None = None
     correction_gain: float = 0.7
     lam: float = 1e-3
+    # how the head pose of a command is found: "line" (a straight line fitted over
+    # head_window_s, evaluated now), "kalman" (the constant-velocity prediction from the
+    # newest frame to the command's time: over the tracker's latency), "latest" (the newest
+    # frame as it is: no prediction, the latency uncompensated)
+    head_filter: str = "line"
+    # "kalman": predict this much beyond the command's time too: the servos' lag, when it is
+    # known (a PD servo trails a ramp by kd / kp), so the joints arrive where the head will be
+    lookahead_s: float = 0.0
+    # the correction learns only while the head is slower than this (mm/s, None: always):
+    # while the head moves fast the tool-to-target error is the servos' lag, not the
+    # calibration error the correction is for, and learning it would overshoot at the stop
+    correct_below_mm_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.head_filter not in HEAD_FILTERS:
+            raise ValueError(f"head filter {self.head_filter!r}: use one of {', '.join(HEAD_FILTERS)}")
 
 
 def track(ctx: ControlContext, image_from_target: np.ndarray, duration_s: float, cfg: TrackConfig | None = None,
@@ -631,7 +653,7 @@ def track(ctx: ControlContext, image_from_target: np.ndarray, duration_s: float,
     rot_space = TaskSpace("pose" if space.kind != "beam" else "beam", space.columns)
     cp, cw = (None, None) if correction is None else (np.array(correction[0], float), np.array(correction[1], float))
     seen = ctx.n_frames
-    t0 = ctx.t
+    t0 = t_corr = ctx.t
     q = ctx.q_cmd.copy()
     floor = ctx.mount == "floor"
     lo, hi = robot.lower, robot.upper  # (properties that build arrays: once, not per cycle)
@@ -640,10 +662,20 @@ def track(ctx: ControlContext, image_from_target: np.ndarray, duration_s: float,
     lam = float(cfg.lam)
     Rc = None  # exp_so3(cw), recomputed when the correction changes
     target_at = ctx.robot_from_target_fn(image_from_target)
+    hf = cfg.head_filter
+    pred = ctx.enable_prediction() if hf == "kalman" or cfg.correct_below_mm_s is not None else None
     while ctx.t - t0 < duration_s:
         if ctx.stopped:
             return cp, cw
-        T_head = ctx.head_pose(cfg.head_window_s) if floor else None
+        if not floor:
+            T_head = None
+        elif hf == "line":
+            T_head = ctx.head_pose(cfg.head_window_s)
+        elif hf == "latest":
+            T_head = ctx.head_latest()
+        else:
+            p = ctx.head_predicted(ctx.t + cfg.lookahead_s)
+            T_head = None if p is None else p[0]
         if floor and T_head is None:
             yield None
             continue
@@ -659,10 +691,20 @@ def track(ctx: ControlContext, image_from_target: np.ndarray, duration_s: float,
         # model from the last command toward the moved target (Rc T, + cp), within the limits
         Tm, J = robot.fk_jacobian(ctx.q_cmd)
         q = _track_kernel(J, T, Rc, cp, Tm, ctx.q_cmd, lo, hi, mask, lam, codes[ctx.force_loop is not None])
-        if cfg.closed and ctx.n_frames - seen >= cfg.correction_frames:
-            k = min(cfg.correction_frames, len(ctx.frames))
-            frames = [ctx.frames[-i] for i in range(k, 0, -1)]
+        win = cfg.correction_window_s
+        due = (ctx.n_frames - seen >= cfg.correction_frames) if win is None else (ctx.t - t_corr >= win)
+        if (cfg.closed and due and
+                (pred is None or cfg.correct_below_mm_s is None or pred.speed_mm_s < cfg.correct_below_mm_s)):
+            if win is None:
+                k = min(cfg.correction_frames, len(ctx.frames))
+                frames = [ctx.frames[-i] for i in range(k, 0, -1)]
+            else:
+                frames = ctx.frames_since(ctx.t - win)
+                t_corr = ctx.t
             seen = ctx.n_frames
+            if len(frames) < 3:  # the tool marker hidden: nothing to correct from
+                yield q
+                continue
             tools, targets = ctx.measured_tools_and_targets(frames, image_from_target)
             Tm, Tt = mean_pose(tools), mean_pose(targets)
             dp = Tt[:3, 3] - Tm[:3, 3]
@@ -670,7 +712,13 @@ def track(ctx: ControlContext, image_from_target: np.ndarray, duration_s: float,
                 z = Tm[:3, 2]
                 dp = dp - (dp @ z) * z
             cp = cp + cfg.correction_gain * dp
-            cw = cw + cfg.correction_gain * log_so3(Tt[:3, :3] @ Tm[:3, :3].T)
-            Rc = None
+            dw = log_so3(Tt[:3, :3] @ Tm[:3, :3].T)
+            if space.kind == "beam":  # the roll about the beam is free: never learnt (it would grow
+                z = Tm[:3, 2]  # without bound, since no step turns it, and tilt the beam)
+                dw = dw - (dw @ z) * z
+            # composed, not added: a beam's cw holds its free roll, far from small, where the sum
+            # of rotation vectors is not the rotation by dw and would tilt the beam
+            Rc = exp_so3(cfg.correction_gain * dw) @ (Rc if Rc is not None else exp_so3(cw))
+            cw = log_so3(Rc)
         yield q
     return cp, cw

@@ -8,7 +8,11 @@ a stated reason, on
 
 - a sudden head motion: more than 10 mm or 5 deg between consecutive head frames, or a
   head speed above 20 mm/s (measured over a short window, so that the tracker's 0.25 mm
-  noise at 60 Hz does not read as speed);
+  noise at 60 Hz does not read as speed; a loop that follows fast heads raises it);
+- a head motion the prediction cannot follow (`robots.control.prediction`): a frame far
+  outside the constant-velocity model's expectation, or an estimated speed beyond any
+  a seated person reaches (a jump, a sneeze); with a fast tracker this is what catches a
+  jump within a frame or two, before it has gone 10 mm;
 - tracker loss: no fresh valid frame of a required marker for longer than a set time
   (dropouts and latency spikes both age the newest sample);
 - a force above the hard limit (7 N; Zorn 2012 keeps 3-5 N, Sec. III), or a
@@ -41,6 +45,7 @@ from typing import Callable, Iterable, Literal, Protocol
 import numpy as np
 
 from stimnav.registration.frames import pose_difference
+from stimnav.robots.control.prediction import HeadPredictor, PredictorConfig
 from stimnav.robots.control.tracking import HEAD, Measurement, marker_name
 
 class State(str, Enum):
@@ -57,6 +62,7 @@ class StopReason(str, Enum):
     OPERATOR = "operator_stop"
     HEAD_JUMP = "head_jump"
     HEAD_SPEED = "head_speed"
+    HEAD_UNPREDICTABLE = "head_unpredictable"
     TRACKER_LOSS = "tracker_loss"
     FORCE_LIMIT = "force_limit"
     FORCE_SENSOR = "force_sensor_fault"
@@ -93,6 +99,9 @@ class SafetyLimits:
     max_command_interval_s: float = 0.1  # a late command may not catch up more than this
     joint_fault_margin: float = 0.01  # measured joints may exceed limits by this fraction of the range
     hold_after_s: float = 0.1  # no motion this long: "holding"
+    # the head prediction's trust test (None: no prediction stop); its noise should be the
+    # tracker's, its speed gate above max_head_speed_mm_s to matter
+    prediction: PredictorConfig | None = field(default_factory=PredictorConfig)
 
     def __post_init__(self) -> None:
         positive = ["max_force_n", "head_jump_mm", "head_jump_deg", "max_head_speed_mm_s", "head_speed_window_s",
@@ -248,6 +257,7 @@ class Supervisor:
         self._on_target_since: float | None = None
         self._force_n: float | None = None
         self._last_error = (math.nan, math.nan)
+        self._predictor = None if self.limits.prediction is None else HeadPredictor(self.limits.prediction)
 
     # --- events -----------------------------------------------------------------------
     def _emit(self, t: float, kind: str, reason: StopReason | None = None, message: str = "", **data) -> None:
@@ -259,6 +269,11 @@ class Supervisor:
     @property
     def stopped(self) -> bool:
         return self.state is _STOPPED
+
+    @property
+    def speed_limited(self) -> bool:
+        """Whether the last command was slowed to the joint speed limits."""
+        return self._was_speed_limited
 
     def _stop(self, t: float, reason: StopReason, message: str, **data) -> None:
         if self.stopped:
@@ -297,6 +312,8 @@ class Supervisor:
         self._t_last = t
         self._head_prev = None
         self._head_win.clear()
+        if self._predictor is not None:
+            self._predictor.reset()
         self._emit(t, "reset", prev, f"reset by {operator}", operator=operator)
 
     @_locked
@@ -362,6 +379,15 @@ class Supervisor:
                            moved_mm=d_mm, rotated_deg=math.degrees(d_rad), dt_s=t - prev.timestamp, sampled_at=t)
         self._head_prev = m
         self._head_prev_pose = P
+        pr = self._predictor
+        if pr is not None:
+            inn = pr.update(t, P)
+            if inn is not None and inn.alarm:
+                why = (f"head frame {inn.position_mm:.1f} mm / {inn.rotation_deg:.1f} deg off the prediction"
+                       if inn.alarm == "jump" else
+                       f"head speed {pr.speed_mm_s:.0f} mm/s beyond the {pr.config.max_speed_mm_s:g} mm/s people reach")
+                self._stop(now, StopReason.HEAD_UNPREDICTABLE, f"head motion not predictable: {why}",
+                           off_mm=inn.position_mm, off_deg=inn.rotation_deg, speed_mm_s=pr.speed_mm_s, sampled_at=t)
         w = self._head_win
         w.append((t, (float(P[0, 3]), float(P[1, 3]), float(P[2, 3]))))
         while len(w) > 2 and t - w[1][0] >= lim.head_speed_window_s:  # keep two frames at least
@@ -544,6 +570,21 @@ class Supervisor:
         if self.sink is not None:
             self.sink(cmd)
         return cmd
+
+    @_locked
+    def head_prediction(self, t: float) -> tuple[bool, float, float, float]:
+        """(whether the head prediction is trusted, the 3-D 1-sigma in mm of the head's
+        position predicted at t, how many sigmas the newest frame was off its prediction,
+        how far in mm the head is predicted to have moved since the newest frame's sample);
+        (True, 0, 0, 0) without a predictor, (False, inf, inf, inf) before a frame."""
+        pr = self._predictor
+        if pr is None:
+            return True, 0.0, 0.0, 0.0
+        p = pr.predict(t)
+        if p is None:
+            return False, math.inf, math.inf, math.inf
+        moved = float(np.linalg.norm(p[0][:3, 3] - pr.p))
+        return pr.trusted, p[1], 0.0 if pr.last is None else math.sqrt(pr.last.nis), moved
 
     # --- stimulation gate -------------------------------------------------------------
     @_locked

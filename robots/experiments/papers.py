@@ -92,6 +92,8 @@ class Scene:
     head_motion: str = "none"
     record: SessionRecord | None = None
     limits: SafetyLimits | None = None
+    control_period_s: float = 0.02
+    event_driven: bool = False  # a command when a head frame arrives (robots.sim.room)
 
     def room(self, head_motion: HeadMotion | None = None, contact: bool = True, seed_offset: int = 0) -> Room:
         robot = self.robot
@@ -112,7 +114,10 @@ class Scene:
             kw = dict(mount="floor", tracker_from_robot=tfi @ robot.head_from_robot)
         room = Room(hw, head_motion, image_from_head=IMAGE_FROM_HEAD, image_from_head_registered=reg, tracker=tracker,
                     record=self.record, limits=self.limits,
-                    sensor=ForceSensor(seed=self.seed + 7 + seed_offset), seed=self.seed, **kw)
+                    sensor=ForceSensor(seed=self.seed + 7 + seed_offset), seed=self.seed,
+                    control_period_s=self.control_period_s, event_driven=self.event_driven,
+                    min_command_interval_s=round(1000.0 / robot.command_rate_hz) * 1e-3 if self.event_driven else None,
+                    **kw)
         room.contact_enabled = False
         return room
 

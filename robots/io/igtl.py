@@ -32,6 +32,7 @@ import pyigtl
 from pyigtl.messages import CRC64
 
 from stimnav.robots.control.tracking import Measurement, device_name
+from stimnav.robots.io.frame_timing import FrameTiming
 
 HEADER_SIZE = pyigtl.MessageBase.IGTL_HEADER_SIZE  # 58 bytes
 _HEADER = struct.Struct(">H12s20sIIQQ")
@@ -214,13 +215,17 @@ class TrackerClient:
 
     `latest(name)` is the newest message of a device (valid or not) as a Measurement whose
     `timestamp` is the sender's and `received` the local arrival time on `clock`;
-    `age_s(name)` is the time since the last *valid* pose arrived (inf if none yet).
+    `age_s(name)` is the time since the last *valid* pose arrived (inf if none yet);
+    `timing[name]` the device's frame rate, latency, jitter and lost frames
+    (`robots.io.frame_timing`; `on_measurement` is called on each arrival, for a loop that
+    computes its command when a frame arrives).
     After the server goes away the client retries every `reconnect_interval_s`.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 18944, *, reconnect_interval_s: float = 0.1,
                  connect_timeout_s: float = 1.0, clock: Callable[[], float] = time.monotonic,
-                 on_measurement: Callable[[Measurement], None] | None = None, start: bool = True) -> None:
+                 on_measurement: Callable[[Measurement], None] | None = None, start: bool = True,
+                 clock_offset_s: float = 0.0) -> None:
         if not 0 < port < 65536:
             raise ValueError(f"port {port} is not a TCP port (1-65535)")
         self.host, self.port = host, port
@@ -238,6 +243,9 @@ class TrackerClient:
         self.crc_errors = 0
         self.protocol_errors = 0
         self.received = 0
+        # per device: rate, latency (arrival - (stamp - clock_offset_s)), jitter, lost frames
+        self.clock_offset_s = float(clock_offset_s)
+        self.timing: dict[str, FrameTiming] = {}
         self._thread = threading.Thread(target=self._run, daemon=True, name="igtl-client")
         if start:
             self._thread.start()
@@ -310,6 +318,10 @@ class TrackerClient:
                 continue
             with self._cond:
                 self._latest[m.name] = m
+                ft = self.timing.get(m.name)
+                if ft is None:
+                    ft = self.timing[m.name] = FrameTiming(self.clock_offset_s)
+                ft.add(m.timestamp, received)
                 if m.valid:
                     self._last_valid[m.name] = received
                 self.received += 1

@@ -100,6 +100,9 @@ class Robot(ABC):
     self_rotation_joint: int | None = None  # turns the tool about its axis: targets use its mid-range
     closed_loop_unavailable: str = ""  # why the tracker closed loop cannot run ("": it can)
     teleoperated: bool = False  # driven from a hand-controller (robots.teleop)
+    # the fastest its joint interface takes commands (Hz); the papers do not give one: 500 Hz
+    # is assumed, a common rate for a position-controlled joint interface
+    command_rate_hz: float = 500.0
     # the sizes of `robots.sim.hardware.ErrorModel` for a built prototype of this robot
     # (fields not given keep the model's defaults)
     hardware_errors: Mapping[str, float] = {}

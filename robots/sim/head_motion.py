@@ -13,6 +13,14 @@ expressed in the tracker frame:
 - `Jump`: a sudden motion, e.g. 12 mm within 50 ms (what the supervisor must stop on).
 - `Oscillation`: a periodic displacement, e.g. the vertical seat motion of Zorn's
   compensation experiment (Fig. 18).
+- `Movements`: quick deliberate head movements, as people make them in a session: seeded
+  minimum-jerk moves to random places near the rest position, at a given peak speed.
+- `Recorded`: a motion recorded as (time, pose) and replayed (`head_motion_file.py` reads
+  the CSV).
+
+`scenario_motion` builds the literature's scenarios on top of these (still, free, fast,
+sneeze); Richter et al. measured head motion in 30-minute robotic TMS sessions: 18 mm
+(still) to 63 mm (free) of displacement, with peak speeds of 32-86 mm/s.
 
 Every model is deterministic given its seed and can be evaluated at any t.
 """
@@ -26,6 +34,7 @@ from typing import Iterable
 import numpy as np
 
 from stimnav.registration.frames import exp_so3, exp_so3_many, is_rigid
+from stimnav.robots.rigid import log_so3_floats
 
 
 def _unit(v: Iterable[float], what: str) -> np.ndarray:
@@ -312,13 +321,139 @@ class HeadMotion:
         return float(np.linalg.norm(b[:3] - a[:3]) / dt)
 
 
+class Movements(Component):
+    """Quick deliberate head moves (seeded): from `start_s` on, minimum-jerk moves from where
+    the head is to a random point within `radius_mm` of its rest position (a uniform ball),
+    each at a peak speed of `peak_mm_s` times U(0.5, 1) (the first at the full peak, so a
+    short run has it), separated by pauses of U(pause_s). Moves are drawn for `horizon_s`;
+    after that the head rests where the last one ended. Translations only: every head
+    point moves at the same speed (rotations come from the components beside it)."""
+
+    def __init__(self, seed: int | np.random.Generator = 0, peak_mm_s: float = 86.0, radius_mm: float = 10.0,
+                 pause_s: tuple[float, float] = (0.3, 1.5), start_s: float = 0.0, horizon_s: float = 3600.0):
+        if not (math.isfinite(peak_mm_s) and 0 < peak_mm_s <= 1000):
+            raise ValueError(f"head movement peak speed {peak_mm_s!r} mm/s: use (0, 1000] mm/s")
+        if not (radius_mm > 0 and 0 <= pause_s[0] <= pause_s[1] and horizon_s > 0):
+            raise ValueError("head movements need radius_mm > 0, 0 <= pause_s[0] <= pause_s[1], horizon_s > 0")
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self.peak_mm_s = float(peak_mm_s)
+        t, here = float(start_s), np.zeros(3)
+        starts, durations, frm, to = [], [], [], []
+        while t < start_s + horizon_s:
+            u = rng.normal(size=3)
+            there = radius_mm * rng.random() ** (1.0 / 3.0) * u / np.linalg.norm(u)
+            d = float(np.linalg.norm(there - here))
+            v = self.peak_mm_s * (1.0 if not starts else rng.uniform(0.5, 1.0))
+            T = max(1.875 * d / v, 0.02)  # a minimum-jerk move peaks at 1.875 x its mean speed
+            starts.append(t)
+            durations.append(T)
+            frm.append(here)
+            to.append(there)
+            here = there
+            t += T + rng.uniform(*pause_s)
+        self.starts = np.array(starts)
+        self.durations = np.array(durations)
+        self.frm = np.array(frm)
+        self.step = np.array(to) - self.frm
+
+    def at(self, t):
+        d, r = self.at_many(np.array([t]))
+        return d[0], r[0]
+
+    def at_many(self, ts):
+        ts = np.asarray(ts, float)
+        i = np.searchsorted(self.starts, ts, side="right") - 1
+        before = i < 0
+        i = np.maximum(i, 0)
+        s = np.clip((ts - self.starts[i]) / self.durations[i], 0.0, 1.0)
+        s = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+        d = self.frm[i] + s[:, None] * self.step[i]
+        d[before] = 0.0
+        return d, np.zeros((len(ts), 3))
+
+
+class Recorded(Component):
+    """A recorded head motion replayed: times `t_s` (increasing, replayed from the first),
+    poses tracker_from_head (m, 4, 4) of the recording. The component is the change from the
+    first pose: the head marker's displacement and the rotation R(t) R(0)^T, both in the
+    recording tracker's axes (taken as the room's); between samples positions are linear
+    and rotation vectors (relative to the first sample) too, which equals the slerp to
+    1e-6 rad for samples a few degrees apart; after the last sample the pose holds. With
+    `HeadMotion`'s default pivot (the head marker) the marker follows the recorded path."""
+
+    def __init__(self, t_s, poses) -> None:
+        t = np.asarray(t_s, float)
+        P = np.asarray(poses, float)
+        if t.ndim != 1 or len(t) < 2 or P.shape != (len(t), 4, 4):
+            raise ValueError("a recorded head motion needs at least 2 samples: times (m,) and poses (m, 4, 4)")
+        if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+            raise ValueError("recorded head motion times must be finite and strictly increasing")
+        self.t = t - t[0]
+        self.d = P[:, :3, 3] - P[0, :3, 3]
+        R0t = P[0, :3, :3].T
+        self.r = np.array([log_so3_floats(np.ascontiguousarray(R @ R0t)) for R in P[:, :3, :3]])
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1])
+
+    def at(self, t):
+        d, r = self.at_many(np.array([t]))
+        return d[0], r[0]
+
+    def at_many(self, ts):
+        ts = np.asarray(ts, float)
+        d = np.stack([np.interp(ts, self.t, self.d[:, k]) for k in range(3)], axis=1)
+        r = np.stack([np.interp(ts, self.t, self.r[:, k]) for k in range(3)], axis=1)
+        return d, r
+
+
 MOTIONS = ("none", "drift", "shift", "jump", "oscillation")
+SCENARIOS = ("still", "free", "fast", "sneeze")  # and "file:PATH" (a recorded motion)
+SNEEZE_AFTER_S = 10.0  # the sneeze's jump, this long into the scenario
+SNEEZE_MM = 15.0
+
+
+def scenario_motion(name: str, seed: int = 0, *, start_s: float = 0.0, peak_mm_s: float | None = None,
+                    forward=(1.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> list[Component]:
+    """The components of a literature scenario, starting at `start_s` (tracker frame):
+
+    - still: a seated subject asked to keep still: the seated drift (5.5 mm sd per axis)
+      and a small quick move (within 3 mm, peak 35 mm/s) every 10-60 s; over 30 min at
+      least Richter's 18 mm and 32 mm/s;
+    - free: free to move: drift (16 mm sd) and moves within 12 mm at up to 90 mm/s
+      every 2-10 s; over 30 min at least Richter's 63 mm and 86 mm/s;
+    - fast: quick moves one after another (within 10 mm, pauses 0.3-1.5 s) at a peak of
+      `peak_mm_s` (default 86 mm/s, Richter's highest), over a 5 mm drift;
+    - sneeze: free, then after 10 s a sudden jump forward and down of 15 mm and 5 deg in
+      60 ms (the issue's 10-20 mm; peak 470 mm/s), which no prediction follows.
+    """
+    rng = np.random.default_rng((seed, 25))
+    fwd, upv = _unit(forward, "forward"), _unit(up, "up")
+    if name == "still":
+        comps: list[Component] = [SeatedDrift(rng, position_sd_mm=5.5, rotation_sd_deg=0.5),
+                                  Movements(rng, peak_mm_s or 35.0, 3.0, (10.0, 60.0))]
+    elif name in ("free", "sneeze"):
+        comps = [SeatedDrift(rng, position_sd_mm=16.0, rotation_sd_deg=1.5),
+                 Movements(rng, peak_mm_s or 90.0, 12.0, (2.0, 10.0))]
+        if name == "sneeze":
+            down = fwd - upv
+            comps.append(Jump(SNEEZE_AFTER_S, SNEEZE_MM, down, 0.06, 5.0, np.cross(upv, fwd)))
+    elif name == "fast":
+        comps = [SeatedDrift(rng, position_sd_mm=2.0, rotation_sd_deg=0.3),
+                 Movements(rng, peak_mm_s or 86.0, 10.0, (0.3, 1.5))]
+    else:
+        raise ValueError(f"unknown head motion scenario {name!r}: choose one of {', '.join(SCENARIOS)} or file:PATH")
+    return [Delayed(c, start_s) for c in comps] if start_s else comps
 
 
 def standard_motion(name: str, tracker_from_head0: np.ndarray, seed: int = 0, *, start_s: float = 5.0,
-                    direction=(1.0, 0.0, 0.0), up=(0.0, 0.0, 1.0), pivot_head_mm=(0.0, 0.0, 0.0)) -> HeadMotion:
+                    direction=(1.0, 0.0, 0.0), up=(0.0, 0.0, 1.0), pivot_head_mm=(0.0, 0.0, 0.0),
+                    peak_mm_s: float | None = None) -> HeadMotion:
     """The CLI's `--head-motion` choices. Drift runs throughout; shift/jump/oscillation
-    happen on top of a still head from `start_s` (the oscillation is along `up`)."""
+    happen on top of a still head from `start_s` (the oscillation is along `up`); the
+    scenarios (`scenario_motion`: still, free, fast, sneeze; `direction` is forward) and a
+    recorded motion (`file:PATH`, `robots.sim.head_motion_file`) start at `start_s`."""
     if name == "none":
         comps: list[Component] = [Still()]
     elif name == "drift":
@@ -329,6 +464,13 @@ def standard_motion(name: str, tracker_from_head0: np.ndarray, seed: int = 0, *,
         comps = [Jump(start_s, 12.0, direction, 0.05)]
     elif name == "oscillation":
         comps = [Oscillation(10.0, 20.0, up, start_s)]
+    elif name in SCENARIOS:
+        comps = scenario_motion(name, seed, start_s=start_s, peak_mm_s=peak_mm_s, forward=direction, up=up)
+    elif name.startswith("file:"):
+        from stimnav.robots.sim.head_motion_file import read_head_motion_csv
+
+        t, poses = read_head_motion_csv(name[len("file:"):])
+        comps = [Delayed(Recorded(t, poses), start_s)]
     else:
-        raise ValueError(f"unknown head motion {name!r}: choose one of {', '.join(MOTIONS)}")
+        raise ValueError(f"unknown head motion {name!r}: choose one of {', '.join(MOTIONS + SCENARIOS)} or file:PATH")
     return HeadMotion(tracker_from_head0, *comps, pivot_head_mm=pivot_head_mm)

@@ -16,7 +16,13 @@ errors from them (`true_image_from_tool`).
 
 The loop advances the servos (a compiled 1 kHz loop) up to the next event (a control cycle, every
 `control_period_s`, default 20 ms, 50 Hz; or a tracker frame to sample or deliver) so a session
-runs far faster than real time. Every cycle: force sensor (raw) -> supervisor, (filtered) -> controller; encoders -> the
+runs far faster than real time. `event_driven`: a control cycle also runs in the servo tick a
+head frame arrives (a command computed when the frame arrives, not on the next tick), never
+sooner after the last cycle than the robot's interface allows (`min_command_interval_s`,
+default one control period); the controller's `dt` is then the time since its last cycle.
+`latency_log` (a list, or None) collects per command that followed a new head frame: (command
+time, the frame's sample time, its arrival time, the wall-clock seconds the frames' handling
+(supervisor, head filters), the controller step and the supervisor's command took). Every cycle: force sensor (raw) -> supervisor, (filtered) -> controller; encoders -> the
 controller's generator, whose joint target goes through `Supervisor.command` to the joints
 (the supervisor's sink is the hardware's `apply`). Tracker frames reach the supervisor and
 the controller at their delivery time.
@@ -25,6 +31,7 @@ the controller at their delivery time.
 from __future__ import annotations
 
 import math
+from time import perf_counter
 from typing import Callable, Generator, Literal
 
 import numpy as np
@@ -69,6 +76,8 @@ class Room:
         record_every_cycle: bool = True,
         control_period_s: float = 0.02,
         seed: int = 0,
+        event_driven: bool = False,
+        min_command_interval_s: float | None = None,
     ) -> None:
         if mount not in ("floor", "head"):
             raise ValueError(f"mount = {mount!r}: use 'floor' (fixed robot) or 'head' (worn robot)")
@@ -79,6 +88,17 @@ class Room:
         n = round(control_period_s / DT)
         if n < 1 or abs(n * DT - control_period_s) > 1e-9:
             raise ValueError(f"control_period_s must be a whole number of 1 ms servo ticks (got {control_period_s})")
+        gap = control_period_s if min_command_interval_s is None else min_command_interval_s
+        m = round(gap / DT)
+        if m < 1 or abs(m * DT - gap) > 1e-9:
+            raise ValueError(f"min_command_interval_s must be a whole number of 1 ms servo ticks (got {gap})")
+        self.event_driven = bool(event_driven)
+        self._min_ticks = m
+        self._last_cycle_tick: int | None = None
+        self.latency_log: list | None = None
+        self._newest_received: float | None = None
+        self._new_head = False
+        self._frame_cost = 0.0  # wall seconds handling frames since the last logged command
         self.hw = hw
         self.head = head
         self.mount = mount
@@ -157,6 +177,9 @@ class Room:
             if times is not None:
                 ts = np.asarray(times(end * DT), dtype=float)
                 parts.append(np.maximum(np.ceil(ts / DT - 1e-6).astype(np.int64), tick))
+                if self.event_driven:  # the cycles at the frames' arrivals (without jitter)
+                    lat = getattr(getattr(self.tracker, "config", None), "latency_s", 0.0)
+                    parts.append(np.maximum(np.ceil((ts + lat) / DT - 1e-6).astype(np.int64), tick))
             ticks = np.unique(np.concatenate(parts))
             ticks = ticks[(ticks >= tick) & (ticks <= end)]
             poses = head.tracker_from_head_many(ticks * DT)
@@ -185,6 +208,16 @@ class Room:
             return self._image_from_true_base @ self.hw.true_base_from_tool()
         return self.image_from_head @ invert(th) @ self.true_tracker_from_tool()
 
+    def true_image_from_tool_at(self, q: np.ndarray) -> np.ndarray:
+        """Where the true tool would be now with the motors at q (e.g. the last command:
+        what ideal servos would give), through the true head pose and registration; the
+        joints' zero offsets included, backlash not."""
+        F = self.hw.true.fk(np.asarray(q, float) + self.hw.offsets)
+        th = self.true_tracker_from_head()
+        if self.mount == "floor":
+            return self.image_from_head @ invert(th) @ self._tracker_from_true_base @ F
+        return self.image_from_head @ self.head_from_robot @ self.hw.base_error @ F
+
     def invalidate_head(self) -> None:
         """Call after changing `head` (its motion) so the cached true pose is recomputed."""
         self._head_tick = -1
@@ -206,7 +239,7 @@ class Room:
             return 0.0
         T = self.true_image_from_tool()
         d, n = self.skin.depth(T[:3, 3])
-        rate = 0.0 if self._depth_prev is None else (d - self._depth_prev) / self.control_period_s
+        rate = 0.0 if self._depth_prev is None else (d - self._depth_prev) / self.ctx.dt
         self._depth_prev = d
         self.depth_mm = d
         f = self.contact.force(d, rate)
@@ -239,6 +272,8 @@ class Room:
             if h is None:
                 continue
             ctx.add_head(ts, h.pose)
+            self._new_head = True
+            self._newest_received = h.received
             tool = ms.get(TOOL)
             if tool is not None:
                 ctx.frames.append(Frame(ts, h.pose, tool.pose))
@@ -271,17 +306,34 @@ class Room:
                 frames = tracker.step(t, truth)
                 if frames:
                     was = sup.stopped
-                    self._on_frames(frames)
+                    if self.latency_log is not None:  # the frame's handling is part of its way to a command
+                        f0 = perf_counter()
+                        self._on_frames(frames)
+                        self._frame_cost += perf_counter() - f0
+                    else:
+                        self._on_frames(frames)
                     if sup.stopped and not was:
                         # a stop raised by a frame reaches the joints in this servo tick,
                         # not at the next control cycle
                         hw.advance(tick - hw.tick)
                         sup.command(t, ctx.q_cmd, hw.q_measured())
+                    if self._new_head and self.event_driven:
+                        last = self._last_cycle_tick
+                        due = tick if last is None else max(tick, last + self._min_ticks)
+                        if due < ctrl_tick:
+                            self._next_ctrl_tick = ctrl_tick = due
             if tick < ctrl_tick:
                 continue
             hw.advance(tick - hw.tick)
-            self._next_ctrl_tick = ctrl_tick + self._ctrl_ticks
+            self._next_ctrl_tick = tick + self._ctrl_ticks
+            last = self._last_cycle_tick
+            ctx.dt = self.control_period_s if last is None else (tick - last) * DT
+            self._last_cycle_tick = tick
             self.cycles += 1
+            log = self.latency_log if self._new_head else None
+            self._new_head = False
+            if log is not None:
+                c0 = perf_counter()
             ftrue = self._contact()
             self.force_true_n = ftrue
             f = sensor.read(t, ftrue)
@@ -303,6 +355,9 @@ class Room:
                 i = ctx.force_loop.axis
                 q_des[i] = ctx.force_loop.update(ctx, q_des[i])
             sup.command(t, q_des, ctx.q)
+            if log is not None and ctx.heads:
+                log.append((t, ctx.heads[-1][0], self._newest_received, perf_counter() - c0 + self._frame_cost))
+                self._frame_cost = 0.0
             if self.record is not None and self.record_every_cycle:
                 E = self.true_image_from_tool()  # ground truth, for replaying the errors
                 self.record.append("state", t, q_measured=ctx.q, force_n=f, force_true_n=ftrue,

@@ -11,9 +11,12 @@ Error model (defaults), after the papers (Zorn 2012, Kim & Lee 2016):
 - drift: a common-mode offset of every reported position growing linearly at
   0.3 mm per 30 min (Zorn 2012, Sec. VI) in a seeded random direction (a camera that
   warms up moves every marker alike, so relative poses are nearly unaffected).
-- frames at `rate_hz` (default 60 Hz; Zorn's Polaris ran at 30 Hz), each delivered
-  `latency_s` after it was sampled, in order (a latency spike delays the frames behind
-  it too).
+- frames at `rate_hz` (default 60 Hz; Zorn's Polaris ran at 30 Hz; a Polaris Spectra
+  60 Hz, a Polaris Vega 250 Hz, an Atracsys fusionTrack about 335 Hz), each delivered
+  `latency_s` after it was sampled (2-20 ms for those trackers), plus a random jitter of
+  standard deviation `jitter_s` (never earlier than the latency), in order (a latency spike
+  or a late frame delays the frames behind it too); a fraction `drop_fraction` of frames
+  is lost on the way, at random (a whole frame: every marker of it).
 - occlusion: per marker, a rule of its true pose (default: the tool marker, facing the
   tool's -z, is hidden when it turns more than 60 deg away from the camera), plus
   scheduled dropouts.
@@ -137,11 +140,15 @@ class TrackerConfig:
     occlusion: dict[str, OcclusionRule] = field(default_factory=_default_occlusion)
     dropouts: tuple[Dropout, ...] = ()
     latency_spikes: tuple[LatencySpike, ...] = ()
+    jitter_s: float = 0.0  # sd of the extra delay per frame (half-normal: never early)
+    drop_fraction: float = 0.0  # frames lost on the way, at random
 
     def __post_init__(self) -> None:
         checks = [
             ("rate_hz", self.rate_hz, lambda v: 0 < v <= 1000, "a rate in (0, 1000] Hz"),
             ("latency_s", self.latency_s, lambda v: 0 <= v < 10, "a latency in [0, 10) s"),
+            ("jitter_s", self.jitter_s, lambda v: 0 <= v < 1, "a jitter in [0, 1) s"),
+            ("drop_fraction", self.drop_fraction, lambda v: 0 <= v < 1, "a fraction in [0, 1)"),
             ("position_rms_mm", self.position_rms_mm, lambda v: v >= 0, ">= 0"),
             ("marker_size_mm", self.marker_size_mm, lambda v: v > 0, "> 0"),
             ("drift_mm_per_30min", self.drift_mm_per_30min, lambda v: v >= 0, ">= 0"),
@@ -206,6 +213,10 @@ class SimulatedTracker:
         self._pending: deque[tuple[float, list[Measurement]]] = deque()
         self._last_delivery = -math.inf
         self._latest: dict[str, Measurement] = {}
+        # jitter and lost frames draw from a stream of their own (a seed of ours: its own
+        # generator), so that turning them on leaves the noise of every frame what it was
+        self._timing_rng = np.random.default_rng((int(seed), 0x71)) if self._own_rng else self.rng
+        self.dropped = 0  # frames lost on the way so far
 
     # --- the error model --------------------------------------------------------------
     def drift_mm(self, t: float) -> np.ndarray:
@@ -291,9 +302,14 @@ class SimulatedTracker:
         if now >= self._next_sample - 1e-9:
             poses = truth() if callable(truth) else truth
             frame = self._frame(now, poses)  # Measurements are made when it is delivered
-            due = max(now + self.latency_at(now), self._last_delivery)
-            self._last_delivery = due
-            self._pending.append((due, frame))
+            cfg = self.config
+            late = abs(self._timing_rng.normal(0.0, cfg.jitter_s)) if cfg.jitter_s > 0 else 0.0
+            if cfg.drop_fraction > 0 and self._timing_rng.random() < cfg.drop_fraction:
+                self.dropped += 1
+            else:
+                due = max(now + self.latency_at(now) + late, self._last_delivery)
+                self._last_delivery = due
+                self._pending.append((due, frame))
             # stay on the frame grid; if the caller stepped past several frames, skip them
             k = max(1, math.floor((now - self._next_sample) / self._period + 1e-9) + 1)
             self._i += k

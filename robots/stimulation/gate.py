@@ -6,6 +6,16 @@ target: position of the tool origin within `position_mm` and the full rotation b
 planned and live tool frames within `angle_deg` (default 2 mm / 2 deg; Noccaro et al.
 stimulate only within 5 mm / 2 deg). Anything else (no pose: the tracker lost the coil; no
 target) refuses the pulse with a reason.
+
+While the head moves, where the target is at the pulse is a prediction
+(`robots.control.prediction`, through the supervisor's `head_prediction`): given the time
+of the pulse, the gate (3) refuses while the prediction is not trusted (a jump, a sneeze,
+still settling after one) or the newest frame is off it by more than `innovation_sigmas`
+(the first frames of a jump, before the supervisor's stop), and (4) tightens the position tolerance by `prediction_sigmas`
+times the prediction's 1-sigma and by how far the head is predicted to have moved since the
+newest frame (the tool is judged on that frame; the target has moved on with the head),
+so that a pulse fires only where the tool is within tolerance of where the target is now,
+not only of where it was.
 """
 
 from __future__ import annotations
@@ -20,9 +30,13 @@ import numpy as np
 class StimulationTolerance:
     position_mm: float = 2.0
     angle_deg: float = 2.0
+    prediction_sigmas: float = 2.0  # the position tolerance less this many sigmas of the head prediction
+    # a newest head frame this many sigmas off its prediction holds pulses: the first sign of
+    # a jump, well before the supervisor's stop (8 sigmas); noise alone passes 99.9 % of frames
+    innovation_sigmas: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("position_mm", "angle_deg"):
+        for name in ("position_mm", "angle_deg", "prediction_sigmas", "innovation_sigmas"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"stimulation tolerance {name} = {v!r} must be a positive number")
@@ -46,14 +60,26 @@ def pose_error(target: np.ndarray, tool: np.ndarray) -> tuple[float, float]:
     return d, math.degrees(math.atan2(s, c))
 
 
-class PulseGate:
-    """`supervisor`: a robots.control.supervisor.Supervisor (None: hand-held, no robot)."""
+def beam_error(target: np.ndarray, tool: np.ndarray) -> tuple[float, float]:
+    """(distance between origins in mm, angle between the z axes in degrees): the error of a
+    transducer, whose rotation about its beam is free (Kim & Lee 2016's 5-DOF task)."""
+    T, L = np.asarray(target, float), np.asarray(tool, float)
+    d = float(np.linalg.norm(L[:3, 3] - T[:3, 3]))
+    c = float(np.clip(T[:3, 2] @ L[:3, 2], -1.0, 1.0))
+    return d, math.degrees(math.acos(c))
 
-    def __init__(self, supervisor=None, tolerance: StimulationTolerance | None = None) -> None:
+
+class PulseGate:
+    """`supervisor`: a robots.control.supervisor.Supervisor (None: hand-held, no robot).
+    `free_roll`: the tool's rotation about its z axis does not count (a transducer's beam)."""
+
+    def __init__(self, supervisor=None, tolerance: StimulationTolerance | None = None, free_roll: bool = False) -> None:
         self.supervisor = supervisor
         self.tolerance = StimulationTolerance() if tolerance is None else tolerance
+        self._error = beam_error if free_roll else pose_error
 
-    def decide(self, tool: np.ndarray | None, target: np.ndarray | None) -> GateDecision:
+    def decide(self, tool: np.ndarray | None, target: np.ndarray | None, t: float | None = None) -> GateDecision:
+        """`t`: the pulse's time on the supervisor's clock; given, the head prediction counts."""
         sup = self.supervisor
         if sup is not None and sup.stopped:
             why = sup.stop_reason.value if sup.stop_reason is not None else "stopped"
@@ -62,9 +88,20 @@ class PulseGate:
             return GateDecision(False, "no active target", None, None)
         if tool is None or not np.all(np.isfinite(tool)):
             return GateDecision(False, "tool pose unknown (not tracked)", None, None)
-        d, a = pose_error(target, tool)
+        d, a = self._error(target, tool)
         tol = self.tolerance
-        if d > tol.position_mm or a > tol.angle_deg:
+        limit_mm = tol.position_mm
+        if t is not None and sup is not None and hasattr(sup, "head_prediction"):
+            trusted, sigma_mm, off_sigmas, moved_mm = sup.head_prediction(t)
+            if not trusted:
+                return GateDecision(False, "head motion not predictable (a jump, or settling after one)", d, a)
+            if off_sigmas > tol.innovation_sigmas:
+                return GateDecision(False, f"head motion not predictable: the newest frame {off_sigmas:.1f} sigmas off "
+                                           f"the prediction (limit {tol.innovation_sigmas:g})", d, a)
+            # the tool is judged on the newest frame, the target moves on with the head: less
+            # what the head is predicted to have moved since, and the prediction's sigmas
+            limit_mm = tol.position_mm - tol.prediction_sigmas * sigma_mm - moved_mm
+        if d > limit_mm or a > tol.angle_deg:
             return GateDecision(False, f"off target: {d:.2f} mm / {a:.2f} deg (tolerance "
-                                       f"{tol.position_mm:g} mm / {tol.angle_deg:g} deg)", d, a)
+                                       f"{limit_mm:.3g} mm / {tol.angle_deg:g} deg)", d, a)
         return GateDecision(True, "", d, a)

@@ -179,8 +179,9 @@ def test_sudden_jump_stops_within_a_few_frames():
     sup.start(0.0, Q0)
     motion = HeadMotion(HEAD0, Jump(start_s=1.0, distance_mm=12.0, duration_s=0.05))
     cmds = feed(sup, motion, 2.0)
-    (ev,) = stops(sup)
-    assert ev.reason in (StopReason.HEAD_SPEED, StopReason.HEAD_JUMP)
+    # one stop; further causes of the same jump are said once each, marked already_stopped
+    (ev,) = [e for e in stops(sup) if not e.data.get("already_stopped")]
+    assert ev.reason in (StopReason.HEAD_SPEED, StopReason.HEAD_JUMP, StopReason.HEAD_UNPREDICTABLE)
     # the frame that showed it was sampled during the jump and arrived 20 ms later
     assert 1.0 < ev.data["sampled_at"] <= 1.05 + 1e-9
     assert ev.t == pytest.approx(ev.data["sampled_at"] + 0.020, abs=0.0011)
@@ -426,8 +427,8 @@ def test_jump_right_after_a_reset_is_caught_within_two_frames():
             sup.reset(t, "bob")  # just before the jump: the speed window starts empty
         for m in trk.step(t, {HEAD: motion(t)}):
             sup.observe(m)
-    ev = stops(sup)[-1]
-    assert ev.reason is StopReason.HEAD_SPEED
+    ev = next(e for e in stops(sup) if e.t > 0.0 and not e.data.get("already_stopped"))
+    assert ev.reason in (StopReason.HEAD_SPEED, StopReason.HEAD_UNPREDICTABLE)
     assert ev.data["sampled_at"] <= 1.0 + 2.5 / 60
 
 

@@ -150,7 +150,8 @@ def test_head_speed_window_is_the_plain_python_reference():
     poses = [make_pose(exp_so3(rng.normal(0, 0.01, 3)), rng.normal(0, 0.3, 3) + [0, 0, 300]) for _ in ts]
     frames = [(t, *P[:3, 3].tolist()) for t, P in zip(ts, poses)]
     want = reference_window_speed(frames)
-    sup = Supervisor(ROBOT, SafetyLimits(head_jump_mm=1e3, head_jump_deg=90.0, max_head_speed_mm_s=1e9))
+    # (every head check but the speed window off: these poses jump about at random)
+    sup = Supervisor(ROBOT, SafetyLimits(head_jump_mm=1e3, head_jump_deg=90.0, max_head_speed_mm_s=1e9, prediction=None))
     for i, (t, P) in enumerate(zip(ts, poses)):
         sup.observe(Measurement(float(t), HEAD, P, True))
         assert sup._head_n == want[i][0]

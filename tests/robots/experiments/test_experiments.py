@@ -49,7 +49,7 @@ def test_jump_stops_within_one_control_cycle():
     poses, _ = X.sphere_targets(1)
     out = X.zorn2012_compensation(get_robot("zorn2012"), poses[0], head_motion="jump", duration_s=7.0, seed=0)
     st = out["stop"]
-    assert st["reason"] in (StopReason.HEAD_JUMP.value, StopReason.HEAD_SPEED.value)
+    assert st["reason"] in (StopReason.HEAD_JUMP.value, StopReason.HEAD_SPEED.value, StopReason.HEAD_UNPREDICTABLE.value)
     assert st["message"]
     assert st["hold_reached_joints_after_s"] <= st["control_period_s"]
     assert st["after_jump_start_s"] < 0.2  # seen within a few frames (60 Hz, 20 ms latency)
