@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -218,6 +219,24 @@ def real_head_builds(tmp_path_factory, trio_dicom_zip):
         return cache[name]
 
     return get
+
+
+def wait_until(pred, timeout: float = 60.0) -> None:
+    """Poll `pred` until it holds (a state another thread reaches); fail after `timeout` s."""
+    t0 = time.monotonic()
+    while not pred():
+        assert time.monotonic() - t0 < timeout, "timed out"
+        time.sleep(0.01)
+
+
+@pytest.fixture
+def private_tmpdir(tmp_path, monkeypatch) -> Path:
+    """This test's own $TMPDIR (and Python's tempfile directory), to see what is left in it."""
+    d = tmp_path / "tmp"
+    d.mkdir()
+    monkeypatch.setenv("TMPDIR", str(d))
+    monkeypatch.setattr(tempfile, "tempdir", str(d))
+    return d
 
 
 @pytest.fixture

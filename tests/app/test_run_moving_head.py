@@ -3,18 +3,11 @@ head followed with prediction while it moves as people move, and a jump that sto
 
 from __future__ import annotations
 
-import time
 
 import pytest
 
 from stimnav.app.server import AppConfig, StimnavApp
-
-
-def _until(pred, timeout: float = 60.0) -> None:
-    t0 = time.monotonic()
-    while not pred():
-        assert time.monotonic() - t0 < timeout, "timed out"
-        time.sleep(0.01)
+from tests.conftest import wait_until
 
 
 @pytest.mark.slow
@@ -30,18 +23,18 @@ def test_following_a_fast_head_with_a_335_hz_tracker(tmp_path):
             a.run.set_tracker("a 1 kHz tracker", True)
         a.run.set_tracker("Atracsys-like, 335 Hz / 5 ms", True)
         a.run.start("closed_loop", "T1")
-        _until(lambda: a.run.done)
+        wait_until(lambda: a.run.done)
         assert a.run.summary[-1]["ok"] and a.run.room.tracker.config.rate_hz == 335.0
         a.run.start("follow_head", "T1")
         a.run.set_head_motion("fast")
         t0 = a.run.room.t
-        _until(lambda: a.run.room.t > t0 + 3.0)
+        wait_until(lambda: a.run.room.t > t0 + 3.0)
         lat = a.run.latency_ms()
         assert lat["mean"] <= 10.0 and lat["commands_hz"] > 300  # a command per frame, at 5 ms latency
         st = a.run.state()
         assert st["state"] != "stopped" and a.run.last["positioning_mm"] < 1.0  # the worn kim2016 follows
         a.run.set_head_motion("jump")  # 12 mm in 50 ms, 1 s from now
-        _until(lambda: a.run.state()["state"] == "stopped")
+        wait_until(lambda: a.run.state()["state"] == "stopped")
         assert a.run.state()["stop_reason"] in ("head_unpredictable", "head_jump", "head_speed")
         assert a.internal_errors == [], a.internal_errors
     finally:

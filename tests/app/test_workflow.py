@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from stimnav.app.server import AppConfig, StimnavApp
+from tests.conftest import wait_until
 from stimnav.app.uploads import UploadError
 from tests.app_harness import running_app
 
@@ -174,13 +175,6 @@ def test_landmarks_from_a_live_openigtlink_tracker(app):
     assert app.session.state.registration.source == "simulated"
 
 
-def _until(pred, timeout: float = 30.0) -> None:
-    t0 = time.monotonic()
-    while not pred():
-        assert time.monotonic() - t0 < timeout, "timed out"
-        time.sleep(0.01)
-
-
 @pytest.mark.slow
 def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
     a = StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s", sim_speed=20.0))
@@ -195,10 +189,10 @@ def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
             a.registration.acquire(name)
         a.registration.fit()
         a.run.start("open_loop", "T1")
-        _until(lambda: a.run.done)
+        wait_until(lambda: a.run.done)
         opened = a.run.summary[-1]
         a.run.start("closed_loop", "T1")
-        _until(lambda: a.run.done)
+        wait_until(lambda: a.run.done)
         closed = a.run.summary[-1]
         # Kim & Lee 2016 Fig. 9 in kind: millimetres open loop, the tracker's noise floor closed loop.
         assert opened["ok"] and opened["positioning_mm"] > 1.0
@@ -212,7 +206,7 @@ def test_robot_runs_open_then_closed_loop_and_stops_on_request(tmp_path):
         a.run.start("follow_head", "T1")
         with pytest.raises(ValueError, match="busy"):  # following never ends by itself
             a.run.start("closed_loop", "T1")
-        _until(lambda: a.run.room.t > closed["t"] + 0.5)
+        wait_until(lambda: a.run.room.t > closed["t"] + 0.5)
         a.stop_robot("test stop")
         assert a.run.state()["state"] == "stopped" and a.run.done
         with pytest.raises(ValueError, match="Reset stop"):

@@ -11,7 +11,6 @@ checked to come before the first write: nothing is ever seen there). Both must s
 from __future__ import annotations
 
 import os
-import tempfile
 import threading
 import time
 import zipfile
@@ -68,17 +67,8 @@ class Peak:
         self.memory_mb = (_rss_kb("VmHWM") - self.rss0_kb) / 1024.0
 
 
-@pytest.fixture
-def private_tmp(tmp_path, monkeypatch):
-    d = tmp_path / "tmp"
-    d.mkdir()
-    monkeypatch.setenv("TMPDIR", str(d))
-    monkeypatch.setattr(tempfile, "tempdir", str(d))
-    return d
-
-
 @pytest.mark.slow
-def test_a_zip_bomb_is_refused_before_it_is_unpacked(tmp_path, private_tmp):
+def test_a_zip_bomb_is_refused_before_it_is_unpacked(tmp_path, private_tmpdir):
     from stimnav.planning.subject.build import build_subject
 
     bomb = tmp_path / "bomb.zip"
@@ -89,13 +79,13 @@ def test_a_zip_bomb_is_refused_before_it_is_unpacked(tmp_path, private_tmp):
         for k in range(64):
             z.writestr(f"IM{k:04d}.dcm", b"\0" * (16 << 20))
     for path in (bomb, many):
-        with Peak(private_tmp) as peak, pytest.raises(ValueError, match="expands to") as e:
+        with Peak(private_tmpdir) as peak, pytest.raises(ValueError, match="expands to") as e:
             build_subject(path, tmp_path / "out", segment=False)
         print(f"\n{path.name} ({path.stat().st_size / 1e6:.1f} MB, 1 GiB inside): refused with peak extra disk "
               f"{peak.disk_bytes / 1e6:.2f} MB, memory {peak.memory_mb:.1f} MB: {e.value}")
         assert peak.disk_bytes < 64  # only the build folder's owner marker: refused from the declared sizes, before any write
         assert peak.memory_mb < BOUND_MB
-        assert os.listdir(private_tmp) == [] and not (tmp_path / "out").exists()
+        assert os.listdir(private_tmpdir) == [] and not (tmp_path / "out").exists()
 
 
 @pytest.mark.slow

@@ -15,21 +15,12 @@ import pytest
 from stimnav.planning.subject.build_folder import new_build_folder, owner_alive, private_temp, sweep_dead_builds
 
 
-@pytest.fixture
-def shared_tmp(tmp_path, monkeypatch):
-    d = tmp_path / "shared"
-    d.mkdir()
-    monkeypatch.setenv("TMPDIR", str(d))
-    monkeypatch.setattr(tempfile, "tempdir", str(d))
-    return d
-
-
 @pytest.mark.slow
-def test_ants_temporary_files_land_in_the_private_folder_and_are_0600(shared_tmp):
+def test_ants_temporary_files_land_in_the_private_folder_and_are_0600(private_tmpdir):
     import ants
 
     folder = new_build_folder()
-    assert folder.parent == shared_tmp and stat.S_IMODE(folder.stat().st_mode) == 0o700
+    assert folder.parent == private_tmpdir and stat.S_IMODE(folder.stat().st_mode) == 0o700
     rng = np.random.default_rng(0)
     data = np.zeros((24, 24, 24), np.float32)
     data[4:20, 4:20, 4:20] = 50.0 + 10.0 * rng.random((16, 16, 16))
@@ -45,11 +36,11 @@ def test_ants_temporary_files_land_in_the_private_folder_and_are_0600(shared_tmp
     assert any("prob" in f for f in made) and any(f.endswith("GenericAffine.mat") for f in made), made
     assert all(m == 0o600 for m in modes.values()), modes
     assert all(str(t).startswith(str(tmp)) for t in reg["fwdtransforms"])
-    assert sorted(os.listdir(shared_tmp)) == [folder.name]  # nothing beside the private folder
-    assert tempfile.gettempdir() == str(shared_tmp) and os.environ["TMPDIR"] == str(shared_tmp)  # restored
+    assert sorted(os.listdir(private_tmpdir)) == [folder.name]  # nothing beside the private folder
+    assert tempfile.gettempdir() == str(private_tmpdir) and os.environ["TMPDIR"] == str(private_tmpdir)  # restored
 
 
-def test_only_folders_of_dead_owners_are_swept(shared_tmp):
+def test_only_folders_of_dead_owners_are_swept(private_tmpdir):
     mine = new_build_folder()
     dead_pid = os.fork()
     if dead_pid == 0:
@@ -57,7 +48,7 @@ def test_only_folders_of_dead_owners_are_swept(shared_tmp):
     os.waitpid(dead_pid, 0)
     theirs = new_build_folder(pid=dead_pid)  # written while the pid was a zombie: then reaped
     (theirs / "IM0001.dcm").write_bytes(b"\0" * 128 + b"DICM")
-    other = shared_tmp / "not-ours"
+    other = private_tmpdir / "not-ours"
     other.mkdir()
     assert owner_alive((mine / "owner").read_text()) and not owner_alive((theirs / "owner").read_text())
     assert sweep_dead_builds() == 1
