@@ -61,7 +61,7 @@ def _unit(v) -> np.ndarray:
 class MotorSite:
     """The head around the hand knob: site poses, their cortex points, the field."""
 
-    def __init__(self, subject, coil: str = "fig8-70") -> None:
+    def __init__(self, subject, coil: str = "fig8-70", start=None) -> None:
         self.subject = subject
         self.surface = surface_of(subject.skin)
         self.cortex = subject.cortex
@@ -78,6 +78,12 @@ class MotorSite:
         self.eu = _unit(d - (d @ n) * n)
         self.ev = np.cross(n, self.eu)
         self._poses: dict = {}
+        # where the hotspot search starts (a named site, e.g. `--position C3`): its cortex
+        # point in this plane; the muscle's hotspot stays by the hand knob, where anatomy puts it
+        self.start = start if start is not None else knob
+        p0 = start.cortex_mm if start is not None and start.cortex_mm is not None else (
+            None if start is None else start.entry_mm)
+        self.start_uv = (0.0, 0.0) if p0 is None else tuple(float(x) for x in self.uv_of(p0)[0])
 
     def plane_point(self, u: float, v: float) -> np.ndarray:
         return self.c0 + u * self.eu + v * self.ev
@@ -165,7 +171,7 @@ class MotorSession:
                           placement_error=self.placement, stimulator={"name": self.stimulator.name,
                           "didt_at_100_a_per_us": DIDT_AT_100_A_PER_US},
                           tolerance=self.stimulator.gate.tolerance, coil=site.coil.name,
-                          hand_knob=site.knob.to_json(), seed=seed)
+                          hand_knob=site.knob.to_json(), search_start=site.start.to_json(), seed=seed)
 
     # --- the physics -------------------------------------------------------------------
     def effective_field_per_a_us(self, pose: np.ndarray) -> float:
@@ -254,7 +260,7 @@ def find_hotspot(s: MotorSession, start_pct: float = 45.0) -> hs.HotspotResult:
         return level["pct"]
 
     res = hs.search(measure, raise_intensity, start_pct, responsive_uv=200.0, boost=boost, pulses_per_site=3,
-                    coarse_pulses=2)
+                    coarse_pulses=2, centre_uv=s.site.start_uv)
     s.note("hotspot", u_mm=res.u_mm, v_mm=res.v_mm, angle_deg=res.angle_deg, pulses=res.pulses,
            intensity_pct=res.intensity_pct)
     return res
@@ -385,7 +391,9 @@ def run(subject_name: str = "colin27", robot=None, seed: int = 0, record_dir: Pa
             "hotspot": {"found_mm": found, "true_mm": true, "error_mm": float(np.linalg.norm(found - true)),
                         "pulses": h.pulses, "found_cortex_mm": found_cx, "true_cortex_mm": true_cx,
                         "cortex_error_mm": float(np.linalg.norm(found_cx - true_cx)), "angle_deg": h.angle_deg, "true_angle_deg": s.truth.angle_deg,
-                        "intensity_pct": h.intensity_pct, "hotspot_cortex_mm": s.model.hotspot_mm},
+                        "intensity_pct": h.intensity_pct, "hotspot_cortex_mm": s.model.hotspot_mm,
+                        "search_start": {"name": site.start.name, "uv_mm": list(site.start_uv),
+                                         "cortex_mm": site.start.cortex_mm}},
             "rmt": {"pest": {"estimate_pct": pest.estimate_pct, "pulses": pest.pulses},
                     "relative_frequency": {"estimate_pct": rf.estimate_pct, "pulses": rf.pulses},
                     "true_pct": true_pct,

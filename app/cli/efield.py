@@ -12,12 +12,13 @@ from stimnav.app.cli.arg_types import finite_float, positive_int
 import numpy as np
 
 from stimnav.app.cli import CliError, print_json
+from stimnav.app.cli.named_target import add_target_options, check_one, named_site
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("efield", help="coil E-field at a target (sphere model), best orientation, %%MSO, d1/2 and S1/2")
     p.add_argument("--subject", required=True, help="built-in subject name (e.g. colin27) or subject folder")
-    p.add_argument("--target", required=True, help="X,Y,Z in image mm (--target=-37,-21,58 when X is negative)")
+    add_target_options(p, image_help="X,Y,Z in image mm (--target=-37,-21,58 when X is negative)")
     p.add_argument("--coil", required=True, choices=["fig8-70", "round-90"])
     g = p.add_mutually_exclusive_group()
     g.add_argument("--angle-deg", type=finite_float, default=None, help="handle angle (planning.targets.target convention; default 0)")
@@ -45,8 +46,13 @@ def _xyz(text: str) -> np.ndarray:
     return v
 
 
+def _signed(v) -> str:
+    return "-" if v is None else f"{v:+.3f}"
+
+
 def cmd_efield(args: argparse.Namespace) -> int:
-    t = _xyz(args.target)
+    which = check_one(args)
+    t = _xyz(args.target) if which == "target" else None
     if not args.optimise and (args.search_radius_mm or args.objective != "magnitude"):
         raise CliError("--objective and --search-radius-mm apply to --optimise; add --optimise")
     if args.angle_deg is not None and not np.isfinite(args.angle_deg):
@@ -56,11 +62,14 @@ def cmd_efield(args: argparse.Namespace) -> int:
     if not (0 <= args.search_radius_mm <= 30):
         raise CliError(f"--search-radius-mm {args.search_radius_mm}: give 0-30 mm")
     from stimnav.planning.dose.coil_models import get_coil
-    from stimnav.planning.dose.sphere import mso_percent, normal_component
-    from stimnav.planning.dose.efield import cortex_normal_at, depth_focality, plan_efield
+    from stimnav.planning.dose.sphere import mso_percent
+    from stimnav.planning.dose.efield import depth_focality, plan_efield
     from stimnav.planning.subject.model import load_subject
 
     subject = load_subject(args.subject)
+    site = named_site(args, subject)
+    if site is not None:  # the cortex point the named site reaches, as `stimnav targets` reports it
+        t = np.asarray(site.target().point_mm, float)
     coil = get_coil(args.coil)
     res = plan_efield(subject, t, coil, angle_deg=args.angle_deg if args.angle_deg is not None else 0.0,
                       optimise=args.optimise, objective=args.objective, n_angles=args.angles,
@@ -72,6 +81,7 @@ def cmd_efield(args: argparse.Namespace) -> int:
         "subject": subject.name,
         "coil": coil.name,
         "target_mm": t.tolist(),
+        **({"named_target": site.to_json()} if site is not None else {}),
         "image_from_coil": res.image_from_coil.tolist(),
         "angle_deg": res.angle_deg,
         "contact_mm": np.asarray(res.contact_mm).tolist(),
@@ -80,7 +90,8 @@ def cmd_efield(args: argparse.Namespace) -> int:
         "dipoles": np.c_[res.dipoles_mm, res.moments].tolist(),
         "e_at_target": e.tolist(),
         "e_at_target_v_m": mag,
-        "e_normal_at_target_v_m": float(normal_component(e[None], cortex_normal_at(subject, t)[None])[0]),
+        # along the inward cortex normal: the component `--objective normal` maximises
+        "e_normal_at_target_v_m": res.e_normal_inward,
         "didt_a_per_us": 1.0,
         "d_half_cm": df.d_half_cm,
         "s_half_cm2": df.s_half_cm2,
@@ -99,7 +110,7 @@ def cmd_efield(args: argparse.Namespace) -> int:
         print_json(out)
         return 0
     print(f"{coil.name} over {np.round(t, 1).tolist()} mm on {subject.name}: "
-          f"|E| = {mag:.3f} V/m per A/us (normal {out['e_normal_at_target_v_m']:+.3f}), handle angle {res.angle_deg:.1f} deg")
+          f"|E| = {mag:.3f} V/m per A/us (inward normal {_signed(out['e_normal_at_target_v_m'])}), handle angle {res.angle_deg:.1f} deg")
     print(f"sphere: centre {np.round(res.sphere.centre_mm, 1).tolist()} mm, radius {res.sphere.radius_mm:.1f} mm; "
           f"d1/2 {df.d_half_cm:.2f} cm, S1/2 {df.s_half_cm2:.1f} cm2 (Deng 2013 sphere)")
     if args.optimise and out["sweep"]["flat"]:

@@ -11,12 +11,15 @@ from stimnav.app.cli.arg_types import finite_float, positive_int
 import sys
 
 from stimnav.app.cli import CliError, print_json
+from stimnav.app.cli.named_target import add_target_options, check_one, named_site
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("plan", help="plan coil/transducer poses for targets (grids, paths)")
     p.add_argument("--subject", required=True, help="built-in subject name (e.g. colin27) or subject folder")
-    p.add_argument("--targets", required=True, help="CSV: name,x,y,z[,entry_x,entry_y,entry_z][,angle_deg] (image mm)")
+    add_target_options(p, title="targets (one of)")
+    p.add_argument("--targets", help="CSV: name,x,y,z[,entry_x,entry_y,entry_z][,angle_deg] (image mm); "
+                   "or one named target: --position, --mni or --preset")
     p.add_argument("--tool", required=True, choices=["coil", "transducer"])
     p.add_argument("--coil-radius-mm", type=finite_float, default=None, help="scalp patch radius under the coil (default 35)")
     p.add_argument("--gap-mm", type=finite_float, default=0.0, help="coil-to-scalp gap: hair, spacer (default 0)")
@@ -44,6 +47,7 @@ def add_parser(sub) -> None:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
+    check_one(args, others=("targets",))
     if (args.skull_entry or args.skull_map) and args.tool != "transducer":
         raise CliError("--skull-entry and --skull-map apply to --tool transducer")
     if args.grid and args.spacing_mm is None:
@@ -65,7 +69,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from stimnav.planning.placement.transducer import TransducerGeometry
 
     subject = load_subject(args.subject)
-    targets = read_targets_csv(args.targets, tool=args.tool)
+    site = named_site(args, subject)
+    # a named site is its cortex point with the scalp point above it as the entry, as
+    # `stimnav targets --out` writes it for --targets
+    targets = [site.target(tool=args.tool)] if site is not None else read_targets_csv(args.targets, tool=args.tool)
     coil = CoilGeometry(radius_mm=args.coil_radius_mm or DEFAULT_COIL_RADIUS_MM, gap_mm=args.gap_mm)
     tx = TransducerGeometry() if args.focal_distance_mm is None else TransducerGeometry(focal_distance_mm=args.focal_distance_mm)
     grid = None

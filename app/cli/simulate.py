@@ -21,6 +21,7 @@ import math
 from pathlib import Path
 
 from stimnav.app.cli import CliError, print_json
+from stimnav.app.cli.named_target import add_target_options, check_one, given, named_site
 
 EXPERIMENTS = ("kim2016-fig9", "zorn2012-table1", "zorn2012-repeatability", "zorn2012-compensation",
                "zorn2012-force", "fault-injection")
@@ -80,6 +81,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--record", type=Path, help="session record (JSON lines) to write; must not exist "
                    "(tms-motor: a new or empty folder for the record, the samples table and the exports)")
     p.add_argument("--subject", default=None, help="tms-motor: built-in subject name or subject folder (default colin27)")
+    add_target_options(p, title="tms-motor: where the hotspot search starts (default the M1 hand knob, --preset m1-hand)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=_simulate)
 
@@ -199,12 +201,14 @@ def _tms_motor(args: argparse.Namespace, robot) -> int:
         raise CliError(f"subject {subject.name} has no cortex mesh: tms-motor needs one (stimnav subject build)")
     if args.record is not None and args.record.exists() and (not args.record.is_dir() or any(args.record.iterdir())):
         raise CliError(f"--record {args.record} exists and is not an empty folder: give a new folder")
-    out = tms_motor.run(robot=robot, seed=args.seed, record_dir=args.record, site=tms_motor.MotorSite(subject))
+    start = named_site(args, subject)
+    out = tms_motor.run(robot=robot, seed=args.seed, record_dir=args.record, site=tms_motor.MotorSite(subject, start=start))
     if args.json:
         print_json(out)
     else:
         h, r, m = out["hotspot"], out["rmt"], out["map"]
-        print(f"hotspot: error {h['error_mm']:.1f} mm after {h['pulses']} pulses (coil angle {h['angle_deg']:+.0f} deg)")
+        print(f"hotspot: error {h['error_mm']:.1f} mm after {h['pulses']} pulses (coil angle {h['angle_deg']:+.0f} deg), "
+              f"search from {h['search_start']['name']}")
         print(f"RMT: ML-PEST {r['pest']['estimate_pct']:.1f} % MSO ({r['pest']['pulses']} pulses), "
               f"5-of-10 {r['relative_frequency']['estimate_pct']:.0f} % ({r['relative_frequency']['pulses']} pulses), "
               f"model {r['true_pct']:.1f} %")
@@ -307,6 +311,10 @@ def _simulate(args: argparse.Namespace) -> int:
         raise CliError("--predict and --head-peak-mm-s apply to following a head: give --head-motion still, free, "
                        "fast, sneeze or file:PATH")
     tracker_cfg, control_hz = _timing(args, robot, follow)
+    if exp != "tms-motor" and (given(args) or args.anterior_cm is not None):
+        raise CliError(f"{' '.join(given(args)) or '--anterior-cm'} sets where the tms-motor hotspot search starts: "
+                       "give --experiment tms-motor, or plan the target first (stimnav plan ... --out P; simulate --plan P)")
+    check_one(args, required=False)
     if exp == "tms-motor":
         return _tms_motor(args, robot)
     if args.subject is not None:

@@ -117,8 +117,8 @@ def sweep_orientation(
     if objective == "magnitude":
         score = np.linalg.norm(e, axis=1)
     else:
-        en = normal_component(e, np.broadcast_to(target_normal, e.shape))
-        score = -en if objective == "normal" else np.abs(en)
+        en = inward_normal_component(e, np.broadcast_to(target_normal, e.shape))
+        score = en if objective == "normal" else np.abs(en)
     out = -poses[:, :3, 2]
     ang = np.degrees(angle_of(out, poses[:, :3, 0]))
     return OrientationSweep(ang, poses, e, score, int(np.argmax(score)))
@@ -141,6 +141,13 @@ def cortex_normal_at(subject, point_mm: np.ndarray) -> np.ndarray:
     return n / np.linalg.norm(n)
 
 
+def inward_normal_component(e: np.ndarray, outward_normals: np.ndarray) -> np.ndarray:
+    """E along the inward cortex normal, V/m (N,): the quantity the `normal` objective maximises
+    and the one reported as the normal field. `cortex_normal_at` gives the outward normal (the
+    mesh's), so the sign is turned here, once, for both."""
+    return -normal_component(e, outward_normals)
+
+
 @dataclass
 class EfieldPlan:
     image_from_coil: np.ndarray
@@ -152,6 +159,9 @@ class EfieldPlan:
     angle_deg: float
     sweep: OrientationSweep | None
     contact_mm: np.ndarray
+    # E along the inward cortex normal at the target (inward_normal_component), V/m per A/us;
+    # None without a cortex surface
+    e_normal_inward: float | None = None
 
 
 def plan_efield(
@@ -184,7 +194,8 @@ def plan_efield(
         sph = subject_sphere(subject, T)
         d, m = coil_dipoles(coil, T)
         e = efield_at(t[None], T, coil, 1.0, sph, exact=True)[0]
-        return EfieldPlan(T, sph, d, m, e, None, float(base.residuals["angle_deg"][0]), None, base.contact_mm[0])
+        return EfieldPlan(T, sph, d, m, e, None, float(base.residuals["angle_deg"][0]), None, base.contact_mm[0],
+                          _inward(subject, t, e, normal))
     # candidate axis points: the target and a hexagonal grid around it, in the plane
     # tangent to the scalp over the target, at the target's depth
     cands = [t]
@@ -211,12 +222,21 @@ def plan_efield(
     T = sw.poses[sw.best]
     d, m = coil_dipoles(coil, T)
     e = efield_at(t[None], T, coil, 1.0, sph, exact=True)[0]
-    return EfieldPlan(T, sph, d, m, e, sw.best_angle_deg, sw.best_angle_deg, sw, contact)
+    return EfieldPlan(T, sph, d, m, e, sw.best_angle_deg, sw.best_angle_deg, sw, contact, _inward(subject, t, e, normal))
+
+
+def _inward(subject, t: np.ndarray, e: np.ndarray, normal: np.ndarray | None) -> float | None:
+    if normal is None:
+        if not subject.has_mesh("cortex"):
+            return None
+        normal = cortex_normal_at(subject, t)
+    return float(inward_normal_component(e[None], normal[None])[0])
 
 
 __all__ = [
     "EfieldPlan",
     "cortex_normal_at",
+    "inward_normal_component",
     "plan_efield",
     "subject_sphere",
     "DENG_BRAIN_RADIUS_MM",

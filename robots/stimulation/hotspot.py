@@ -74,7 +74,8 @@ def search(measure: Callable[[float, float, float], float], raise_intensity: Cal
            intensity_pct: float, *, grid: int = 5, spacing_mm: float = 7.5, pulses_per_site: int = 2,
            coarse_pulses: int | None = None,
            refinements: int = 2, angles_deg=(-45.0, -22.5, 0.0, 22.5, 45.0), pulses_per_angle: int = 3,
-           responsive_uv: float = 100.0, boost: Callable[[], float | None] | None = None) -> HotspotResult:
+           responsive_uv: float = 100.0, boost: Callable[[], float | None] | None = None,
+           centre_uv: tuple[float, float] = (0.0, 0.0)) -> HotspotResult:
     sites: list[dict] = []
     pulses = 0
     level = 0
@@ -88,10 +89,11 @@ def search(measure: Callable[[float, float, float], float], raise_intensity: Cal
 
     half = (grid - 1) / 2.0
     offs = (np.arange(grid) - half) * spacing_mm
+    centre = np.asarray(centre_uv, float)  # the grid, and the peak's bounds, around the start site
     while True:
         start = len(sites)
-        for u in offs:
-            for v in offs:
+        for u in centre[0] + offs:
+            for v in centre[1] + offs:
                 visit(u, v, 0.0, coarse_pulses or pulses_per_site, "coarse")
         best = max(np.mean(s["amplitudes_uv"]) for s in sites[start:])
         if best >= responsive_uv:
@@ -119,14 +121,14 @@ def search(measure: Callable[[float, float, float], float], raise_intensity: Cal
     radius = 2.0 * spacing_mm  # the fit's neighbourhood stays wide: a small patch is all noise
     for _ in range(refinements):
         q = _quadratic_peak(uv, y, lv, peak, radius)
-        peak = np.clip(q, -lim, lim) if q is not None else _centroid(uv, y, lv, peak)
+        peak = np.clip(q, centre - lim, centre + lim) if q is not None else _centroid(uv, y, lv, peak)
         step /= 2.0
         for du in (-step, 0.0, step):
             for dv in (-step, 0.0, step):
                 visit(peak[0] + du, peak[1] + dv, 0.0, pulses_per_site, "refine")
         uv, y, lv = data()
     q = _quadratic_peak(uv, y, lv, peak, radius)
-    peak = np.clip(q, -lim, lim) if q is not None else _centroid(uv, y, lv, peak)
+    peak = np.clip(q, centre - lim, centre + lim) if q is not None else _centroid(uv, y, lv, peak)
 
     ang = np.asarray(angles_deg, float)
     means = []
