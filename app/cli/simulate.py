@@ -110,9 +110,13 @@ def zorn_targets(n: int, robot=None):
     return poses, skins
 
 
-def _plan_poses(path: Path):
+def _plan_poses(path: Path, robot):
+    """The plan's poses and skin contacts, with `robot` mounted for the plan's subject as the
+    app mounts it (planning.placement.mounting.mount_for_plan: the subject named in the plan,
+    the inputs its rule needs from the plan); its Mount."""
     import numpy as np
 
+    from stimnav.planning.placement.mounting import mount_for_plan
     from stimnav.planning.plan.schema import load_plan
 
     plan = load_plan(path)
@@ -120,7 +124,13 @@ def _plan_poses(path: Path):
     contacts = [(np.array(p.contact_mm, float), -np.array(p.image_from_tool, float)[:3, 2]) for p in plan.poses]
     if not poses:
         raise CliError(f"plan {path} has no poses: plan some targets first (stimnav plan)")
-    return poses, contacts
+    try:
+        mount = mount_for_plan(robot, plan)
+    except ValueError as e:
+        raise CliError(f"plan {path}: {e}") from None
+    # the simulated room reads the base in the image frame from head_from_robot (robots.experiments.papers.Scene)
+    robot.head_from_robot = mount.image_from_robot
+    return poses, contacts, mount
 
 
 def _print_table(out: dict) -> None:
@@ -330,7 +340,8 @@ def _simulate(args: argparse.Namespace) -> int:
                                                   "head_motion": args.head_motion})
     try:
         if args.plan is not None:
-            poses, contacts = _plan_poses(args.plan)
+            poses, contacts, mount = _plan_poses(args.plan, robot)
+            placed = {"mount": {"rule": mount.rule, "image_from_robot": mount.image_from_robot}}
             strategy = args.strategy or ("open-loop" if robot.closed_loop_unavailable else "closed-loop")
             if strategy == "corrected":
                 raise CliError("--strategy corrected needs identified corrections: run zorn2012-table1, or use "
@@ -340,14 +351,14 @@ def _simulate(args: argparse.Namespace) -> int:
             poses = robot.aim_at_plan(poses, contacts)
             robot.prepare_for([np.linalg.inv(robot.head_from_robot) @ T for T in poses])
             if follow:
-                out = _follow(args, robot, poses, strategy, tracker_cfg, control_hz, record)
+                out = {**_follow(args, robot, poses, strategy, tracker_cfg, control_hz, record), **placed}
             else:
                 skins = [PlaneSkin(c, n) for c, n in contacts] if robot.force_axis is not None else None
                 scene = X.Scene(robot, poses, skins, seed=args.seed, head_motion=args.head_motion or "none",
                                 record=record, tracker=tracker_cfg, control_period_s=1.0 / control_hz)
                 rows, room = X.run_targets(scene, strategy)
                 out = {"experiment": None, "plan": str(args.plan), "robot": robot.name, "seed": args.seed,
-                       "targets": rows, "summary": {strategy: X.summarise(rows, X.event_dicts(room))}}
+                       "targets": rows, "summary": {strategy: X.summarise(rows, X.event_dicts(room))}, **placed}
         elif exp == "kim2016-manual-vs-robot":  # robots/experiments/manual_vs_robot.py
             from stimnav.robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
             out = kim2016_manual_vs_robot(robot, repetitions=args.repetitions or 5, seed=args.seed)

@@ -76,7 +76,26 @@ def describe(subject) -> dict:
     out["mni_from_image"] = subject.mni_from_image.tolist()
     out["mni_warp"] = subject.manifest.mni_warp is not None
     out["source"] = subject.manifest.source or {"format": "built-in"}
+    out["head_measurements"] = head_measurements(subject)
     return out
+
+
+def head_measurements(subject) -> dict:
+    """The Beam 2009 tape measurements on the skin (planning.targets.named.beam_measurements):
+    nasion-inion and tragus-tragus over the vertex (NI, TT) and the head circumference (HC),
+    mm; without the landmarks they need, None with the reason."""
+    from stimnav.planning.targets.named import NamedTargetError, beam_measurements
+
+    need = [k for k in ("nasion", "inion", "lpa", "rpa") if k not in subject.landmarks]
+    if need or not subject.has_mesh("skin"):
+        why = f"no {', '.join(need)} landmark" if need else "no skin surface"
+        return {"nasion_inion_mm": None, "tragus_tragus_mm": None, "circumference_mm": None, "note": why}
+    try:
+        m = beam_measurements(subject)
+    except NamedTargetError as e:
+        return {"nasion_inion_mm": None, "tragus_tragus_mm": None, "circumference_mm": None, "note": str(e)}
+    return {"nasion_inion_mm": m.nasion_inion_mm, "tragus_tragus_mm": m.tragus_tragus_mm,
+            "circumference_mm": m.circumference_mm, "note": "Beam et al. 2009 tape measurements on the skin"}
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -102,6 +121,12 @@ def cmd_info(args: argparse.Namespace) -> int:
         print(f"  {k:<10} {p[0]:8.2f} {p[1]:8.2f} {p[2]:8.2f}")
     if not d["landmarks"]:
         print("  none (give --landmarks to `stimnav subject build`)")
+    h = d["head_measurements"]
+    if h["nasion_inion_mm"] is None:
+        print(f"head measurements: none ({h['note']})")
+    else:
+        print(f"head measurements (over the scalp): NI {h['nasion_inion_mm']:.0f} mm, TT {h['tragus_tragus_mm']:.0f} mm, "
+              f"HC {h['circumference_mm']:.0f} mm")
     return 0
 
 

@@ -72,7 +72,10 @@ def cmd_targets(args: argparse.Namespace) -> int:
 
 
 def _json(subject, args, targets) -> dict:
+    from stimnav.planning.targets.named import in_mni
+
     out = {"subject": subject.name}
+    mni = in_mni(subject, targets)  # every point also in MNI152 mm, through the subject's warp
     if args.eeg:
         e = subject.derived["eeg"]  # computed by the 10-10 targets above
         out.update(
@@ -81,15 +84,16 @@ def _json(subject, args, targets) -> dict:
             cortex={t.name: None if t.cortex_mm is None else t.cortex_mm.tolist() for t in targets},
             depth_mm={t.name: t.depth_mm for t in targets},
             axis_depth_mm={t.name: t.axis_depth_mm for t in targets},
+            mni={t.name: m for t, m in zip(targets, mni)},
             landmarks={k: v.tolist() for k, v in e.landmarks.items()},
             cz_iterations=e.cz_iterations,
             cz_mismatch_mm=e.cz_mismatch_mm,
         )
         return out
     if len(targets) == 1:
-        out.update(targets[0].to_json())
+        out.update(targets[0].to_json(), mni=mni[0])
     else:
-        out["targets"] = [t.to_json() for t in targets]
+        out["targets"] = [{**t.to_json(), "mni": m} for t, m in zip(targets, mni)]
     return out
 
 

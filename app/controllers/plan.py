@@ -45,7 +45,16 @@ class PlanController:
         # Reach depends on where the head is relative to the robot: known once registered.
         reg = self.live.registration.image_from_head()
         if reg is not None:
-            plan = add_reachability(plan, self.app.robot.model, reg)
+            # the robot is mounted for the plan it is to reach (mount_for_plan follows the
+            # session's plan): hand it the new poses before asking
+            with self.live.session.lock:
+                before, self.live.session.state.plan = self.live.session.state.plan, plan
+            try:
+                plan = add_reachability(plan, self.app.robot.model, reg)
+            except BaseException:
+                with self.live.session.lock:
+                    self.live.session.state.plan = before
+                raise
         self._set(plan, "plan_built")
         self.changed()
         return plan

@@ -36,7 +36,7 @@ from stimnav.assets import SUBJECTS_DIR
 from stimnav.planning.files.bounded_zip import extract_flat
 from stimnav.planning.subject.build_folder import die_with_parent, new_build_folder, sweep_dead_builds
 from stimnav.planning.subject.dicom import list_series
-from stimnav.planning.placement.mounting import mount_for
+from stimnav.planning.placement.mounting import mount_for, mount_for_plan, mount_inputs
 from stimnav.robots.models.registry import ROBOTS
 from stimnav.planning.plan.planner import build_plan
 from stimnav.planning.subject.model import MANIFEST, SubjectError, builtin_subjects, load_subject, read_manifest
@@ -515,26 +515,46 @@ class SubjectController:
 
     # --- the robot on this head ---------------------------------------------------------------
     def image_from_robot(self, robot_name: str) -> np.ndarray:
-        """Where `robot_name`'s base stands on the live subject (planning.placement.mounting)."""
+        """Where `robot_name`'s base stands on the live subject (planning.placement.mounting):
+        with a plan for the session's targets, from the plan, through the code a headless run
+        uses (`mount_for_plan`, `stimnav simulate --plan`); before one, from the session's
+        targets (their coil poses, the selected target's entry)."""
 
         key = self.mount_key(robot_name)
         if self.mount is None or key != self._mount_key:
-            kw = {}
             st = self.app.session.state
-            needs = ROBOTS[robot_name].mount_needs
-            if "coil_poses" in needs and st.targets:
-                poses = self._coil_poses()
-                if poses is not None:
-                    kw["image_from_tool"] = poses
-            if "entry_mm" in needs and st.selected:
-                t = self.app.session.target(st.selected)
-                if t.entry_mm is not None:
-                    kw["entry_mm"] = t.entry_mm
-            self.mount = mount_for(robot_name, self.app.subject, **kw)
+            plan = self._current_plan()
+            if plan is not None:
+                self.mount = mount_for_plan(robot_name, plan, self.app.subject, target=st.selected)
+            else:
+                self.mount = mount_for(robot_name, self.app.subject, **self._target_inputs(robot_name))
             self._mount_key = key
             self.app.session.record("robot_mounted", robot=robot_name, rule=self.mount.rule, image_from_robot=self.mount.image_from_robot,
-                                    j4_mm=self.mount.j4_mm or None)
+                                    j4_mm=self.mount.j4_mm or None, from_plan=plan is not None)
         return self.mount.image_from_robot
+
+    def _current_plan(self):
+        """The session's plan when it is the plan of the session's targets (not one left over
+        from targets since moved, added or deleted), else None."""
+        st = self.app.session.state
+        plan = st.plan
+        if plan is None or not plan.poses or plan.subject.name != self.app.subject.name:
+            return None
+        same = lambda a, b: a.name == b.name and np.allclose(a.point_mm, b.point_mm) and a.angle_deg == b.angle_deg  # noqa: E731
+        if len(plan.targets) != len(st.targets) or not all(same(a, b) for a, b in zip(plan.targets, st.targets)):
+            return None
+        return plan
+
+    def _target_inputs(self, robot_name: str) -> dict:
+        """The rule's inputs from the session's targets, before a plan: each target's coil pose
+        as `stimnav plan` places it, the selected target's entry."""
+        st = self.app.session.state
+        needs = ROBOTS[robot_name].mount_needs
+        poses = self._coil_poses() if "coil_poses" in needs and st.targets else None
+        entry = None
+        if "entry_mm" in needs and st.selected:
+            entry = self.app.session.target(st.selected).entry_mm
+        return mount_inputs(robot_name, image_from_tool=poses, entry_mm=entry)
 
     def mount_key(self, robot_name: str):
         st = self.app.session.state
@@ -545,6 +565,9 @@ class SubjectController:
         if "entry_mm" in needs and st.selected:
             t = next((t for t in st.targets if t.name == st.selected), None)
             key.append(None if t is None or t.entry_mm is None else tuple(t.entry_mm))
+        plan = self._current_plan() if needs else None
+        if plan is not None:  # the mount follows the plan's poses (a grid's too)
+            key += [tuple(np.round(np.asarray(p.image_from_tool, float), 6).ravel()) for p in plan.poses]
         return tuple(key)
 
     def _coil_poses(self):

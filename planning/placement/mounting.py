@@ -193,3 +193,53 @@ def mount_for(robot, subject, *, image_from_tool=None, entry_mm=None, builtin=No
     m = rule(subject, builtin=builtin, **args, **kw)
     m.robot = cls.name
     return m
+
+
+# --- a plan's inputs: the one path for the app and every headless run ------------------------
+def mount_inputs(robot, *, image_from_tool=None, entry_mm=None) -> dict:
+    """The keyword inputs of `mount_for` that `robot`'s rule needs (`Robot.mount_needs`), of
+    those given: what the app's session and a plan file both hand over."""
+    needs = _robot_class(robot).mount_needs
+    kw = {}
+    if "coil_poses" in needs and image_from_tool is not None and len(image_from_tool):
+        kw["image_from_tool"] = np.reshape(np.asarray(image_from_tool, float), (-1, 4, 4))
+    if "entry_mm" in needs and entry_mm is not None:
+        kw["entry_mm"] = np.asarray(entry_mm, float)
+    return kw
+
+
+def plan_inputs(robot, plan, target: str | None = None) -> dict:
+    """What `robot`'s rule needs, from a plan (planning.plan.schema.Plan): "coil_poses" = every
+    coil pose of the plan (targets, grid, path); "entry_mm" = the entry of `target` (a name;
+    default the plan's first target), or, for a target planned without one, the skin contact
+    of its pose (where the tool meets the head)."""
+    poses = [p.image_from_tool for p in plan.poses] if plan.tool.type == "coil" else None
+    entry = None
+    chosen = next((t for t in plan.targets if t.name == target), None) if target else None
+    chosen = chosen or (plan.targets[0] if plan.targets else None)
+    if chosen is not None:
+        entry = chosen.entry_mm
+        if entry is None:
+            entry = next((p.contact_mm for p in plan.poses if p.target == chosen.name), None)
+    return mount_inputs(robot, image_from_tool=poses, entry_mm=entry)
+
+
+def plan_subject(plan):
+    """The subject a plan was made for: its folder when the plan names one, else the built-in
+    subject of that name (planning.plan.schema.SubjectRef)."""
+    from stimnav.planning.subject.model import load_subject
+
+    ref = plan.subject
+    try:
+        return load_subject(ref.folder or ref.name)
+    except (FileNotFoundError, ValueError) as e:
+        where = f"folder {ref.folder}" if ref.folder else f"built-in subject {ref.name!r}"
+        raise ValueError(f"the plan's subject ({where}) cannot be loaded: {e}") from None
+
+
+def mount_for_plan(robot, plan, subject=None, *, target: str | None = None, builtin=None) -> Mount:
+    """The base pose of `robot` for a plan, on the plan's subject (read from the plan unless
+    given): `mount_for` with the inputs the robot's rule takes from the plan (`plan_inputs`).
+    The app (app.controllers.subjects) and `stimnav simulate --plan` both place robots so."""
+    subject = subject if subject is not None else plan_subject(plan)
+    return mount_for(robot, subject, builtin=builtin, **plan_inputs(robot, plan, target))

@@ -93,6 +93,22 @@ class NamedSite:
         return Target(name=self.name, point_mm=self.cortex_mm, entry_mm=self.entry_mm, surface="skin", **kw)
 
 
+def in_mni(subject, sites: list[NamedSite]) -> list[dict]:
+    """Each site's points in MNI152 mm (`Subject.image_to_mni`: through the subject's warp where
+    it has one): {"entry_mm": scalp point, "cortex_mm": cortex point or None}, one batch."""
+    if not sites:
+        return []
+    pts = [s.entry_mm for s in sites] + [s.cortex_mm for s in sites if s.cortex_mm is not None]
+    m = np.asarray(subject.image_to_mni(np.asarray(pts, float)), float).reshape(-1, 3)
+    out, k = [], len(sites)
+    for s in sites:
+        cortex = None
+        if s.cortex_mm is not None:
+            cortex, k = m[k].tolist(), k + 1
+        out.append({"entry_mm": m[len(out)].tolist(), "cortex_mm": cortex})
+    return out
+
+
 def _cortex(subject):
     return subject.cortex if subject.has_mesh("cortex") else None
 
@@ -210,7 +226,7 @@ def mni_target(subject, xyz_mni, name: str = "mni") -> NamedSite:
     else:
         q, _, _ = cortex.nearest.on_surface(p[None])
         target = np.asarray(q[0], float)
-    return _target_below(subject, name, target, "mni", image_mm=p, mni=m.tolist())
+    return _target_below(subject, name, target, "mni", image_mm=p, mni_given_mm=m.tolist())
 
 
 def _target_below(subject, name: str, target: np.ndarray, source: str, **extra) -> NamedSite:
@@ -366,6 +382,7 @@ __all__ = [
     "beam_measurements",
     "eeg_target",
     "eeg_targets",
+    "in_mni",
     "m1_hand",
     "mni_target",
     "parse_mni",
