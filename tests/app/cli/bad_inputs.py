@@ -81,6 +81,8 @@ def make_inputs(d: Path) -> dict[str, Path]:
     plan_with("plan_scaled.json", lambda p: p["poses"][0]["image_from_tool"][0].__setitem__(0, 2.0))
     plan_with("plan_extra.json", lambda p: p.__setitem__("surprise", 1))
     plan_with("plan_version.json", lambda p: p.__setitem__("version", 99))
+    # a plan whose subject folder has gone (moved, deleted): simulate reads the subject from the plan
+    plan_with("plan_subject_gone.json", lambda p: p["subject"].update(name="gone", folder=str(d / "no-such-subject")))
     put("plan_nan.json", (d / "plan.json").read_text().replace('"angle_deg": 0.0', '"angle_deg": NaN', 1))
     put("plan_trunc.json", (d / "plan.json").read_bytes()[:300])
     put("plan_binary.json", bytes(range(256)) * 8)

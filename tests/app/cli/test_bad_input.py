@@ -94,6 +94,13 @@ CASES = [
     ("plan-grid-word", "plan --subject colin27 --targets {I}/targets.csv --tool coil --grid big", "--grid", S),
     ("plan-robot", "plan --subject colin27 --targets {I}/targets.csv --tool coil --robot nope", "nope", S),
     ("plan-out-folder", "plan --subject colin27 --targets {I}/targets.csv --tool coil --out {I}/afolder", "afolder", S),
+    # plan with a named target (issue 29): one target option, a known name, a point in the head
+    ("plan-two-targets", "plan --subject colin27 --targets {I}/targets.csv --preset m1-hand --tool coil --out {O}/p.json", "--targets"),
+    ("plan-no-target", "plan --subject colin27 --tool coil --out {O}/p.json", "--position"),
+    ("plan-anterior-alone", "plan --subject colin27 --targets {I}/targets.csv --anterior-cm 5 --tool coil", "--anterior-cm"),
+    ("plan-position-unknown", "plan --subject colin27 --position XYZ9 --tool coil --out {O}/p.json", "XYZ9", S),
+    ("plan-preset-unknown", "plan --subject colin27 --preset nope --tool coil --out {O}/p.json", "nope", S),
+    ("plan-mni-outside", "plan --subject colin27 --mni=0,0,300 --tool coil --out {O}/p.json", "outside the head", S),
     # efield
     ("efield-coil", "efield --subject colin27 --target m1-hand --coil square", "--coil"),
     ("efield-angles-zero", "efield --subject colin27 --target m1-hand --coil fig8-70 --optimise --angles 0", "--angles"),
@@ -103,6 +110,16 @@ CASES = [
     ("efield-angle-and-optimise", "efield --subject colin27 --target m1-hand --coil fig8-70 --angle-deg 0 --optimise", "--optimise"),
     ("efield-target", "efield --subject colin27 --target nowhere --coil fig8-70", "--target"),
     ("efield-subject", "efield --subject nobody --target=-37,-21,58 --coil fig8-70", "nobody", S),
+    # efield with a named target (issue 29)
+    ("efield-two-targets", "efield --subject colin27 --position C3 --target=-37,-21,58 --coil fig8-70", "--position"),
+    ("efield-no-target", "efield --subject colin27 --coil fig8-70", "--target"),
+    ("efield-anterior-with-target", "efield --subject colin27 --target=-37,-21,58 --anterior-cm 5 --coil fig8-70", "--anterior-cm"),
+    ("efield-anterior-nan", "efield --subject colin27 --position C3 --anterior-cm nan --coil fig8-70", "--anterior-cm"),
+    ("efield-position-unknown", "efield --subject colin27 --position XYZ9 --coil fig8-70", "XYZ9", S),
+    ("efield-preset-unknown", "efield --subject colin27 --preset nope --coil fig8-70", "nope", S),
+    ("efield-mni-outside", "efield --subject colin27 --mni=0,0,300 --coil fig8-70", "outside the head", S),
+    ("efield-mni-two-points", "efield --subject colin27 --mni=1,2,3;4,5,6 --coil fig8-70", "one MNI point", S),
+    ("efield-mni-word", "efield --subject colin27 --mni=a,b,c --coil fig8-70", "MNI", S),
     # export
     ("export-missing", "export {I}/nothing.json --format csv --out {O}/p.csv", "nothing.json"),
     ("export-1e308", "export {I}/plan_1e308.json --format csv --out {O}/p.csv", "image_from_tool"),
@@ -186,6 +203,12 @@ CASES = [
     ("simulate-subject", "simulate --experiment kim2016-fig9 --subject colin27 --record {O}/rec", "--subject", S),
     ("simulate-robot", "simulate --experiment kim2016-fig9 --robot nope", "nope", S),
     ("simulate-record-is-file", "simulate --experiment tms-motor --record {I}/notes.txt", "notes.txt", S),
+    # the hotspot search start of tms-motor (issue 29); a plan's subject read from the plan
+    ("simulate-position-not-tms", "simulate --experiment zorn2012-force --position C3 --record {O}/rec", "tms-motor"),
+    ("simulate-two-targets", "simulate --experiment tms-motor --position C3 --preset m1-hand --record {O}/rec", "--position"),
+    ("simulate-position-unknown", "simulate --experiment tms-motor --position XYZ9 --record {O}/rec", "XYZ9", S),
+    ("simulate-preset-unknown", "simulate --experiment tms-motor --preset nope --record {O}/rec", "nope", S),
+    ("simulate-plan-subject-gone", "simulate --plan {I}/plan_subject_gone.json --record {O}/rec.jsonl", "cannot be loaded", S),
     # serve
     ("serve-port-high", "serve --port 70000 --session {O}/s", "--port", S),
     ("serve-port-word", "serve --port http --session {O}/s", "--port", S),

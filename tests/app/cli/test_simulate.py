@@ -137,3 +137,44 @@ def test_robot_defaults_to_the_experiments_or_the_plans(tmp_path):
     r = run_cli("simulate", "--plan", plan, "--json")
     assert r.returncode == 0, r.stderr
     assert r.json()["robot"] == "kim2016"
+
+
+# --- a plan runs on its own subject's mount, as the app mounts it (issue 29) --------------------
+def _json(*args):
+    r = run_cli(*map(str, args), "--json")
+    assert r.returncode == 0, r.stderr
+    return r.json()
+
+
+@pytest.mark.slow
+def test_a_plan_runs_on_its_subjects_mount(tmp_path):
+    """fsaverage's plan: the robot stands where mount_for_plan puts it for that subject (read
+    from the plan file), not on Colin 27's default base."""
+    from stimnav.planning.placement.mounting import mount_for_plan
+    from stimnav.planning.plan.schema import load_plan
+    from stimnav.robots.models.registry import get_robot
+
+    plan = tmp_path / "plan.json"
+    _json("plan", "--subject", "fsaverage", "--position", "C3", "--tool", "coil", "--out", plan)
+    d = _json("simulate", "--plan", plan, "--robot", "zorn2012")
+    want = mount_for_plan("zorn2012", load_plan(plan)).image_from_robot
+    assert np.allclose(d["mount"]["image_from_robot"], want, atol=1e-9)
+    assert np.linalg.norm(want[:3, 3] - get_robot("zorn2012").head_from_robot[:3, 3]) > 10.0
+    assert [t["ok"] for t in d["targets"]] == [True]
+
+
+@pytest.mark.slow
+def test_plans_on_a_real_head_reach_the_target_headless(real_head_builds, tmp_path):
+    """The hand knob planned on a real head (IXI012, built as a user builds it) and run headless
+    over several seeds, for the coil robot and the worn transducer robot: every run reaches it.
+    On Colin 27's default mount (before issue 29) zorn2012 ended "no contact (force loop slow)"
+    in 5 of 20 seeds here and kim2016 could not reach the pose in any
+    (benchmarks/bench_real_head_plans.py)."""
+    _, subject = real_head_builds("IXI012-HH-1211")
+    for robot, tool, rule in (("zorn2012", "coil", "arm centre"), ("kim2016", "transducer", "least-spread")):
+        plan = tmp_path / f"{robot}.json"
+        _json("plan", "--subject", subject.folder, "--preset", "m1-hand", "--tool", tool, "--out", plan)
+        for seed in range(4):
+            d = _json("simulate", "--plan", plan, "--robot", robot, "--seed", seed)
+            assert rule in d["mount"]["rule"], d["mount"]
+            assert all(t["ok"] for t in d["targets"]), (robot, seed, d["targets"])

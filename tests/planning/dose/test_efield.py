@@ -232,6 +232,13 @@ def test_orientation_sweep_finds_a_constructed_normal():
     assert np.degrees(np.arccos(np.clip(got @ want[:3, 0], -1, 1))) < 5.1
     # rotating by 180 deg flips the field
     assert np.allclose(sw.e_at_target[0], -sw.e_at_target[18], atol=1e-9)
+    # the score is E along the inward normal (-n_out): positive at the best angle, and the
+    # quantity reported as the normal field (issue 29: the CLI printed it with the other sign)
+    from stimnav.planning.dose.efield import inward_normal_component
+
+    e = sw.e_at_target[sw.best]
+    assert sw.score[sw.best] == pytest.approx(-float(e @ n_out)) and sw.score[sw.best] > 0
+    assert inward_normal_component(e[None], n_out[None])[0] == pytest.approx(sw.score[sw.best])
 
 
 def test_mso_percent():

@@ -107,3 +107,51 @@ def test_najafi_remote_centre_on_the_entry(colin):
 def test_unknown_robot_is_refused(colin):
     with pytest.raises(ValueError, match="no mounting rule"):
         mount_for("abc", colin)
+
+
+# --- a plan's mount: the one path of the app and of headless runs (issue 29) ----------------
+def _plan(subject, targets_mm, tool="coil", entries=None):
+    from stimnav.planning.plan.planner import build_plan
+    from stimnav.planning.targets.target import Target
+
+    ts = [Target(name=k, point_mm=np.asarray(p, float), tool=tool,
+                 entry_mm=None if entries is None or k not in entries else np.asarray(entries[k], float))
+          for k, p in targets_mm.items()]
+    return build_plan(subject, ts, tool)
+
+
+def test_a_plans_mount_takes_its_poses_its_entry_and_its_subject(colin, moved):
+    from stimnav.planning.placement.mounting import mount_for_plan, plan_inputs
+
+    subject, T = moved
+    on_moved = {k: T[:3, :3] @ np.asarray(p, float) + T[:3, 3] for k, p in COLIN_TARGETS.items()}
+    plan = _plan(subject, on_moved)
+    poses = np.array([p.image_from_tool for p in plan.poses], float)
+    # zorn2012's rule takes every coil pose of the plan: the same mount as given them by hand
+    want = mount_for("zorn2012", subject, image_from_tool=poses, builtin=colin)
+    got = mount_for_plan("zorn2012", plan, subject, builtin=colin)
+    assert np.allclose(got.image_from_robot, want.image_from_robot) and got.j4_mm == pytest.approx([40.0] * 3, abs=3.0)  # mid-stroke, least squares over three
+    # and differs from the mount without them (the built-in head centre carried over)
+    assert np.linalg.norm(got.image_from_robot[:3, 3] - mount_for("zorn2012", subject, builtin=colin).image_from_robot[:3, 3]) > 5
+    # najafi2009's takes the first target's entry (a planned coil target has its contact instead)
+    inputs = plan_inputs("najafi2009", plan)
+    assert set(inputs) == {"entry_mm"} and np.allclose(inputs["entry_mm"], plan.poses[0].contact_mm)
+    entry = np.array(plan.poses[1].contact_mm) + 1.0
+    with_entry = _plan(subject, on_moved, entries={"M1": entry})
+    assert np.allclose(plan_inputs("najafi2009", with_entry)["entry_mm"], entry)
+    assert np.allclose(plan_inputs("najafi2009", with_entry, target="SMA")["entry_mm"], with_entry.poses[2].contact_mm)
+    # kim2016's rule reads the head only
+    assert plan_inputs("kim2016", plan) == {}
+
+
+def test_a_plans_subject_is_read_from_the_plan(colin, moved):
+    from stimnav.planning.placement.mounting import mount_for_plan, plan_subject
+
+    subject, _ = moved
+    plan = _plan(subject, {"M1": subject.cortex.vertices[0]})
+    assert plan.subject.folder is not None and plan_subject(plan).folder == subject.folder
+    a = mount_for_plan("zorn2012", plan, builtin=colin).image_from_robot
+    assert np.allclose(a, mount_for_plan("zorn2012", plan, subject, builtin=colin).image_from_robot)
+    gone = plan.model_copy(update={"subject": plan.subject.model_copy(update={"folder": str(subject.folder) + "-gone"})})
+    with pytest.raises(ValueError, match="cannot be loaded"):
+        mount_for_plan("zorn2012", gone)
