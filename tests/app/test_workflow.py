@@ -246,3 +246,33 @@ def test_switching_robot_keeps_the_tool_and_redoes_reach(tmp_path):
         assert a.internal_errors == []
     finally:
         a.stop()
+
+
+def test_the_robot_is_mounted_for_the_plan_as_a_headless_run_mounts_it(tmp_path):
+    """With a plan for the session's targets, the app mounts the robot through
+    planning.placement.mounting.mount_for_plan, the code `stimnav simulate --plan` runs: a plan
+    adopted with an 8 mm coil gap moves zorn2012's arm centre with its poses; once a target
+    moves (the plan is stale) the mount follows the targets again, as before a plan."""
+    from stimnav.planning.placement.coil import CoilGeometry
+    from stimnav.planning.placement.mounting import mount_for, mount_for_plan
+    from stimnav.planning.plan.planner import build_plan
+
+    a = StimnavApp(AppConfig(port=0, session_dir=tmp_path / "s", robot="zorn2012"))
+    try:
+        _registered_with_a_plan(a)
+        plan = a.plan.plan
+        want = mount_for_plan("zorn2012", plan, a.subject).image_from_robot
+        assert np.allclose(a.subjects.image_from_robot("zorn2012"), want)
+        assert plan.poses[0].reach is not None and plan.poses[0].reach.robot == "zorn2012"
+        gap = build_plan(a.subject, a.plan.planning_targets(), "coil", coil=CoilGeometry(gap_mm=8.0))
+        a.plan.adopt(gap, "plan_uploaded", name="gap.json")
+        got = a.subjects.image_from_robot("zorn2012")
+        assert np.allclose(got, mount_for_plan("zorn2012", gap, a.subject).image_from_robot)
+        assert np.linalg.norm(got[:3, 3] - want[:3, 3]) > 5.0  # the poses 8 mm off the scalp, the arm centre with them
+        a.session.state.targets[0] = a.session.state.targets[0].model_copy(update={"point_mm": np.array([-42.0, -18.0, 58.0])})
+        poses = np.array([p.image_from_tool for p in build_plan(a.subject, a.plan.planning_targets(), "coil").poses])
+        moved = mount_for("zorn2012", a.subject, image_from_tool=poses).image_from_robot
+        assert np.allclose(a.subjects.image_from_robot("zorn2012"), moved)
+        assert a.internal_errors == []
+    finally:
+        a.stop()

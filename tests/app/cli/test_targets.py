@@ -120,3 +120,30 @@ def test_a_real_head_without_landmarks_is_one_line(tmp_path):
     assert run_cli("subject", "build", t1, "--out", tmp_path / "ixi015", "--skin-only").returncode == 0
     r = run_cli("targets", "--subject", tmp_path / "ixi015", "--position", "F3")
     assert_one_line_error(r, "nasion", "inion", "lpa", "rpa")
+
+
+@pytest.mark.slow
+def test_every_point_also_in_mni_on_a_real_head(real_head_builds):
+    """`targets --json` gives each point in MNI152 mm through the head's warp (issue 29): the
+    10-20 positions placed on a real head (IXI012) land near the published MNI table (Jurcak
+    2007: 9 mm median, 22 mm max measured here, the landmark conventions of issue 29 apart)."""
+    import csv
+    from pathlib import Path
+
+    _, subject = real_head_builds("IXI012-HH-1211")
+    out = run_cli("targets", "--subject", subject.folder, "--eeg", "10-20", "--json").json()
+    names = list(out["positions"])
+    entry = np.array([out["mni"][k]["entry_mm"] for k in names])
+    cortex = np.array([out["mni"][k]["cortex_mm"] for k in names])
+    assert np.allclose(entry, subject.image_to_mni(np.array([out["positions"][k] for k in names])), atol=1e-3)
+    assert np.allclose(cortex, subject.image_to_mni(np.array([out["cortex"][k] for k in names])), atol=1e-3)
+    table = Path(__file__).resolve().parents[2] / "data" / "eeg1010_ui_mni_simnibs.csv"
+    with table.open() as f:
+        ref = {r["name"]: [float(r[k]) for k in ("x_mm", "y_mm", "z_mm")]
+               for r in csv.DictReader(ln for ln in f if not ln.startswith("#")) if r["kind"] == "position"}
+    miss = np.linalg.norm(entry - np.array([ref[k] for k in names]), axis=1)
+    assert np.median(miss) < 12.0 and miss.max() < 30.0, dict(zip(names, miss.round(1)))
+    # an MNI target: its given point, and its cortex point back in MNI, a few mm from it
+    hand = run_cli("targets", "--subject", subject.folder, "--mni=-37,-21,58", "--json").json()
+    assert hand["mni_given_mm"] == [-37.0, -21.0, 58.0]
+    assert np.linalg.norm(np.subtract(hand["mni"]["cortex_mm"], [-37, -21, 58])) < 10.0

@@ -85,3 +85,21 @@ def test_the_samples_survive_a_kill_mid_session(tmp_path):
     assert len(pulses) >= 30
     assert all(e["data"]["response"]["amplitude_uv"] > 0 for e in pulses)
     assert not (folder / "samples.csv").exists()  # the exports come at the end: the record is what survives
+
+
+@pytest.mark.slow
+def test_the_hotspot_search_starts_at_a_named_target(tmp_path):
+    """`--position C3` (issue 29): the search's grid is laid around C3's cortex point, 11 mm
+    from the hand knob it started from before, and still finds the muscle's hotspot."""
+    from stimnav.app.tms_motor import MotorSite
+    from stimnav.planning.subject.model import load_subject
+
+    c3 = run_cli("targets", "--subject", "colin27", "--position", "C3", "--json").json()
+    r = run_cli("simulate", "--experiment", "tms-motor", "--position", "C3", "--seed", "2", "--json", "--record", tmp_path / "rec")
+    assert r.returncode == 0, r.stderr
+    h = json.loads(r.stdout)["hotspot"]
+    start = h["search_start"]
+    assert start["name"] == "C3" and np.allclose(start["cortex_mm"], c3["cortex_mm"])
+    uv = MotorSite(load_subject("colin27")).uv_of(np.array(c3["cortex_mm"]))[0]
+    assert np.allclose(start["uv_mm"], uv) and np.linalg.norm(uv) > 5.0
+    assert h["error_mm"] < 8.0

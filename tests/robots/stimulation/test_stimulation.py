@@ -130,6 +130,25 @@ def test_hotspot_search_finds_a_known_peak_and_orientation():
 
 
 @pytest.mark.slow
+def test_hotspot_search_starts_where_it_is_told():
+    """A search started at a named site (issue 29: `--position C3`) lays its grid, and bounds
+    its peak, around that site: a peak 30 mm from the origin is found from a start beside it;
+    from the origin the search stops at its grid's corner, 15 mm out."""
+    peak = np.array([24.0, -18.0])
+    rng = np.random.default_rng(3)
+
+    def measure(u, v, a):
+        r2 = (u - peak[0]) ** 2 + (v - peak[1]) ** 2
+        return 1500.0 * math.exp(-r2 / (2 * 9.0 ** 2)) * math.cos(math.radians(a)) ** 4 * math.exp(0.3 * rng.standard_normal()) + 5.0
+
+    near = hs.search(measure, lambda: None, 50.0, centre_uv=(20.0, -14.0))
+    assert math.hypot(near.u_mm - peak[0], near.v_mm - peak[1]) < 3.0
+    coarse = [s for s in near.sites if s["stage"] == "coarse"]
+    assert np.allclose(np.mean([[s["u_mm"], s["v_mm"]] for s in coarse], axis=0), [20.0, -14.0])
+    far = hs.search(measure, lambda: None, 50.0)
+    assert (far.u_mm, far.v_mm) == (15.0, -15.0)  # from the origin: held at its grid's corner
+
+
 def test_map_centre_of_gravity_and_area_on_a_known_map():
     g = np.arange(-20.0, 20.1, 1.0)
     uu, vv = np.meshgrid(g, g)
