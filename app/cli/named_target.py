@@ -54,13 +54,16 @@ def check_one(args, *, others: tuple[str, ...] = (), required: bool = True) -> s
     return which
 
 
-def sites(subject, *, positions=(), mni=(), preset: str | None = None, anterior_cm: float | None = None) -> list:
-    """NamedSites for 10-10 names, MNI texts ('X,Y,Z', several separated by ';') and a preset,
-    each moved `anterior_cm` along the scalp when given (`stimnav targets`' options)."""
+def sites(subject, *, positions=(), mni=(), mni_points=(), preset: str | None = None,
+          anterior_cm: float | None = None) -> list:
+    """NamedSites for 10-10 names, MNI texts ('X,Y,Z', several separated by ';'), named MNI
+    points ((name, xyz), from a CSV) and a preset, each moved `anterior_cm` along the scalp when
+    given: `stimnav targets`' options, and through `named_site` every other command's."""
     from stimnav.planning.targets import named as nt
 
     out = [nt.eeg_target(subject, name) for name in positions]
-    out += [nt.mni_target(subject, xyz, name) for name, xyz in (nt.parse_mni(list(mni)) if mni else [])]
+    points = (nt.parse_mni(list(mni)) if mni else []) + list(mni_points)
+    out += [nt.mni_target(subject, xyz, name) for name, xyz in points]
     if preset is not None:
         out.append(nt.preset_target(subject, preset))
     if anterior_cm is not None:

@@ -11,6 +11,7 @@ from stimnav.app.cli.arg_types import finite_float
 import sys
 
 from stimnav.app.cli import CliError, print_json
+from stimnav.app.cli.named_target import sites
 
 
 def add_parser(sub) -> None:
@@ -46,20 +47,14 @@ def cmd_targets(args: argparse.Namespace) -> int:
     subject = load_subject(args.subject)
     if args.eeg:
         targets = nt.eeg_targets(subject, args.eeg)
-    elif args.position:
-        targets = [nt.eeg_target(subject, name) for name in args.position]
-    elif args.mni or args.mni_csv:
+    else:  # the code every command's --position/--mni/--preset goes through (app/cli/named_target.py)
+        points = []
         if args.mni_csv:
             from stimnav.planning.targets.target import read_targets_csv
 
             points = [(t.name, list(t.point_mm)) for t in read_targets_csv(args.mni_csv)]
-        else:
-            points = nt.parse_mni(args.mni)
-        targets = [nt.mni_target(subject, xyz, name) for name, xyz in points]
-    else:
-        targets = [nt.preset_target(subject, args.preset)]
-    if args.anterior_cm is not None:
-        targets = [nt.anterior_of(subject, t, 10.0 * args.anterior_cm) for t in targets]
+        targets = sites(subject, positions=args.position, mni=args.mni, mni_points=points, preset=args.preset,
+                        anterior_cm=args.anterior_cm)
     if args.out:
         nt.write_targets_csv(targets, args.out)
     if args.json:
