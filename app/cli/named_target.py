@@ -7,6 +7,9 @@ below is that command's code too), so a name means the same point in every comma
 
 from __future__ import annotations
 
+# deferred imports: the subcommand modules import this one to build the parser
+# (app.cli.build_parser), so planning loads only when a command runs.
+
 from stimnav.app.cli import CliError
 from stimnav.app.cli.arg_types import finite_float
 
