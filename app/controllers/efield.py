@@ -16,12 +16,12 @@ import threading
 import numpy as np
 
 from stimnav.planning.dose.coil_models import COILS, get_coil
-from stimnav.planning.dose.sphere import efield_at, normal_component
+from stimnav.planning.dose.sphere import efield_at
 from stimnav.app.scene import display_mesh
 import trimesh
 from stimnav.app.scene import coil_mesh
 import traceback
-from stimnav.planning.dose.efield import subject_sphere
+from stimnav.planning.dose.efield import inward_normal_component, subject_sphere
 
 QUANTITIES = ("magnitude", "normal")
 _LIFT_MM = 0.4
@@ -151,7 +151,7 @@ class EfieldView:
         if quantity == "magnitude":
             colors = ramp(mag, 0.0, peak, _SEQ)
         else:
-            en = normal_component(e, self.normals)
+            en = inward_normal_component(e, self.normals)  # the sign `--objective normal` maximises: into the cortex
             colors = ramp(en, -peak, peak, _DIV)
         scene = self.app.server.scene
         if self.handle is None:
