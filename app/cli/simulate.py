@@ -53,7 +53,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--robot", help="robot name (kim2016, zorn2012, najafi2009); default: the experiment's "
                    "robot, or for a plan the robot that suits its tool (coil: zorn2012, transducer: kim2016)")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--plan", type=Path, help="plan file (JSON) whose poses to visit")
+    src.add_argument("--plan", type=Path, help="plan file (JSON) whose poses to visit, the robot mounted for the "
+                     "plan's subject as the app mounts it (planning.placement.mounting.mount_for_plan)")
     src.add_argument("--experiment", choices=EXPERIMENTS)
     p.add_argument("--strategy", choices=("open-loop", "closed-loop", "corrected"),
                    help="for --plan and repeatability (default closed-loop for a plan); experiments compare their own")
