@@ -21,6 +21,7 @@ import math
 from pathlib import Path
 
 from stimnav.app.cli import CliError, print_json
+from stimnav.app.cli.named_target import add_target_options, check_one, given, named_site
 
 EXPERIMENTS = ("kim2016-fig9", "zorn2012-table1", "zorn2012-repeatability", "zorn2012-compensation",
                "zorn2012-force", "fault-injection")
@@ -52,7 +53,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--robot", help="robot name (kim2016, zorn2012, najafi2009); default: the experiment's "
                    "robot, or for a plan the robot that suits its tool (coil: zorn2012, transducer: kim2016)")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--plan", type=Path, help="plan file (JSON) whose poses to visit")
+    src.add_argument("--plan", type=Path, help="plan file (JSON) whose poses to visit, the robot mounted for the "
+                     "plan's subject as the app mounts it (planning.placement.mounting.mount_for_plan)")
     src.add_argument("--experiment", choices=EXPERIMENTS)
     p.add_argument("--strategy", choices=("open-loop", "closed-loop", "corrected"),
                    help="for --plan and repeatability (default closed-loop for a plan); experiments compare their own")
@@ -80,6 +82,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--record", type=Path, help="session record (JSON lines) to write; must not exist "
                    "(tms-motor: a new or empty folder for the record, the samples table and the exports)")
     p.add_argument("--subject", default=None, help="tms-motor: built-in subject name or subject folder (default colin27)")
+    add_target_options(p, title="tms-motor: where the hotspot search starts (default the M1 hand knob, --preset m1-hand)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=_simulate)
 
@@ -108,9 +111,13 @@ def zorn_targets(n: int, robot=None):
     return poses, skins
 
 
-def _plan_poses(path: Path):
+def _plan_poses(path: Path, robot):
+    """The plan's poses and skin contacts, with `robot` mounted for the plan's subject as the
+    app mounts it (planning.placement.mounting.mount_for_plan: the subject named in the plan,
+    the inputs its rule needs from the plan); its Mount."""
     import numpy as np
 
+    from stimnav.planning.placement.mounting import mount_for_plan
     from stimnav.planning.plan.schema import load_plan
 
     plan = load_plan(path)
@@ -118,7 +125,13 @@ def _plan_poses(path: Path):
     contacts = [(np.array(p.contact_mm, float), -np.array(p.image_from_tool, float)[:3, 2]) for p in plan.poses]
     if not poses:
         raise CliError(f"plan {path} has no poses: plan some targets first (stimnav plan)")
-    return poses, contacts
+    try:
+        mount = mount_for_plan(robot, plan)
+    except ValueError as e:
+        raise CliError(f"plan {path}: {e}") from None
+    # the simulated room reads the base in the image frame from head_from_robot (robots.experiments.papers.Scene)
+    robot.head_from_robot = mount.image_from_robot
+    return poses, contacts, mount
 
 
 def _print_table(out: dict) -> None:
@@ -199,12 +212,14 @@ def _tms_motor(args: argparse.Namespace, robot) -> int:
         raise CliError(f"subject {subject.name} has no cortex mesh: tms-motor needs one (stimnav subject build)")
     if args.record is not None and args.record.exists() and (not args.record.is_dir() or any(args.record.iterdir())):
         raise CliError(f"--record {args.record} exists and is not an empty folder: give a new folder")
-    out = tms_motor.run(robot=robot, seed=args.seed, record_dir=args.record, site=tms_motor.MotorSite(subject))
+    start = named_site(args, subject)
+    out = tms_motor.run(robot=robot, seed=args.seed, record_dir=args.record, site=tms_motor.MotorSite(subject, start=start))
     if args.json:
         print_json(out)
     else:
         h, r, m = out["hotspot"], out["rmt"], out["map"]
-        print(f"hotspot: error {h['error_mm']:.1f} mm after {h['pulses']} pulses (coil angle {h['angle_deg']:+.0f} deg)")
+        print(f"hotspot: error {h['error_mm']:.1f} mm after {h['pulses']} pulses (coil angle {h['angle_deg']:+.0f} deg), "
+              f"search from {h['search_start']['name']}")
         print(f"RMT: ML-PEST {r['pest']['estimate_pct']:.1f} % MSO ({r['pest']['pulses']} pulses), "
               f"5-of-10 {r['relative_frequency']['estimate_pct']:.0f} % ({r['relative_frequency']['pulses']} pulses), "
               f"model {r['true_pct']:.1f} %")
@@ -307,6 +322,10 @@ def _simulate(args: argparse.Namespace) -> int:
         raise CliError("--predict and --head-peak-mm-s apply to following a head: give --head-motion still, free, "
                        "fast, sneeze or file:PATH")
     tracker_cfg, control_hz = _timing(args, robot, follow)
+    if exp != "tms-motor" and (given(args) or args.anterior_cm is not None):
+        raise CliError(f"{' '.join(given(args)) or '--anterior-cm'} sets where the tms-motor hotspot search starts: "
+                       "give --experiment tms-motor, or plan the target first (stimnav plan ... --out P; simulate --plan P)")
+    check_one(args, required=False)
     if exp == "tms-motor":
         return _tms_motor(args, robot)
     if args.subject is not None:
@@ -322,7 +341,8 @@ def _simulate(args: argparse.Namespace) -> int:
                                                   "head_motion": args.head_motion})
     try:
         if args.plan is not None:
-            poses, contacts = _plan_poses(args.plan)
+            poses, contacts, mount = _plan_poses(args.plan, robot)
+            placed = {"mount": {"rule": mount.rule, "image_from_robot": mount.image_from_robot}}
             strategy = args.strategy or ("open-loop" if robot.closed_loop_unavailable else "closed-loop")
             if strategy == "corrected":
                 raise CliError("--strategy corrected needs identified corrections: run zorn2012-table1, or use "
@@ -332,14 +352,14 @@ def _simulate(args: argparse.Namespace) -> int:
             poses = robot.aim_at_plan(poses, contacts)
             robot.prepare_for([np.linalg.inv(robot.head_from_robot) @ T for T in poses])
             if follow:
-                out = _follow(args, robot, poses, strategy, tracker_cfg, control_hz, record)
+                out = {**_follow(args, robot, poses, strategy, tracker_cfg, control_hz, record), **placed}
             else:
                 skins = [PlaneSkin(c, n) for c, n in contacts] if robot.force_axis is not None else None
                 scene = X.Scene(robot, poses, skins, seed=args.seed, head_motion=args.head_motion or "none",
                                 record=record, tracker=tracker_cfg, control_period_s=1.0 / control_hz)
                 rows, room = X.run_targets(scene, strategy)
                 out = {"experiment": None, "plan": str(args.plan), "robot": robot.name, "seed": args.seed,
-                       "targets": rows, "summary": {strategy: X.summarise(rows, X.event_dicts(room))}}
+                       "targets": rows, "summary": {strategy: X.summarise(rows, X.event_dicts(room))}, **placed}
         elif exp == "kim2016-manual-vs-robot":  # robots/experiments/manual_vs_robot.py
             from stimnav.robots.experiments.manual_vs_robot import kim2016_manual_vs_robot
             out = kim2016_manual_vs_robot(robot, repetitions=args.repetitions or 5, seed=args.seed)

@@ -11,6 +11,7 @@ from stimnav.app.cli.arg_types import finite_float
 import sys
 
 from stimnav.app.cli import CliError, print_json
+from stimnav.app.cli.named_target import sites
 
 
 def add_parser(sub) -> None:
@@ -46,20 +47,14 @@ def cmd_targets(args: argparse.Namespace) -> int:
     subject = load_subject(args.subject)
     if args.eeg:
         targets = nt.eeg_targets(subject, args.eeg)
-    elif args.position:
-        targets = [nt.eeg_target(subject, name) for name in args.position]
-    elif args.mni or args.mni_csv:
+    else:  # the code every command's --position/--mni/--preset goes through (app/cli/named_target.py)
+        points = []
         if args.mni_csv:
             from stimnav.planning.targets.target import read_targets_csv
 
             points = [(t.name, list(t.point_mm)) for t in read_targets_csv(args.mni_csv)]
-        else:
-            points = nt.parse_mni(args.mni)
-        targets = [nt.mni_target(subject, xyz, name) for name, xyz in points]
-    else:
-        targets = [nt.preset_target(subject, args.preset)]
-    if args.anterior_cm is not None:
-        targets = [nt.anterior_of(subject, t, 10.0 * args.anterior_cm) for t in targets]
+        targets = sites(subject, positions=args.position, mni=args.mni, mni_points=points, preset=args.preset,
+                        anterior_cm=args.anterior_cm)
     if args.out:
         nt.write_targets_csv(targets, args.out)
     if args.json:
@@ -72,7 +67,10 @@ def cmd_targets(args: argparse.Namespace) -> int:
 
 
 def _json(subject, args, targets) -> dict:
+    from stimnav.planning.targets.named import in_mni
+
     out = {"subject": subject.name}
+    mni = in_mni(subject, targets)  # every point also in MNI152 mm, through the subject's warp
     if args.eeg:
         e = subject.derived["eeg"]  # computed by the 10-10 targets above
         out.update(
@@ -81,15 +79,16 @@ def _json(subject, args, targets) -> dict:
             cortex={t.name: None if t.cortex_mm is None else t.cortex_mm.tolist() for t in targets},
             depth_mm={t.name: t.depth_mm for t in targets},
             axis_depth_mm={t.name: t.axis_depth_mm for t in targets},
+            mni={t.name: m for t, m in zip(targets, mni)},
             landmarks={k: v.tolist() for k, v in e.landmarks.items()},
             cz_iterations=e.cz_iterations,
             cz_mismatch_mm=e.cz_mismatch_mm,
         )
         return out
     if len(targets) == 1:
-        out.update(targets[0].to_json())
+        out.update(targets[0].to_json(), mni=mni[0])
     else:
-        out["targets"] = [t.to_json() for t in targets]
+        out["targets"] = [{**t.to_json(), "mni": m} for t, m in zip(targets, mni)]
     return out
 
 
