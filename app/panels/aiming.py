@@ -92,7 +92,10 @@ class AimingPanel:
 
     # --- live -----------------------------------------------------------------------------
     def show(self, f, images: dict) -> None:
-        if self.ui.client.client_id not in self.app.clients:
+        # a browser that left: drop its panel. Not `app.clients`: a browser's panels are built
+        # before the app lists it, and the aiming view ticks meanwhile (it dropped the panel of
+        # a page still loading, whose readout then never moved)
+        if self.ui.client.client_id not in self.app.server.get_clients():
             with self.ctl.lock:
                 if self in self.ctl.panels:
                     self.ctl.panels.remove(self)
