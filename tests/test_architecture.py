@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import re
 from pathlib import Path
 
 import pytest
@@ -84,10 +85,12 @@ def _all_python() -> list[Path]:
 def test_one_import_name():
     # the rooms are installed under stimnav.* only: a bare `from planning...` would work from the
     # checkout's root but not from an installed copy
-    bare = ROOMS + ("assets",)
-    bad = [f"{p.relative_to(ROOT)} imports {n}" for p in _all_python() for n in sorted(_raw_imports(p))
-           if n.split(".")[0] in bare]
+    # a line scan, not a parse: every .py of the tree, tests and benchmarks too
+    bare = re.compile(r"^\s*(?:from|import)\s+(?:app|planning|registration|robots|assets)(?:\.|\s|$)", re.M)
+    bad = [f"{p.relative_to(ROOT)}: {m.group(0).strip()}" for p in _all_python() for m in bare.finditer(p.read_text())]
     assert bad == []
+    assert not bare.search("from stimnav.planning import x\nimport stimnav.app\n")
+    assert bare.search("def f():\n    from planning.subject import model\n")
     assert "stimnav.robots.sim.room" in _raw_imports(ROOT / "robots/experiments/papers.py")
 
 
