@@ -41,7 +41,7 @@ def main() -> None:
         T_m, J = r.fk_jacobian(q)
         row(f"{name} fk + jacobian (two calls)", lambda: (r.fk(q), r.jacobian(q)))
         row(f"{name} fk_jacobian (one pass)", lambda: r.fk_jacobian(q))
-        for contact in (False, True) if name == "zorn2012" else (False,):
+        for contact in (False, True) if r.force_axis is not None else (False,):  # contact: force-controlled robots
             space = C.task_space(r, contact=contact)
             mask, code = C._column_mask(space.columns, r.dof), C._kind_code(space.kind)
             row(f"{name} joint_step ({space.kind})", lambda: C.joint_step(r, q, space, target, T))

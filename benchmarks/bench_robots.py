@@ -85,7 +85,7 @@ def bench(name: str, n: int) -> dict[str, float]:
     ok = sum(fn(*c).ok for c in cases)
     out["ik"] = per_call_us(fn, cases)
     out["ik_ok_fraction"] = ok / len(cases)
-    if name == "kim2016":  # the bare analytic solution set, without branch selection
+    if hasattr(robot, "ik_all"):  # a robot with a bare analytic solution set, without branch selection
         out["ik_all (every branch)"] = per_call_us(robot.ik_all, [(T[:3, 3], T[:3, 2]) for T, _ in cases])
     return out
 

@@ -223,7 +223,7 @@ def test_no_robot_names_outside_the_models():
     # a robot says what it is through its traits (mount, mount_rule, mount_needs, tool, ...):
     # code that branches on a robot's name breaks for the next robot
     names = _robot_names()
-    bad = [f"{p.parent.relative_to(ROOT)}/{hit}" for room in ROOMS for p in _modules(room)
+    bad = [f"{p.parent.relative_to(ROOT)}/{hit}" for room in ROOMS + ("benchmarks",) for p in _modules(room)
            if p.relative_to(ROOT).parts[:2] != ("robots", "models") for hit in _name_comparisons(p, names)]
     assert bad == []
 
