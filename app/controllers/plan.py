@@ -4,14 +4,13 @@ chosen robot, exports (JSON, CSV, Slicer markups) and loading an uploaded plan."
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 
 
 from stimnav.app.uploads import UploadError, check_size, safe_name
 from stimnav.planning.plan.formats import export_plan
-from stimnav.planning.plan.schema import Plan, PlanError, plan_from_dict, save_plan
+from stimnav.planning.plan.schema import Plan, PlanError, plan_from_json, save_plan
 from stimnav.planning.plan.planner import add_reachability, build_plan
 from stimnav.planning.targets.target import Target
 
@@ -110,15 +109,11 @@ class PlanController:
         try:
             check_size(name, content, float(self.app.config.max_plan_mb))
             try:
-                raw = json.loads(content.decode("utf-8"), parse_constant=_reject_constant)
+                text = content.decode("utf-8")
             except UnicodeDecodeError:
                 raise UploadError(f"{name} is not a text (JSON) file; upload a plan saved by stimnav") from None
-            except json.JSONDecodeError as e:
-                raise UploadError(f"{name} is not valid JSON (line {e.lineno}: {e.msg}); upload a plan saved by stimnav") from None
-            except ValueError as e:
-                raise UploadError(f"{name}: {e}") from None
             try:
-                plan = plan_from_dict(raw, name)
+                plan = plan_from_json(text, name, fix="upload a plan saved by stimnav")
             except PlanError as e:
                 raise UploadError(str(e)) from None
             self._check_fits(plan, name)
@@ -143,7 +138,3 @@ class PlanController:
             self.live.session.state.selected = targets[0].name if targets else None
             self._set(plan, kind, **extra)
         self.app.targets.changed()
-
-
-def _reject_constant(name: str):
-    raise ValueError(f"{name} is not a number JSON allows; plans hold finite numbers only")

@@ -268,14 +268,22 @@ def load_plan(path: str | Path) -> Plan:
     if not path.is_file():
         raise FileNotFoundError(f"plan file not found: {path}")
     try:
-        raw = json.loads(read_text(path, what=str(path)), parse_constant=_reject_constant)
-    except json.JSONDecodeError as e:
-        raise PlanError(f"{path} is not valid JSON (line {e.lineno}: {e.msg})") from None
+        text = read_text(path, what=str(path))
     except UnicodeDecodeError:
         raise PlanError(f"{path} is not a text (JSON) file") from None
+    return plan_from_json(text, str(path))
+
+
+def plan_from_json(text: str, where: str, fix: str = "") -> Plan:
+    """A plan from its JSON text (a file's or an upload's); `where` names it in every message,
+    `fix` (what to do) ends the message of text that is not JSON."""
+    try:
+        raw = json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as e:
+        raise PlanError(f"{where} is not valid JSON (line {e.lineno}: {e.msg}){'; ' + fix if fix else ''}") from None
     except _NonFinite as e:
-        raise PlanError(f"{path}: {e} is not a number JSON allows; plans hold finite numbers only") from None
-    return plan_from_dict(raw, str(path))
+        raise PlanError(f"{where}: {e} is not a number JSON allows; plans hold finite numbers only") from None
+    return plan_from_dict(raw, where)
 
 
 class _NonFinite(Exception):
