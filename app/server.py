@@ -48,6 +48,12 @@ from stimnav.robots.models.registry import ROBOTS, list_robots, robot_for_tool
 TOOLS = ("coil", "transducer")
 
 
+# The live loop's rate, which is the pose stream's: above a 60 Hz display's refresh, so that a
+# page drawing at 60 Hz always has a pose newer than its last frame (at 60 Hz the deadline
+# schedule delivered 59.7-59.8 Hz, a stale pose every few seconds).
+POSE_STREAM_HZ = 75.0
+
+
 @dataclass
 class AppConfig:
     subject: str = "colin27"
@@ -106,7 +112,7 @@ class StimnavApp:
         # replay) is a function of time returning image_from_tool, or None when unknown.
         self.pose_source: Callable[[float], np.ndarray | None] | None = None
         self.live_tool: np.ndarray | None = None  # the tool's latest image_from_tool
-        self.live = LiveLoop(rate_hz=60.0, errors=self.internal_errors)
+        self.live = LiveLoop(rate_hz=POSE_STREAM_HZ, errors=self.internal_errors)
 
         # the subject in use and what belongs to it, swapped whole by `subjects.switch`
         self.current = LiveSubject(self, subject, session, sim_speed=config.sim_speed)

@@ -572,19 +572,20 @@ class Supervisor:
         return cmd
 
     @_locked
-    def head_prediction(self, t: float) -> tuple[bool, float, float, float]:
+    def head_prediction(self, t: float) -> tuple[bool, float, float, float, float]:
         """(whether the head prediction is trusted, the 3-D 1-sigma in mm of the head's
         position predicted at t, how many sigmas the newest frame was off its prediction,
-        how far in mm the head is predicted to have moved since the newest frame's sample);
-        (True, 0, 0, 0) without a predictor, (False, inf, inf, inf) before a frame."""
+        how far in mm the head is predicted to have moved since the newest frame's sample,
+        how long in s since that sample: the time the head has moved unseen);
+        (True, 0, 0, 0, 0) without a predictor, (False, inf, inf, inf, inf) before a frame."""
         pr = self._predictor
         if pr is None:
-            return True, 0.0, 0.0, 0.0
+            return True, 0.0, 0.0, 0.0, 0.0
         p = pr.predict(t)
         if p is None:
-            return False, math.inf, math.inf, math.inf
+            return False, math.inf, math.inf, math.inf, math.inf
         moved = float(np.linalg.norm(p[0][:3, 3] - pr.p))
-        return pr.trusted, p[1], 0.0 if pr.last is None else math.sqrt(pr.last.nis), moved
+        return pr.trusted, p[1], 0.0 if pr.last is None else math.sqrt(pr.last.nis), moved, max(t - pr.t, 0.0)
 
     # --- stimulation gate -------------------------------------------------------------
     @_locked

@@ -141,7 +141,7 @@ def follow_target(robot: Robot, target: np.ndarray, cfg: FollowConfig, seed: int
                     "duration_s": jumps[0].duration_s}
 
     head_from_target_point = invert(IMAGE_FROM_HEAD) @ np.append(target[:3, 3], 1.0)
-    gate = PulseGate(room.supervisor, cfg.tolerance, free_roll=robot.task == "focus_beam")
+    gate = PulseGate(room.supervisor, cfg.tolerance, free_roll=robot.task == "focus_beam", worn=robot.mount == "head")
     image_from_head_reg = room.ctx.image_from_head
     pulse_every = 1.0 / cfg.pulse_hz
     state = {"next_pulse": t0 + pulse_every, "p": None, "t": None}

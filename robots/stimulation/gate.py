@@ -34,9 +34,16 @@ class StimulationTolerance:
     # a newest head frame this many sigmas off its prediction holds pulses: the first sign of
     # a jump, well before the supervisor's stop (8 sigmas); noise alone passes 99.9 % of frames
     innovation_sigmas: float = 4.0
+    # the largest head acceleration a jump could start with unseen: the sneeze of
+    # `robots.sim.head_motion` (15 mm and 5 deg by minimum jerk in 60 ms) peaks at 24 m/s^2 at
+    # the marker and about 35 m/s^2 at a target 100 mm from the centre of its rotation; an
+    # assumption, not a measured human figure. Over a 335 Hz / 5 ms tracker's 5-8 ms it keeps
+    # 0.4-1.1 mm in reserve; over a 60 Hz / 20 ms tracker's 20-37 ms, more than the 2 mm
+    # tolerance: with prediction on, such a tracker cannot fire while a sneeze could be unseen.
+    head_accel_mm_s2: float = 35000.0
 
     def __post_init__(self) -> None:
-        for name in ("position_mm", "angle_deg", "prediction_sigmas", "innovation_sigmas"):
+        for name in ("position_mm", "angle_deg", "prediction_sigmas", "innovation_sigmas", "head_accel_mm_s2"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"stimulation tolerance {name} = {v!r} must be a positive number")
@@ -71,12 +78,16 @@ def beam_error(target: np.ndarray, tool: np.ndarray) -> tuple[float, float]:
 
 class PulseGate:
     """`supervisor`: a robots.control.supervisor.Supervisor (None: hand-held, no robot).
-    `free_roll`: the tool's rotation about its z axis does not count (a transducer's beam)."""
+    `free_roll`: the tool's rotation about its z axis does not count (a transducer's beam).
+    `worn`: the head carries the tool (a worn robot): what the head moves since the newest
+    frame moves the tool with the target, so (4)'s motion and (5)'s reserve do not apply."""
 
-    def __init__(self, supervisor=None, tolerance: StimulationTolerance | None = None, free_roll: bool = False) -> None:
+    def __init__(self, supervisor=None, tolerance: StimulationTolerance | None = None, free_roll: bool = False,
+                 worn: bool = False) -> None:
         self.supervisor = supervisor
         self.tolerance = StimulationTolerance() if tolerance is None else tolerance
         self._error = beam_error if free_roll else pose_error
+        self.worn = worn
 
     def decide(self, tool: np.ndarray | None, target: np.ndarray | None, t: float | None = None) -> GateDecision:
         """`t`: the pulse's time on the supervisor's clock; given, the head prediction counts."""
@@ -92,15 +103,18 @@ class PulseGate:
         tol = self.tolerance
         limit_mm = tol.position_mm
         if t is not None and sup is not None and hasattr(sup, "head_prediction"):
-            trusted, sigma_mm, off_sigmas, moved_mm = sup.head_prediction(t)
+            trusted, sigma_mm, off_sigmas, moved_mm, unseen_s = sup.head_prediction(t)
             if not trusted:
                 return GateDecision(False, "head motion not predictable (a jump, or settling after one)", d, a)
             if off_sigmas > tol.innovation_sigmas:
                 return GateDecision(False, f"head motion not predictable: the newest frame {off_sigmas:.1f} sigmas off "
                                            f"the prediction (limit {tol.innovation_sigmas:g})", d, a)
             # the tool is judged on the newest frame, the target moves on with the head: less
-            # what the head is predicted to have moved since, and the prediction's sigmas
-            limit_mm = tol.position_mm - tol.prediction_sigmas * sigma_mm - moved_mm
+            # what the head is predicted to have moved since, the prediction's sigmas, and what
+            # a jump begun unseen since that frame could have moved it
+            limit_mm = tol.position_mm - tol.prediction_sigmas * sigma_mm
+            if not self.worn:
+                limit_mm -= moved_mm + 0.5 * tol.head_accel_mm_s2 * unseen_s * unseen_s
         if d > limit_mm or a > tol.angle_deg:
             return GateDecision(False, f"off target: {d:.2f} mm / {a:.2f} deg (tolerance "
                                        f"{limit_mm:.3g} mm / {tol.angle_deg:g} deg)", d, a)

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from stimnav.app.server import POSE_STREAM_HZ
 from tests.app_harness import (  # noqa: F401
     VIEWPORT, WS_CLOCK_JS, decode_viser_frame, wait_scene_node,
     app, browser, open_page, page_xy, select_option, shot, upload, visible_skin_point, wait_camera, wait_frames,
@@ -223,7 +224,7 @@ def test_register_plan_download_and_reject_a_bad_plan(app, browser):
 
 
 def test_live_tool_pose_stream_reaches_the_browser(app, browser):
-    """The app streams the tool pose at 60 Hz; the browser receives it (counted at the page)
+    """The app streams the tool pose at 75 Hz; the browser receives it (counted at the page)
     and draws the tool where the stream says."""
     ctx = browser.new_context(viewport=VIEWPORT)
     ctx.add_init_script(WS_CLOCK_JS)
@@ -255,7 +256,7 @@ def test_live_tool_pose_stream_reaches_the_browser(app, browser):
     with_tool = [ts for ts, pl in got if any(m.get("name") == "/tool" for m in decode_viser_frame(pl))]
     assert len(with_tool) >= 0.8 * len(got)  # the stream is what the page received
     rate = (len(times) - 1) / ((times[-1] - times[0]) / 1000.0)
-    print(f"\npose stream: {rate:.1f} messages/s received by the page (streamed at 60 Hz)")
+    print(f"\npose stream: {rate:.1f} messages/s received by the page (streamed at {POSE_STREAM_HZ:g} Hz)")
     shot(page, "08_live_tool")
     ctx.close()
 

@@ -16,7 +16,7 @@ from stimnav.robots.experiments.moving_head import FollowConfig, follow_target, 
 from stimnav.robots.models.registry import get_robot
 from stimnav.robots.sim.head_motion import HeadMotion, Jump, Movements, Recorded, Shift, standard_motion
 from stimnav.robots.sim.head_motion_file import read_head_motion_csv, write_head_motion_csv
-from stimnav.robots.stimulation.gate import PulseGate
+from stimnav.robots.stimulation.gate import PulseGate, StimulationTolerance
 
 T0 = make_pose(exp_so3([0.1, -0.2, 0.05]), [30.0, -20.0, 1100.0])
 SIGMA = 0.25 / math.sqrt(3.0)  # the tracker's per-axis noise
@@ -128,8 +128,8 @@ class _Sup:
     stopped = False
     stop_reason = None
 
-    def __init__(self, trusted, sigma, off=0.0, moved=0.0):
-        self.value = (trusted, sigma, off, moved)
+    def __init__(self, trusted, sigma, off=0.0, moved=0.0, unseen_s=0.0):
+        self.value = (trusted, sigma, off, moved, unseen_s)
 
     def head_prediction(self, t):
         return self.value
@@ -145,6 +145,13 @@ def test_the_gate_tightens_with_the_prediction_and_refuses_an_untrusted_one():
     assert not no.allowed and "not predictable" in no.reason
     moved = PulseGate(_Sup(True, 0.1, 0.0, 0.4)).decide(tool, target, 1.0)  # 2 - 0.2 - 0.4 mm: the head went on
     assert not moved.allowed and "1.4 mm" in moved.reason
+    # a frame 6 ms old: what a jump begun since could have moved the head unseen, 1/2 a t^2
+    a = StimulationTolerance().head_accel_mm_s2
+    blind = PulseGate(_Sup(True, 0.1, 0.0, 0.0, 0.006)).decide(tool, target, 1.0)
+    assert not blind.allowed and f"{2.0 - 0.2 - 0.5 * a * 0.006**2:.3g} mm" in blind.reason
+    assert PulseGate(_Sup(True, 0.1, 0.0, 0.0, 0.002)).decide(tool, target, 1.0).allowed  # 2 - 0.2 - 0.07 mm
+    # a worn robot moves with the head: neither the head's motion nor the reserve counts
+    assert PulseGate(_Sup(True, 0.1, 0.0, 0.4, 0.006), worn=True).decide(tool, target, 1.0).allowed
     off = PulseGate(_Sup(True, 0.1, 5.0)).decide(tool, target, 1.0)  # the newest frame 5 sigmas off
     assert not off.allowed and "5.0 sigmas" in off.reason
     assert PulseGate(_Sup(False, 0.1)).decide(tool, target).allowed  # without a time: as before
@@ -186,11 +193,12 @@ def test_a_floor_robot_too_slow_for_the_head_names_its_speed_limit_and_the_gate_
 
 
 @pytest.mark.slow
-def test_a_15mm_jump_stops_the_robot_at_the_frame_that_shows_it_and_no_pulse_fires_after():
+@pytest.mark.parametrize("seed", [0, 3])  # seeds whose pulses fell between the onset and the detection
+def test_a_15mm_jump_stops_the_robot_at_the_frame_that_shows_it_and_no_pulse_fires_off_target(seed):
     robot, T = _zorn_target()
     # a pulse asked for every 5 ms, so that some fall between the onset and the detection
     cfg = FollowConfig(head_motion="sneeze", peak_mm_s=20.0, duration_s=11.0, pulse_hz=200.0)
-    run = follow_target(robot, T, cfg)
+    run = follow_target(robot, T, cfg, seed=seed)
     j = run.jump
     assert j["distance_mm"] == 15.0 and j["stop_reason"] == StopReason.HEAD_UNPREDICTABLE.value
     # the stop reached the joints when the detecting frame arrived: its latency after its sample
@@ -198,12 +206,28 @@ def test_a_15mm_jump_stops_the_robot_at_the_frame_that_shows_it_and_no_pulse_fir
     assert j["stop_after_start_s"] < 0.035 and j["head_moved_at_stop_sample_mm"] < 5.0
     # pulses held from the first frame that shows the jump (the gate's innovation test)...
     assert j["first_hold_after_start_s"] < j["stop_after_start_s"] and j["pulses_fired_after_it_showed"] == 0
-    # ...before it, judged on frames that cannot show it: within the tolerance, or nearly
-    # (the head goes ~1 mm in the 5 ms latency)
-    assert j["pulses_fired_before_it_showed_true_max_mm"] is None or j["pulses_fired_before_it_showed_true_max_mm"] < 2.5
+    # ...and before it, judged on frames that cannot show it, within the tolerance all the same:
+    # the reserve for a jump begun unseen (the head goes ~1 mm in the 5 ms latency). Without the
+    # reserve these seeds fired pulses 2.05 and 1.65 mm off, and others up to 2.69 mm in the
+    # free motion before the jump
+    assert j["pulses_fired_before_it_showed"] > 0 or seed != 0
+    fired = [p["true_position_mm"] for p in run.pulses if p["fired"]]
+    assert fired and max(fired) <= cfg.tolerance.position_mm
     # and the joints held from there on
     i = int(np.searchsorted(run.t, run.stops[0]["t"]))
     assert all(run.stopped[i + 1:])
+
+
+@pytest.mark.slow
+def test_a_slow_tracker_fires_no_pulse_while_a_jump_could_be_unseen():
+    """60 Hz / 20 ms: a frame is 20-37 ms old when a pulse is asked for, in which a sneeze can
+    move the head more than the 2 mm tolerance: with prediction on, the gate holds them all."""
+    robot, T = _zorn_target()
+    cfg = FollowConfig(head_motion="sneeze", peak_mm_s=20.0, duration_s=11.0, pulse_hz=50.0, tracker_hz=60.0,
+                       tracker_latency_ms=20.0, control_hz=50.0, event_driven=False)
+    run = follow_target(robot, T, cfg)
+    assert run.pulses and not any(p["fired"] for p in run.pulses)
+    assert any("off target" in p["reason"] for p in run.pulses)
 
 
 @pytest.mark.slow
