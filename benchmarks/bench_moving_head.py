@@ -96,19 +96,28 @@ def error_table(follow_s: float) -> None:
                       f"  {'-' if fm is None else f'{fm:.2f} mm':>13s}")
 
 
-def jump_table() -> None:
+def jump_table(seeds: int = 5) -> None:
     print("\n3. a 15 mm jump in 60 ms (`sneeze`, 10 s into a free motion), zorn2012, pulses asked for every 5 ms")
     for hz, lat in ((335.0, 5.0), (60.0, 20.0)):
-        robot, T = zorn()
-        cfg = FollowConfig(head_motion="sneeze", duration_s=11.0, tracker_hz=hz, tracker_latency_ms=lat, pulse_hz=200.0,
-                           control_hz=500.0 if hz > 60 else 50.0, event_driven=hz > 60)
-        j = follow_target(robot, T, cfg).jump
-        print(f"   {hz:3.0f} Hz / {lat:2.0f} ms: stopped ({j.get('stop_reason')}) {j['stop_after_start_s'] * 1e3:.0f} ms after "
-              f"the onset, by the frame sampled {j['sampled_frames_after_start']} frames in ({j['head_moved_at_stop_sample_mm']:.1f} "
-              f"of 15 mm), the hold at the joints {j['stop_after_its_frame_sampled_s'] * 1e3:.1f} ms after that frame's sample "
-              f"(on its arrival); pulses held from {j['first_hold_after_start_s'] * 1e3:.0f} ms; fired after it showed: "
-              f"{j['pulses_fired_after_it_showed']}; fired before it showed: {j['pulses_fired_before_it_showed']} "
-              f"(true error max {j['pulses_fired_before_it_showed_true_max_mm'] or 0:.2f} mm)")
+        fired_max = []
+        for seed in range(seeds):
+            robot, T = zorn()
+            cfg = FollowConfig(head_motion="sneeze", duration_s=11.0, tracker_hz=hz, tracker_latency_ms=lat, pulse_hz=200.0,
+                               control_hz=500.0 if hz > 60 else 50.0, event_driven=hz > 60)
+            run = follow_target(robot, T, cfg, seed=seed)
+            j = run.jump
+            fired = [p["true_position_mm"] for p in run.pulses if p["fired"]]
+            fired_max += fired
+            print(f"   {hz:3.0f} Hz / {lat:2.0f} ms, seed {seed}: stopped ({j.get('stop_reason')}) "
+                  f"{j['stop_after_start_s'] * 1e3:.0f} ms after the onset, by the frame sampled "
+                  f"{j['sampled_frames_after_start']} frames in ({j['head_moved_at_stop_sample_mm']:.1f} of 15 mm), the hold "
+                  f"at the joints {j['stop_after_its_frame_sampled_s'] * 1e3:.1f} ms after that frame's sample; pulses held "
+                  f"from {j['first_hold_after_start_s'] * 1e3:.0f} ms; fired after it showed: {j['pulses_fired_after_it_showed']}"
+                  f"; before it showed: {j['pulses_fired_before_it_showed']} (true max "
+                  f"{j['pulses_fired_before_it_showed_true_max_mm'] or 0:.2f} mm); all fired: {len(fired)} / {len(run.pulses)}"
+                  f" (true max {max(fired, default=0.0):.2f} mm)")
+        print(f"   {hz:3.0f} Hz / {lat:2.0f} ms over {seeds} seeds: {len(fired_max)} pulses fired, true error max "
+              f"{max(fired_max, default=0.0):.2f} mm against the {cfg.tolerance.position_mm:g} mm tolerance")
 
 
 def session_cost(minutes: float) -> None:
