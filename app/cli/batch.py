@@ -1,0 +1,168 @@
+"""`stimnav batch study.csv --out DIR`: a whole study on Dask, one participant a task.
+
+The per-participant work is planning.study.participant.run_participant (build, named targets,
+depths, dose, %MSO); this command reads and checks the study file, leaves out the participants
+already finished, hands the others to Dask (a LocalCluster of worker processes on this
+machine's cores, or an existing cluster with --scheduler), prints a line on stderr as each
+one finishes, and writes the table. Dask is imported only here, only when the command runs.
+"""
+
+from __future__ import annotations
+
+# deferred imports: every subcommand module is imported to build the parser (app.cli.build_parser),
+# so planning, numpy and Dask load only when a command runs.
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from stimnav.app.cli import CliError, print_json
+from stimnav.app.cli.arg_types import finite_float, positive_int
+
+INSTALL = "pip install 'stimnav[batch]'"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("batch", help="a whole study on Dask: build, named targets, depths, dose and %%MSO per participant",
+                       description="Run every participant of a study CSV (columns id,mri,targets; optional landmarks, "
+                       "head_points, coil; targets are 10-10 names, presets or mni:X;Y;Z separated by '|') on Dask: "
+                       "one folder per participant under --out, and the table results.csv / results.json. "
+                       "A finished participant is not redone; a failed one is tried again.")
+    p.add_argument("study", help="the study CSV (relative paths in it start at its folder)")
+    p.add_argument("--out", required=True, help="output folder (made if missing; one folder per participant)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=positive_int, help="worker processes of the local cluster (default: this machine's cores)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask cluster's scheduler, e.g. tcp://10.0.0.5:8786 "
+                       "(its workers must see the same paths and have stimnav installed)")
+    p.add_argument("--field-v-m", type=finite_float, default=100.0, help="the wanted |E| at each target, for %%MSO (default 100)")
+    p.add_argument("--didt-max-a-per-us", type=finite_float, default=100.0,
+                   help="the stimulator's dI/dt with the coil at 100 %% output (default 100 A/us)")
+    p.add_argument("--json", action="store_true", help="print only the summary, one JSON object on stdout")
+    p.set_defaults(func=cmd_batch)
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def _progress(text: str) -> None:
+    sys.stderr.write(f"stimnav batch: {text}\n")
+    sys.stderr.flush()
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    from stimnav.planning.study.participant import DoseOptions, finished_record
+    from stimnav.planning.study.results import write_results
+    from stimnav.planning.study.study_file import StudyError, read_study
+
+    t0 = time.perf_counter()
+    for flag, v in (("--field-v-m", args.field_v_m), ("--didt-max-a-per-us", args.didt_max_a_per_us)):
+        if not v > 0:
+            raise CliError(f"{flag} {v:g}: give a positive number")
+    try:
+        study = read_study(args.study)
+    except StudyError as e:
+        raise CliError(str(e)) from None
+    out = Path(args.out).resolve()  # absolute: the workers may run elsewhere
+    if out.exists() and not out.is_dir():
+        raise CliError(f"--out {args.out} is a file; give a folder")
+    options = DoseOptions(field_v_m=args.field_v_m, didt_max_a_per_us=args.didt_max_a_per_us)
+    records = {p.id: finished_record(p, out, options) for p in study.participants}
+    todo = [p for p in study.participants if records[p.id] is None]
+    skipped = len(study.participants) - len(todo)
+    if todo:
+        ran = _run(todo, out, options, args, skipped)  # Dask checked before the output folder is made
+        records.update(ran)
+    else:
+        _progress(f"all {skipped} participants finished before in {out}: nothing to do")
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [r for p in study.participants for r in records[p.id]["rows"]]
+    csv_path, json_path = write_results(rows, out)
+    failed = sum(records[p.id]["status"] != "done" for p in todo)
+    summary = {
+        "done": len(todo) - failed,
+        "failed": failed,
+        "skipped": skipped,
+        "seconds": round(time.perf_counter() - t0, 3),
+        "participants": len(study.participants),
+        "targets_failed": sum(r["status"] != "done" for r in rows),
+        "results_csv": str(csv_path),
+        "results_json": str(json_path),
+    }
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"{summary['done']} done, {failed} failed, {skipped} skipped (finished before) in {summary['seconds']:.1f} s; "
+              f"{summary['targets_failed']} of {len(rows)} target rows failed")
+        print(f"wrote {csv_path} and {json_path}")
+    return 1 if failed else 0  # the table is written either way; a script sees that some failed
+
+
+def _client(args, n_todo: int):
+    """A Dask client: on the cluster at --scheduler, or on a new LocalCluster of worker
+    processes, one thread each (a subject build sets the process's umask and $TMPDIR while it
+    runs, and ANTs runs single-threaded for reproducible registrations: a process per build)."""
+    try:
+        import dask
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise CliError(f"batch runs on Dask, which is not installed: {INSTALL}") from None
+    import logging
+
+    # a worker that dies (out of memory, a crash in a native library) fails its participant
+    # after one more try, not after Dask's default three
+    dask.config.set({"distributed.scheduler.allowed-failures": 1})
+    if args.scheduler:
+        try:
+            return Client(args.scheduler, timeout="10s"), None, f"the Dask cluster at {args.scheduler}"
+        except (OSError, TimeoutError, ValueError) as e:
+            raise CliError(f"--scheduler {args.scheduler}: cannot reach a Dask scheduler there ({' '.join(str(e).split())}); "
+                           "check the address (tcp://HOST:PORT) and that the scheduler runs") from None
+    n = min(args.workers or _cores(), n_todo)
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    return Client(cluster), cluster, f"a local Dask cluster of {n} worker process{'es' if n > 1 else ''}"
+
+
+def _run(todo, out: Path, options, args, skipped: int) -> dict:
+    from stimnav.planning.study.participant import run_participant
+    from stimnav.planning.study.results import empty_row
+
+    client, cluster, where = _client(args, len(todo))
+    done: dict = {}
+    try:
+        _progress(f"{len(todo)} participant{'s' if len(todo) > 1 else ''} to run on {where}"
+                  + (f"; {skipped} finished before, skipped" if skipped else ""))
+        from dask.distributed import as_completed
+
+        futures = {client.submit(run_participant, p, str(out), options, key=f"stimnav-batch-{p.id}-{time.time_ns()}",
+                                 pure=False): p for p in todo}
+        for k, fut in enumerate(as_completed(futures), start=1):
+            p = futures[fut]
+            try:
+                rec = fut.result()
+            except Exception as e:  # the task itself was lost (its worker died): this participant alone
+                why = " ".join(str(e).split()) or type(e).__name__
+                msg = f"the worker running it was lost ({type(e).__name__}: {why}); out of memory?"
+                rec = {"id": p.id, "status": "failed", "error": msg, "seconds": {}, "warnings": [],
+                       "rows": [empty_row(id=p.id, target=t.text, status="failed", error=msg, coil=p.coil) for t in p.targets]}
+            fut.release()
+            done[p.id] = rec
+            secs = rec.get("seconds", {}).get("total")
+            took = f" in {secs:.1f} s" if secs is not None else ""
+            if rec["status"] == "done":
+                bad = sum(r["status"] != "done" for r in rec["rows"])
+                _progress(f"[{k}/{len(todo)}] {p.id} done{took}: {len(rec['rows']) - bad} of {len(rec['rows'])} targets"
+                          + "".join(f"; warning: {w}" for w in rec.get("warnings", [])))
+            else:
+                _progress(f"[{k}/{len(todo)}] {p.id} FAILED{took}: {rec['error']}")
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return done
