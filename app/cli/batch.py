@@ -119,7 +119,9 @@ def _client(args, n_todo: int):
     dask.config.set({"distributed.scheduler.allowed-failures": 1})
     if args.scheduler:
         try:
-            return Client(args.scheduler, timeout="10s"), None, f"the Dask cluster at {args.scheduler}"
+            # Dask's own connect timeout (30 s unless DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT says otherwise)
+            timeout = dask.config.get("distributed.comm.timeouts.connect")
+            return Client(args.scheduler, timeout=timeout), None, f"the Dask cluster at {args.scheduler}"
         except (OSError, TimeoutError, ValueError) as e:
             raise CliError(f"--scheduler {args.scheduler}: cannot reach a Dask scheduler there ({' '.join(str(e).split())}); "
                            "check the address (tcp://HOST:PORT) and that the scheduler runs") from None
