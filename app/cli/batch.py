@@ -114,9 +114,11 @@ def _client(args, n_todo: int):
         raise CliError(f"batch runs on Dask, which is not installed: {INSTALL}") from None
     import logging
 
-    # a worker that dies (out of memory, a crash in a native library) fails its participant
-    # after one more try, not after Dask's default three
-    dask.config.set({"distributed.scheduler.allowed-failures": 1})
+    # A worker that dies (out of memory, a crash in a native library) fails its participant
+    # after one more try, not after Dask's default three. A worker holds one participant at a
+    # time (saturation 1.0): a queued build waits on the scheduler for whichever worker frees
+    # first, not behind another build on a busy one.
+    dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.scheduler.worker-saturation": 1.0})
     if args.scheduler:
         try:
             # Dask's own connect timeout (30 s unless DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT says otherwise)
@@ -131,6 +133,14 @@ def _client(args, n_todo: int):
     return Client(cluster), cluster, f"a local Dask cluster of {n} worker process{'es' if n > 1 else ''}"
 
 
+def _input_bytes(path: Path) -> int:
+    """The T1's size on disk (a DICOM folder's files together): how long its build runs, roughly."""
+    try:
+        return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else path.stat().st_size
+    except OSError:
+        return 0
+
+
 def _run(todo, out: Path, options, args, skipped: int) -> dict:
     from stimnav.planning.study.participant import run_participant
     from stimnav.planning.study.results import empty_row
@@ -142,8 +152,14 @@ def _run(todo, out: Path, options, args, skipped: int) -> dict:
                   + (f"; {skipped} finished before, skipped" if skipped else ""))
         from dask.distributed import as_completed
 
+        # The largest inputs first: a long build started last keeps one worker busy while the
+        # others idle (longest first, Graham 1969). Submitted in that order, since the first
+        # tasks go to idle workers as they arrive, and with that priority, which orders the rest
+        # on the scheduler.
+        size = {p.id: _input_bytes(p.mri) for p in todo}
         futures = {client.submit(run_participant, p, str(out), options, key=f"stimnav-batch-{p.id}-{time.time_ns()}",
-                                 pure=False): p for p in todo}
+                                 pure=False, priority=size[p.id]): p
+                   for p in sorted(todo, key=lambda p: -size[p.id])}
         for k, fut in enumerate(as_completed(futures), start=1):
             p = futures[fut]
             try:
