@@ -76,11 +76,9 @@ def cmd_batch(args: argparse.Namespace) -> int:
     todo = [p for p in study.participants if records[p.id] is None]
     skipped = len(study.participants) - len(todo)
     if todo:
-        ran = _run(todo, out, options, args, skipped)  # Dask checked before the output folder is made
-        records.update(ran)
+        records.update(_run(todo, out, options, args, skipped))
     else:
         _progress(f"all {skipped} participants finished before in {out}: nothing to do")
-    out.mkdir(parents=True, exist_ok=True)
     rows = [r for p in study.participants for r in records[p.id]["rows"]]
     csv_path, json_path = write_results(rows, out)
     failed = sum(records[p.id]["status"] != "done" for p in todo)
@@ -145,9 +143,10 @@ def _run(todo, out: Path, options, args, skipped: int) -> dict:
     from stimnav.planning.study.participant import run_participant
     from stimnav.planning.study.results import empty_row
 
-    client, cluster, where = _client(args, len(todo))
+    client, cluster, where = _client(args, len(todo))  # Dask there before anything is written
     done: dict = {}
     try:
+        out.mkdir(parents=True, exist_ok=True)  # a folder we cannot make fails here, once, not in every task
         _progress(f"{len(todo)} participant{'s' if len(todo) > 1 else ''} to run on {where}"
                   + (f"; {skipped} finished before, skipped" if skipped else ""))
         from dask.distributed import as_completed

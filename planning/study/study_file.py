@@ -29,6 +29,7 @@ OPTIONAL = ("landmarks", "head_points", "coil")
 DEFAULT_COIL = "fig8-70"
 # an id names the participant's folder: nothing a path could misread (no '/', '..', spaces)
 ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+RESERVED = ("results.csv", "results.json")  # the table's files, beside the participants' folders
 
 
 class StudyError(ValueError):
@@ -93,6 +94,8 @@ def read_study(path: str | Path) -> Study:
         if not ID_PATTERN.match(pid):
             raise StudyError(f"{where}: id {pid!r} names the participant's folder: use letters, digits, '.', '_' or '-' "
                              "(up to 64, starting with a letter or digit)")
+        if pid.lower() in RESERVED:
+            raise StudyError(f"{where}: id {pid!r} is the name of the study's own table in the output folder; rename the participant")
         if pid.lower() in seen:  # folders differing only by case collide on some file systems
             raise StudyError(f"{where}: id {pid!r} already on line {seen[pid.lower()]}; give each participant one row")
         seen[pid.lower()] = line

@@ -210,4 +210,10 @@ def make_inputs(d: Path) -> dict[str, Path]:
     flat["srow_x"], flat["srow_y"], flat["srow_z"] = [0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]
     flat["vox_offset"] = 352
     put("flat.nii", flat.binaryblock + b"\0" * 4 + np.ones(40**3, np.float32).tobytes())
+    # study files for `stimnav batch` (paths relative to the study's folder)
+    put("study_nocol.csv", "id,mri\np01,fake.nii.gz\n")
+    put("study_dup.csv", "id,mri,targets\np01,fake.nii.gz,C3\nP01,fake.nii.gz,F3\n")
+    put("study_target.csv", "id,mri,targets\np01,fake.nii.gz,C3|hand\n")
+    put("study_missing.csv", "id,mri,targets\np01,fake.nii.gz,C3\np02,gone/T1.nii.gz,C3\n")
+    put("study_ok.csv", "id,mri,targets\np01,fake.nii.gz,C3\n")
     return f

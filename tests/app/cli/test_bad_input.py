@@ -209,6 +209,16 @@ CASES = [
     ("simulate-position-unknown", "simulate --experiment tms-motor --position XYZ9 --record {O}/rec", "XYZ9", S),
     ("simulate-preset-unknown", "simulate --experiment tms-motor --preset nope --record {O}/rec", "nope", S),
     ("simulate-plan-subject-gone", "simulate --plan {I}/plan_subject_gone.json --record {O}/rec.jsonl", "cannot be loaded", S),
+    # batch (issue 29): the study file is refused whole, before any work
+    ("batch-no-column", "batch {I}/study_nocol.csv --out {O}/study", "no column targets"),
+    ("batch-duplicate-id", "batch {I}/study_dup.csv --out {O}/study", "'P01' already on line 2"),
+    ("batch-unknown-target", "batch {I}/study_target.csv --out {O}/study", "unknown target 'hand'"),
+    ("batch-missing-file", "batch {I}/study_missing.csv --out {O}/study", "gone/T1.nii.gz"),
+    ("batch-no-study", "batch {I}/nothing.csv --out {O}/study", "nothing.csv"),
+    ("batch-workers-zero", "batch {I}/study_ok.csv --out {O}/study --workers 0", "--workers"),
+    ("batch-workers-and-scheduler", "batch {I}/study_ok.csv --out {O}/study --workers 2 --scheduler tcp://127.0.0.1:9", "--scheduler"),
+    ("batch-field-negative", "batch {I}/study_ok.csv --out {O}/study --field-v-m=-5", "--field-v-m"),
+    ("batch-out-is-file", "batch {I}/study_ok.csv --out {I}/notes.txt", "--out"),
     # serve
     ("serve-port-high", "serve --port 70000 --session {O}/s", "--port", S),
     ("serve-port-word", "serve --port http --session {O}/s", "--port", S),

@@ -47,6 +47,7 @@ def test_a_good_study_resolves_paths_from_its_folder(files, tmp_path):
     ("id,mri,targets\np01,missing.nii.gz,C3\n", ["line 2", "mri 'missing.nii.gz'", "no such file"]),
     ("id,mri,targets,head_points\np01,p01_T1.nii.gz,C3,gone.pos\n", ["head_points 'gone.pos'"]),
     ("id,mri,targets\n../p01,p01_T1.nii.gz,C3\n", ["id '../p01'", "folder"]),
+    ("id,mri,targets\nResults.csv,p01_T1.nii.gz,C3\n", ["'Results.csv' is the name of the study's own table"]),
     ("id,mri,targets,coil\np01,p01_T1.nii.gz,C3,h-coil\n", ["unknown coil 'h-coil'", "fig8-70"]),
     ("id,mri,targets\np01,p01_T1.nii.gz\n", ["line 2", "expected 3 columns"]),
     ("id,mri,targets\n", ["no participants"]),
