@@ -113,10 +113,9 @@ def _client(args, n_todo: int):
     import logging
 
     # A worker that dies (out of memory, a crash in a native library) fails its participant
-    # after one more try, not after Dask's default three. A worker holds one participant at a
-    # time (saturation 1.0): a queued build waits on the scheduler for whichever worker frees
-    # first, not behind another build on a busy one.
-    dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.scheduler.worker-saturation": 1.0})
+    # after one more try, not after Dask's default three (on our own cluster; a running one
+    # keeps its scheduler's setting).
+    dask.config.set({"distributed.scheduler.allowed-failures": 1})
     if args.scheduler:
         try:
             # Dask's own connect timeout (30 s unless DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT says otherwise)
@@ -128,7 +127,9 @@ def _client(args, n_todo: int):
     n = min(args.workers or _cores(), n_todo)
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                            silence_logs=logging.ERROR)
-    return Client(cluster), cluster, f"a local Dask cluster of {n} worker process{'es' if n > 1 else ''}"
+    client = Client(cluster)
+    client.wait_for_workers(n)
+    return client, cluster, f"a local Dask cluster of {n} worker process{'es' if n > 1 else ''}"
 
 
 def _input_bytes(path: Path) -> int:
@@ -137,6 +138,17 @@ def _input_bytes(path: Path) -> int:
         return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else path.stat().st_size
     except OSError:
         return 0
+
+
+def _lost(e: Exception) -> str:
+    """Why a participant's task came back without its record: one line."""
+    from dask.distributed import KilledWorker
+
+    if isinstance(e, KilledWorker):
+        return ("the worker process running it died (out of memory, or a crash in a native library): "
+                "see the worker's log, or run this participant alone with `stimnav subject build`")
+    why = " ".join(str(e).split()) or type(e).__name__
+    return f"Dask lost the task ({type(e).__name__}: {why})"
 
 
 def _run(todo, out: Path, options, args, skipped: int) -> dict:
@@ -151,24 +163,36 @@ def _run(todo, out: Path, options, args, skipped: int) -> dict:
                   + (f"; {skipped} finished before, skipped" if skipped else ""))
         from dask.distributed import as_completed
 
-        # The largest inputs first: a long build started last keeps one worker busy while the
-        # others idle (longest first, Graham 1969). Submitted in that order, since the first
-        # tasks go to idle workers as they arrive, and with that priority, which orders the rest
-        # on the scheduler.
+        # Dask holds one participant per worker thread, and gets the next as one finishes: a
+        # task waiting on a worker that dies fails with it (Dask counts every task the worker
+        # held), so a worker holds only the one it runs. And the largest inputs first: a long
+        # build started last keeps one worker busy while the others idle (longest processing
+        # time first, Graham 1969).
         size = {p.id: _input_bytes(p.mri) for p in todo}
-        futures = {client.submit(run_participant, p, str(out), options, key=f"stimnav-batch-{p.id}-{time.time_ns()}",
-                                 pure=False, priority=size[p.id]): p
-                   for p in sorted(todo, key=lambda p: -size[p.id])}
-        for k, fut in enumerate(as_completed(futures), start=1):
-            p = futures[fut]
+        waiting = sorted(todo, key=lambda p: -size[p.id])
+        futures: dict = {}
+        running = as_completed()
+
+        def hand_over() -> None:
+            slots = max(1, sum(client.nthreads().values()))  # a running cluster may grow or shrink
+            while waiting and running.count() < slots:
+                p = waiting.pop(0)
+                fut = client.submit(run_participant, p, str(out), options, key=f"stimnav-batch-{p.id}-{time.time_ns()}",
+                                    pure=False)
+                futures[fut] = p
+                running.add(fut)
+
+        hand_over()
+        for k, fut in enumerate(running, start=1):
+            p = futures.pop(fut)
             try:
                 rec = fut.result()
             except Exception as e:  # the task itself was lost (its worker died): this participant alone
-                why = " ".join(str(e).split()) or type(e).__name__
-                msg = f"the worker running it was lost ({type(e).__name__}: {why}); out of memory?"
+                msg = _lost(e)
                 rec = {"id": p.id, "status": "failed", "error": msg, "seconds": {}, "warnings": [],
                        "rows": [empty_row(id=p.id, target=t.text, status="failed", error=msg, coil=p.coil) for t in p.targets]}
             fut.release()
+            hand_over()
             done[p.id] = rec
             secs = rec.get("seconds", {}).get("total")
             took = f" in {secs:.1f} s" if secs is not None else ""

@@ -162,6 +162,61 @@ def test_a_study_on_a_real_head_with_a_broken_file(tmp_path):
     assert (out / "results.csv").read_bytes() == before
 
 
+def _colin_study(tmp_path: Path, rows: list[tuple[str, str]]) -> tuple[Path, Path]:
+    """Participants that are Colin 27 laid out as built under OUT/<id>/ (subject folder and
+    build record), so batch's work is the targets and the dose; rows: (id, targets)."""
+    from stimnav.assets import SUBJECTS_DIR
+    from stimnav.planning.study.participant import BUILD_RECORD, build_key
+    from stimnav.planning.study.study_file import read_study
+
+    out = tmp_path / "out"
+    for pid, _ in rows:
+        shutil.copytree(SUBJECTS_DIR / "colin27", out / pid / "subject")
+    study = _study(tmp_path, [f"{pid},{out / pid / 'subject' / 'T1.nii.gz'},{t}" for pid, t in rows])
+    for p in read_study(study).participants:
+        (out / p.id / BUILD_RECORD).write_text(json.dumps({"key": build_key(p), "warnings": []}))
+    return study, out
+
+
+class CrashOn:
+    """A worker plugin that ends its worker's process outright when a task whose key names
+    `word` starts: a build killed by the kernel (out of memory) or a crash in native code."""
+
+    def __init__(self, word: str):
+        self.word = word
+
+    def setup(self, worker):
+        pass
+
+    def teardown(self, worker):
+        pass
+
+    def transition(self, key, start, finish, **kw):
+        if finish == "executing" and self.word in str(key):
+            os._exit(9)
+
+
+@pytest.mark.slow
+def test_a_lost_worker_fails_its_participant_alone(tmp_path):
+    import dask
+    from dask.distributed import Client, LocalCluster, WorkerPlugin
+
+    plugin = type("CrashPlugin", (CrashOn, WorkerPlugin), {})("-doomed-")
+    study, out = _colin_study(tmp_path, [("doomed", "Cz"), ("colin", "C3")])
+    # as batch sets up its own cluster: a worker holds one task, and a death fails that task
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}), \
+            LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                         silence_logs=50) as cluster, Client(cluster) as client:
+        client.register_plugin(plugin)
+        r = run_cli("batch", study, "--out", out, "--scheduler", cluster.scheduler_address, "--json", timeout=300)
+    assert r.returncode == 1, r.stderr
+    assert (r.json()["done"], r.json()["failed"]) == (1, 1)
+    rows = {row["id"]: row for row in json.loads((out / "results.json").read_text())["rows"]}
+    assert rows["colin"]["status"] == "done"
+    assert rows["doomed"]["status"] == "failed" and "the worker process running it died" in rows["doomed"]["error"]
+    assert any("doomed FAILED" in ln for ln in r.stderr.splitlines())
+
+
 @pytest.mark.slow
 def test_scheduler_sends_the_study_to_a_running_cluster(tmp_path, monkeypatch):
     """A cluster started elsewhere (here: in this test's process) runs the participants; the
@@ -169,15 +224,7 @@ def test_scheduler_sends_the_study_to_a_running_cluster(tmp_path, monkeypatch):
     the targets and the dose."""
     from dask.distributed import LocalCluster
 
-    from stimnav.assets import SUBJECTS_DIR
-    from stimnav.planning.study.participant import BUILD_RECORD, build_key
-    from stimnav.planning.study.study_file import read_study
-
-    out = tmp_path / "out"
-    shutil.copytree(SUBJECTS_DIR / "colin27", out / "colin" / "subject")
-    study = _study(tmp_path, [f"colin,{out / 'colin' / 'subject' / 'T1.nii.gz'},Cz|FC3"])
-    p = read_study(study).participants[0]
-    (out / "colin" / BUILD_RECORD).write_text(json.dumps({"key": build_key(p), "warnings": []}))
+    study, out = _colin_study(tmp_path, [("colin", "Cz|FC3")])
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://", host="127.0.0.1",
                       dashboard_address=None) as cluster:
         r = run_cli("batch", study, "--out", out, "--scheduler", cluster.scheduler_address, "--json", timeout=300)
