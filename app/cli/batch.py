@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -120,16 +122,20 @@ def _client(args, n_todo: int):
         try:
             # Dask's own connect timeout (30 s unless DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT says otherwise)
             timeout = dask.config.get("distributed.comm.timeouts.connect")
-            return Client(args.scheduler, timeout=timeout), None, f"the Dask cluster at {args.scheduler}"
+            return Client(args.scheduler, timeout=timeout), None, f"the Dask cluster at {args.scheduler}", None
         except (OSError, TimeoutError, ValueError) as e:
             raise CliError(f"--scheduler {args.scheduler}: cannot reach a Dask scheduler there ({' '.join(str(e).split())}); "
                            "check the address (tcp://HOST:PORT) and that the scheduler runs") from None
     n = min(args.workers or _cores(), n_todo)
+    # the workers' scratch folders in one of our own, removed with the cluster (Dask's default
+    # leaves $TMPDIR/dask-scratch-space behind)
+    scratch = tempfile.mkdtemp(prefix="stimnav-batch-dask-")
+    dask.config.set({"temporary-directory": scratch})
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+                           silence_logs=logging.ERROR, local_directory=scratch)
     client = Client(cluster)
     client.wait_for_workers(n)
-    return client, cluster, f"a local Dask cluster of {n} worker process{'es' if n > 1 else ''}"
+    return client, cluster, f"a local Dask cluster of {n} worker process{'es' if n > 1 else ''}", scratch
 
 
 def _input_bytes(path: Path) -> int:
@@ -155,7 +161,7 @@ def _run(todo, out: Path, options, args, skipped: int) -> dict:
     from stimnav.planning.study.participant import run_participant
     from stimnav.planning.study.results import empty_row
 
-    client, cluster, where = _client(args, len(todo))  # Dask there before anything is written
+    client, cluster, where, scratch = _client(args, len(todo))  # Dask there before anything is written
     done: dict = {}
     try:
         out.mkdir(parents=True, exist_ok=True)  # a folder we cannot make fails here, once, not in every task
@@ -206,4 +212,5 @@ def _run(todo, out: Path, options, args, skipped: int) -> dict:
         client.close()
         if cluster is not None:
             cluster.close()
+            shutil.rmtree(scratch, ignore_errors=True)
     return done

@@ -90,7 +90,7 @@ def _head_points_pos(subject, path: Path, rng) -> np.ndarray:
 
 
 @pytest.mark.slow
-def test_a_study_on_a_real_head_with_a_broken_file(tmp_path):
+def test_a_study_on_a_real_head_with_a_broken_file(tmp_path, private_tmpdir):
     """IXI012 (a real person's T1) and a participant whose T1 was cut short, on 2 worker
     processes: the broken one fails alone with its reason; the head's rows agree with `stimnav
     efield` and `stimnav targets` on the subject folder batch made; a rerun redoes nothing
@@ -102,6 +102,8 @@ def test_a_study_on_a_real_head_with_a_broken_file(tmp_path):
     out = tmp_path / "out"
     r = run_cli("batch", study, "--out", out, "--workers", "2", "--json", timeout=900)
     assert r.returncode == 1, r.stderr  # one participant failed; the table is written anyway
+    # the build's and the workers' scratch gone with them (the tests' CLI runner keeps its own there)
+    assert [n for n in os.listdir(private_tmpdir) if not n.startswith("stimnav-cli-")] == []
     summary = r.json()
     assert (summary["done"], summary["failed"], summary["skipped"], summary["participants"]) == (1, 1, 0, 2)
     assert summary["seconds"] > 0
