@@ -107,12 +107,10 @@ def _client(args, n_todo: int):
     """A Dask client: on the cluster at --scheduler, or on a new LocalCluster of worker
     processes, one thread each (a subject build sets the process's umask and $TMPDIR while it
     runs, and ANTs runs single-threaded for reproducible registrations: a process per build)."""
-    try:
-        import dask
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        raise CliError(f"batch runs on Dask, which is not installed: {INSTALL}") from None
     import logging
+
+    import dask
+    from dask.distributed import Client, LocalCluster
 
     # A worker that dies (out of memory, a crash in a native library) fails its participant
     # after one more try, not after Dask's default three (on our own cluster; a running one
@@ -146,6 +144,30 @@ def _input_bytes(path: Path) -> int:
         return 0
 
 
+LOCK = ".stimnav-batch.lock"
+
+
+def _lock(out: Path):
+    """One batch at a time on an output folder: two would build the same participants into
+    the same folders. An advisory lock (flock) on a file there, held while the batch runs and
+    released by the kernel however it ends."""
+    import fcntl
+
+    f = open(out / LOCK, "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        who = f.read().strip()
+        f.close()
+        raise CliError(f"--out {out}: another `stimnav batch` is running on this folder{f' (pid {who})' if who else ''}; "
+                       "wait for it to finish, or give another --out") from None
+    f.truncate(0)
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    return f
+
+
 def _lost(e: Exception) -> str:
     """Why a participant's task came back without its record: one line."""
     from dask.distributed import KilledWorker
@@ -161,10 +183,15 @@ def _run(todo, out: Path, options, args, skipped: int) -> dict:
     from stimnav.planning.study.participant import run_participant
     from stimnav.planning.study.results import empty_row
 
-    client, cluster, where, scratch = _client(args, len(todo))  # Dask there before anything is written
+    try:
+        import dask.distributed  # noqa: F401  (there before anything is written)
+    except ImportError:
+        raise CliError(f"batch runs on Dask, which is not installed: {INSTALL}") from None
+    out.mkdir(parents=True, exist_ok=True)  # a folder we cannot make fails here, once, not in every task
+    lock = _lock(out)
+    client, cluster, where, scratch = _client(args, len(todo))
     done: dict = {}
     try:
-        out.mkdir(parents=True, exist_ok=True)  # a folder we cannot make fails here, once, not in every task
         _progress(f"{len(todo)} participant{'s' if len(todo) > 1 else ''} to run on {where}"
                   + (f"; {skipped} finished before, skipped" if skipped else ""))
         from dask.distributed import as_completed
@@ -213,4 +240,5 @@ def _run(todo, out: Path, options, args, skipped: int) -> dict:
         if cluster is not None:
             cluster.close()
             shutil.rmtree(scratch, ignore_errors=True)
+        lock.close()
     return done

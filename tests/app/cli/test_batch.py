@@ -39,6 +39,23 @@ def test_a_bad_study_is_refused_in_one_line_before_any_work(tmp_path, header, ro
     assert r.stdout == "" and not (tmp_path / "out").exists()  # nothing started, nothing written
 
 
+def test_one_batch_at_a_time_on_an_output_folder(tmp_path):
+    import fcntl
+
+    t1 = tmp_path / "T1.nii.gz"
+    t1.write_bytes(b"\0")
+    study = _study(tmp_path, [f"p01,{t1},C3"])
+    out = tmp_path / "out"
+    out.mkdir()
+    with open(out / ".stimnav-batch.lock", "w") as held:  # as a batch running there holds it
+        held.write("4242\n")
+        held.flush()
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        r = run_cli("batch", study, "--out", out, "--json")
+    assert_one_line_error(r, "another `stimnav batch` is running on this folder (pid 4242)", "another --out")
+    assert sorted(os.listdir(out)) == [".stimnav-batch.lock"]  # nothing started
+
+
 def _python(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
                           capture_output=True, text=True, timeout=120)
