@@ -29,7 +29,7 @@ INSTALL = "pip install 'stimnav[batch]'"
 def add_parser(sub) -> None:
     p = sub.add_parser("batch", help="a whole study on Dask: build, named targets, depths, dose and %%MSO per participant",
                        description="Run every participant of a study CSV (columns id,mri,targets; optional landmarks, "
-                       "head_points, coil; targets are 10-10 names, presets or mni:X;Y;Z separated by '|') on Dask: "
+                       "head_points, coil, series; targets are 10-10 names, presets or mni:X;Y;Z separated by '|') on Dask: "
                        "one folder per participant under --out, and the table results.csv / results.json. "
                        "A finished participant is not redone; a failed one is tried again.")
     p.add_argument("study", help="the study CSV (relative paths in it start at its folder)")

@@ -62,7 +62,7 @@ def _digest(obj) -> str:
 
 
 def build_key(p: Participant) -> str:
-    return _digest({"mri": _stamp(p.mri), "landmarks": _stamp(p.landmarks)})
+    return _digest({"mri": _stamp(p.mri), "series": p.series, "landmarks": _stamp(p.landmarks)})
 
 
 def row_key(p: Participant, options: DoseOptions) -> str:
@@ -142,7 +142,7 @@ def _subject(p: Participant, folder: Path):
     (folder / BUILD_RECORD).unlink(missing_ok=True)
     shutil.rmtree(sub, ignore_errors=True)  # built from other inputs (or cut short)
     t0 = time.perf_counter()
-    report = build_subject(p.mri, sub, name=p.id, landmarks=p.landmarks)
+    report = build_subject(p.mri, sub, name=p.id, series=p.series, landmarks=p.landmarks)
     seconds = time.perf_counter() - t0
     write_text(folder / BUILD_RECORD, json.dumps({"key": key, "mri": str(p.mri), "seconds": report.seconds,
                                                   "warnings": report.warnings}, indent=1) + "\n")

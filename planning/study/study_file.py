@@ -3,7 +3,8 @@
 Columns: `id`, `mri` (a T1: NIfTI, .mgz, a DICOM folder or a .zip of one), `targets` (10-10
 names such as C3, presets such as m1-hand, or `mni:X;Y;Z`, separated by `|`), and optionally
 `landmarks` (a file `stimnav subject build --landmarks` reads), `head_points` (a head-shape
-file `stimnav register --head-points` reads, with its fiducials) and `coil` (default fig8-70).
+file `stimnav register --head-points` reads, with its fiducials), `coil` (default fig8-70) and
+`series` (the DICOM series number, for a folder holding several, as `subject build --series`).
 Relative paths are relative to the study file's folder (a study travels with its data).
 
 What can be told from the file alone is refused here in one line (a missing column, a
@@ -25,7 +26,7 @@ from stimnav.planning.targets.eeg import EegError, canonical_name, position_name
 from stimnav.planning.targets.named import PRESETS
 
 REQUIRED = ("id", "mri", "targets")
-OPTIONAL = ("landmarks", "head_points", "coil")
+OPTIONAL = ("landmarks", "head_points", "coil", "series")
 DEFAULT_COIL = "fig8-70"
 # an id names the participant's folder: nothing a path could misread (no '/', '..', spaces)
 ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
@@ -54,6 +55,7 @@ class Participant:
     landmarks: Path | None = None
     head_points: Path | None = None
     coil: str = DEFAULT_COIL
+    series: int | None = None  # DICOM series number, for a folder holding several
     line: int = 0  # in the study file, for messages
 
 
@@ -109,6 +111,7 @@ def read_study(path: str | Path) -> Study:
             landmarks=_file(base, cell.get("landmarks", ""), f"{where} ({pid}): landmarks"),
             head_points=_file(base, cell.get("head_points", ""), f"{where} ({pid}): head_points"),
             coil=coil,
+            series=_series(cell.get("series", ""), f"{where} ({pid})"),
             line=line,
         ))
     if not out:
@@ -126,6 +129,14 @@ def _file(base: Path, text: str, what: str, required: bool = False) -> Path | No
     if not p.exists():
         raise StudyError(f"{what} {text!r}: no such file or folder ({p}); check the path (relative paths start at the study file's folder)")
     return p
+
+
+def _series(text: str, where: str) -> int | None:
+    if not text:
+        return None
+    if not text.isdigit():
+        raise StudyError(f"{where}: series {text!r}: give the DICOM series number (a whole number, e.g. 19), or leave it empty")
+    return int(text)
 
 
 def _targets(text: str, where: str) -> tuple[TargetSpec, ...]:

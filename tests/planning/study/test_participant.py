@@ -91,3 +91,17 @@ def test_a_broken_participant_returns_why_and_raises_nothing(tmp_path):
     assert (folder / FAILED).is_file() and not (folder / RECORD).exists()  # tried again next run
     assert not (folder / "subject").exists()  # no half subject folder
     assert finished_record(p, tmp_path / "out", DoseOptions()) is None
+
+
+def test_a_dicom_folder_of_two_series_without_a_series_fails_alone_naming_them(tmp_path):
+    from tests.conftest import trio_with_a_second_series
+
+    folder = tmp_path / "export"
+    for rel, data in trio_with_a_second_series().items():
+        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+        (folder / rel).write_bytes(data)
+    p = Participant("p02", folder, (parse_target("C3"),))
+    rec = run_participant(p, tmp_path / "out")
+    assert rec["status"] == "failed" and "series" in rec["error"].lower() and "99" in rec["error"], rec["error"]
+    # the column picks one: a different build, so a different key
+    assert build_key(Participant("p02", folder, p.targets, series=99)) != build_key(p)

@@ -25,15 +25,16 @@ def _study(folder: Path, text: str) -> Path:
 
 
 def test_a_good_study_resolves_paths_from_its_folder(files, tmp_path):
-    s = read_study(_study(files, "id,mri,targets,landmarks,coil\n"
-                                 "p01,p01_T1.nii.gz,C3|t3|M1-HAND|mni:-37;-21;58,fid.csv,round-90\n"
-                                 f"p02,{files / 'dicom'},F3,,\n"))
+    s = read_study(_study(files, "id,mri,targets,landmarks,coil,series\n"
+                                 "p01,p01_T1.nii.gz,C3|t3|M1-HAND|mni:-37;-21;58,fid.csv,round-90,\n"
+                                 f"p02,{files / 'dicom'},F3,,,19\n"))
     a, b = s.participants
     assert a.mri == files / "p01_T1.nii.gz" and a.landmarks == files / "fid.csv" and a.coil == "round-90"
     assert [(t.text, t.kind, t.name) for t in a.targets] == [
         ("C3", "eeg", "C3"), ("t3", "eeg", "T7"), ("M1-HAND", "preset", "m1-hand"), ("mni:-37;-21;58", "mni", "mni")]
     assert a.targets[3].mni_mm == (-37.0, -21.0, 58.0)
     assert b.mri == files / "dicom" and b.landmarks is None and b.coil == "fig8-70" and b.line == 3
+    assert (a.series, b.series) == (None, 19)
 
 
 @pytest.mark.parametrize("text, words", [
@@ -50,6 +51,7 @@ def test_a_good_study_resolves_paths_from_its_folder(files, tmp_path):
     ("id,mri,targets\nResults.csv,p01_T1.nii.gz,C3\n", ["'Results.csv' is the name of the study's own table"]),
     ("id,mri,targets,coil\np01,p01_T1.nii.gz,C3,h-coil\n", ["unknown coil 'h-coil'", "fig8-70"]),
     ("id,mri,targets\np01,p01_T1.nii.gz\n", ["line 2", "expected 3 columns"]),
+    ("id,mri,targets,series\np01,p01_T1.nii.gz,C3,first\n", ["series 'first'", "DICOM series number"]),
     ("id,mri,targets\n", ["no participants"]),
     ("", ["is empty"]),
 ])
