@@ -60,3 +60,20 @@ def test_the_readme_python_example_runs(capsys):
     exec(compile(block, "README.md", "exec"), {})
     depth, angle = map(float, capsys.readouterr().out.split())
     assert 15.0 < depth < 40.0 and -180.0 <= angle <= 180.0
+
+
+def test_every_package_of_the_rooms_is_installed():
+    """pyproject lists the packages by hand (the rooms map onto `stimnav.`): a folder with an
+    __init__.py missing from the list is left out of a wheel, and only an editable install
+    (which reads the checkout) would hide it."""
+    import tomllib
+
+    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed, dirs = set(cfg["packages"]), cfg["package-dir"]
+    found = set()
+    for name, folder in dirs.items():
+        for init in (REPO / folder).rglob("__init__.py"):
+            rel = init.parent.relative_to(REPO / folder)
+            if "__pycache__" not in rel.parts:
+                found.add(".".join((name, *rel.parts)))
+    assert found - listed == set(), f"packages missing from pyproject's [tool.setuptools] packages: {sorted(found - listed)}"
