@@ -17,6 +17,21 @@ operator would acquire on a subject whose skin (image mm) and landmarks are know
 - optionally the electrodes of an EEG cap (`cap_mm` > 0): positions over the upper head
   (a 10-20-like grid) sitting `cap_mm` above the skin, with pointer noise.
 
+What real sessions add (issue 29; MNE's "sample" subject: 139 Polhemus points a median 1.97 mm,
+p90 4.9 mm, max 31 mm from a T1-derived skin under the lab's expert transform), all off by
+default, all on in `REAL_SESSION`:
+
+- `scatter_mm` (lo, hi): extra point-to-skin scatter along the normal, Gaussian with a
+  standard deviation drawn per session in [lo, hi] (a Polhemus stylus on a soft, moving
+  scalp; 2-5 mm in real sets);
+- `outlier_fraction` of the points lifted off by `outlier_mm` (lo, hi) (neck, ears, a slipped
+  pointer: up to 30 mm);
+- `below_fov_fraction` of the points on the neck below the T1's field of view: taken at the
+  lowest skin of the back and moved straight down by `below_fov_mm`, so no skin lies under them;
+- `skin_error_mm` (lo, hi): the skin model itself is off, a smooth field along the normal of
+  RMS drawn per session in [lo, hi] (segmentation threshold, partial volume: 0.5-1 mm).  The
+  points are digitised on the true skin, the fit sees the model.
+
 Everything is in the head frame of `digitisation.head_frame` (origin between the ears, +y to
 the nasion, +z up).  Truth comes back with the data (`on_hair`, `lift_mm`, the skin points).
 """
@@ -45,6 +60,17 @@ class DigitisationModel:
     cap_mm: float = 0.0  # EEG electrodes this far above the skin (0: no cap)
     n_points: int = 60
     n_electrodes: int = 32
+    scatter_mm: tuple[float, float] = (0.0, 0.0)  # per-session SD of the extra normal scatter
+    outlier_fraction: float = 0.0
+    outlier_mm: tuple[float, float] = (5.0, 30.0)
+    below_fov_fraction: float = 0.0
+    below_fov_mm: tuple[float, float] = (5.0, 30.0)
+    skin_error_mm: tuple[float, float] = (0.0, 0.0)  # RMS of the skin model's own smooth error
+
+
+# A real lab's session as the MNE sample set shows it (see the module doc).
+REAL_SESSION = DigitisationModel(scatter_mm=(2.0, 5.0), outlier_fraction=0.05, below_fov_fraction=0.03,
+                                 skin_error_mm=(0.5, 1.0), n_points=139)
 
 
 @dataclass(frozen=True)
@@ -69,7 +95,9 @@ def digitise(skin: trimesh.Trimesh, landmarks, model: DigitisationModel, image_f
     on_hair = hair_mask(skin_pts, landmarks, hairline)
     lift = np.where(on_hair, model.hair_mm * rng.uniform(1 - model.hair_spread, 1 + model.hair_spread, len(skin_pts)), 0.0)
     lift -= rng.uniform(*model.compression_mm, len(skin_pts))
+    lift += _real_offsets(rng, model, skin_pts, landmarks)
     pts = skin_pts + nrm * lift[:, None] + _noise(rng, model.pointer_noise_mm, skin_pts.shape)
+    pts = _below_fov(rng, model, skin, pts)
 
     touched = {}
     for name, p in landmarks.items():
@@ -91,6 +119,54 @@ def digitise(skin: trimesh.Trimesh, landmarks, model: DigitisationModel, image_f
         electrodes_tracker=elec,
         hairline_mm=hairline,
     )
+
+
+def _real_offsets(rng, model: DigitisationModel, skin_pts, landmarks) -> np.ndarray:
+    """Per point offset along the normal (mm): skin-model error + scatter + the outlier tail."""
+    n = len(skin_pts)
+    out = np.zeros(n)
+    if model.skin_error_mm[1] > 0:
+        out += smooth_field(rng, skin_pts, landmarks, rng.uniform(*model.skin_error_mm))
+    if model.scatter_mm[1] > 0:
+        out += rng.normal(scale=rng.uniform(*model.scatter_mm), size=n)
+    k = int(round(model.outlier_fraction * n))
+    if k:
+        out[rng.choice(n, k, replace=False)] += rng.uniform(*model.outlier_mm, k)
+    return out
+
+
+def smooth_field(rng, pts, landmarks, rms_mm: float) -> np.ndarray:
+    """A smooth random field over the head (values at pts, RMS rms_mm over them).
+
+    A sum of six plane waves in direction from the head centre, wavelength ~ a quarter of a
+    great circle: the low-order shape of a segmentation error (a threshold a little high over
+    the vault, a little low at the temples), not per-point noise.
+    """
+    h = head_frame(landmarks)
+    u = frames.apply(h, pts)
+    u = u / np.linalg.norm(u, axis=1, keepdims=True)
+    f = np.zeros(len(pts))
+    for _ in range(6):
+        v = rng.normal(size=3)
+        f += np.cos(3.0 * u @ (v / np.linalg.norm(v)) + rng.uniform(0, 2 * np.pi))
+    f -= f.mean()
+    rms = np.sqrt(np.mean(f**2))
+    return f * (rms_mm / rms) if rms > 0 else f
+
+
+def _below_fov(rng, model: DigitisationModel, skin: trimesh.Trimesh, pts: np.ndarray) -> np.ndarray:
+    """Replace a fraction of the points by neck points below the image's field of view."""
+    k = int(round(model.below_fov_fraction * len(pts)))
+    if not k:
+        return pts
+    lo = skin.bounds[0][2]
+    v = skin.vertices[skin.vertices[:, 2] < lo + 15.0]  # the lowest skin: the neck at the FOV cut
+    v = v[np.abs(v[:, 0] - np.median(v[:, 0])) < 40.0] if len(v) > 3 * k else v
+    pick = v[rng.choice(len(v), k, replace=len(v) < k)]
+    neck = pick - np.outer(rng.uniform(*model.below_fov_mm, k) + (pick[:, 2] - lo), [0.0, 0.0, 1.0])
+    out = pts.copy()
+    out[rng.choice(len(pts), k, replace=False)] = neck + _noise(rng, model.pointer_noise_mm, neck.shape)
+    return out
 
 
 def cap_sites(skin: trimesh.Trimesh, landmarks, n: int) -> np.ndarray:
