@@ -15,9 +15,11 @@ a real person:
 2. Start.  The fit starts from the landmark fit and from it turned 15 deg about each axis
    through the points' centroid (7 starts, a short robust fit from each; the lowest robust
    cost wins), so one badly touched ear, which tilts the landmark fit, does not trap ICP.
-3. Shape alone first: the pose the head shape gives without any landmark.  A shape that fits
-   no pose (robust RMS over `NO_POSE_RMS_MM` x the pointer noise, or under `MIN_INLIER_FRACTION`
-   of the points kept) is refused: wrong subject, or wrong file.
+3. Shape alone first: the pose the head shape gives without any landmark.  A shape that cannot
+   belong to this head is refused (`registration.headshape_check`): its median distance from the
+   skin beyond what the noisiest real digitisation shows (`max_scatter_mm`), or a misfit that is
+   coherent over the head (a different head's shape) well beyond the skin model's own error,
+   or under `MIN_INLIER_FRACTION` of the points kept.
 4. Diagnosis (`diagnosis.diagnose`): each touched landmark against where the shape puts it.
 5. The answer: the shape fit jointly with the landmarks chosen by `use_landmarks` ("auto":
    those the diagnosis does not name; "all"; "none"; or names, e.g. ("nasion",)), each
@@ -42,6 +44,7 @@ from stimnav.registration.diagnosis import SHAPE_ERROR_MM, LandmarkDisagreement,
 from stimnav.registration.digitisation import head_frame
 from stimnav.registration.digitisation import hair_mask
 from stimnav.registration.errors import RegistrationWarning, SurfaceRefinementError
+from stimnav.registration.headshape_check import MAX_SCATTER_MM, check_belongs
 from stimnav.registration.skin_index import SkinIndex, skin_index
 from stimnav.registration.surface import SurfaceRefinement, refine_on_surface
 
@@ -50,10 +53,6 @@ HAIRLINE_MM = 60.0  # assumed forehead hairline above the nasion (adults: ~50-70
 HAIRLINE_BAND_MM = (40.0, 80.0)  # front points in this band are assigned by their residual
 START_TURN_DEG = 15.0
 START_ITERATIONS = 12
-# Robust RMS of a head shape on its own skin, 1 mm pointer noise, hair 0-5 mm: ~0.75 mm; on
-# colin27: a head-sized sphere 2.5 mm (10 % of points dropped), an IXI head 6.3 mm.
-NO_POSE_RMS_MM = 2.0  # per mm of 3-D RMS pointer noise, at least this
-MIN_INLIER_FRACTION = 0.8
 REGION_NAMES = ("face", "forehead", "top", "back", "left", "right")
 
 
@@ -101,13 +100,16 @@ def hair_groups(points_image, image_landmarks, on_hair=None) -> np.ndarray:
 def register_head_shape(image_from_tracker, points_tracker, skin, image_landmarks, tracker_landmarks=None, *,
                         on_hair=None, electrodes_tracker=None, use_landmarks="auto", fle_mm=None,
                         point_noise_mm: float = 1.0, max_translation_mm: float = 10.0,
-                        max_rotation_deg: float = 10.0, on_exceed: str = "diagnose") -> HeadShapeRegistration:
+                        max_rotation_deg: float = 10.0, on_exceed: str = "diagnose",
+                        max_scatter_mm: float = MAX_SCATTER_MM) -> HeadShapeRegistration:
     """Hair-aware, robust head-shape registration with a diagnosis; see the module doc.
 
     image_from_tracker: the landmark fit.  points_tracker (N, 3): head points; electrodes_tracker
     (M, 3): EEG electrode positions (their own lift).  image_landmarks / tracker_landmarks:
     name -> xyz (image needs nasion, lpa, rpa).  fle_mm: name -> 3-D RMS FLE (default
     `diagnosis.landmark_fle`).  on_hair: (N,) operator flags, or None for the region rule.
+    max_scatter_mm: the largest point-to-skin scatter (SD along the normal, mm) a digitisation of
+    this head may show before the head shape is refused (`headshape_check`).
     """
     if on_exceed not in ("diagnose", "raise", "clip"):
         raise ValueError(f"on_exceed must be 'diagnose', 'raise' or 'clip', got {on_exceed!r}")
@@ -137,7 +139,7 @@ def register_head_shape(image_from_tracker, points_tracker, skin, image_landmark
         if on_hair is None:  # the hairline band: bare or hair, by which fits better
             groups = _reassign_band(shape, allp, groups, image_landmarks)
             shape = refine_on_surface(shape.refined, allp, index, lift_groups=_compact(groups), **common)
-    _check_fits_a_pose(shape, len(allp), NO_POSE_RMS_MM * max(1.0, point_noise_mm))
+    check_belongs(shape, frames.apply(shape.refined, allp), max(max_scatter_mm, point_noise_mm / np.sqrt(3.0)))
 
     fle = landmark_fle(fle_mm)
     diag = diagnose(shape.refined, image_landmarks, tracker_landmarks or {}, fle)
@@ -243,15 +245,6 @@ def _scatter(res: SurfaceRefinement, nominal_mm: float) -> float:
         return float(nominal_mm)
     dof = keep.sum() - 6 - len(res.lift_mm)  # the residuals of a fit of 6 + lifts parameters
     return max(float(nominal_mm), float(np.sqrt(3.0 * np.sum(res.residuals_mm[keep] ** 2) / dof)))
-
-
-def _check_fits_a_pose(res: SurfaceRefinement, n: int, max_rms_mm: float) -> None:
-    kept = n - len(res.outliers)
-    if kept < MIN_INLIER_FRACTION * n or not res.inlier_rms_after_mm <= max_rms_mm:
-        raise SurfaceRefinementError(
-            f"the head points fit no pose on this skin (best fit: {res.inlier_rms_after_mm:.1f} mm RMS, "
-            f"{kept} of {n} points within reach): wrong subject or wrong head-point file; "
-            "check --subject and the file")
 
 
 def _landmarks_used(use, tracker_landmarks, image_landmarks, diag) -> list[str]:

@@ -14,6 +14,7 @@ import warnings
 from pathlib import Path
 
 from stimnav.app.cli import CliError, print_json
+from stimnav.app.cli.landmark_option import add_landmark_convention, apply_landmark_convention
 
 LABELS = ("image", "tracker")  # how errors name the two landmark files
 
@@ -27,7 +28,9 @@ def add_parser(sub) -> None:
         "optionally refine with head points digitised in tracker space: a hair-aware robust fit onto the subject's "
         "skin that estimates the hair lift and names a landmark the head shape disagrees with.",
     )
-    p.add_argument("--image", required=True, metavar="IMAGE.csv", help="landmarks in image space: name,x,y,z (mm)")
+    p.add_argument("--image", metavar="IMAGE.csv",
+                   help="landmarks in image space: name,x,y,z (mm); default with --subject: the subject's own "
+                   "(under --landmark-convention)")
     p.add_argument("--tracker", required=True, metavar="TRACKER.csv", help="the same names in tracker (head-marker) space")
     p.add_argument("--head-points", metavar="PTS",
                    help="head points in tracker space: .csv (x,y,z or name,x,y,z mm, optional on_hair column), "
@@ -50,6 +53,10 @@ def add_parser(sub) -> None:
                    help="refine with the landmarks and the head points together (weighted by --fle-mm and --point-noise-mm)")
     p.add_argument("--point-noise-mm", type=finite_float, default=1.0, metavar="MM",
                    help="RMS 3-D scatter of the head points about the skin, for --joint (default 1.0)")
+    p.add_argument("--max-scatter-mm", type=finite_float, default=5.0, metavar="MM",
+                   help="the largest point-to-skin scatter (SD, mm) a head shape of this head may show before it is "
+                   "refused as another head's or a wrong unit's (default 5, the noisiest real digitisations)")
+    add_landmark_convention(p)
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=cmd_register)
 
@@ -112,17 +119,27 @@ def cmd_register(args: argparse.Namespace) -> int:
     fle = _fle(args.fle_mm)
     if args.head_points and not args.subject:
         raise CliError("--head-points needs --subject (the skin to fit them to), e.g. --subject colin27")
-    if args.subject and not args.head_points:
-        raise CliError("--subject is only used with --head-points (scalp points to refine with)")
+    if args.subject and not args.head_points and args.image:
+        raise CliError("--subject is only used with --head-points (scalp points to refine with) or without --image "
+                       "(the subject's landmarks)")
+    if not args.image and not args.subject:
+        raise CliError("give --image IMAGE.csv (image landmarks), or --subject S to use the subject's own landmarks")
+    if args.landmark_convention and not args.subject:
+        raise CliError("--landmark-convention needs --subject (the subject whose landmarks it places)")
     if args.joint and not args.head_points:
         raise CliError("--joint needs --head-points and --subject (scalp points to fit with the landmarks)")
     for flag, v in (("--max-change-mm", args.max_change_mm), ("--max-change-deg", args.max_change_deg),
-                    ("--point-noise-mm", args.point_noise_mm)):
+                    ("--point-noise-mm", args.point_noise_mm), ("--max-scatter-mm", args.max_scatter_mm)):
         if not math.isfinite(v) or v <= 0:
             raise CliError(f"{flag} must be a positive number, got {v}")
 
-    image = read_points(args.image, "image landmarks")
     tracker = read_points(args.tracker, "tracker landmarks")
+    if args.image:
+        image = read_points(args.image, "image landmarks")
+    else:  # the subject's landmarks for the names touched (a name the subject lacks is left out)
+        image = _subject_image_landmarks(args, tracker[0])
+        keep = [tracker[0].index(n) for n in image[0]]
+        tracker = ([tracker[0][i] for i in keep], [tracker[1][i] for i in keep])
     targets = read_points(args.targets, "targets") if args.targets else None
     head = _read_head(args) if args.head_points else None
 
@@ -199,9 +216,20 @@ _SUBJECTS: dict = {}  # one load per subject and run: the landmarks and the head
 def _subject(args):
     from stimnav.planning.subject.model import load_subject
 
-    if args.subject not in _SUBJECTS:
-        _SUBJECTS[args.subject] = load_subject(args.subject)
-    return _SUBJECTS[args.subject]
+    key = (args.subject, args.landmark_convention)
+    if key not in _SUBJECTS:
+        _SUBJECTS[key] = apply_landmark_convention(load_subject(args.subject), args)
+    return _SUBJECTS[key]
+
+
+def _subject_image_landmarks(args, names: list[str]) -> tuple[list[str], list[list[float]]]:
+    """The subject's landmarks (under --landmark-convention) for the names touched, in the tracker file's order."""
+    lm = _subject(args).landmarks
+    have = [n for n in names if n in lm]
+    if len(have) < 3:
+        raise CliError(f"subject {args.subject} has landmarks {', '.join(lm) or 'none'}; the tracker file names "
+                       f"{', '.join(names)}: name at least 3 of the subject's, or give --image")
+    return have, [[float(x) for x in lm[n]] for n in have]
 
 
 def _head_shape(args, image_from_tracker, head, image_lm: dict, tracker_lm: dict):
@@ -221,7 +249,8 @@ def _head_shape(args, image_from_tracker, head, image_lm: dict, tracker_lm: dict
             {k: np.asarray(v, float) for k, v in tracker_lm.items()},
             on_hair=head.on_hair, electrodes_tracker=head.electrodes_mm if len(head.electrodes_mm) else None,
             use_landmarks=args.use_landmarks, point_noise_mm=args.point_noise_mm,
-            max_translation_mm=args.max_change_mm, max_rotation_deg=args.max_change_deg, on_exceed=on_exceed)
+            max_translation_mm=args.max_change_mm, max_rotation_deg=args.max_change_deg, on_exceed=on_exceed,
+            max_scatter_mm=args.max_scatter_mm)
 
 
 def _with_flag(d: dict) -> dict:

@@ -106,13 +106,13 @@ def test_no_hair_gives_no_lift_and_no_worse_than_landmarks():
 
 
 def test_well_touched_landmarks_are_not_outvoted_at_5_mm_of_hair():
-    """Colin27, 5 mm of hair, the benchmark's trial 19 (seed 1019): the landmarks happen to be
-    good (1.9 mm RMS at the brain) and the head shape alone is 2.2 mm off (hair scatters the
-    points).  Weighted by the pointer noise alone, the points outvoted the landmarks and the
-    refinement came out worse than the landmarks (2.01 mm); weighted by the scatter they show,
-    it is better."""
+    """Colin27, 5 mm of hair, the benchmark's trial 20 (seed 1020): the landmarks happen to be
+    good (1.06 mm RMS at the brain) and the head shape alone is worse (1.08 mm: hair scatters
+    the points).  Weighted by the pointer noise alone the points outvoted such landmarks (on the
+    landmarks before issue 29, seed 1019: 2.01 mm against the landmarks' 1.9); weighted by the
+    scatter they show, the joint fit is better than either (0.82 mm)."""
     head = colin27()
-    truth, d, fit, touched = trial(head, DigitisationModel(hair_mm=5.0), 1019)
+    truth, d, fit, touched = trial(head, DigitisationModel(hair_mm=5.0), 1020)
     r = quiet(register_head_shape, fit, d.points_tracker, head.skin, head.landmarks, touched)
     e, e_lm, e_shape = (tre(truth, m, head.brain) for m in (r.refinement.refined, fit, r.shape_only.refined))
     assert rms(e_shape) > rms(e_lm)  # the case: the shape alone is worse than these landmarks
