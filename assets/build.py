@@ -25,7 +25,6 @@ COLIN27_DESCRIPTION = (
 
 
 def build_colin27(out: Path = SUBJECTS_DIR / "colin27") -> Path:
-    from stimnav.planning.subject.landmarks import LANDMARK_METHOD, find_landmarks
     from stimnav.planning.subject.model import load_subject, write_manifest
     from stimnav.planning.subject.build import build_subject
 
@@ -51,11 +50,8 @@ def build_colin27(out: Path = SUBJECTS_DIR / "colin27") -> Path:
             segment=False,  # Colin 27 is the template: its surfaces are SPM's, its frame MNI
         )
     subject = report.subject
-    lm = find_landmarks(subject.skin)
-    m = subject.manifest
-    m.landmarks = {k: [round(float(x), 3) for x in v] for k, v in lm.items()}
-    m.landmark_method = LANDMARK_METHOD
-    write_manifest(out, m)
+    set_convention_landmarks(subject)
+    write_manifest(out, subject.manifest)
     load_subject(out)  # the folder must load as written
     return out
 
@@ -119,8 +115,24 @@ def build_fsaverage(out: Path = SUBJECTS_DIR / "fsaverage") -> Path:
         notice="NOTICE-fsaverage.txt",
     )
     write_manifest(out, manifest)
+    subject = load_subject(out)
+    set_convention_landmarks(subject)
+    write_manifest(out, subject.manifest)
     load_subject(out)
     return out
+
+
+def set_convention_landmarks(subject, name: str = "jurcak2007") -> None:
+    """A built-in (MNI-space) subject's nasion, inion, lpa, rpa by a published convention, on its skin;
+    the vertex is the highest skin point."""
+    from stimnav.planning.subject.landmark_conventions import convention, method_text, place_landmarks
+
+    conv = convention(name)
+    lm = place_landmarks(subject.skin, conv)
+    m = subject.manifest
+    m.landmarks.update({k: [round(float(x), 3) for x in v] for k, v in lm.items()})
+    m.landmark_convention = conv.name
+    m.landmark_method = method_text(conv) + " vertex: the highest skin point."
 
 
 def main() -> int:

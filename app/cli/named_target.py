@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from stimnav.app.cli import CliError
 from stimnav.app.cli.arg_types import finite_float
+from stimnav.app.cli.landmark_option import add_landmark_convention, apply_landmark_convention
 
 NAMED = ("position", "mni", "preset")
 
@@ -28,6 +29,7 @@ def add_target_options(parser, *, image_help: str | None = None, title: str = "t
     g.add_argument("--preset", metavar="NAME", help="beam-f3 (F3 by Beam et al. 2009) or m1-hand (the M1 hand knob)")
     g.add_argument("--anterior-cm", type=finite_float, metavar="N",
                    help="move the named target N cm anterior along the scalp (the 5 cm rule)")
+    add_landmark_convention(parser)
 
 
 def given(args, others: tuple[str, ...] = ()) -> list[str]:
@@ -82,6 +84,7 @@ def named_site(args, subject):
 
         if len(parse_mni(args.mni)) != 1:
             raise CliError(f"--mni={args.mni}: this command takes one MNI point X,Y,Z; `stimnav targets` takes several")
+    subject = apply_landmark_convention(subject, args)
     found = sites(subject, positions=[args.position] if getattr(args, "position", None) is not None else [],
                   mni=[args.mni] if getattr(args, "mni", None) is not None else [],
                   preset=getattr(args, "preset", None), anterior_cm=getattr(args, "anterior_cm", None))

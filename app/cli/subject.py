@@ -40,6 +40,9 @@ def add_parser(sub) -> None:
         "--mesh", action="append", default=[], metavar="ROLE=FILE", help="another surface, e.g. outer_skull=oskull.gii"
     )
     build.add_argument("--landmarks", help="landmarks: CSV name,x,y,z (mm), JSON, or Slicer .mrk.json")
+    build.add_argument("--landmark-convention", default="jurcak2007", metavar="NAME",
+                       help="how the landmarks are placed when found: jurcak2007 (10-20/10-10 pre-auricular points, "
+                       "default), spm (SPM12's template, lower at the ears), mne (MNE's fsaverage fiducials)")
     build.add_argument("--json", action="store_true", help="one JSON object on stdout")
     build.set_defaults(func=cmd_build)
 
@@ -73,6 +76,7 @@ def describe(subject) -> dict:
     out["meshes"] = meshes
     out["landmarks"] = {k: [float(x) for x in v] for k, v in subject.landmarks.items()}
     out["landmark_method"] = subject.manifest.landmark_method
+    out["landmark_convention"] = subject.manifest.landmark_convention or None
     out["mni_from_image"] = subject.mni_from_image.tolist()
     out["mni_warp"] = subject.manifest.mni_warp is not None
     out["source"] = subject.manifest.source or {"format": "built-in"}
@@ -146,6 +150,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     report = build_subject(
         args.t1, Path(args.out), name=args.name, series=args.series, freesurfer=args.freesurfer, m2m=args.m2m,
         meshes=meshes, landmarks=args.landmarks, segment=not args.skin_only,
+        landmark_convention=args.landmark_convention,
     )
     d = describe(report.subject)
     d["made"] = report.made

@@ -11,6 +11,7 @@ from stimnav.app.cli.arg_types import finite_float
 import sys
 
 from stimnav.app.cli import CliError, print_json
+from stimnav.app.cli.landmark_option import add_landmark_convention, apply_landmark_convention
 from stimnav.app.cli.named_target import sites
 
 
@@ -27,6 +28,7 @@ def add_parser(sub) -> None:
     g.add_argument("--preset", choices=["beam-f3", "m1-hand"], help="F3 by Beam et al. 2009, or the M1 hand knob")
     p.add_argument("--anterior-cm", type=finite_float, metavar="N",
                    help="move each target N cm anterior along the scalp (the 5 cm rule)")
+    add_landmark_convention(p)
     p.add_argument("--out", help="write name,x,y,z,entry_x,entry_y,entry_z (cortex and scalp, image mm) for `stimnav plan --targets`")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=cmd_targets)
@@ -44,7 +46,7 @@ def cmd_targets(args: argparse.Namespace) -> int:
     from stimnav.planning.targets import named as nt
     from stimnav.planning.subject.model import load_subject
 
-    subject = load_subject(args.subject)
+    subject = apply_landmark_convention(load_subject(args.subject), args)
     if args.eeg:
         targets = nt.eeg_targets(subject, args.eeg)
     else:  # the code every command's --position/--mni/--preset goes through (app/cli/named_target.py)

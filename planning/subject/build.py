@@ -129,6 +129,7 @@ def build_subject(
     notice: str | Path | None = None,
     skin_options: SkinOptions | None = None,
     segment: bool = True,
+    landmark_convention: str = "jurcak2007",
 ) -> BuildReport:
     """Write a subject folder at `out` from a whole-head T1 (NIfTI, .mgz, DICOM folder or .zip).
 
@@ -147,6 +148,12 @@ def build_subject(
         raise SubjectError(f"{out} already holds a subject; choose another --out folder (nothing was changed)")
     if out.exists() and not out.is_dir():
         raise SubjectError(f"--out {out} is a file; give a folder")
+    from stimnav.planning.subject.landmark_conventions import ConventionError, convention
+
+    try:
+        convention(landmark_convention)  # before any long work
+    except ConventionError as e:
+        raise SubjectError(str(e)) from None
     stages = ["read", "skin"] + (["register", "brain", "skull", "landmarks"] if segment else []) + ["write"]
     st = _Stages(progress, stages)
     own = work is None
@@ -161,7 +168,7 @@ def build_subject(
             stage = folder / "work"
             stage.mkdir(exist_ok=True)
             report = _build(input, out, stage, st, name, freesurfer, m2m, series, meshes, landmarks, landmark_method,
-                            description, notice, skin_options, segment)
+                            description, notice, skin_options, segment, landmark_convention)
     except BaseException:
         st.abort()
         if not out_existed and out.exists() and not (out / MANIFEST).is_file():
@@ -189,8 +196,9 @@ def _register(volume, skin, template, folder: Path):
 
 
 def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmarks, landmark_method, description,
-           notice, skin_options, segment) -> BuildReport:
+           notice, skin_options, segment, landmark_convention="jurcak2007") -> BuildReport:
     found_landmarks = False  # found here (checked for plausibility), not given by the user
+    convention_name = ""  # the convention of landmarks found here (a file's are the user's)
     from stimnav.planning.subject.t1_input import read_t1, write_clean_volume
 
     # Read and check everything the user gave before any long work.
@@ -261,10 +269,13 @@ def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmark
         for r in ("inner_skull", "outer_skull"):
             extra.pop(r, None)
         if not lm:
-            from stimnav.planning.subject.landmarks import SUBJECT_LANDMARK_METHOD as METHOD, find_subject_landmarks
+            from stimnav.planning.subject.landmark_conventions import convention, method_text, place_landmarks
 
-            lm = st.run("landmarks", find_subject_landmarks, skin, warp, template.landmarks)
-            landmark_method = METHOD
+            conv = convention(landmark_convention)
+            vertex = template.landmarks.get("vertex")  # Colin 27's (MNI space): the prior of the vertex
+            lm = st.run("landmarks", place_landmarks, skin, conv, warp.mni_to_image, warp.mni_from_image(), vertex)
+            landmark_method = method_text(conv)
+            convention_name = conv.name
             found_landmarks = True
     made_meshes.update(extra)
 
@@ -296,6 +307,7 @@ def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmark
             meshes=files,
             landmarks={k: [round(float(x), 3) for x in v] for k, v in lm.items()},
             landmark_method=landmark_method,
+            landmark_convention=convention_name,
             mni_from_image=None if mni_from_image is None else np.round(mni_from_image, 9).tolist(),
             mni_warp=None if warp is None else warp.files(),
             source=source,

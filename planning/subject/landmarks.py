@@ -53,12 +53,16 @@ def mni152_from_mni305(p: np.ndarray) -> np.ndarray:
     return MNI152_FROM_MNI305[:3, :3] @ p + MNI152_FROM_MNI305[:3, 3]
 
 
-def find_landmarks(skin: trimesh.Trimesh, priors: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+def find_landmarks(skin: trimesh.Trimesh, priors: dict[str, np.ndarray] | None = None,
+                   inion_rule: str = "most-posterior") -> dict[str, np.ndarray]:
     """nasion, lpa, rpa, inion, vertex on an MNI-space skin mesh (image mm).
 
     `priors` (MNI-frame points, e.g. a template's landmarks carried over by a registration)
     replace the fsaverage priors: the nasion window is centred on the prior nasion's z, the
     inion window on the prior inion's z, and the pre-auricular rays start at the priors' y, z.
+    inion_rule "at-prior" (with an inion prior) takes the posterior midline skin at the prior's
+    height instead of the most posterior point of the window: the protuberance (Iz) sits below
+    the occiput's bulge, which the most posterior point climbs to.
     """
     priors = priors or {}
     prof = _midsagittal_points(skin)
@@ -70,6 +74,9 @@ def find_landmarks(skin: trimesh.Trimesh, priors: dict[str, np.ndarray] | None =
     post = prof[(prof[:, 1] < 0) & (np.abs(prof[:, 2] - z_inion) <= half)]
     if len(post) == 0:
         raise LandmarkError("no posterior midline skin between z = -40 and 40 mm: cannot place the inion")
+    if inion_rule == "at-prior" and "inion" in priors:
+        level = post[np.abs(post[:, 2] - z_inion) <= 1.0]
+        post = level if len(level) else post
     inion = post[np.argmin(post[:, 1])]
     if "vertex" in priors:
         # The top of the head is flat: its highest point moves centimetres with a degree of

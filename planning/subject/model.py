@@ -47,6 +47,8 @@ class SubjectManifest(BaseModel):
     meshes: dict[str, str] = Field(default_factory=dict, description="role -> mesh file")
     landmarks: dict[str, list[float]] = Field(default_factory=dict, description="name -> [x, y, z] mm")
     landmark_method: str = ""
+    landmark_convention: str = Field("", description="the convention the landmarks follow "
+                                     "(planning.subject.landmark_conventions: jurcak2007, spm, mne); empty: unknown or from a file")
     mni_from_image: list[list[float]] | None = Field(
         None, description="4x4 affine part of the image -> MNI152 mapping; absent: the image is in MNI space"
     )

@@ -274,7 +274,10 @@ def beam_measurements(subject, e: EegPositions | None = None) -> BeamMeasurement
 
 # Adult heads on a tape (plane sections of a marching-cubes skin run ~1-2 cm longer than a taut
 # tape, hence the upper ends): outside these, a landmark is off the anatomy, not the head large.
-ADULT_NI_TT_MM = (320.0, 390.0)
+# The upper end is for landmarks by the 10-20 convention (landmark_conventions: Iz and the
+# pre-auricular points sit lower than the most posterior point and fsaverage's ears, which adds
+# ~2 cm to both arcs): Colin 27, a large head (circumference 620 mm), measures 397 mm.
+ADULT_NI_TT_MM = (320.0, 410.0)
 ADULT_HC_MM = (520.0, 640.0)
 
 
