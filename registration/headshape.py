@@ -44,7 +44,7 @@ from stimnav.registration.diagnosis import SHAPE_ERROR_MM, LandmarkDisagreement,
 from stimnav.registration.digitisation import head_frame
 from stimnav.registration.digitisation import hair_mask
 from stimnav.registration.errors import RegistrationWarning, SurfaceRefinementError
-from stimnav.registration.headshape_check import MAX_SCATTER_MM, check_belongs
+from stimnav.registration.headshape_check import MAX_SCATTER_MM, check_belongs, check_size
 from stimnav.registration.skin_index import SkinIndex, skin_index
 from stimnav.registration.surface import SurfaceRefinement, refine_on_surface
 
@@ -125,6 +125,7 @@ def register_head_shape(image_from_tracker, points_tracker, skin, image_landmark
     allp = np.vstack([pts, elec])
     index = skin if isinstance(skin, SkinIndex) else skin_index(skin if isinstance(skin, trimesh.Trimesh) else _bad_skin(skin))
 
+    check_size(allp, index.points)
     p_image = frames.apply(start, allp)
     groups = np.concatenate([hair_groups(p_image[: len(pts)], image_landmarks, on_hair),
                              np.full(len(elec), CAP)])

@@ -25,6 +25,10 @@ on the shape-only fit, derived from that model:
    can make it (COHERENT_MIN_MM2: (2 mm)^2, four times the variance of a 1 mm skin error).  This is
    what catches a clean head shape of another head or of a sphere.
 
+Before either, the size: a head shape spans the head (the 95th percentile of its points' distance
+from their centroid is 0.3-3 times the skin's); a file in cm or m read as mm spans a tenth or a
+thousandth of it, and is refused naming the unit option.
+
 What the model does not allow: a different real head of similar size and shape is not told
 apart.  Noise-free, the head shape of one real adult head lies a median 1.0-1.7 mm from
 another's skin after the best fit (benchmarks/bench_headshape_real.py), closer than the real
@@ -42,11 +46,28 @@ MAX_SCATTER_MM = 5.0  # the largest per-session point-to-skin SD real digitisati
 # pointer noise normal part (1/3 mm^2), skin error (1 mm^2), hair spread and compression (~0.35 mm^2)
 EXTRA_VAR_MM2 = 1.7
 TAIL_FRACTION = 0.08  # outliers + points below the FOV in REAL_SESSION
-Z_REFUSE = 3.0
+Z_REFUSE = 4.0
 RHO_RIGHT = 0.30
-COHERENT_MIN_MM2 = 4.0
+RHO_PER_MM = 0.06  # ... growing with the scatter: ~0.15 at 2.5 mm robust SD, 0.30 at 5 mm
+COHERENT_MIN_MM2 = 2.25
 NEIGHBOURS, NEIGHBOUR_MM = 4, 40.0
 MIN_INLIER_FRACTION = 0.8
+
+
+SIZE_RATIO = (0.3, 3.0)
+
+
+def check_size(points: np.ndarray, skin_vertices: np.ndarray) -> None:
+    """Refuse head points whose spread is not a head's (a unit error), before any fit."""
+    def spread(p):
+        p = np.asarray(p, float)
+        return float(np.percentile(np.linalg.norm(p - np.median(p, axis=0), axis=1), 95))
+
+    ratio = spread(points) / max(spread(skin_vertices), 1e-9)
+    if not SIZE_RATIO[0] <= ratio <= SIZE_RATIO[1]:
+        raise SurfaceRefinementError(
+            f"the head points span {spread(points):.3g} mm, the skin {spread(skin_vertices):.0f} mm ({ratio:.3g} times): "
+            "wrong unit (--head-points-unit cm or m for a file in cm or metres), or not a head shape")
 
 
 def median_limit_mm(n_points: int, max_scatter_mm: float = MAX_SCATTER_MM) -> float:
@@ -90,7 +111,8 @@ def check_belongs(shape, points_image: np.ndarray, max_scatter_mm: float = MAX_S
     med = float(np.median(np.abs(res)))
     limit = median_limit_mm(n, max_scatter_mm)
     c, rho, pairs = coherent_misfit(np.asarray(points_image)[keep], res[keep])
-    rho_limit = RHO_RIGHT + 2.0 / np.sqrt(max(pairs, 1))
+    s = 1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep])))) if keep.any() else 0.0
+    rho_limit = min(RHO_RIGHT, RHO_PER_MM * s) + 2.0 / np.sqrt(max(pairs, 1))
     stats = dict(median_mm=med, median_limit_mm=limit, coherent_mm2=c, coherent_share=rho,
                  coherent_share_limit=float(rho_limit), kept=int(keep.sum()), points=n)
     why = None
