@@ -143,14 +143,23 @@ def main() -> None:
                     n += isinstance(register(hs[b], d.points_tracker, touched)[1], Exception)
                 row.append(f"{n:>5d}/{trials:<2d}")
             print(f"  {a:8s} " + " ".join(f"{x:>8s}" for x in row))
-        print("Noise-free head shape of one head on another's skin: median distance after the best fit (mm):")
+        print("Noise-free head shape of one head on another's skin: median distance after the best fit (mm), "
+              "* where the check refuses it:")
+        import stimnav.registration.headshape as hmod
+
+        check = hmod.check_belongs
         for a in names:
             row = []
             for b in names:
                 _, d, touched = acquire(hs[a], NOISE_FREE, 4900)
-                fit, r = register(hs[b], d.points_tracker, touched, max_scatter_mm=100.0)
-                row.append(np.nan if isinstance(r, Exception) else float(np.median(np.abs(r.shape_only.residuals_mm))))
-            print(f"  {a:8s} " + " ".join(f"{x:8.2f}" for x in row))
+                refused = isinstance(register(hs[b], d.points_tracker, touched)[1], Exception)
+                hmod.check_belongs = lambda *a_, **k_: None  # the fit itself, unchecked
+                try:
+                    r = register(hs[b], d.points_tracker, touched)[1]
+                finally:
+                    hmod.check_belongs = check
+                row.append(f"{np.median(np.abs(r.shape_only.residuals_mm)):.2f}{'*' if refused else ' '}")
+            print(f"  {a:8s} " + " ".join(f"{x:>8s}" for x in row))
         print("Units (right head, REAL_SESSION), refused:")
         for unit, f in (("cm", 0.1), ("m", 0.001)):
             n = 0

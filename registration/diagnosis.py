@@ -56,13 +56,20 @@ def landmark_offsets(image_from_tracker, image_landmarks, tracker_landmarks) -> 
             for k, v in tracker_landmarks.items() if k in image_landmarks}
 
 
-def diagnose(shape_image_from_tracker, image_landmarks, tracker_landmarks, fle=None) -> list[LandmarkDisagreement]:
-    """Landmarks the head shape disagrees with, worst first (empty when all agree)."""
+def diagnose(shape_image_from_tracker, image_landmarks, tracker_landmarks, fle=None,
+             shape_error_mm: dict | None = None) -> list[LandmarkDisagreement]:
+    """Landmarks the head shape disagrees with, worst first (empty when all agree).
+
+    shape_error_mm: name -> the shape pose's predicted error at that landmark (its covariance),
+    used where larger than SHAPE_ERROR_MM: a real digitiser's 2-5 mm scatter leaves the shape pose
+    3-5 mm uncertain at the landmarks, and a tolerance for 1.5 mm named good landmarks.
+    """
     fle = landmark_fle(fle) if not isinstance(fle, dict) or "default" not in fle else fle
     off = landmark_offsets(shape_image_from_tracker, image_landmarks, tracker_landmarks)
     bad = []
     for name, d in sorted(off.items(), key=lambda kv: -kv[1]):
-        tol = TOLERANCE_FLE * float(np.hypot(fle.get(name, fle["default"]), SHAPE_ERROR_MM))
+        shape_err = max(SHAPE_ERROR_MM, float((shape_error_mm or {}).get(name, 0.0)))
+        tol = TOLERANCE_FLE * float(np.hypot(fle.get(name, fle["default"]), shape_err))
         if d > tol:
             bad.append((name, d, tol))
     out = []

@@ -143,7 +143,10 @@ def register_head_shape(image_from_tracker, points_tracker, skin, image_landmark
     check_belongs(shape, frames.apply(shape.refined, allp), max(max_scatter_mm, point_noise_mm / np.sqrt(3.0)))
 
     fle = landmark_fle(fle_mm)
-    diag = diagnose(shape.refined, image_landmarks, tracker_landmarks or {}, fle)
+    touched = [k for k in (tracker_landmarks or {}) if k in image_landmarks]
+    predicted = dict(zip(touched, np.atleast_1d(shape.predicted_tre(np.array([image_landmarks[k] for k in touched], float)))
+                         if touched else []))
+    diag = diagnose(shape.refined, image_landmarks, tracker_landmarks or {}, fle, shape_error_mm=predicted)
     used = _landmarks_used(use_landmarks, tracker_landmarks or {}, image_landmarks, diag)
     notes = list(d.message for d in diag)
     if used:
@@ -183,9 +186,9 @@ def _compact(groups: np.ndarray) -> np.ndarray:
     return out
 
 
-def _cost(res: SurfaceRefinement) -> float:
-    """Robust cost of a fit: mean Tukey loss of the residuals at a fixed 1 mm scale."""
-    u = np.clip(np.abs(res.residuals_mm) / 4.685, 0, 1)
+def _cost(res: SurfaceRefinement, scale_mm: float = 1.0) -> float:
+    """Robust cost of a fit: mean Tukey loss of the residuals at a common scale (mm)."""
+    u = np.clip(np.abs(res.residuals_mm) / (4.685 * scale_mm), 0, 1)
     return float(np.mean(1 - (1 - u**2) ** 3))
 
 
@@ -198,7 +201,11 @@ def _best_start(start, pts, index, groups, common) -> np.ndarray:
             candidates.append(frames.make_pose(rot, c - rot @ c) @ start)
     fits = [refine_on_surface(s, pts, index, lift_groups=groups, max_iterations=START_ITERATIONS, **common)
             for s in candidates]
-    return min(fits, key=_cost).refined
+    # One scale for all candidates, the scatter the points show (at least 1 mm): at a fixed 1 mm a
+    # real digitiser's 2-5 mm scatter saturates every point's loss, and the costs no longer tell
+    # the right basin from one 15 deg off.
+    scale = max(1.0, float(np.median([1.4826 * np.median(np.abs(f.residuals_mm)) for f in fits])))
+    return min(fits, key=lambda f: _cost(f, scale)).refined
 
 
 def _reassign_band(res: SurfaceRefinement, pts, groups, image_landmarks) -> np.ndarray:

@@ -177,16 +177,24 @@ def _reference():
 def test_colin27_positions_near_the_published_mni_10_10():
     """Colin 27 is in MNI space: its 10-10 positions should lie near SimNIBS's MNI152 UI table
     (Jurcak 2007). Built from the same fiducials the table was built from, what is left is the
-    difference between Colin's head and the MNI152 average head; with stimnav's own landmarks
-    the landmark convention adds to it (DESIGN.md, "Landmark definitions disagree")."""
+    difference between Colin's head and the MNI152 average head (4.6 / 9.0 mm). With stimnav's
+    own landmarks, placed by the table's convention (planning.subject.landmark_conventions,
+    jurcak2007: the fiducials snapped onto Colin's skin), issue 29 asks median <= 5 mm, max <= 10 mm
+    (4.7 / 9.1 mm here); by the fsaverage convention stimnav used before, 8.4 / 19 mm (Iz)."""
+    from stimnav.planning.subject.landmark_conventions import subject_landmarks
+
     s = load_subject("colin27")
     ref, fid = _reference()
     assert len(ref) == 76
+    assert s.manifest.landmark_convention == "jurcak2007"
     same = {"nasion": fid["Nz"], "inion": fid["Iz"], "lpa": fid["LPA"], "rpa": fid["RPA"]}
-    for lm, med_max, worst_max in ((same, 6.0, 12.0), (s.landmarks, 11.0, 25.0)):
+    for lm, med_max, worst_max in ((same, 5.0, 10.0), (s.landmarks, 5.0, 10.0)):
         p = eeg_positions(s.skin, lm).positions
         d = np.array([np.linalg.norm(s.image_to_mni(p[k]) - v) for k, v in ref.items()])
-        assert np.median(d) < med_max and d.max() < worst_max, (np.median(d), d.max())
+        assert np.median(d) <= med_max and d.max() <= worst_max, (np.median(d), d.max())
+    p = eeg_positions(s.skin, subject_landmarks(s, "mne")).positions  # the old convention: the ears and Iz miss
+    d = np.array([np.linalg.norm(s.image_to_mni(p[k]) - v) for k, v in ref.items()])
+    assert np.median(d) > 7.0 and d.max() > 15.0, (np.median(d), d.max())
 
 
 def test_names_as_typed():
