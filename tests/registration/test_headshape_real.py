@@ -148,3 +148,24 @@ def test_every_real_head_accepts_its_own_head_shape_and_colin27_refuses_theirs(r
             _, d, touched = session(s, DigitisationModel(hair_mm=1.5), seed)
             with pytest.raises(SurfaceRefinementError, match="fit no pose"):
                 register(colin, d.points_tracker, touched)
+
+
+def test_register_cli_returns_a_registration_for_a_real_session_and_refuses_a_cm_file(cli, colin, tmp_path):
+    """The contract: `register --head-points P --subject S --json` registers a real digitisation of
+    that head with default options; the same file written in cm is refused in one line naming the
+    unit option."""
+    from tests.conftest import assert_one_line_error
+
+    truth, d, touched = session(colin, REAL_SESSION, 81)
+    image, tracker = tmp_path / "image.csv", tmp_path / "tracker.csv"
+    image.write_text("name,x,y,z\n" + "".join(f"{k},{','.join(map(str, colin.landmarks[k]))}\n" for k in LM))
+    tracker.write_text("name,x,y,z\n" + "".join(f"{k},{','.join(map(str, touched[k]))}\n" for k in LM))
+    for name, f in (("mm.csv", 1.0), ("cm.csv", 0.1)):
+        (tmp_path / name).write_text("x,y,z\n" + "".join(f"{x:.3f},{y:.3f},{z:.3f}\n" for x, y, z in d.points_tracker * f))
+    args = ["register", "--image", image, "--tracker", tracker, "--subject", "colin27", "--json", "--head-points"]
+    r = cli(*args, tmp_path / "mm.csv")
+    assert r.returncode == 0, r.stderr
+    refined = np.array(r.json()["refined"]["image_from_tracker"])
+    e = brain_tre(truth, refined, colin)
+    assert np.sqrt(np.mean(e**2)) < 4.0
+    assert_one_line_error(cli(*args, tmp_path / "cm.csv"), "wrong unit", "--head-points-unit")
