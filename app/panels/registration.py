@@ -99,11 +99,13 @@ class RegistrationPanel:
             self.landmark.value = names[0]
         self.source.content = f"Pointer: **{self.ctl.pointer_text}**"
         self.source_kind.value = self.ctl.pointer_kind
-        rows = ["| landmark | image x, y, z (mm) | acquired | residual (mm) |", "|---|---|---|---|"]
+        touch = _touch_protocol(app.subject)
+        rows = ["| landmark | touch | image x, y, z (mm) | acquired | residual (mm) |", "|---|---|---|---|---|"]
         for name, p in app.subject.landmarks.items():
             got = "yes" if name in st.acquired_head_mm else "—"
             r = st.residuals_mm.get(name)
-            rows.append(f"| {name} | {p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f} | {got} | {'—' if r is None else f'{r:.2f}'} |")
+            rows.append(f"| {name} | {touch.get(name, '—')} | {p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f} | {got} | "
+                        f"{'—' if r is None else f'{r:.2f}'} |")
         self.table.content = "\n".join(rows)
         lines = []
         if st.fre_mm is not None:
@@ -136,3 +138,17 @@ class RegistrationPanel:
         else:
             self.nasion_only.label = "Register on the head shape with the nasion only"
         self._draw_points()
+
+
+def _touch_protocol(subject) -> dict:
+    """What the operator touches for each landmark, by the convention the subject's landmarks follow
+    (none for landmarks from a file or set by clicking: their definition is the user's)."""
+    from stimnav.planning.subject.landmark_conventions import ConventionError, convention
+
+    name = subject.manifest.landmark_convention
+    if not name:
+        return {}
+    try:
+        return dict(convention(name).touch)
+    except ConventionError:
+        return {}
