@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+# deferred imports: the subcommand modules import this one to build the parser (app.cli.build_parser),
+# so planning loads only when a command runs.
+
 from stimnav.app.cli import CliError
 
 

@@ -143,6 +143,7 @@ class RegistrationPanel:
 def _touch_protocol(subject) -> dict:
     """What the operator touches for each landmark, by the convention the subject's landmarks follow
     (none for landmarks from a file or set by clicking: their definition is the user's)."""
+    # deferred: the convention table is read only when the panel draws its table
     from stimnav.planning.subject.landmark_conventions import ConventionError, convention
 
     name = subject.manifest.landmark_convention
