@@ -13,26 +13,29 @@ on the shape-only fit, derived from that model:
    the points in the tail, the median of |d| is the (1 + 0.5 / (1 - tail)) / 2 quantile of the
    Gaussian part (0.744 sigma at 8 %); its sampling SD over N points is
    1 / (2 f sqrt N) = 0.826 sigma / sqrt N (f the density of |d| there).  Refused beyond
-   Z_REFUSE of those SDs: at 5 mm, 139 points, 4.9 mm; 60 points, 5.5 mm.  This is what a file
-   in cm read as mm, a head shape in another frame or a much larger/smaller head trips.
+   Z_REFUSE (4) of those SDs: at 5 mm, 139 points, 5.3 mm; 60 points, 6.0 mm.  This is what a
+   head shape in another frame or a much larger/smaller head trips.
 2. Coherent misfit: a different head's shape is off in patches (a flatter back, another
    forehead), noise is not.  The mean product of the residuals of neighbouring points (4
    nearest within 40 mm, residuals centred and winsorised at 2.5 robust SD) estimates the part
    of the residual variance that neighbours share.  On the right head that share (rho, over the
-   residual variance) stays under RHO_RIGHT (measured on the model's right-head trials on the four
-   real heads, scatter 2-5 mm: max 0.30) plus its sampling error 2 / sqrt(pairs); a coherent
-   misfit is refused when it is both above that share and larger than the skin model's own error
-   can make it (COHERENT_MIN_MM2: (2 mm)^2, four times the variance of a 1 mm skin error).  This is
-   what catches a clean head shape of another head or of a sphere.
+   residual variance) grows with the scatter (unexplained by independent noise: the hairline
+   band's bare/hair assignment and the skin index's point-to-plane distances in creases): on the
+   model's right-head trials on the four heads here, ~0.15 at 2.5 mm robust SD, at most 0.30 at 5 mm,
+   so the limit is min(RHO_RIGHT, RHO_PER_MM x SD) plus its sampling error 2 / sqrt(pairs); a
+   coherent misfit is refused when it is both above that share and larger than the skin model's
+   own error can make it (COHERENT_MIN_MM2: (1.5 mm)^2, 2.25 times the variance of a 1 mm skin
+   error).  This is what catches a clean head shape of another head or of a sphere.
 
 Before either, the size: a head shape spans the head (the 95th percentile of its points' distance
 from their centroid is 0.3-3 times the skin's); a file in cm or m read as mm spans a tenth or a
 thousandth of it, and is refused naming the unit option.
 
 What the model does not allow: a different real head of similar size and shape is not told
-apart.  Noise-free, the head shape of one real adult head lies a median 1.0-1.7 mm from
-another's skin after the best fit (benchmarks/bench_headshape_real.py), closer than the real
-session above lies to its own; no statistic of the fit can refuse the one and pass the other.
+apart.  Noise-free, the head shape of one real adult head lies a median 1.3-1.9 mm from
+another's skin after the best fit (benchmarks/bench_headshape_real.py), closer than a real
+session lies to its own skin (2-3.6 mm); at real scatter no statistic of the fit can refuse the
+one and pass the other (wrong heads refused in 33 of 120 real-session trials, 0 of 40 right ones).
 """
 
 from __future__ import annotations
