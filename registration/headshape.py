@@ -205,7 +205,20 @@ def _best_start(start, pts, index, groups, common) -> np.ndarray:
     # real digitiser's 2-5 mm scatter saturates every point's loss, and the costs no longer tell
     # the right basin from one 15 deg off.
     scale = max(1.0, float(np.median([1.4826 * np.median(np.abs(f.residuals_mm)) for f in fits])))
-    return min(fits, key=lambda f: _cost(f, scale)).refined
+    costs = [_cost(f, scale) for f in fits]
+    best = int(np.argmin(costs))
+    # A turned start wins only by more than the costs' sampling error (2 SE of the mean loss
+    # difference, paired over the points): at 5 mm of scatter two basins 15 deg apart can fit
+    # equally well, and then the landmark fit's own basin is the better bet.
+    diff = _losses(fits[0], scale) - _losses(fits[best], scale)
+    if best and diff.mean() < 2.0 * diff.std() / np.sqrt(len(diff)):
+        best = 0
+    return fits[best].refined
+
+
+def _losses(res: SurfaceRefinement, scale_mm: float) -> np.ndarray:
+    u = np.clip(np.abs(res.residuals_mm) / (4.685 * scale_mm), 0, 1)
+    return 1 - (1 - u**2) ** 3
 
 
 def _reassign_band(res: SurfaceRefinement, pts, groups, image_landmarks) -> np.ndarray:
