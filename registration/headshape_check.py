@@ -35,7 +35,7 @@ What the model does not allow: a different real head of similar size and shape i
 apart.  Noise-free, the head shape of one real adult head lies a median 1.3-1.9 mm from
 another's skin after the best fit (benchmarks/bench_headshape_real.py), closer than a real
 session lies to its own skin (2-3.6 mm); at real scatter no statistic of the fit can refuse the
-one and pass the other (wrong heads refused in 33 of 120 real-session trials, 0 of 40 right ones).
+one and pass the other (wrong heads refused in 39 of 120 real-session trials, right ones in 0 of 40).
 """
 
 from __future__ import annotations
