@@ -34,6 +34,11 @@ diagnosis in 240 trials.  Ear 20 mm off: named in 60/60, nasion-only alternative
 1.10-1.18 mm RMS (max 2.8-3.8 mm).  ~0.2-0.7 s per registration.  On the next 20 seeds
 (1020-1039) colin27 at 5 mm had one trial 1.04 x the landmarks' RMS (landmarks 1.58 mm,
 lucky; the shape alone 1.97 mm): "never worse" holds on these trials, not as a guarantee.
+
+Again after issue 29 (colin27's landmarks by the jurcak2007 convention; Open3D not installed):
+landmarks 4.61-4.83 / 10.1-11.1 mm; at 3 mm plain ICP 2.50-4.32 / 5.3-8.6, stimnav 0.92-0.99 /
+1.93-2.14; at 5 mm stimnav 1.05-1.18 / 2.74-3.11; worse than the landmarks 0 of 240; no false
+diagnosis; ear 20 mm off named 60/60, nasion-only 1.00-1.03 mm RMS (max 2.4-2.7 mm).
 """
 
 from __future__ import annotations
