@@ -134,6 +134,11 @@ def subject_landmarks(subject, name: str) -> dict[str, np.ndarray]:
     """The subject's landmarks under convention `name`, placed on its skin through its MNI mapping."""
     conv = convention(name)
     warp = subject.warp
+    if warp is None and subject.manifest.mni_from_image is None and subject.manifest.source is not None:
+        # a subject built from a scan without the MNI registration (--skin-only): its image is
+        # the scanner's, and MNI points placed there would land anywhere
+        raise ConventionError(f"subject {subject.name} has no MNI registration (built with --skin-only?): "
+                              "rebuild it without --skin-only, or give its landmarks in a file (--landmarks)")
     vertex = subject.landmarks.get("vertex")
     vertex_mni = subject.image_to_mni(vertex) if vertex is not None else None
     M = subject.mni_from_image if warp is None else warp.mni_from_image()

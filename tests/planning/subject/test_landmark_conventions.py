@@ -74,6 +74,13 @@ def test_another_convention_moves_the_ears_and_every_position_follows():
     assert with_convention(spm, "spm12") is spm and with_convention(spm, None) is spm
 
 
+def test_a_subject_without_an_mni_registration_is_refused_a_convention():
+    s = load_subject("colin27")
+    s.manifest.source = {"format": "nifti", "orientation": "RAS"}  # as a --skin-only build writes it
+    with pytest.raises(ConventionError, match="no MNI registration .*--skin-only"):
+        with_convention(s, "spm")
+
+
 def test_targets_and_register_take_the_convention(cli, tmp_path):
     """`targets --position T9` follows --landmark-convention; `register --subject` without --image
     registers on the subject's landmarks under it: landmarks touched where SPM's template puts
