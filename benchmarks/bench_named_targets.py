@@ -4,7 +4,7 @@ vs 10-10 F3 on the built-in and the real heads, the hand knob on the cortex, per
 Real heads (../shared/reference/real_heads: IXI012 and IXI015 NIfTIs, the Trio MPRAGE DICOM
 folder): each is built by `build_subject` as a user would (the ANTs warp of Colin 27, the
 landmarks found on the head's own skin by planning.subject.landmarks), once per run. Their head
-measurements are checked against the adult range (NI, TT ~ 33-38 cm, HC ~ 53-60 cm); the warp
+measurements are checked against the adult range (NI, TT ~ 33-40 cm, HC ~ 53-62 cm); the warp
 is checked by an MNI -> subject -> MNI round trip over Colin 27's cortex points.
 
     python benchmarks/bench_named_targets.py
@@ -55,11 +55,12 @@ def build_real_head(src: Path, folder: Path, name: str):
     return build_subject(src, folder, name=name).subject
 
 
-PLAUSIBLE_MM = {"nasion_inion_mm": (330, 380), "tragus_tragus_mm": (330, 380), "circumference_mm": (530, 600)}
+# NI and TT on the jurcak2007 landmarks (issue 29: Iz and the ears lower) run 1-4 cm longer than before
+PLAUSIBLE_MM = {"nasion_inion_mm": (330, 400), "tragus_tragus_mm": (330, 400), "circumference_mm": (530, 620)}
 
 
 def implausible(m: dict) -> list[str]:
-    """Head measurements outside the adult range (NI, TT ~ 33-38 cm, HC ~ 53-60 cm)."""
+    """Head measurements outside the adult range (NI, TT ~ 33-40 cm, HC ~ 53-62 cm)."""
     return [f"{k} {m[k]:.0f}" for k, (lo, hi) in PLAUSIBLE_MM.items() if not lo <= m[k] <= hi]
 
 
