@@ -126,12 +126,13 @@ def test_the_trio_dicom_folder_becomes_the_live_subject_without_identifiers(live
         app.subjects.start_folder_build(str(folder), "again")
     st = _wait(app, 120)
     assert st.state == "choose", st.message
+    h1 = len(app.subjects.history)  # the build's own progress starts here (the scan's was before)
     app.subjects.build_series(next(s for s in app.subjects.series_choices if "176 slices" in s))
     st = _wait(app, 400)
     stages = [s for s, _ in app.subjects.history[h0:]]
     print(f"\nbuild {st.message}; stages {sorted(set(stages), key=stages.index)}")
     assert st.state == "done", st.message
-    fr = [f for _, f in app.subjects.history[h0:]]
+    fr = [f for _, f in app.subjects.history[h1:]]
     assert fr == sorted(fr) and fr[-1] > fr[0]
     assert any(s.startswith("copying the folder") for s in stages) and "register" in stages
     name = app.subject.name
