@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import atexit
+import fcntl
 import json
 import os
 import select
@@ -176,15 +177,41 @@ def trio_with_a_second_series() -> dict[str, bytes]:
     return files
 
 
+def shared_dir(tmp_path_factory, name: str) -> Path:
+    """A folder every test process of this run sees (pytest-xdist's workers share their base
+    temp's parent), so a session fixture's expensive product is made once a run, not once a worker."""
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    d = root / f"shared-{name}"
+    d.mkdir(exist_ok=True)
+    return d
+
+
+def made_once(done: Path, make) -> None:
+    """Run `make()` unless another process of this run has (it wrote `done`); the first to ask
+    makes it while the others wait on the lock. `make` writes `done` last."""
+    with open(done.with_name(done.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            make()
+            assert done.exists(), f"{make} did not write {done}"
+
+
 @pytest.fixture(scope="session")
 def trio_dicom_zip(tmp_path_factory) -> Path:
     """The Siemens MPRAGE series zipped as a scanner export is (one folder inside, slices in file order)."""
     import zipfile
 
-    z = tmp_path_factory.mktemp("zip") / "mprage.zip"
-    with zipfile.ZipFile(z, "w", zipfile.ZIP_DEFLATED) as zf:
-        for f in sorted(reference("real_heads", "trio_mprage_dicom").iterdir()):
-            zf.write(f, f"export/{f.name}")
+    z = shared_dir(tmp_path_factory, "zip") / "mprage.zip"
+
+    def make() -> None:
+        part = z.with_name(z.name + ".part")
+        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
+            for f in sorted(reference("real_heads", "trio_mprage_dicom").iterdir()):
+                zf.write(f, f"export/{f.name}")
+        part.rename(z)
+
+    made_once(z, make)
     return z
 
 
@@ -192,30 +219,36 @@ def trio_dicom_zip(tmp_path_factory) -> Path:
 def real_head_builds(tmp_path_factory, trio_dicom_zip):
     """Each real head of the reference data built once a test run, as a user builds it
     (`stimnav subject build INPUT --out DIR --json`): name ("IXI012-HH-1211", "IXI015-HH-1258",
-    "dicom": the Trio zip) -> (the CLI's JSON, the Subject). Shared: a build takes ~30-50 s."""
+    "dicom": the Trio zip) -> (the CLI's JSON, the Subject). Shared by every test process of the
+    run: a build takes ~15-25 s."""
     from stimnav.planning.subject.model import load_subject
 
     inputs = {n: reference("real_heads", "ixi", f"{n}_T1.nii.gz") for n in ("IXI012-HH-1211", "IXI015-HH-1258")}
     inputs["dicom"] = trio_dicom_zip
-    root = tmp_path_factory.mktemp("heads")
+    root = shared_dir(tmp_path_factory, "heads")
     cache: dict = {}
+
+    def build(name: str, done: Path) -> None:
+        tmp = root / f"{name}-tmpdir"  # the build's own $TMPDIR: it must leave nothing there (ANTs' maps went there once)
+        tmp.mkdir()
+        old = os.environ.get("TMPDIR")
+        os.environ["TMPDIR"] = str(tmp)
+        try:
+            r = run_cli("subject", "build", inputs[name], "--out", root / name, "--json", timeout=900)
+        finally:
+            if old is None:
+                os.environ.pop("TMPDIR", None)
+            else:
+                os.environ["TMPDIR"] = old
+        assert r.returncode == 0, r.stderr
+        assert os.listdir(tmp) == [], f"the build of {name} left {os.listdir(tmp)} in $TMPDIR"
+        done.write_text(r.stdout)
 
     def get(name: str):
         if name not in cache:
-            tmp = root / f"{name}-tmpdir"  # the build's own $TMPDIR: it must leave nothing there (ANTs' maps went there once)
-            tmp.mkdir()
-            old = os.environ.get("TMPDIR")
-            os.environ["TMPDIR"] = str(tmp)
-            try:
-                r = run_cli("subject", "build", inputs[name], "--out", root / name, "--json", timeout=900)
-            finally:
-                if old is None:
-                    os.environ.pop("TMPDIR", None)
-                else:
-                    os.environ["TMPDIR"] = old
-            assert r.returncode == 0, r.stderr
-            assert os.listdir(tmp) == [], f"the build of {name} left {os.listdir(tmp)} in $TMPDIR"
-            cache[name] = (r.json(), load_subject(root / name))
+            done = root / f"{name}.json"  # the CLI's JSON, written when the build has finished
+            made_once(done, lambda: build(name, done))
+            cache[name] = (json.loads(done.read_text()), load_subject(root / name))
         return cache[name]
 
     return get
@@ -247,9 +280,29 @@ def cli():
 QUICK_TIMEOUT_S = 180  # a test outside `slow`/`browser` runs in seconds; minutes means it hangs
 
 
+# How long each test module takes (seconds, one process, a quiet run: tests/module_seconds.json,
+# written by `python tests/module_seconds.py JUNIT.xml`), for the order below; a module not in it
+# is guessed from its markers: a browser test several seconds, a slow one a few, the rest less.
+_MODULE_SECONDS = json.loads((Path(__file__).with_name("module_seconds.json")).read_text()) \
+    if Path(__file__).with_name("module_seconds.json").exists() else {}
+_WEIGHT = {"browser": 6.0, "slow": 2.0}
+
+
 def pytest_collection_modifyitems(config, items):
     """The quick loop's tests get a tighter per-test timeout than the default in pyproject
-    (600 s, sized for the slowest browser test on two loaded cores), unless they set their own."""
-    for item in items:
-        if not any(item.get_closest_marker(m) for m in ("slow", "browser", "timeout")):
+    (600 s, sized for the slowest browser test on two loaded cores), unless they set their own.
+    The heaviest modules run first, each module's tests together and in their order: the two
+    test processes (`-n 2 --dist loadscope`) then end together instead of one waiting out a
+    long browser module that started last."""
+    weight: dict[str, float] = {}
+    first: dict[str, int] = {}
+    for i, item in enumerate(items):
+        marks = [m for m in _WEIGHT if item.get_closest_marker(m)]
+        if not marks and not item.get_closest_marker("timeout"):
             item.add_marker(pytest.mark.timeout(QUICK_TIMEOUT_S))
+        mod = item.nodeid.split("::", 1)[0]
+        first.setdefault(mod, i)
+        weight[mod] = weight.get(mod, 0.0) + max((_WEIGHT[m] for m in marks), default=0.1)
+    for mod in weight:
+        weight[mod] = _MODULE_SECONDS.get(mod, weight[mod])
+    items.sort(key=lambda it: (-weight[it.nodeid.split("::", 1)[0]], first[it.nodeid.split("::", 1)[0]]))
