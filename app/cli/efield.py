@@ -1,4 +1,4 @@
-"""`stimnav efield`: the E-field of a TMS coil at a target in a sphere model fitted under it."""
+"""`stimnav efield`: the E-field of a TMS coil at a target, in a sphere fitted under it or the subject's BEM head."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from stimnav.app.cli.named_target import add_target_options, check_one, named_si
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("efield", help="coil E-field at a target (sphere model), best orientation, %%MSO, d1/2 and S1/2")
+    p = sub.add_parser("efield", help="coil E-field at a target (sphere or boundary-element model), best orientation, %%MSO, d1/2 and S1/2")
     p.add_argument("--subject", required=True, help="built-in subject name (e.g. colin27) or subject folder")
     add_target_options(p, image_help="X,Y,Z in image mm (--target=-37,-21,58 when X is negative)")
     p.add_argument("--coil", required=True, choices=["fig8-70", "round-90"])
@@ -32,6 +32,9 @@ def add_parser(sub) -> None:
     p.add_argument("--field-v-m", type=finite_float, default=None, help="wanted |E| at the target: report the %%MSO it needs")
     p.add_argument("--didt-max-a-per-us", type=finite_float, default=100.0,
                    help="the stimulator's dI/dt with this coil at 100 %% output (default 100 A/us)")
+    p.add_argument("--model", choices=["sphere", "bem"], default="sphere",
+                   help="head model: sphere fitted under the coil (default) or the subject's own surfaces "
+                        "(boundary elements; precomputed once per subject and cached in its folder)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=cmd_efield)
 
@@ -63,7 +66,9 @@ def cmd_efield(args: argparse.Namespace) -> int:
         raise CliError(f"--search-radius-mm {args.search_radius_mm}: give 0-30 mm")
     from stimnav.planning.dose.coil_models import get_coil
     from stimnav.planning.dose.sphere import mso_percent
-    from stimnav.planning.dose.efield import depth_focality, plan_efield
+    import time
+
+    from stimnav.planning.dose.efield import FieldModel, depth_focality, plan_efield
     from stimnav.planning.subject.model import load_subject
 
     subject = load_subject(args.subject)
@@ -71,15 +76,25 @@ def cmd_efield(args: argparse.Namespace) -> int:
     if site is not None:  # the cortex point the named site reaches, as `stimnav targets` reports it
         t = np.asarray(site.target().point_mm, float)
     coil = get_coil(args.coil)
+    fm = FieldModel(subject, coil, args.model)
     res = plan_efield(subject, t, coil, angle_deg=args.angle_deg if args.angle_deg is not None else 0.0,
                       optimise=args.optimise, objective=args.objective, n_angles=args.angles,
-                      search_radius_mm=args.search_radius_mm, gap_mm=args.gap_mm)
+                      search_radius_mm=args.search_radius_mm, gap_mm=args.gap_mm, model=fm)
+    per_pose_ms = None
+    if subject.has_mesh("cortex"):  # one pose on the whole cortex: what the live map costs
+        fm.cortex(res.image_from_coil)  # first call builds the read-out operator (kept for the session)
+        t0 = time.perf_counter()
+        fm.cortex(res.image_from_coil)
+        per_pose_ms = 1e3 * (time.perf_counter() - t0)
     df = depth_focality(coil)
     e = res.e_at_target
     mag = float(np.linalg.norm(e))
     out = {
         "subject": subject.name,
         "coil": coil.name,
+        "model": args.model,
+        "precompute_s": fm.precompute_s,
+        "per_pose_ms": per_pose_ms,
         "target_mm": t.tolist(),
         **({"named_target": site.to_json()} if site is not None else {}),
         "image_from_coil": res.image_from_coil.tolist(),
@@ -111,6 +126,9 @@ def cmd_efield(args: argparse.Namespace) -> int:
         return 0
     print(f"{coil.name} over {np.round(t, 1).tolist()} mm on {subject.name}: "
           f"|E| = {mag:.3f} V/m per A/us (inward normal {_signed(out['e_normal_at_target_v_m'])}), handle angle {res.angle_deg:.1f} deg")
+    if args.model == "bem":
+        print(f"boundary elements on {', '.join(fm.head.names)} ({len(fm.head.elements.areas_mm2)} triangles; "
+              f"precomputed in {fm.precompute_s:.1f} s, 0 = cached); one pose on the cortex {per_pose_ms or 0:.1f} ms")
     print(f"sphere: centre {np.round(res.sphere.centre_mm, 1).tolist()} mm, radius {res.sphere.radius_mm:.1f} mm; "
           f"d1/2 {df.d_half_cm:.2f} cm, S1/2 {df.s_half_cm2:.1f} cm2 (Deng 2013 sphere)")
     if args.optimise and out["sweep"]["flat"]:

@@ -102,6 +102,7 @@ def sweep_orientation(
     n_angles: int = 36,
     objective: str = "magnitude",
     target_normal: np.ndarray | None = None,
+    field=None,
 ) -> OrientationSweep:
     """Turn the coil about its axis in `n_angles` steps; score each by |E| at the target
     (`magnitude`) or by E along the target's cortex normal, inward (`normal`: current into
@@ -113,7 +114,10 @@ def sweep_orientation(
     a = np.arange(n_angles) * 2 * np.pi / n_angles
     poses = rotate_about_axis(image_from_coil, a)
     t = np.asarray(target_mm, float)[None]
-    e = np.array([efield_at(t, P, coil, 1.0, sphere)[0] for P in poses])
+    if field is None:
+        e = np.array([efield_at(t, P, coil, 1.0, sphere)[0] for P in poses])
+    else:
+        e = np.array([field(t, P)[0] for P in poses])
     if objective == "magnitude":
         score = np.linalg.norm(e, axis=1)
     else:
@@ -122,6 +126,42 @@ def sweep_orientation(
     out = -poses[:, :3, 2]
     ang = np.degrees(angle_of(out, poses[:, :3, 0]))
     return OrientationSweep(ang, poses, e, score, int(np.argmax(score)))
+
+
+MODELS = ("sphere", "bem")
+
+
+class FieldModel:
+    """The head model a plan's field comes from: `sphere` (fitted under each pose, closed form)
+    or `bem` (the subject's own surfaces, planning.dose.bem_head). `at(points, pose)` is V/m per
+    A/us; `cortex(pose)` the field on the subject's cortex vertices (the live map)."""
+
+    def __init__(self, subject, coil: CoilModel, model: str = "sphere"):
+        if model not in MODELS:
+            raise ValueError(f"model {model!r}: use {' or '.join(MODELS)}")
+        self.subject, self.coil, self.model = subject, coil, model
+        self.precompute_s = 0.0
+        self.head = None
+        self._transfer = {}
+        if model == "bem":
+            from stimnav.planning.dose.bem_head import subject_head
+
+            self.head = subject_head(subject)
+            self.precompute_s = self.head.precompute_s
+
+    def at(self, points_mm: np.ndarray, image_from_coil: np.ndarray, exact: bool = True) -> np.ndarray:
+        p = np.atleast_2d(np.asarray(points_mm, float))
+        if self.head is None:
+            return efield_at(p, image_from_coil, self.coil, 1.0, subject_sphere(self.subject, image_from_coil), exact=exact)
+        if len(p) <= 16:  # a few points (a target, a sweep): the precomputed transfer rows
+            key = p.tobytes()
+            if key not in self._transfer:
+                self._transfer[key] = self.head.transfer(p)
+            return self.head.efield_transfer(self._transfer[key], p, image_from_coil, self.coil)
+        return self.head.efield(p, image_from_coil, self.coil)
+
+    def cortex(self, image_from_coil: np.ndarray) -> np.ndarray:
+        return self.at(self.subject.cortex.vertices, image_from_coil, exact=False)
 
 
 def subject_sphere(subject, image_from_coil: np.ndarray, patch_radius_mm: float = 50.0) -> Sphere:
@@ -175,11 +215,13 @@ def plan_efield(
     search_radius_mm: float = 0.0,
     search_step_mm: float = 5.0,
     gap_mm: float = 0.0,
+    model: str | FieldModel = "sphere",
 ) -> EfieldPlan:
     """The coil over the target (tangent to the scalp, axis through the target, as
     `planning.placement.coil` places it) and its field there; with `optimise`, the self-rotation (and,
     with `search_radius_mm`, the axis point within that radius of the target) that
-    maximises the objective at the target."""
+    maximises the objective at the target. `model`: `sphere`, `bem` or a FieldModel (reused
+    across calls: the BEM's transfer rows stay cached)."""
     from stimnav.planning.placement.coil import DEFAULT_COIL_RADIUS_MM, CoilGeometry, place_coils
     from stimnav.planning.dose.sphere import coil_dipoles
     from stimnav.planning.placement.scalp import surface_of
@@ -189,11 +231,12 @@ def plan_efield(
     geom = CoilGeometry(radius_mm=DEFAULT_COIL_RADIUS_MM, gap_mm=gap_mm)  # as `stimnav plan` places it
     base = place_coils(skin, t[None], 0.0 if angle_deg is None else angle_deg, geom)
     normal = cortex_normal_at(subject, t) if objective != "magnitude" else None
+    fm = model if isinstance(model, FieldModel) else FieldModel(subject, coil, model)
     if not optimise:
         T = base.image_from_tool[0]
         sph = subject_sphere(subject, T)
         d, m = coil_dipoles(coil, T)
-        e = efield_at(t[None], T, coil, 1.0, sph, exact=True)[0]
+        e = fm.at(t[None], T)[0]
         return EfieldPlan(T, sph, d, m, e, None, float(base.residuals["angle_deg"][0]), None, base.contact_mm[0],
                           _inward(subject, t, e, normal))
     # candidate axis points: the target and a hexagonal grid around it, in the plane
@@ -215,13 +258,13 @@ def plan_efield(
     for c in range(len(cands)):
         T0 = pl.image_from_tool[c]
         sph = subject_sphere(subject, T0)
-        sw = sweep_orientation(T0, t, coil, sph, n_angles, objective, normal)
+        sw = sweep_orientation(T0, t, coil, sph, n_angles, objective, normal, None if fm.head is None else fm.at)
         if best is None or sw.score[sw.best] > best[0].score[best[0].best]:
             best = (sw, sph, pl.contact_mm[c])
     sw, sph, contact = best
     T = sw.poses[sw.best]
     d, m = coil_dipoles(coil, T)
-    e = efield_at(t[None], T, coil, 1.0, sph, exact=True)[0]
+    e = fm.at(t[None], T)[0]
     return EfieldPlan(T, sph, d, m, e, sw.best_angle_deg, sw.best_angle_deg, sw, contact, _inward(subject, t, e, normal))
 
 
@@ -235,6 +278,8 @@ def _inward(subject, t: np.ndarray, e: np.ndarray, normal: np.ndarray | None) ->
 
 __all__ = [
     "EfieldPlan",
+    "FieldModel",
+    "MODELS",
     "cortex_normal_at",
     "inward_normal_component",
     "plan_efield",

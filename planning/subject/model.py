@@ -155,6 +155,10 @@ def resolve_subject_folder(name_or_folder: str | Path) -> Path:
     s = str(name_or_folder)
     if (SUBJECTS_DIR / s / MANIFEST).is_file() and "/" not in s:
         return SUBJECTS_DIR / s
+    if s == "spheres":  # the verification head, generated on first use (planning.subject.spheres)
+        from stimnav.planning.subject.spheres import spheres_folder
+
+        return spheres_folder()
     p = Path(name_or_folder).expanduser()
     if p.is_file() and p.name == MANIFEST:
         p = p.parent
@@ -162,7 +166,7 @@ def resolve_subject_folder(name_or_folder: str | Path) -> Path:
         return p.resolve()
     if p.exists() and p.is_dir():
         raise SubjectError(f"{p} has no {MANIFEST}; make a subject folder with `stimnav subject build`")
-    known = ", ".join(builtin_subjects()) or "none"
+    known = ", ".join(builtin_subjects() + ["spheres"])
     raise SubjectError(f"no subject {s!r}: not a built-in subject ({known}) nor a subject folder")
 
 

@@ -1,0 +1,257 @@
+"""The TMS E-field in nested compartments of piecewise-constant conductivity: a boundary-element
+model (surface-charge formulation, constant elements, collocation at triangle centroids).
+
+Quasi-static TMS: E = E_p + E_s, with E_p = -dA/dt the coil's free-space field and E_s the field
+of the charges that build up on every conductivity interface (Heller & van Hulsteyn 1992; the
+adjoint-double-layer form of Makarov et al. 2018, IEEE TBME 65:2675, Eq. 1-5, here written
+in our own notation). With q = rho / eps0 (V/m) on the interfaces, n the outward normal and
+sigma-/sigma+ the conductivities inside/outside, continuity of the normal current gives at
+every interface point r
+
+    q(r) = 2 kappa (E_p(r) . n + K[q](r)),   kappa = (sigma- - sigma+) / (sigma- + sigma+),
+    K[q](r) = (1/4 pi) p.v. integral q(r') (r - r') . n(r) / |r - r'|^3 dS',
+
+and the secondary field anywhere is E_s(r) = (1/4 pi) integral q(r') (r - r') / |r - r'|^3 dS'.
+The outermost interface (air outside, kappa = 1) leaves the equation singular by the charge of
+an isolated conductor, and a low-conductivity skull nearly so; `deflate` fixes every
+interface's total charge at 0, which the physical solution has.
+
+Quadrature: the centroid rule between far triangles; between near ones (centroid distance below
+`NEAR_FACTOR` triangle sizes) the exact integral over the flat source triangle
+(`triangle_field`), in the system matrix and at the field points alike (the near part at field
+points is a sparse correction added to the fast centroid sum). The self term of a flat
+triangle is 0.
+
+Lengths in mm (the kernels are scale-free), E in V/m; E_p uses metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from stimnav.planning.dose.sphere import MU0_OVER_4PI
+
+NEAR_FACTOR = 2.5  # near pairs: centroid distance < NEAR_FACTOR * sqrt(2 * source area)
+
+
+@dataclass
+class Elements:
+    """Constant boundary elements: the triangles of every interface, stacked."""
+
+    centroids_mm: np.ndarray  # (n, 3)
+    normals: np.ndarray  # (n, 3) outward unit
+    areas_mm2: np.ndarray  # (n,)
+    kappa: np.ndarray  # (n,) (sigma_in - sigma_out) / (sigma_in + sigma_out)
+    surface: np.ndarray  # (n,) index of the interface each triangle belongs to
+    corners_mm: np.ndarray  # (n, 3, 3)
+
+    @property
+    def size_mm(self) -> np.ndarray:
+        return np.sqrt(2.0 * self.areas_mm2)
+
+
+def elements_from_surfaces(surfaces, sigma_in, sigma_out) -> Elements:
+    """`surfaces`: list of (vertices_mm, faces) with outward winding; conductivities S/m."""
+    cs, ns, as_, ks, ss, tri = [], [], [], [], [], []
+    for i, (v, f) in enumerate(surfaces):
+        t = np.asarray(v, float)[np.asarray(f, int)]
+        cr = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        a2 = np.linalg.norm(cr, axis=1)
+        cs.append(t.mean(axis=1))
+        ns.append(cr / a2[:, None])
+        as_.append(0.5 * a2)
+        k = (sigma_in[i] - sigma_out[i]) / (sigma_in[i] + sigma_out[i])
+        ks.append(np.full(len(t), k))
+        ss.append(np.full(len(t), i))
+        tri.append(t)
+    return Elements(np.vstack(cs), np.vstack(ns), np.concatenate(as_), np.concatenate(ks),
+                    np.concatenate(ss), np.vstack(tri))
+
+
+def triangle_field(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Exact integral over flat triangles of (p - r') / |p - r'|^3 dS', (m, 3), for paired
+    points (m, 3) and corners (m, 3, 3). Split into the gradient along the triangle's normal
+    (minus its solid angle seen from p: van Oosterom & Strackee 1983, IEEE TBME 30:125) and the
+    in-plane gradient, which the divergence theorem turns into edge integrals of 1/R
+    (sum over edges of m_e log((R2 + s2) / (R1 + s1)), m_e the edge's outward in-plane normal)."""
+    a = corners[:, 0] - points
+    b = corners[:, 1] - points
+    c = corners[:, 2] - points
+    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+    num = np.einsum("ij,ij->i", a, np.cross(b, c))
+    den = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb + np.einsum("ij,ij->i", b, c) * la
+    omega = 2.0 * np.arctan2(num, den)
+    nrm = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    out = -omega[:, None] * nrm
+    for (v1, l1), (v2, l2) in (((a, la), (b, lb)), ((b, lb), (c, lc)), ((c, lc), (a, la))):
+        e = v2 - v1
+        le = np.linalg.norm(e, axis=1)
+        t = e / le[:, None]
+        m = np.cross(t, nrm)  # outward in-plane normal for counter-clockwise corners
+        s1 = np.einsum("ij,ij->i", v1, t)
+        s2 = np.einsum("ij,ij->i", v2, t)
+        # log((R2 + s2) / (R1 + s1)), written as log((R1 - s1) / (R2 - s2)) where s < 0 so no
+        # term cancels (a point behind the edge on its line)
+        pos = s1 + s2 >= 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f = np.where(pos, np.log((l2 + s2) / np.maximum(l1 + s1, 1e-300)), np.log((l1 - s1) / np.maximum(l2 - s2, 1e-300)))
+        f = np.where(np.isfinite(f), f, 0.0)  # p on the edge itself: its own edge's term drops
+        out += m * f[:, None]
+    return out
+
+
+def _near_pairs(points: np.ndarray, el: Elements, exclude_self: bool = False):
+    """(point index, element index) pairs closer than NEAR_FACTOR element sizes."""
+    tree = cKDTree(el.centroids_mm)
+    r = NEAR_FACTOR * float(el.size_mm.max())
+    lists = tree.query_ball_point(points, r)
+    pi = np.repeat(np.arange(len(points)), [len(x) for x in lists])
+    ej = np.concatenate([np.asarray(x, int) for x in lists]) if len(pi) else np.zeros(0, int)
+    d = np.linalg.norm(points[pi] - el.centroids_mm[ej], axis=1)
+    keep = d < NEAR_FACTOR * el.size_mm[ej]
+    if exclude_self:
+        keep &= pi != ej
+    return pi[keep], ej[keep]
+
+
+def _kernel_vectors(points: np.ndarray, el: Elements, pi: np.ndarray, ej: np.ndarray, refined: bool) -> np.ndarray:
+    """(1/4 pi) integral over element ej of (p - r') / |p - r'|^3 dS' for each pair, (m, 3)."""
+    if not refined:
+        R = points[pi] - el.centroids_mm[ej]
+        r3 = np.einsum("ij,ij->i", R, R) ** 1.5
+        return R * (el.areas_mm2[ej] / r3 / (4 * np.pi))[:, None]
+    return triangle_field(points[pi], el.corners_mm[ej]) / (4 * np.pi)
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _centroid_matrix(c, nrm, area, out):
+    """out[i, j] = (1/4 pi) A_j (c_i - c_j) . n_i / |c_i - c_j|^3, 0 on the diagonal."""
+    n = c.shape[0]
+    for i in numba.prange(n):
+        for j in range(n):
+            if i == j:
+                out[i, j] = 0.0
+                continue
+            rx = c[i, 0] - c[j, 0]
+            ry = c[i, 1] - c[j, 1]
+            rz = c[i, 2] - c[j, 2]
+            r2 = rx * rx + ry * ry + rz * rz
+            out[i, j] = area[j] * (rx * nrm[i, 0] + ry * nrm[i, 1] + rz * nrm[i, 2]) / (r2 * np.sqrt(r2)) * (0.25 / np.pi)
+
+
+def system_matrix(el: Elements) -> np.ndarray:
+    """M with M q = 2 kappa E_p.n: I - 2 kappa K, near pairs refined, deflated."""
+    n = len(el.areas_mm2)
+    K = np.empty((n, n))
+    _centroid_matrix(el.centroids_mm, el.normals, el.areas_mm2, K)
+    pi, ej = _near_pairs(el.centroids_mm, el, exclude_self=True)
+    kv = _kernel_vectors(el.centroids_mm, el, pi, ej, refined=True)
+    K[pi, ej] = np.einsum("ij,ij->i", kv, el.normals[pi])
+    M = -2.0 * el.kappa[:, None] * K
+    M[np.diag_indices(n)] += 1.0
+    deflate(M, el)
+    return M
+
+
+def deflate(M: np.ndarray, el: Elements) -> None:
+    """Add sum_k u_k v_k^T over the interfaces: v_k = interface k's area weights (its total
+    charge), u_k its indicator. Every interface carries zero net charge (Gauss's law with no net
+    current through it: the conductivity on either side is uniform along it), so the exact
+    solution solves the deflated system too; the deflation removes the isolated-conductor mode
+    (exact at the scalp, kappa = 1; nearly so inside a low-conductivity skull, kappa ~ 0.99),
+    which otherwise amplifies the discretisation error by 1 / (1 - kappa)."""
+    for k in np.unique(el.surface):
+        on = el.surface == k
+        v = np.where(on, el.areas_mm2, 0.0) / el.areas_mm2[on].sum()
+        M += np.outer(on.astype(float), v)
+
+
+def primary_field(points_mm: np.ndarray, dipoles_mm: np.ndarray, moments: np.ndarray, didt_a_per_us: float = 1.0) -> np.ndarray:
+    """E_p = -dA/dt of magnetic dipoles in free space, (N, 3) V/m (A = mu0/4pi m x R / R^3)."""
+    out = np.zeros((len(points_mm), 3))
+    _primary_kernel(np.ascontiguousarray(points_mm, dtype=float) * 1e-3, np.ascontiguousarray(dipoles_mm, dtype=float) * 1e-3,
+                    np.ascontiguousarray(moments, dtype=float), MU0_OVER_4PI * didt_a_per_us * 1e6, out)
+    return out
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _primary_kernel(p, d, m, scale, out):
+    for i in numba.prange(p.shape[0]):
+        ex = 0.0
+        ey = 0.0
+        ez = 0.0
+        for k in range(d.shape[0]):
+            rx = p[i, 0] - d[k, 0]
+            ry = p[i, 1] - d[k, 1]
+            rz = p[i, 2] - d[k, 2]
+            r2 = rx * rx + ry * ry + rz * rz
+            inv3 = 1.0 / (r2 * np.sqrt(r2))
+            ex += (m[k, 1] * rz - m[k, 2] * ry) * inv3
+            ey += (m[k, 2] * rx - m[k, 0] * rz) * inv3
+            ez += (m[k, 0] * ry - m[k, 1] * rx) * inv3
+        out[i, 0] = -scale * ex
+        out[i, 1] = -scale * ey
+        out[i, 2] = -scale * ez
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _charge_field(p, cx, cy, cz, w, out):
+    """out[i] = sum_j w_j (p_i - c_j) / |p_i - c_j|^3 (float32; w = q A / 4 pi). The sources
+    are separate coordinate arrays so the inner loop vectorises."""
+    n = cx.shape[0]
+    for i in numba.prange(p.shape[0]):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        ex = np.float32(0.0)
+        ey = np.float32(0.0)
+        ez = np.float32(0.0)
+        for j in range(n):
+            rx = px - cx[j]
+            ry = py - cy[j]
+            rz = pz - cz[j]
+            inv = np.float32(1.0) / np.sqrt(rx * rx + ry * ry + rz * rz)
+            g = w[j] * inv * inv * inv
+            ex += g * rx
+            ey += g * ry
+            ez += g * rz
+        out[i, 0] = ex
+        out[i, 1] = ey
+        out[i, 2] = ez
+
+
+class FieldPoints:
+    """The secondary field at a fixed point set: a fast centroid sum plus a sparse near correction."""
+
+    def __init__(self, points_mm: np.ndarray, el: Elements):
+        self.points_mm = np.asarray(points_mm, float)
+        self._p32 = np.ascontiguousarray(self.points_mm, dtype=np.float32)
+        self._c32 = np.ascontiguousarray(el.centroids_mm, dtype=np.float32)
+        self._cxyz = [np.ascontiguousarray(self._c32[:, k]) for k in range(3)]
+        self._area = el.areas_mm2.astype(np.float32) / np.float32(4 * np.pi)
+        pi, ej = _near_pairs(self.points_mm, el)
+        corr = _kernel_vectors(self.points_mm, el, pi, ej, True) - _kernel_vectors(self.points_mm, el, pi, ej, False)
+        n, P = len(el.areas_mm2), len(self.points_mm)
+        rows = np.concatenate([3 * pi, 3 * pi + 1, 3 * pi + 2])
+        self.near = sp.csr_matrix((corr.T.ravel().astype(np.float32), (rows, np.tile(ej, 3))), shape=(3 * P, n))
+
+    def field(self, q: np.ndarray) -> np.ndarray:
+        """(P, 3) V/m of element charges q (V/m)."""
+        out = np.empty((len(self._p32), 3), np.float32)
+        _charge_field(self._p32, *self._cxyz, (np.asarray(q, np.float32) * self._area), out)
+        out += (self.near @ np.asarray(q, np.float32)).reshape(-1, 3)
+        return out
+
+    def dense(self) -> np.ndarray:
+        """The (3P, n) matrix `field` applies (for checks on small point sets)."""
+        R = self.points_mm[:, None] - self._c32[None].astype(float)
+        r3 = np.einsum("ijk,ijk->ij", R, R) ** 1.5
+        G = (R * (self._area.astype(float) / r3)[..., None]).transpose(0, 2, 1).reshape(-1, len(self._area))
+        return G + self.near.toarray()
+
+
+__all__ = ["Elements", "FieldPoints", "elements_from_surfaces", "primary_field", "system_matrix"]

@@ -1,0 +1,233 @@
+"""A subject's boundary-element head: its nested surfaces, checked and decimated, the inverted
+system (cached in the subject folder, keyed on the meshes' hash), and the field of a coil pose.
+
+Surfaces, outermost first: the scalp (`scalp_bem`, else `skin`), the outer skull, the inner skull
+and, where the subject has a brain surface of its own that is not the cortex the field is read on
+(the `spheres` verification head), the brain/CSF boundary. On Colin 27 and built heads the
+cortex the field is read on *is* the GM/CSF surface; a decimated copy of it cannot also bound
+the compartments without putting the read-out points on both sides of a charged sheet, so there
+the inner skull encloses one compartment of brain conductivity (a three-layer model).
+
+Conductivities (S/m): SimNIBS' defaults (Thielscher et al. 2015; Saturnino et al. 2019,
+"SimNIBS 2.1"): scalp 0.465, skull 0.010 (compact bone; SimNIBS' single-skull value), CSF 1.654,
+grey matter / brain 0.275.
+
+Per pose: E_p.n at the element centroids from the coil's dipoles, the charges from the stored
+inverse (one mat-vec), their field at the points (a centroid sum plus a sparse near part).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+import trimesh
+
+from stimnav.planning.dose import bem
+from stimnav.planning.dose.coil_models import CoilModel
+from stimnav.planning.dose.sphere import coil_dipoles
+
+SIGMA_S_M = {"scalp": 0.465, "skull": 0.010, "csf": 1.654, "brain": 0.275}
+# faces each surface is decimated to: the scalp carries the charges that follow the coil's
+# near field, so it gets the finest mesh (docs/dose.md: error against resolution)
+FACES = {"scalp": 5120, "outer_skull": 1280, "inner_skull": 1280, "brain": 1280}
+CACHE_VERSION = 1
+
+
+class BemError(ValueError):
+    """The subject's surfaces cannot make a boundary-element head."""
+
+
+def _winding_number(points: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Sum of the faces' solid angles / 4 pi seen from each point: 1 inside a closed outward
+    surface, 0 outside (van Oosterom & Strackee 1983)."""
+    out = np.zeros(len(points))
+    t = v[f]
+    for s in range(0, len(points), 256):
+        p = points[s:s + 256, None, None, :]
+        a, b, c = (t[None, :, k] - p[:, :, 0] for k in range(3))
+        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+        num = np.einsum("ijk,ijk->ij", a, np.cross(b, c))
+        den = la * lb * lc + np.einsum("ijk,ijk->ij", a, b) * lc + np.einsum("ijk,ijk->ij", a, c) * lb \
+            + np.einsum("ijk,ijk->ij", b, c) * la
+        out[s:s + 256] = 2.0 * np.arctan2(num, den).sum(axis=1) / (4 * np.pi)
+    return out
+
+
+def check_nested(surfaces: list[tuple[str, trimesh.Trimesh]]) -> None:
+    """Every surface closed, one piece, and strictly inside the one before it."""
+    for name, m in surfaces:
+        if not m.is_watertight or m.body_count != 1:
+            raise BemError(f"the {name} surface is not one closed surface (watertight: {m.is_watertight}, "
+                           f"pieces: {m.body_count}): repair it or rebuild the subject")
+    for (on, om), (inn, im) in zip(surfaces[:-1], surfaces[1:]):
+        w = _winding_number(np.asarray(im.vertices, float), np.asarray(om.vertices, float), np.asarray(om.faces))
+        if np.any(w < 0.5):
+            raise BemError(f"the {inn} surface pokes through the {on} surface at {int((w < 0.5).sum())} vertices: "
+                           "the surfaces intersect; fix the meshes (or rebuild the subject)")
+
+
+def _outward(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    m = m.copy()
+    trimesh.repair.fix_winding(m)
+    if m.volume < 0:
+        m.invert()
+    return m
+
+
+def subject_layers(subject) -> list[tuple[str, trimesh.Trimesh, float]]:
+    """(name, mesh, conductivity inside) outermost first (module docstring)."""
+    if not (subject.has_mesh("outer_skull") and subject.has_mesh("inner_skull")):
+        raise BemError(f"subject {subject.name!r} has no outer/inner skull surfaces: the BEM needs them "
+                       "(rebuild with `stimnav subject build`, or use --model sphere)")
+    scalp = subject.mesh("scalp_bem" if subject.has_mesh("scalp_bem") else "skin")
+    layers = [("scalp", scalp, SIGMA_S_M["scalp"]), ("outer_skull", subject.mesh("outer_skull"), SIGMA_S_M["skull"])]
+    own_brain = "brain" in subject.manifest.meshes and "cortex" in subject.manifest.meshes
+    if own_brain:
+        layers += [("inner_skull", subject.mesh("inner_skull"), SIGMA_S_M["csf"]), ("brain", subject.mesh("brain"), SIGMA_S_M["brain"])]
+    else:
+        layers += [("inner_skull", subject.mesh("inner_skull"), SIGMA_S_M["brain"])]
+    return layers
+
+
+def _decimated(name: str, m: trimesh.Trimesh, faces: int) -> trimesh.Trimesh:
+    from stimnav.planning.subject.skin_from_t1 import decimate
+
+    m = _outward(m)
+    if len(m.faces) > faces * 1.1:
+        m = _outward(decimate(m, faces))
+    return m
+
+
+def mesh_key(layers, faces: dict[str, int]) -> str:
+    h = hashlib.sha256(f"v{CACHE_VERSION}|{bem.NEAR_FACTOR}".encode())
+    for name, m, sigma in layers:
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(m.vertices, np.float64).tobytes())
+        h.update(np.ascontiguousarray(m.faces, np.int64).tobytes())
+        h.update(f"{sigma}|{faces.get(name)}".encode())
+    return h.hexdigest()[:20]
+
+
+@dataclass
+class BemHead:
+    names: list[str]
+    surfaces: list[tuple[np.ndarray, np.ndarray]]  # decimated, outward
+    sigma_in: list[float]
+    inverse: np.ndarray  # (n, n) float32, M^-1
+    precompute_s: float = 0.0  # 0 when read from the cache
+    elements: bem.Elements = field(init=False)
+    _points: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        sigma_out = [0.0] + list(self.sigma_in[:-1])
+        self.elements = bem.elements_from_surfaces(self.surfaces, self.sigma_in, sigma_out)
+        self._b_scale = (2.0 * self.elements.kappa)
+
+    def charges(self, dipoles_mm: np.ndarray, moments: np.ndarray, didt_a_per_us: float = 1.0) -> np.ndarray:
+        """q (n,) V/m for one set of coil dipoles: one mat-vec with the stored inverse."""
+        return self.inverse @ self.primary_normal(dipoles_mm, moments, didt_a_per_us)
+
+    def field_points(self, points_mm: np.ndarray) -> bem.FieldPoints:
+        p = np.ascontiguousarray(points_mm, dtype=float)
+        key = hashlib.sha1(p.tobytes()).hexdigest()
+        if key not in self._points:
+            if len(self._points) > 8:
+                self._points.clear()
+            self._points[key] = bem.FieldPoints(p, self.elements)
+        return self._points[key]
+
+    def primary_normal(self, dipoles_mm: np.ndarray, moments: np.ndarray, didt_a_per_us: float = 1.0) -> np.ndarray:
+        """b = 2 kappa E_p.n at the centroids (the right-hand side), float32."""
+        el = self.elements
+        ep = bem.primary_field(el.centroids_mm, dipoles_mm, moments, didt_a_per_us)
+        return (self._b_scale * np.einsum("ij,ij->i", ep, el.normals)).astype(np.float32)
+
+    def transfer(self, points_mm: np.ndarray) -> np.ndarray:
+        """(3P, n) float32: the secondary field at a few points straight from b (the field
+        operator times the inverse), so a pose there costs E_p at the centroids and one
+        small mat-vec: what the orientation sweeps use."""
+        return (self.field_points(points_mm).dense().astype(np.float32) @ self.inverse)
+
+    def efield_transfer(self, transfer: np.ndarray, points_mm: np.ndarray, image_from_coil: np.ndarray, coil: CoilModel,
+                        didt_a_per_us: float = 1.0) -> np.ndarray:
+        p = np.atleast_2d(np.asarray(points_mm, float))
+        d, m = coil_dipoles(coil, image_from_coil)
+        es = (transfer @ self.primary_normal(d, m, didt_a_per_us)).reshape(-1, 3)
+        return bem.primary_field(p, d, m, didt_a_per_us) + es
+
+    def efield(self, points_mm: np.ndarray, image_from_coil: np.ndarray, coil: CoilModel, didt_a_per_us: float = 1.0) -> np.ndarray:
+        """E (N, 3) V/m at image-mm points inside the inner compartment for the coil pose."""
+        p = np.atleast_2d(np.asarray(points_mm, float))
+        d, m = coil_dipoles(coil, image_from_coil)
+        q = self.charges(d, m, didt_a_per_us)
+        return bem.primary_field(p, d, m, didt_a_per_us) + self.field_points(p).field(q).astype(float)
+
+
+def build_head(layers, faces: dict[str, int] | None = None) -> BemHead:
+    """Decimate, check, assemble and invert (the per-subject precomputation)."""
+    faces = faces or FACES
+    t0 = time.perf_counter()
+    meshes = [(name, _decimated(name, m, faces.get(name, 1280))) for name, m, _ in layers]
+    check_nested(meshes)
+    surfaces = [(np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)) for _, m in meshes]
+    sigma_in = [s for _, _, s in layers]
+    el = bem.elements_from_surfaces(surfaces, sigma_in, [0.0] + sigma_in[:-1])
+    # single precision halves the inversion's time; the system is well conditioned (deflated)
+    inv = scipy.linalg.inv(bem.system_matrix(el).astype(np.float32), overwrite_a=True, check_finite=False)
+    return BemHead([n for n, _ in meshes], surfaces, sigma_in, inv, time.perf_counter() - t0)
+
+
+def _cache_dir(subject) -> Path:
+    d = Path(subject.folder) / "bem"
+    try:
+        d.mkdir(exist_ok=True)
+        if os.access(d, os.W_OK):
+            return d
+    except OSError:
+        pass
+    # a read-only subject (an installed built-in one): the user's cache instead
+    d = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "stimnav" / "bem" / subject.name
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def subject_head(subject, faces: dict[str, int] | None = None) -> BemHead:
+    """The subject's BEM head: from memory, the cache file, or built (and cached)."""
+    faces = faces or FACES
+    layers = subject_layers(subject)
+    key = mesh_key(layers, faces)
+    mem = subject.derived.get("bem")
+    if mem is not None and mem[0] == key:
+        head = mem[1]
+        head.precompute_s = 0.0
+        return head
+    path = _cache_dir(subject) / f"bem-{key}.npz"
+    head = None
+    if path.is_file():
+        try:
+            z = np.load(path, allow_pickle=False)
+            k = int(z["n_surfaces"])
+            head = BemHead([str(x) for x in z["names"]], [(z[f"v{i}"], z[f"f{i}"]) for i in range(k)],
+                           [float(x) for x in z["sigma_in"]], z["inverse"], 0.0)
+        except (OSError, KeyError, ValueError):
+            head = None  # a truncated or old file: rebuild it
+    if head is None:
+        head = build_head(layers, faces)
+        for old in path.parent.glob("bem-*.npz"):  # a changed mesh makes the old cache stale
+            old.unlink(missing_ok=True)
+        tmp = path.with_name(path.stem + ".tmp.npz")
+        arrays = {f"v{i}": v for i, (v, _) in enumerate(head.surfaces)} | {f"f{i}": f for i, (_, f) in enumerate(head.surfaces)}
+        np.savez(tmp, n_surfaces=len(head.surfaces), names=np.array(head.names), sigma_in=np.array(head.sigma_in),
+                 inverse=head.inverse, **arrays)
+        tmp.replace(path)
+    subject.derived["bem"] = (key, head)
+    return head
+
+
+__all__ = ["BemError", "BemHead", "FACES", "SIGMA_S_M", "build_head", "check_nested", "subject_head", "subject_layers"]
