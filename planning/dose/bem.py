@@ -36,7 +36,8 @@ from scipy.spatial import cKDTree
 
 from stimnav.planning.dose.sphere import MU0_OVER_4PI
 
-NEAR_FACTOR = 2.5  # near pairs: centroid distance < NEAR_FACTOR * sqrt(2 * source area)
+GALERKIN = True
+NEAR_FACTOR = 2.5
 
 
 @dataclass
@@ -145,14 +146,57 @@ def _centroid_matrix(c, nrm, area, out):
             out[i, j] = area[j] * (rx * nrm[i, 0] + ry * nrm[i, 1] + rz * nrm[i, 2]) / (r2 * np.sqrt(r2)) * (0.25 / np.pi)
 
 
-def system_matrix(el: Elements) -> np.ndarray:
-    """M with M q = 2 kappa E_p.n: I - 2 kappa K, near pairs refined, deflated."""
+# Dunavant's 6-point degree-4 rule on a triangle (barycentric weights of the corners, weights)
+TEST_BARY = np.array([[0.445948490915965, 0.445948490915965, 0.108103018168070],
+                      [0.445948490915965, 0.108103018168070, 0.445948490915965],
+                      [0.108103018168070, 0.445948490915965, 0.445948490915965],
+                      [0.091576213509771, 0.091576213509771, 0.816847572980459],
+                      [0.091576213509771, 0.816847572980459, 0.091576213509771],
+                      [0.816847572980459, 0.091576213509771, 0.091576213509771]])
+TEST_W = np.array([0.223381589678011] * 3 + [0.109951743655322] * 3)
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _tested_matrix(x, w, c, nrm, area, out):
+    """out[i, j] = sum_q w_q (1/4 pi) A_j (x_iq - c_j) . n_i / |x_iq - c_j|^3 (test points x
+    (n, Q, 3) on each target triangle), 0 on the diagonal."""
+    n = c.shape[0]
+    for i in numba.prange(n):
+        for j in range(n):
+            if i == j:
+                out[i, j] = 0.0
+                continue
+            acc = 0.0
+            for k in range(x.shape[1]):
+                rx = x[i, k, 0] - c[j, 0]
+                ry = x[i, k, 1] - c[j, 1]
+                rz = x[i, k, 2] - c[j, 2]
+                r2 = rx * rx + ry * ry + rz * rz
+                acc += w[k] * (rx * nrm[i, 0] + ry * nrm[i, 1] + rz * nrm[i, 2]) / (r2 * np.sqrt(r2))
+            out[i, j] = area[j] * acc * (0.25 / np.pi)
+
+
+def system_matrix(el: Elements, galerkin: bool = GALERKIN) -> np.ndarray:
+    """M with M q = 2 kappa <E_p.n>: I - 2 kappa K, near pairs exact, deflated. With `galerkin`
+    the near rows are the equation's mean over the target triangle (6 test points) instead of
+    its value at the centroid."""
     n = len(el.areas_mm2)
     K = np.empty((n, n))
-    _centroid_matrix(el.centroids_mm, el.normals, el.areas_mm2, K)
+    if galerkin:
+        x = np.ascontiguousarray(np.einsum("qk,ikd->iqd", TEST_BARY, el.corners_mm))
+        _tested_matrix(x, TEST_W, el.centroids_mm, el.normals, el.areas_mm2, K)
+    else:
+        _centroid_matrix(el.centroids_mm, el.normals, el.areas_mm2, K)
     pi, ej = _near_pairs(el.centroids_mm, el, exclude_self=True)
-    kv = _kernel_vectors(el.centroids_mm, el, pi, ej, refined=True)
-    K[pi, ej] = np.einsum("ij,ij->i", kv, el.normals[pi])
+    if galerkin:
+        kn = np.zeros(len(pi))
+        for b, w in zip(TEST_BARY, TEST_W):
+            x = np.einsum("k,ikd->id", b, el.corners_mm[pi])
+            kn += w * np.einsum("ij,ij->i", triangle_field(x, el.corners_mm[ej]), el.normals[pi]) / (4 * np.pi)
+        K[pi, ej] = kn
+    else:
+        kv = _kernel_vectors(el.centroids_mm, el, pi, ej, refined=True)
+        K[pi, ej] = np.einsum("ij,ij->i", kv, el.normals[pi])
     M = -2.0 * el.kappa[:, None] * K
     M[np.diag_indices(n)] += 1.0
     deflate(M, el)

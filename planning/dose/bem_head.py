@@ -36,7 +36,7 @@ SIGMA_S_M = {"scalp": 0.465, "skull": 0.010, "csf": 1.654, "brain": 0.275}
 # faces each surface is decimated to: the scalp carries the charges that follow the coil's
 # near field, so it gets the finest mesh (docs/dose.md: error against resolution)
 FACES = {"scalp": 5120, "outer_skull": 1280, "inner_skull": 1280, "brain": 1280}
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 class BemError(ValueError):
@@ -105,7 +105,7 @@ def _decimated(name: str, m: trimesh.Trimesh, faces: int) -> trimesh.Trimesh:
 
 
 def mesh_key(layers, faces: dict[str, int]) -> str:
-    h = hashlib.sha256(f"v{CACHE_VERSION}|{bem.NEAR_FACTOR}".encode())
+    h = hashlib.sha256(f"v{CACHE_VERSION}|{bem.NEAR_FACTOR}|{bem.GALERKIN}".encode())
     for name, m, sigma in layers:
         h.update(name.encode())
         h.update(np.ascontiguousarray(m.vertices, np.float64).tobytes())
