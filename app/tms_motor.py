@@ -61,13 +61,21 @@ def _unit(v) -> np.ndarray:
 class MotorSite:
     """The head around the hand knob: site poses, their cortex points, the field."""
 
-    def __init__(self, subject, coil: str = "fig8-70", start=None) -> None:
+    def __init__(self, subject, coil: str = "fig8-70", start=None, model: str = "sphere") -> None:
         self.subject = subject
+        self.model = model
         self.surface = surface_of(subject.skin)
         self.cortex = subject.cortex
         self.head_vertices = np.asarray((subject.mesh("inner_skull") if subject.has_mesh("inner_skull")
                                          else subject.skin).vertices, float)
         self.coil = get_coil(coil)
+        # the BEM head (planning.dose.bem_head) when asked for: the hotspot's field per pose is then
+        # its transfer rows times E_p.n (a few ms); the sphere stays the default
+        self._bem = None
+        if model != "sphere":
+            from stimnav.planning.dose.efield import FieldModel
+
+            self._bem = FieldModel(subject, self.coil, model)
         knob = m1_hand(subject)
         self.knob = knob
         self.c0 = np.asarray(knob.cortex_mm if knob.cortex_mm is not None else knob.image_mm, float)
@@ -114,6 +122,8 @@ class MotorSite:
         return np.asarray(q[0], float)
 
     def field(self, points_mm: np.ndarray, pose: np.ndarray, didt_a_per_us: float) -> np.ndarray:
+        if self._bem is not None:
+            return didt_a_per_us * self._bem.at(np.atleast_2d(points_mm), pose)
         sphere = fit_head_sphere(self.head_vertices, pose)
         return efield_at(np.atleast_2d(points_mm), pose, self.coil, didt_a_per_us, sphere)
 

@@ -74,6 +74,68 @@ def resolution_table(subs=((3, 2), (3, 3), (4, 2), (4, 3))) -> None:
               f"{head.precompute_s:.1f} s | {fmt(pp)} ({len(cortex)} points) |", flush=True)
 
 
+def head_figures(subject_ref: str, positions=("C3", "C4", "FC3", "CP3", "F4", "Fz", "Cz", "P3")) -> None:
+    from stimnav.planning.dose.bem_head import MAP_POSES, build_head, sample_poses, subject_head, subject_layers
+    from stimnav.planning.dose.coil_models import get_coil
+    from stimnav.planning.dose.efield import FieldModel, plan_efield, subject_sphere
+    from stimnav.planning.dose.sphere import efield_at, mso_percent
+    from stimnav.planning.subject.model import load_subject
+    from stimnav.planning.targets import named as nt
+
+    s = load_subject(subject_ref)
+    coil = get_coil("fig8-70")
+    cx = np.asarray(s.cortex.vertices)
+    layers = subject_layers(s)
+    head = build_head(layers)  # cold: not from the cache
+    el = head.elements
+    print(f"\n{s.name}: BEM on {', '.join(head.names)}: {len(el.areas_mm2)} triangles "
+          f"({', '.join(str(int((el.surface == k).sum())) for k in range(len(head.names)))}); cortex {len(cx)} points")
+    t = time.perf_counter()
+    tg = cx[cx[:, 2] > np.quantile(cx[:, 2], 0.3)]
+    rm = head.reduced_map(cx, sample_poses(s.skin, tg, MAP_POSES), coil)
+    t_map = time.perf_counter() - t
+    print(f"precompute (cold): head {head.precompute_s:.1f} s + cortex map ({MAP_POSES} poses) {t_map:.1f} s "
+          f"= {head.precompute_s + t_map:.1f} s (goal 60 s)")
+    cached = subject_head(s)  # writes / reads the subject folder's cache
+    t = time.perf_counter()
+    subject_head(load_subject(subject_ref))
+    print(f"cached head read: {time.perf_counter() - t:.2f} s")
+    site = nt.m1_hand(s)
+    from stimnav.planning.placement.coil import place_coils
+    from stimnav.planning.placement.scalp import surface_of
+
+    T = place_coils(surface_of(s.skin), np.asarray(site.target().point_mm, float)[None], -45.0).image_from_tool[0]
+    sph = subject_sphere(s, T)
+    pp = per_call(lambda: head.efield_reduced(rm, cx, T, coil))
+    pd = per_call(lambda: head.efield(cx, T, coil), min_time_s=0.3, repeats=3)
+    ps = per_call(lambda: efield_at(cx, T, coil, 1.0, sph))
+    print(f"one pose on the cortex: BEM (cortex map) {fmt(pp)} (goal 20 ms), BEM direct {fmt(pd)}, sphere {fmt(ps)}")
+    errs = []
+    for Tn in sample_poses(s.skin, tg, 10, seed=99):
+        Ed, Er = head.efield(cx, Tn, coil), head.efield_reduced(rm, cx, Tn, coil)
+        errs.append(np.linalg.norm(Ed - Er, axis=1).max() / np.linalg.norm(Ed, axis=1).max())
+    print(f"cortex map vs direct BEM on 10 new poses: max |dE| / peak {100 * max(errs):.2f} %, median {100 * np.median(errs):.2f} %")
+    E_b, E_s = head.efield(cx, T, coil), efield_at(cx, T, coil, 1.0, sph, exact=True)
+    near = np.linalg.norm(E_s, axis=1) > 0.5 * np.linalg.norm(E_s, axis=1).max()
+    print(f"hand-knob pose, cortex where the sphere's |E| > 50 % of its peak ({int(near.sum())} points): "
+          f"peak |E| sphere {np.linalg.norm(E_s, axis=1).max():.3f}, BEM {np.linalg.norm(E_b, axis=1).max():.3f} V/m per A/us; "
+          f"median |E_bem|/|E_sphere| {np.median(np.linalg.norm(E_b[near], axis=1) / np.linalg.norm(E_s[near], axis=1)):.3f}")
+    fm = {m: FieldModel(s, coil, m) for m in ("sphere", "bem")}
+    sites = [("m1-hand", site), ("beam-f3", nt.beam_f3(s))] + [(p, nt.eeg_target(s, p)) for p in positions]
+    print("| target | |E| sphere | |E| BEM, same pose | angle between | best handle (normal) sphere / BEM | %MSO (100 V/m) sphere / BEM |")
+    print("|---|---|---|---|---|---|")
+    for name, st in sites:
+        t3 = np.asarray(st.target().point_mm, float)
+        r = {m: plan_efield(s, t3, coil, optimise=True, objective="normal", model=fm[m]) for m in fm}
+        es, eb = r["sphere"].e_at_target, r["bem"].e_at_target
+        # the same pose for both: the sphere's best, field from each model
+        eb_same = fm["bem"].at(t3[None], r["sphere"].image_from_coil)[0]
+        ang = np.degrees(np.arccos(np.clip(es @ eb_same / np.linalg.norm(es) / np.linalg.norm(eb_same), -1, 1)))
+        print(f"| {name} | {np.linalg.norm(es):.3f} | {np.linalg.norm(eb_same):.3f} | {ang:.1f} deg | "
+              f"{r['sphere'].best_angle_deg:.0f} / {r['bem'].best_angle_deg:.0f} deg | "
+              f"{mso_percent(np.linalg.norm(es), 100.0):.0f} / {mso_percent(np.linalg.norm(eb), 100.0):.0f} % |", flush=True)
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--real-head", default=None)
@@ -83,3 +145,7 @@ if __name__ == "__main__":
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)")
     if not a.skip_resolution:
         resolution_table()
+    if not a.only_resolution:
+        head_figures("colin27")
+        if a.real_head:
+            head_figures(a.real_head)

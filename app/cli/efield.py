@@ -82,7 +82,7 @@ def cmd_efield(args: argparse.Namespace) -> int:
                       search_radius_mm=args.search_radius_mm, gap_mm=args.gap_mm, model=fm)
     per_pose_ms = None
     if subject.has_mesh("cortex"):  # one pose on the whole cortex: what the live map costs
-        fm.cortex(res.image_from_coil)  # first call builds the read-out operator (kept for the session)
+        fm.cortex(res.image_from_coil)  # the first call builds (or reads) the BEM's cortex map
         t0 = time.perf_counter()
         fm.cortex(res.image_from_coil)
         per_pose_ms = 1e3 * (time.perf_counter() - t0)

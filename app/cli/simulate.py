@@ -83,6 +83,8 @@ def add_parser(subparsers) -> None:
                    "(tms-motor: a new or empty folder for the record, the samples table and the exports)")
     p.add_argument("--subject", default=None, help="tms-motor: built-in subject name or subject folder (default colin27)")
     add_target_options(p, title="tms-motor: where the hotspot search starts (default the M1 hand knob, --preset m1-hand)")
+    p.add_argument("--model", choices=["sphere", "bem"], default=None,
+                   help="tms-motor: the head model of the MEP model's field (default sphere; bem: the subject's surfaces)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=_simulate)
 
@@ -213,7 +215,7 @@ def _tms_motor(args: argparse.Namespace, robot) -> int:
     if args.record is not None and args.record.exists() and (not args.record.is_dir() or any(args.record.iterdir())):
         raise CliError(f"--record {args.record} exists and is not an empty folder: give a new folder")
     start = named_site(args, subject)
-    out = tms_motor.run(robot=robot, seed=args.seed, record_dir=args.record, site=tms_motor.MotorSite(subject, start=start))
+    out = tms_motor.run(robot=robot, seed=args.seed, record_dir=args.record, site=tms_motor.MotorSite(subject, start=start, model=args.model or "sphere"))
     if args.json:
         print_json(out)
     else:
@@ -322,6 +324,8 @@ def _simulate(args: argparse.Namespace) -> int:
         raise CliError("--predict and --head-peak-mm-s apply to following a head: give --head-motion still, free, "
                        "fast, sneeze or file:PATH")
     tracker_cfg, control_hz = _timing(args, robot, follow)
+    if exp != "tms-motor" and args.model is not None:
+        raise CliError("--model chooses the tms-motor field's head model: give --experiment tms-motor")
     if exp != "tms-motor" and (given(args) or args.anterior_cm is not None):
         raise CliError(f"{' '.join(given(args)) or '--anterior-cm'} sets where the tms-motor hotspot search starts: "
                        "give --experiment tms-motor, or plan the target first (stimnav plan ... --out P; simulate --plan P)")

@@ -3,7 +3,9 @@
 One per app (the scene is shared by every browser): a point cloud on the displayed cortex
 vertices (lifted 0.4 mm along their normals so it sits on the surface) whose colours are
 the field of the live coil pose (or the planned one when nothing is tracked), in the sphere
-fitted under the coil (`planning.dose.sphere`). Only the colours travel to the browser on an
+fitted under the coil (`planning.dose.sphere`, the default) or, with `model="bem"`, the
+subject's own boundary-element head (`planning.dose.bem_head`: its precomputation runs on the
+worker thread the first time, then comes from the subject folder's cache). Only the colours travel to the browser on an
 update. The live loop calls `tick` at 10 Hz; a pose that has not moved is not recomputed,
 and the field is computed on a worker thread (one at a time) so the 60 Hz pose stream is
 never held up by it.
@@ -21,7 +23,7 @@ from stimnav.app.scene import display_mesh
 import trimesh
 from stimnav.app.scene import coil_mesh
 import traceback
-from stimnav.planning.dose.efield import inward_normal_component, subject_sphere
+from stimnav.planning.dose.efield import MODELS, FieldModel, inward_normal_component, subject_sphere
 
 QUANTITIES = ("magnitude", "normal")
 _LIFT_MM = 0.4
@@ -49,6 +51,8 @@ class EfieldView:
         self.coil_name = "fig8-70"
         self.quantity = "magnitude"
         self.didt_a_per_us = 100.0
+        self.model = "sphere"
+        self._models: dict = {}  # (model, coil) -> FieldModel, kept: the BEM's operators are costly
         cortex = live.meshes["cortex"]
         v, f = display_mesh(cortex)
 
@@ -71,14 +75,22 @@ class EfieldView:
                 self.handle = None
 
     # --- settings (from any browser) ----------------------------------------------------
-    def configure(self, *, enabled=None, coil=None, quantity=None, didt_a_per_us=None) -> None:
+    def configure(self, *, enabled=None, coil=None, quantity=None, didt_a_per_us=None, model=None) -> None:
         if coil is not None and coil not in COILS:
             raise ValueError(f"unknown coil {coil!r}: use one of {', '.join(COILS)}")
         if quantity is not None and quantity not in QUANTITIES:
             raise ValueError(f"unknown quantity {quantity!r}: use magnitude or normal")
         if didt_a_per_us is not None and not (np.isfinite(didt_a_per_us) and didt_a_per_us > 0):
             raise ValueError("dI/dt must be a positive number of A/us")
+        if model is not None and model not in MODELS:
+            raise ValueError(f"unknown head model {model!r}: use sphere or bem")
+        if model == "bem":
+            from stimnav.planning.dose.bem_head import subject_layers
+
+            subject_layers(self.live.subject)  # no skull surfaces: say so now, not on the worker
         with self.lock:
+            if model is not None:
+                self.model = model
             if enabled is not None:
                 self.enabled = bool(enabled)
             if coil is not None and coil != self.coil_name:
@@ -119,17 +131,17 @@ class EfieldView:
         if T is None:
             return
         with self.lock:
-            key = (np.round(T[:3, :].ravel(), 2).tobytes(), self.coil_name, self.quantity, self.didt_a_per_us)
+            key = (np.round(T[:3, :].ravel(), 2).tobytes(), self.coil_name, self.quantity, self.didt_a_per_us, self.model)
             if key == self._drawn_key:
                 return
             self._drawn_key = key
-            coil_name, quantity, didt = self.coil_name, self.quantity, self.didt_a_per_us
+            coil_name, quantity, didt, model = self.coil_name, self.quantity, self.didt_a_per_us, self.model
         self._busy.set()
-        threading.Thread(target=self._work, args=(T, coil_name, quantity, didt), name="stimnav-efield", daemon=True).start()
+        threading.Thread(target=self._work, args=(T, coil_name, quantity, didt, model), name="stimnav-efield", daemon=True).start()
 
-    def _work(self, T, coil_name, quantity, didt) -> None:
+    def _work(self, T, coil_name, quantity, didt, model="sphere") -> None:
         try:
-            self.draw(T, coil_name, quantity, didt)
+            self.draw(T, coil_name, quantity, didt, model)
         except Exception as e:  # a bug: recorded for the tests, the live loop carries on
 
             traceback.print_exc()
@@ -138,14 +150,24 @@ class EfieldView:
             self._busy.clear()
 
     def draw(self, image_from_coil: np.ndarray, coil_name: str | None = None, quantity: str | None = None,
-             didt_a_per_us: float | None = None) -> dict:
+             didt_a_per_us: float | None = None, model: str | None = None) -> dict:
         """Compute and show the field for this pose; returns the figures shown."""
 
         coil = get_coil(coil_name or self.coil_name)
         quantity = quantity or self.quantity
+        model = model or self.model
         didt = self.didt_a_per_us if didt_a_per_us is None else didt_a_per_us
         sphere = subject_sphere(self.live.subject, image_from_coil)
-        e = efield_at(self.points, image_from_coil, coil, didt, sphere)
+        if model == "sphere":
+            e = efield_at(self.points, image_from_coil, coil, didt, sphere)
+        else:
+            fm = self._models.get((model, coil.name))
+            if fm is None:
+                fm = self._models[(model, coil.name)] = FieldModel(self.live.subject, coil, model)
+            cx = fm.subject.cortex.vertices
+            # the displayed cortex is the subject's (its cached map) or a decimated copy (a map of its own)
+            same = len(cx) == len(self.points) and np.allclose(cx, self.points, atol=1e-3)
+            e = didt * (fm.cortex(image_from_coil) if same else fm.on_points(self.points, image_from_coil))
         mag = np.linalg.norm(e, axis=1)
         peak = float(mag.max())
         if quantity == "magnitude":
@@ -160,7 +182,7 @@ class EfieldView:
         else:
             self.handle.colors = colors
             self.handle.visible = True
-        self.last = {"coil": coil.name, "quantity": quantity, "didt_a_per_us": didt, "peak_v_m": peak,
+        self.last = {"coil": coil.name, "quantity": quantity, "model": model, "didt_a_per_us": didt, "peak_v_m": peak,
                      "sphere_radius_mm": sphere.radius_mm, "colors": colors, "magnitude_v_m": mag}
         return self.last
 

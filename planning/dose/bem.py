@@ -226,19 +226,22 @@ def primary_field(points_mm: np.ndarray, dipoles_mm: np.ndarray, moments: np.nda
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
 def _primary_kernel(p, d, m, scale, out):
+    dx, dy, dz = d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy()  # separate arrays: the loop vectorises
+    mx, my, mz = m[:, 0].copy(), m[:, 1].copy(), m[:, 2].copy()
     for i in numba.prange(p.shape[0]):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
         ex = 0.0
         ey = 0.0
         ez = 0.0
-        for k in range(d.shape[0]):
-            rx = p[i, 0] - d[k, 0]
-            ry = p[i, 1] - d[k, 1]
-            rz = p[i, 2] - d[k, 2]
-            r2 = rx * rx + ry * ry + rz * rz
-            inv3 = 1.0 / (r2 * np.sqrt(r2))
-            ex += (m[k, 1] * rz - m[k, 2] * ry) * inv3
-            ey += (m[k, 2] * rx - m[k, 0] * rz) * inv3
-            ez += (m[k, 0] * ry - m[k, 1] * rx) * inv3
+        for k in range(dx.shape[0]):
+            rx = px - dx[k]
+            ry = py - dy[k]
+            rz = pz - dz[k]
+            inv = 1.0 / np.sqrt(rx * rx + ry * ry + rz * rz)
+            inv3 = inv * inv * inv
+            ex += (my[k] * rz - mz[k] * ry) * inv3
+            ey += (mz[k] * rx - mx[k] * rz) * inv3
+            ez += (mx[k] * ry - my[k] * rx) * inv3
         out[i, 0] = -scale * ex
         out[i, 1] = -scale * ey
         out[i, 2] = -scale * ez
@@ -268,6 +271,22 @@ def _charge_field(p, cx, cy, cz, w, out):
         out[i, 2] = ez
 
 
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _charge_matrix(p, cx, cy, cz, w, out):
+    """out[3i + k, j] = w_j (p_i - c_j)_k / |p_i - c_j|^3 (float32): `_charge_field` as a matrix."""
+    n = cx.shape[0]
+    for i in numba.prange(p.shape[0]):
+        for j in range(n):
+            rx = p[i, 0] - cx[j]
+            ry = p[i, 1] - cy[j]
+            rz = p[i, 2] - cz[j]
+            inv = np.float32(1.0) / np.sqrt(rx * rx + ry * ry + rz * rz)
+            g = w[j] * inv * inv * inv
+            out[3 * i, j] = g * rx
+            out[3 * i + 1, j] = g * ry
+            out[3 * i + 2, j] = g * rz
+
+
 class FieldPoints:
     """The secondary field at a fixed point set: a fast centroid sum plus a sparse near correction."""
 
@@ -288,6 +307,13 @@ class FieldPoints:
         out = np.empty((len(self._p32), 3), np.float32)
         _charge_field(self._p32, *self._cxyz, (np.asarray(q, np.float32) * self._area), out)
         out += (self.near @ np.asarray(q, np.float32)).reshape(-1, 3)
+        return out
+
+    def dense_rows(self, start: int, stop: int) -> np.ndarray:
+        """Rows 3 start .. 3 stop of the (3P, n) field operator, float32 (blocks bound the memory)."""
+        out = np.empty((3 * (stop - start), len(self._area)), np.float32)
+        _charge_matrix(self._p32[start:stop], *self._cxyz, self._area, out)
+        out += self.near[3 * start:3 * stop].toarray()
         return out
 
     def dense(self) -> np.ndarray:

@@ -121,6 +121,7 @@ class BemHead:
     sigma_in: list[float]
     inverse: np.ndarray  # (n, n) float32, M^-1
     precompute_s: float = 0.0  # 0 when read from the cache
+    key: str = ""
     elements: bem.Elements = field(init=False)
     _points: dict = field(default_factory=dict, repr=False)
 
@@ -161,12 +162,116 @@ class BemHead:
         es = (transfer @ self.primary_normal(d, m, didt_a_per_us)).reshape(-1, 3)
         return bem.primary_field(p, d, m, didt_a_per_us) + es
 
+    def reduced_map(self, points_mm: np.ndarray, poses: np.ndarray, coil: CoilModel) -> ReducedMap:
+        b = np.stack([self.primary_normal(*coil_dipoles(coil, T)) for T in poses], axis=1)
+        return ReducedMap(self, points_mm, b)
+
+    def efield_reduced(self, rmap: ReducedMap, points_mm: np.ndarray, image_from_coil: np.ndarray, coil: CoilModel,
+                       didt_a_per_us: float = 1.0) -> np.ndarray:
+        d, m = coil_dipoles(coil, image_from_coil)
+        es = rmap.field(self.primary_normal(d, m, didt_a_per_us))
+        return _primary_near_far(np.asarray(points_mm, float), image_from_coil, coil, didt_a_per_us) + es
+
     def efield(self, points_mm: np.ndarray, image_from_coil: np.ndarray, coil: CoilModel, didt_a_per_us: float = 1.0) -> np.ndarray:
         """E (N, 3) V/m at image-mm points inside the inner compartment for the coil pose."""
         p = np.atleast_2d(np.asarray(points_mm, float))
         d, m = coil_dipoles(coil, image_from_coil)
         q = self.charges(d, m, didt_a_per_us)
         return bem.primary_field(p, d, m, didt_a_per_us) + self.field_points(p).field(q).astype(float)
+
+
+class ReducedMap:
+    """The secondary field on a fixed point set (the cortex) in a basis of fields that coil
+    poses produce: Q (3P, r) orthonormal, spanning T b_k for r sampled poses (T = the field
+    operator times the inverse), and R = Q^T T (r, n). A pose costs R b and Q (R b): exact for
+    the sampled poses, and for any other its error is (I - Q Q^T) T b, which
+    `tests/planning/dose/test_bem.py` and benchmarks/bench_bem.py measure against the direct path."""
+
+    def __init__(self, head: "BemHead", points_mm: np.ndarray, sample_b: np.ndarray, block: int = 2048):
+        fp = head.field_points(points_mm)
+        P = len(points_mm)
+        y0 = head.inverse @ sample_b.astype(np.float32)  # (n, r): charges of the sampled poses
+        Y = np.empty((3 * P, y0.shape[1]), np.float32)
+        # keep the operator's blocks for the second pass when they fit in ~2.5 GB
+        keep = 12.0 * P * head.inverse.shape[0] < 2.5e9
+        blocks = {}
+        for s in range(0, P, block):
+            e = min(P, s + block)
+            G = fp.dense_rows(s, e)
+            Y[3 * s:3 * e] = G @ y0
+            if keep:
+                blocks[s] = G
+        Q, _ = np.linalg.qr(Y)
+        QtG = np.zeros((Q.shape[1], head.inverse.shape[0]), np.float32)
+        for s in range(0, P, block):
+            e = min(P, s + block)
+            QtG += Q[3 * s:3 * e].T @ (blocks.pop(s) if keep else fp.dense_rows(s, e))
+        self.Q = np.ascontiguousarray(Q, np.float32)
+        self.R = np.ascontiguousarray(QtG @ head.inverse, np.float32)
+
+    def field(self, b: np.ndarray) -> np.ndarray:
+        return (self.Q @ (self.R @ b)).reshape(-1, 3)
+
+
+def _primary_near_far(points_mm: np.ndarray, image_from_coil: np.ndarray, coil: CoilModel, didt_a_per_us: float) -> np.ndarray:
+    """E_p with the sphere model's coarser dipole grid beyond FAR_MM of the coil (< 0.4 % of the
+    peak there, planning.dose.sphere), the full grid nearer."""
+    from dataclasses import replace
+
+    from stimnav.planning.dose.sphere import FAR_MM, FAR_RINGS, FAR_SECTORS
+
+    far = np.linalg.norm(points_mm - np.asarray(image_from_coil)[:3, 3], axis=1) > FAR_MM
+    out = np.empty_like(points_mm)
+    d, m = coil_dipoles(coil, image_from_coil)
+    out[~far] = bem.primary_field(points_mm[~far], d, m, didt_a_per_us)
+    if far.any():
+        fd, fm = coil_dipoles(replace(coil, rings=FAR_RINGS, sectors=FAR_SECTORS), image_from_coil)
+        out[far] = bem.primary_field(points_mm[far], fd, fm, didt_a_per_us)
+    return out
+
+
+MAP_POSES = 300  # sampled coil poses spanning the cortex map's basis (docs/dose.md: its error)
+
+
+def cortex_map(subject, head: "BemHead", coil: CoilModel, count: int = MAP_POSES) -> tuple[ReducedMap, float]:
+    """The reduced map on the subject's cortex for this coil (cached beside the head), and the
+    seconds it took to build (0 when read)."""
+    cx = np.ascontiguousarray(subject.cortex.vertices, dtype=float)
+    key = hashlib.sha256(f"{head.key}|{coil.name}|{count}".encode() + cx.tobytes()).hexdigest()[:20]
+    path = _cache_dir(subject) / f"map-{key}.npz"
+    if path.is_file():
+        try:
+            z = np.load(path, allow_pickle=False)
+            rm = ReducedMap.__new__(ReducedMap)
+            rm.Q, rm.R = z["Q"], z["R"]
+            return rm, 0.0
+        except (OSError, KeyError, ValueError):
+            pass
+    t0 = time.perf_counter()
+    # targets over the cortex above its lowest 30 % (where coils go), random handle angles
+    tg = cx[cx[:, 2] > np.quantile(cx[:, 2], 0.3)]
+    rm = head.reduced_map(cx, sample_poses(subject.skin, tg, count), coil)
+    for old in path.parent.glob("map-*.npz"):
+        old.unlink(missing_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, Q=rm.Q, R=rm.R)
+    tmp.replace(path)
+    return rm, time.perf_counter() - t0
+
+
+def sample_poses(skin: trimesh.Trimesh, targets_mm: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
+    """(count, 4, 4) coil poses over random targets at random handle angles (the basis' samples)."""
+    from stimnav.planning.placement.coil import CoilGeometry, DEFAULT_COIL_RADIUS_MM, place_coils
+    from stimnav.planning.placement.scalp import surface_of
+
+    rng = np.random.default_rng(seed)
+    pick = targets_mm[rng.choice(len(targets_mm), count, replace=len(targets_mm) < count)]
+    poses = []
+    geom = CoilGeometry(radius_mm=DEFAULT_COIL_RADIUS_MM)
+    surf = surface_of(skin)
+    for a, t in zip(rng.uniform(-180, 180, count), pick):
+        poses.append(place_coils(surf, t[None], float(a), geom).image_from_tool[0])
+    return np.array(poses)
 
 
 def build_head(layers, faces: dict[str, int] | None = None) -> BemHead:
@@ -214,12 +319,13 @@ def subject_head(subject, faces: dict[str, int] | None = None) -> BemHead:
             z = np.load(path, allow_pickle=False)
             k = int(z["n_surfaces"])
             head = BemHead([str(x) for x in z["names"]], [(z[f"v{i}"], z[f"f{i}"]) for i in range(k)],
-                           [float(x) for x in z["sigma_in"]], z["inverse"], 0.0)
+                           [float(x) for x in z["sigma_in"]], z["inverse"], 0.0, key)
         except (OSError, KeyError, ValueError):
             head = None  # a truncated or old file: rebuild it
     if head is None:
         head = build_head(layers, faces)
-        for old in path.parent.glob("bem-*.npz"):  # a changed mesh makes the old cache stale
+        head.key = key
+        for old in [*path.parent.glob("bem-*.npz"), *path.parent.glob("map-*.npz")]:  # a changed mesh makes the old cache stale
             old.unlink(missing_ok=True)
         tmp = path.with_name(path.stem + ".tmp.npz")
         arrays = {f"v{i}": v for i, (v, _) in enumerate(head.surfaces)} | {f"f{i}": f for i, (_, f) in enumerate(head.surfaces)}
@@ -230,4 +336,4 @@ def subject_head(subject, faces: dict[str, int] | None = None) -> BemHead:
     return head
 
 
-__all__ = ["BemError", "BemHead", "FACES", "SIGMA_S_M", "build_head", "check_nested", "subject_head", "subject_layers"]
+__all__ = ["BemError", "BemHead", "ReducedMap", "cortex_map", "sample_poses", "FACES", "SIGMA_S_M", "build_head", "check_nested", "subject_head", "subject_layers"]

@@ -15,6 +15,7 @@ contact face on the 85 mm surface (its windings `winding_depth_mm` above).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -143,6 +144,8 @@ class FieldModel:
         self.precompute_s = 0.0
         self.head = None
         self._transfer = {}
+        self._map = None
+        self._maps = {}
         if model == "bem":
             from stimnav.planning.dose.bem_head import subject_head
 
@@ -161,7 +164,36 @@ class FieldModel:
         return self.head.efield(p, image_from_coil, self.coil)
 
     def cortex(self, image_from_coil: np.ndarray) -> np.ndarray:
-        return self.at(self.subject.cortex.vertices, image_from_coil, exact=False)
+        """E on the cortex vertices: for the BEM through its reduced cortex map (built, or read
+        from the subject folder, on the first call; its seconds join precompute_s)."""
+        if self.head is None:
+            return self.at(self.subject.cortex.vertices, image_from_coil, exact=False)
+        if self._map is None:
+            from stimnav.planning.dose.bem_head import cortex_map
+
+            self._map, seconds = cortex_map(self.subject, self.head, self.coil)
+            self.precompute_s += seconds
+        return self.head.efield_reduced(self._map, self.subject.cortex.vertices, image_from_coil, self.coil)
+
+    def on_points(self, points_mm: np.ndarray, image_from_coil: np.ndarray) -> np.ndarray:
+        """E at a fixed point set that is not the subject's cortex (the browser's decimated copy):
+        for the BEM a reduced map for these points, built on the first call and kept in memory."""
+        p = np.ascontiguousarray(points_mm, dtype=float)
+        if self.head is None:
+            return self.at(p, image_from_coil, exact=False)
+        import hashlib
+
+        from stimnav.planning.dose.bem_head import MAP_POSES, sample_poses
+
+        key = hashlib.sha1(p.tobytes()).hexdigest()
+        rm = self._maps.get(key)
+        if rm is None:
+            cx = np.asarray(self.subject.cortex.vertices, float)
+            tg = cx[cx[:, 2] > np.quantile(cx[:, 2], 0.3)]
+            t0 = time.perf_counter()
+            rm = self._maps[key] = self.head.reduced_map(p, sample_poses(self.subject.skin, tg, MAP_POSES), self.coil)
+            self.precompute_s += time.perf_counter() - t0
+        return self.head.efield_reduced(rm, p, image_from_coil, self.coil)
 
 
 def subject_sphere(subject, image_from_coil: np.ndarray, patch_radius_mm: float = 50.0) -> Sphere:

@@ -167,3 +167,48 @@ def test_the_spheres_subject_agrees_with_the_closed_form_within_2_percent():
     assert e["vec_over_peak"] < 0.02
     assert e["mag_max_10pc"] < 0.02 and e["ang_max_10pc_deg"] < 2.0
     assert e["mag_max"] < 0.05  # every point, down to the far side's 1 % fields
+
+
+def test_the_reduced_cortex_map_equals_the_direct_path(tmp_path):
+    """The cortex map (a basis of the fields of sampled coil poses) reproduces the direct
+    BEM exactly for the poses it was built from and within 1 % of the peak for new ones."""
+    from stimnav.planning.dose.bem_head import cortex_map, sample_poses
+
+    s = load_subject(_subject_folder(tmp_path / "s"))
+    coil = get_coil("fig8-70")
+    head = subject_head(s)
+    rm, seconds = cortex_map(s, head, coil, count=40)
+    assert seconds > 0 and cortex_map(s, head, coil, count=40)[1] == 0.0  # cached beside the head
+    cx = s.cortex.vertices
+    built = sample_poses(s.skin, cx[cx[:, 2] > np.quantile(cx[:, 2], 0.3)], 40)
+    from stimnav.planning.dose.sphere import coil_dipoles
+
+    for T, tol in ((built[3], 1e-3), (_pose(), 1e-2)):
+        d, m = coil_dipoles(coil, T)
+        peak = np.linalg.norm(head.efield(cx, T, coil), axis=1).max()
+        direct = head.field_points(cx).field(head.charges(d, m))  # the secondary field, solved afresh
+        fast = rm.field(head.primary_normal(d, m))
+        assert np.linalg.norm(fast - direct, axis=1).max() < tol * peak
+    # the whole field through the map (its primary on the sphere model's far grid) stays within 1 %
+    T = _pose()
+    direct = head.efield(cx, T, coil)
+    assert np.linalg.norm(head.efield_reduced(rm, cx, T, coil) - direct, axis=1).max() < 0.01 * np.linalg.norm(direct, axis=1).max()
+
+
+def test_field_model_serves_plans_and_other_point_sets(tmp_path):
+    """plan_efield(model="bem") reads the BEM at the target; a point set that is not the cortex
+    (the browser's decimated copy) gets a map of its own that follows the direct BEM."""
+    from stimnav.planning.dose.efield import FieldModel, plan_efield
+
+    s = load_subject(_subject_folder(tmp_path / "s"))
+    coil = get_coil("fig8-70")
+    fm = FieldModel(s, coil, "bem")
+    t = np.array([10.0, 5.0, 70.0])
+    plan = plan_efield(s, t, coil, model=fm)
+    assert np.allclose(plan.e_at_target, fm.head.efield(t[None], plan.image_from_coil, coil)[0], rtol=1e-4, atol=1e-5)
+    pts = trimesh.creation.icosphere(1, 72.0).vertices
+    direct = fm.head.efield(pts, plan.image_from_coil, coil)
+    got = fm.on_points(pts, plan.image_from_coil)
+    assert np.linalg.norm(got - direct, axis=1).max() < 0.01 * np.linalg.norm(direct, axis=1).max()
+    with pytest.raises(ValueError, match="model"):
+        FieldModel(s, coil, "fem")
