@@ -216,6 +216,7 @@ def _tms_motor(args: argparse.Namespace, robot) -> int:
         raise CliError(f"--record {args.record} exists and is not an empty folder: give a new folder")
     start = named_site(args, subject)
     out = tms_motor.run(robot=robot, seed=args.seed, record_dir=args.record, site=tms_motor.MotorSite(subject, start=start, model=args.model or "sphere"))
+    out["field_model"] = args.model or "sphere"  # the head model of the MEP model's field
     if args.json:
         print_json(out)
     else:

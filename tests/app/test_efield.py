@@ -51,6 +51,24 @@ def test_map_is_the_field_of_the_pose_and_follows_the_coil(app):
     assert en["quantity"] == "normal"
 
 
+@pytest.mark.slow
+def test_the_bem_head_model_draws_the_bem_field(app):
+    """Head model `bem`: the map is the subject's BEM field (through a map of the displayed
+    cortex), near the sphere's at the hand knob; an unknown model is refused."""
+    from stimnav.planning.dose.efield import FieldModel
+
+    v = app.efield
+    T = _pose(app, [-37.0, -21.0, 58.0])
+    out = v.draw(T, "fig8-70", "magnitude", 100.0, "bem")
+    assert out["model"] == "bem"
+    want = 100.0 * np.linalg.norm(FieldModel(app.subject, get_coil("fig8-70"), "bem").head.efield(v.points, T, get_coil("fig8-70")), axis=1)
+    assert np.abs(out["magnitude_v_m"] - want).max() < 0.01 * want.max()
+    sphere = np.linalg.norm(efield_at(v.points, T, get_coil("fig8-70"), 100.0, subject_sphere(app.subject, T)), axis=1)
+    assert abs(want.max() / sphere.max() - 1.0) < 0.15  # docs/dose.md: within a few % on Colin 27
+    with pytest.raises(ValueError, match="head model"):
+        v.configure(model="fem")
+
+
 def test_tick_recomputes_only_when_the_pose_changes(app):
     from stimnav.app.controllers.efield import EfieldView
 

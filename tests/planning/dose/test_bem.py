@@ -169,6 +169,7 @@ def test_the_spheres_subject_agrees_with_the_closed_form_within_2_percent():
     assert e["mag_max"] < 0.05  # every point, down to the far side's 1 % fields
 
 
+@pytest.mark.slow
 def test_the_reduced_cortex_map_equals_the_direct_path(tmp_path):
     """The cortex map (a basis of the fields of sampled coil poses) reproduces the direct
     BEM exactly for the poses it was built from and within 1 % of the peak for new ones."""
@@ -177,10 +178,10 @@ def test_the_reduced_cortex_map_equals_the_direct_path(tmp_path):
     s = load_subject(_subject_folder(tmp_path / "s"))
     coil = get_coil("fig8-70")
     head = subject_head(s)
-    rm, seconds = cortex_map(s, head, coil, count=40)
-    assert seconds > 0 and cortex_map(s, head, coil, count=40)[1] == 0.0  # cached beside the head
+    rm, seconds = cortex_map(s, head, coil, count=200)
+    assert seconds > 0 and cortex_map(s, head, coil, count=200)[1] == 0.0  # cached beside the head
     cx = s.cortex.vertices
-    built = sample_poses(s.skin, cx[cx[:, 2] > np.quantile(cx[:, 2], 0.3)], 40)
+    built = sample_poses(s.skin, cx[cx[:, 2] > np.quantile(cx[:, 2], 0.3)], 200)
     from stimnav.planning.dose.sphere import coil_dipoles
 
     for T, tol in ((built[3], 1e-3), (_pose(), 1e-2)):
@@ -195,6 +196,7 @@ def test_the_reduced_cortex_map_equals_the_direct_path(tmp_path):
     assert np.linalg.norm(head.efield_reduced(rm, cx, T, coil) - direct, axis=1).max() < 0.01 * np.linalg.norm(direct, axis=1).max()
 
 
+@pytest.mark.slow
 def test_field_model_serves_plans_and_other_point_sets(tmp_path):
     """plan_efield(model="bem") reads the BEM at the target; a point set that is not the cortex
     (the browser's decimated copy) gets a map of its own that follows the direct BEM."""
@@ -212,3 +214,8 @@ def test_field_model_serves_plans_and_other_point_sets(tmp_path):
     assert np.linalg.norm(got - direct, axis=1).max() < 0.01 * np.linalg.norm(direct, axis=1).max()
     with pytest.raises(ValueError, match="model"):
         FieldModel(s, coil, "fem")
+
+
+def test_model_is_refused_outside_tms_motor():
+    r = run_cli("simulate", "--experiment", "kim2016-fig9", "--model", "bem")
+    assert_one_line_error(r, "tms-motor")
