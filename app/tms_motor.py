@@ -34,6 +34,7 @@ from stimnav.planning.files.atomic_write import atomic_open
 from stimnav.planning.placement.aiming import AimingTolerance, aiming_errors
 from stimnav.planning.placement.coil import CoilGeometry, coil_poses_at, solve_contact
 from stimnav.planning.dose.coil_models import get_coil
+from stimnav.planning.dose.efield import FieldModel
 from stimnav.planning.dose.sphere import efield_at, fit_head_sphere
 from stimnav.planning.targets.named import m1_hand
 from stimnav.planning.placement.scalp import surface_of
@@ -73,8 +74,6 @@ class MotorSite:
         # its transfer rows times E_p.n (a few ms); the sphere stays the default
         self._bem = None
         if model != "sphere":
-            from stimnav.planning.dose.efield import FieldModel
-
             self._bem = FieldModel(subject, self.coil, model)
         knob = m1_hand(subject)
         self.knob = knob

@@ -23,6 +23,7 @@ from stimnav.app.scene import display_mesh
 import trimesh
 from stimnav.app.scene import coil_mesh
 import traceback
+from stimnav.planning.dose.bem_head import subject_layers
 from stimnav.planning.dose.efield import MODELS, FieldModel, inward_normal_component, subject_sphere
 
 QUANTITIES = ("magnitude", "normal")
@@ -85,8 +86,6 @@ class EfieldView:
         if model is not None and model not in MODELS:
             raise ValueError(f"unknown head model {model!r}: use sphere or bem")
         if model == "bem":
-            from stimnav.planning.dose.bem_head import subject_layers
-
             subject_layers(self.live.subject)  # no skull surfaces: say so now, not on the worker
         with self.lock:
             if model is not None:
