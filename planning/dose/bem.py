@@ -108,12 +108,16 @@ def triangle_field(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
 
 
 def _near_pairs(points: np.ndarray, el: Elements, exclude_self: bool = False):
-    """(point index, element index) pairs closer than NEAR_FACTOR element sizes."""
-    tree = cKDTree(el.centroids_mm)
-    r = NEAR_FACTOR * float(el.size_mm.max())
-    lists = tree.query_ball_point(points, r)
-    pi = np.repeat(np.arange(len(points)), [len(x) for x in lists])
-    ej = np.concatenate([np.asarray(x, int) for x in lists]) if len(pi) else np.zeros(0, int)
+    """(point index, element index) pairs closer than NEAR_FACTOR element sizes (searched per
+    interface, each with its own largest triangle: a fine scalp does not pay for a coarse skull)."""
+    pis, ejs = [], []
+    for k in np.unique(el.surface):
+        idx = np.flatnonzero(el.surface == k)
+        tree = cKDTree(el.centroids_mm[idx])
+        lists = tree.query_ball_point(points, NEAR_FACTOR * float(el.size_mm[idx].max()))
+        pis.append(np.repeat(np.arange(len(points)), [len(x) for x in lists]))
+        ejs.append(idx[np.concatenate([np.asarray(x, int) for x in lists])] if len(pis[-1]) else np.zeros(0, int))
+    pi, ej = np.concatenate(pis), np.concatenate(ejs)
     d = np.linalg.norm(points[pi] - el.centroids_mm[ej], axis=1)
     keep = d < NEAR_FACTOR * el.size_mm[ej]
     if exclude_self:

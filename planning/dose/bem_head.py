@@ -13,7 +13,8 @@ Conductivities (S/m): SimNIBS' defaults (Thielscher et al. 2015; Saturnino et al
 grey matter / brain 0.275.
 
 Per pose: E_p.n at the element centroids from the coil's dipoles, the charges from the stored
-inverse (one mat-vec), their field at the points (a centroid sum plus a sparse near part).
+LU factors (two triangular solves), their field at the points (a centroid sum plus a sparse near
+part); on the whole cortex a reduced map (`ReducedMap`) does both in two small mat-vecs.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ SIGMA_S_M = {"scalp": 0.465, "skull": 0.010, "csf": 1.654, "brain": 0.275}
 # faces each surface is decimated to: the scalp carries the charges that follow the coil's
 # near field, so it gets the finest mesh (docs/dose.md: error against resolution)
 FACES = {"scalp": 5120, "outer_skull": 1280, "inner_skull": 1280, "brain": 1280}
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 
 
 class BemError(ValueError):
@@ -119,7 +120,8 @@ class BemHead:
     names: list[str]
     surfaces: list[tuple[np.ndarray, np.ndarray]]  # decimated, outward
     sigma_in: list[float]
-    inverse: np.ndarray  # (n, n) float32, M^-1
+    lu: np.ndarray  # (n, n) float32 LU factors of M (scipy.linalg.lu_factor)
+    piv: np.ndarray  # (n,) their pivots
     precompute_s: float = 0.0  # 0 when read from the cache
     key: str = ""
     elements: bem.Elements = field(init=False)
@@ -131,8 +133,20 @@ class BemHead:
         self._b_scale = (2.0 * self.elements.kappa)
 
     def charges(self, dipoles_mm: np.ndarray, moments: np.ndarray, didt_a_per_us: float = 1.0) -> np.ndarray:
-        """q (n,) V/m for one set of coil dipoles: one mat-vec with the stored inverse."""
-        return self.inverse @ self.primary_normal(dipoles_mm, moments, didt_a_per_us)
+        """q (n,) V/m for one set of coil dipoles: the stored factors' two triangular solves."""
+        return self.solve(self.primary_normal(dipoles_mm, moments, didt_a_per_us))
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """M^-1 b (b (n,) or (n, k))."""
+        return scipy.linalg.lu_solve((self.lu, self.piv), b, check_finite=False)
+
+    def solve_transposed(self, b: np.ndarray) -> np.ndarray:
+        """M^-T b: a row block G M^-1 is (M^-T G^T)^T."""
+        return scipy.linalg.lu_solve((self.lu, self.piv), b, trans=1, check_finite=False)
+
+    @property
+    def n(self) -> int:
+        return self.lu.shape[0]
 
     def field_points(self, points_mm: np.ndarray) -> bem.FieldPoints:
         p = np.ascontiguousarray(points_mm, dtype=float)
@@ -153,7 +167,8 @@ class BemHead:
         """(3P, n) float32: the secondary field at a few points straight from b (the field
         operator times the inverse), so a pose there costs E_p at the centroids and one
         small mat-vec: what the orientation sweeps use."""
-        return (self.field_points(points_mm).dense().astype(np.float32) @ self.inverse)
+        G = self.field_points(points_mm).dense().astype(np.float32)
+        return np.ascontiguousarray(self.solve_transposed(G.T).T, np.float32)
 
     def efield_transfer(self, transfer: np.ndarray, points_mm: np.ndarray, image_from_coil: np.ndarray, coil: CoilModel,
                         didt_a_per_us: float = 1.0) -> np.ndarray:
@@ -190,10 +205,10 @@ class ReducedMap:
     def __init__(self, head: "BemHead", points_mm: np.ndarray, sample_b: np.ndarray, block: int = 2048):
         fp = head.field_points(points_mm)
         P = len(points_mm)
-        y0 = head.inverse @ sample_b.astype(np.float32)  # (n, r): charges of the sampled poses
+        y0 = head.solve(sample_b.astype(np.float32)).astype(np.float32)  # (n, r): charges of the sampled poses
         Y = np.empty((3 * P, y0.shape[1]), np.float32)
         # keep the operator's blocks for the second pass when they fit in ~2.5 GB
-        keep = 12.0 * P * head.inverse.shape[0] < 2.5e9
+        keep = 12.0 * P * head.n < 2.5e9
         blocks = {}
         for s in range(0, P, block):
             e = min(P, s + block)
@@ -202,12 +217,12 @@ class ReducedMap:
             if keep:
                 blocks[s] = G
         Q, _ = np.linalg.qr(Y)
-        QtG = np.zeros((Q.shape[1], head.inverse.shape[0]), np.float32)
+        QtG = np.zeros((Q.shape[1], head.n), np.float32)
         for s in range(0, P, block):
             e = min(P, s + block)
             QtG += Q[3 * s:3 * e].T @ (blocks.pop(s) if keep else fp.dense_rows(s, e))
         self.Q = np.ascontiguousarray(Q, np.float32)
-        self.R = np.ascontiguousarray(QtG @ head.inverse, np.float32)
+        self.R = np.ascontiguousarray(head.solve_transposed(QtG.T).T, np.float32)  # Q^T G M^-1
 
     def field(self, b: np.ndarray) -> np.ndarray:
         return (self.Q @ (self.R @ b)).reshape(-1, 3)
@@ -283,9 +298,10 @@ def build_head(layers, faces: dict[str, int] | None = None) -> BemHead:
     surfaces = [(np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)) for _, m in meshes]
     sigma_in = [s for _, _, s in layers]
     el = bem.elements_from_surfaces(surfaces, sigma_in, [0.0] + sigma_in[:-1])
-    # single precision halves the inversion's time; the system is well conditioned (deflated)
-    inv = scipy.linalg.inv(bem.system_matrix(el).astype(np.float32), overwrite_a=True, check_finite=False)
-    return BemHead([n for n, _ in meshes], surfaces, sigma_in, inv, time.perf_counter() - t0)
+    # LU factors, not the inverse (a third of the work), in single precision (half again): the
+    # deflated system is well conditioned
+    lu, piv = scipy.linalg.lu_factor(bem.system_matrix(el).astype(np.float32), overwrite_a=True, check_finite=False)
+    return BemHead([n for n, _ in meshes], surfaces, sigma_in, lu, piv, time.perf_counter() - t0)
 
 
 def _cache_dir(subject) -> Path:
@@ -319,7 +335,7 @@ def subject_head(subject, faces: dict[str, int] | None = None) -> BemHead:
             z = np.load(path, allow_pickle=False)
             k = int(z["n_surfaces"])
             head = BemHead([str(x) for x in z["names"]], [(z[f"v{i}"], z[f"f{i}"]) for i in range(k)],
-                           [float(x) for x in z["sigma_in"]], z["inverse"], 0.0, key)
+                           [float(x) for x in z["sigma_in"]], z["lu"], z["piv"], 0.0, key)
         except (OSError, KeyError, ValueError):
             head = None  # a truncated or old file: rebuild it
     if head is None:
@@ -330,7 +346,7 @@ def subject_head(subject, faces: dict[str, int] | None = None) -> BemHead:
         tmp = path.with_name(path.stem + ".tmp.npz")
         arrays = {f"v{i}": v for i, (v, _) in enumerate(head.surfaces)} | {f"f{i}": f for i, (_, f) in enumerate(head.surfaces)}
         np.savez(tmp, n_surfaces=len(head.surfaces), names=np.array(head.names), sigma_in=np.array(head.sigma_in),
-                 inverse=head.inverse, **arrays)
+                 lu=head.lu, piv=head.piv, **arrays)
         tmp.replace(path)
     subject.derived["bem"] = (key, head)
     return head

@@ -72,7 +72,7 @@ def test_coarse_shells_follow_the_closed_form(coarse_head):
 
 
 def test_transfer_rows_equal_the_direct_solve(coarse_head):
-    """The shortcut (field operator times the stored inverse, applied to E_p.n) gives what
+    """The shortcut (field operator times the stored factors' inverse, applied to E_p.n) gives what
     solving the system afresh for this pose gives."""
     from stimnav.planning.dose.sphere import coil_dipoles
 
@@ -112,7 +112,7 @@ def test_the_head_is_cached_in_the_subject_folder_and_rebuilt_when_a_mesh_change
     assert len(files) == 1
     again = subject_head(load_subject(folder))  # a new process would read the file: no precompute
     assert again.precompute_s == 0.0
-    assert np.array_equal(again.inverse, first.inverse)
+    assert np.array_equal(again.lu, first.lu) and np.array_equal(again.piv, first.piv)
     # the scalp changes (re-segmented): the cache key changes, the head is rebuilt, the stale file goes
     m = trimesh.load(folder / "scalp_bem.ply")
     m.vertices *= 1.01
