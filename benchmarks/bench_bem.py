@@ -1,0 +1,151 @@
+"""The boundary-element E-field (planning.dose.bem, bem_head): accuracy and cost (plain script).
+
+    python benchmarks/bench_bem.py [--real-head DIR] [--skip-resolution]
+
+1. `spheres` (four concentric shells, 94/88/82/80 mm; cortex read out at 75 mm): BEM vs the
+   sphere's closed form for a fig8-70 pose, against mesh resolution (icosphere subdivisions of
+   the scalp and of the three inner shells): error relative to the cortex peak, the largest
+   relative magnitude error and direction error at every cortical point, and among the points
+   above 10 % of the peak; precompute (assemble + invert) and per-pose time on the cortex.
+2. Colin 27 (and a built real head with --real-head DIR: `stimnav subject build T1 --out DIR`):
+   precompute (cold, then cached) and per-pose time on the full cortex, against the 60 s / 20 ms
+   goals and the sphere's cost; sphere vs BEM at the hand knob, DLPFC (Beam F3) and 10-10
+   positions: |E|, direction, best handle angle (normal objective), %MSO for 100 V/m.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks._timing import fmt, per_call  # noqa: E402
+
+
+def sphere_pose(radius_mm: float = 94.0):
+    from stimnav.planning.placement.coil import CoilGeometry, DEFAULT_COIL_RADIUS_MM, place_coils
+    from stimnav.planning.placement.scalp import surface_of
+
+    skin = surface_of(trimesh.creation.icosphere(5, radius_mm))
+    return place_coils(skin, np.array([[20.0, 10.0, 72.0]]), 30.0, CoilGeometry(radius_mm=DEFAULT_COIL_RADIUS_MM)).image_from_tool[0]
+
+
+def spheres_errors(E: np.ndarray, ref: np.ndarray) -> dict:
+    n_e, n_r = np.linalg.norm(E, axis=1), np.linalg.norm(ref, axis=1)
+    pk = n_r.max()
+    mag = np.abs(n_e - n_r) / n_r
+    ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", E, ref) / (n_e * n_r), -1, 1)))
+    big = n_r >= 0.1 * pk
+    return {"vec_over_peak": float((np.linalg.norm(E - ref, axis=1) / pk).max()), "mag_max": float(mag.max()),
+            "ang_max_deg": float(ang.max()), "mag_max_10pc": float(mag[big].max()), "ang_max_10pc_deg": float(ang[big].max())}
+
+
+def resolution_table(subs=((3, 2), (3, 3), (4, 2), (4, 3))) -> None:
+    from stimnav.planning.dose.bem_head import SIGMA_S_M, build_head
+    from stimnav.planning.dose.coil_models import get_coil
+    from stimnav.planning.dose.sphere import Sphere, efield_at
+    from stimnav.planning.subject.spheres import RADII_MM
+
+    coil = get_coil("fig8-70")
+    T = sphere_pose()
+    cortex = trimesh.creation.icosphere(4, RADII_MM["cortex"]).vertices
+    ref = efield_at(cortex, T, coil, 1.0, Sphere(np.zeros(3), RADII_MM["inner_skull"]), exact=True)
+    print("| scalp / inner faces | n | |E-E_ref| / peak | max magnitude err | max angle | (points >= 10 % of peak: mag, angle) | precompute | per pose |")
+    print("|---|---|---|---|---|---|---|---|")
+    for s_sub, i_sub in subs:
+        layers = [("scalp", trimesh.creation.icosphere(s_sub, RADII_MM["scalp"]), SIGMA_S_M["scalp"]),
+                  ("outer_skull", trimesh.creation.icosphere(i_sub, RADII_MM["outer_skull"]), SIGMA_S_M["skull"]),
+                  ("inner_skull", trimesh.creation.icosphere(i_sub, RADII_MM["inner_skull"]), SIGMA_S_M["csf"]),
+                  ("brain", trimesh.creation.icosphere(i_sub, RADII_MM["brain"]), SIGMA_S_M["brain"])]
+        head = build_head(layers, {k: 10**9 for k in ("scalp", "outer_skull", "inner_skull", "brain")})
+        E = head.efield(cortex, T, coil)
+        e = spheres_errors(E, ref)
+        pp = per_call(lambda: head.efield(cortex, T, coil), min_time_s=0.3, repeats=3)
+        print(f"| {20 * 4**s_sub} / {20 * 4**i_sub} | {len(head.elements.areas_mm2)} | {100 * e['vec_over_peak']:.2f} % | "
+              f"{100 * e['mag_max']:.2f} % | {e['ang_max_deg']:.2f} deg | {100 * e['mag_max_10pc']:.2f} %, {e['ang_max_10pc_deg']:.2f} deg | "
+              f"{head.precompute_s:.1f} s | {fmt(pp)} ({len(cortex)} points) |", flush=True)
+
+
+def head_figures(subject_ref: str, positions=("C3", "C4", "FC3", "CP3", "F4", "Fz", "Cz", "P3")) -> None:
+    from stimnav.planning.dose.bem_head import MAP_POSES, build_head, sample_poses, subject_head, subject_layers
+    from stimnav.planning.dose.coil_models import get_coil
+    from stimnav.planning.dose.efield import FieldModel, plan_efield, subject_sphere
+    from stimnav.planning.dose.sphere import efield_at, mso_percent
+    from stimnav.planning.subject.model import load_subject
+    from stimnav.planning.targets import named as nt
+
+    s = load_subject(subject_ref)
+    coil = get_coil("fig8-70")
+    cx = np.asarray(s.cortex.vertices)
+    layers = subject_layers(s)
+    head = build_head(layers)  # cold: not from the cache
+    el = head.elements
+    print(f"\n{s.name}: BEM on {', '.join(head.names)}: {len(el.areas_mm2)} triangles "
+          f"({', '.join(str(int((el.surface == k).sum())) for k in range(len(head.names)))}); cortex {len(cx)} points")
+    t = time.perf_counter()
+    tg = cx[cx[:, 2] > np.quantile(cx[:, 2], 0.3)]
+    rm = head.reduced_map(cx, sample_poses(s.skin, tg, MAP_POSES), coil)
+    t_map = time.perf_counter() - t
+    print(f"precompute (cold): head {head.precompute_s:.1f} s + cortex map ({MAP_POSES} poses) {t_map:.1f} s "
+          f"= {head.precompute_s + t_map:.1f} s (goal 60 s)")
+    cached = subject_head(s)  # writes / reads the subject folder's cache
+    t = time.perf_counter()
+    subject_head(load_subject(subject_ref))
+    print(f"cached head read: {time.perf_counter() - t:.2f} s")
+    site = nt.m1_hand(s)
+    from stimnav.planning.placement.coil import place_coils
+    from stimnav.planning.placement.scalp import surface_of
+
+    T = place_coils(surface_of(s.skin), np.asarray(site.target().point_mm, float)[None], -45.0).image_from_tool[0]
+    sph = subject_sphere(s, T)
+    pp = per_call(lambda: head.efield_reduced(rm, cx, T, coil))
+    pd = per_call(lambda: head.efield(cx, T, coil), min_time_s=0.3, repeats=3)
+    ps = per_call(lambda: efield_at(cx, T, coil, 1.0, sph))
+    print(f"one pose on the cortex: BEM (cortex map) {fmt(pp)} (goal 20 ms), BEM direct {fmt(pd)}, sphere {fmt(ps)}")
+    errs = []
+    for Tn in sample_poses(s.skin, tg, 10, seed=99):
+        Ed, Er = head.efield(cx, Tn, coil), head.efield_reduced(rm, cx, Tn, coil)
+        errs.append(np.linalg.norm(Ed - Er, axis=1).max() / np.linalg.norm(Ed, axis=1).max())
+    print(f"cortex map vs direct BEM on 10 new poses: max |dE| / peak {100 * max(errs):.2f} %, median {100 * np.median(errs):.2f} %")
+    E_b, E_s = head.efield(cx, T, coil), efield_at(cx, T, coil, 1.0, sph, exact=True)
+    near = np.linalg.norm(E_s, axis=1) > 0.5 * np.linalg.norm(E_s, axis=1).max()
+    print(f"hand-knob pose, cortex where the sphere's |E| > 50 % of its peak ({int(near.sum())} points): "
+          f"peak |E| sphere {np.linalg.norm(E_s, axis=1).max():.3f}, BEM {np.linalg.norm(E_b, axis=1).max():.3f} V/m per A/us; "
+          f"median |E_bem|/|E_sphere| {np.median(np.linalg.norm(E_b[near], axis=1) / np.linalg.norm(E_s[near], axis=1)):.3f}")
+    fm = {m: FieldModel(s, coil, m) for m in ("sphere", "bem")}
+    sites = [("m1-hand", site), ("beam-f3", nt.beam_f3(s))] + [(p, nt.eeg_target(s, p)) for p in positions]
+    print("| target | |E| sphere | |E| BEM, same pose | angle between | best handle (normal) sphere / BEM | %MSO (100 V/m) sphere / BEM |")
+    print("|---|---|---|---|---|---|")
+    for name, st in sites:
+        t3 = np.asarray(st.target().point_mm, float)
+        r = {m: plan_efield(s, t3, coil, optimise=True, objective="normal", model=fm[m]) for m in fm}
+        es, eb = r["sphere"].e_at_target, r["bem"].e_at_target
+        # the same pose for both: the sphere's best, field from each model
+        eb_same = fm["bem"].at(t3[None], r["sphere"].image_from_coil)[0]
+        ang = np.degrees(np.arccos(np.clip(es @ eb_same / np.linalg.norm(es) / np.linalg.norm(eb_same), -1, 1)))
+        print(f"| {name} | {np.linalg.norm(es):.3f} | {np.linalg.norm(eb_same):.3f} | {ang:.1f} deg | "
+              f"{r['sphere'].best_angle_deg:.0f} / {r['bem'].best_angle_deg:.0f} deg | "
+              f"{mso_percent(np.linalg.norm(es), 100.0):.0f} / {mso_percent(np.linalg.norm(eb), 100.0):.0f} % |", flush=True)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--real-head", default=None)
+    ap.add_argument("--skip-resolution", action="store_true")
+    ap.add_argument("--only-resolution", action="store_true")
+    a = ap.parse_args()
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)")
+    if not a.skip_resolution:
+        resolution_table()
+    if not a.only_resolution:
+        head_figures("colin27")
+        if a.real_head:
+            head_figures(a.real_head)
