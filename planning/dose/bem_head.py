@@ -19,6 +19,7 @@ part); on the whole cortex a reduced map (`ReducedMap`) does both in two small m
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import time
@@ -32,6 +33,7 @@ import trimesh
 from stimnav.planning.dose import bem
 from stimnav.planning.dose.coil_models import CoilModel
 from stimnav.planning.dose.sphere import coil_dipoles
+from stimnav.planning.files.atomic_write import atomic_open
 
 SIGMA_S_M = {"scalp": 0.465, "skull": 0.010, "csf": 1.654, "brain": 0.275}
 # faces each surface is decimated to: the scalp carries the charges that follow the coil's
@@ -253,25 +255,42 @@ def cortex_map(subject, head: "BemHead", coil: CoilModel, count: int = MAP_POSES
     seconds it took to build (0 when read)."""
     cx = np.ascontiguousarray(subject.cortex.vertices, dtype=float)
     key = hashlib.sha256(f"{head.key}|{coil.name}|{count}".encode() + cx.tobytes()).hexdigest()[:20]
-    path = _cache_dir(subject) / f"map-{key}.npz"
-    if path.is_file():
-        try:
-            z = np.load(path, allow_pickle=False)
-            rm = ReducedMap.__new__(ReducedMap)
-            rm.Q, rm.R = z["Q"], z["R"]
+    path = _cache_dir(subject) / f"map-{head.key[:12]}-{key}.npz"  # named by its head: stale with it
+    rm = _read_map(path)
+    if rm is not None:
+        return rm, 0.0
+    with _build_lock(path):  # another process building this map: wait, then read its file
+        rm = _read_map(path)
+        if rm is not None:
             return rm, 0.0
-        except (OSError, KeyError, ValueError):
-            pass
-    t0 = time.perf_counter()
-    # targets over the cortex above its lowest 30 % (where coils go), random handle angles
-    tg = cx[cx[:, 2] > np.quantile(cx[:, 2], 0.3)]
-    rm = head.reduced_map(cx, sample_poses(subject.skin, tg, count), coil)
-    for old in path.parent.glob("map-*.npz"):
-        old.unlink(missing_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, Q=rm.Q, R=rm.R)
-    tmp.replace(path)
-    return rm, time.perf_counter() - t0
+        t0 = time.perf_counter()
+        # targets over the cortex above its lowest 30 % (where coils go), random handle angles
+        tg = cx[cx[:, 2] > np.quantile(cx[:, 2], 0.3)]
+        rm = head.reduced_map(cx, sample_poses(subject.skin, tg, count), coil)
+        with atomic_open(path, "wb") as f:
+            np.savez(f, Q=rm.Q, R=rm.R)
+        return rm, time.perf_counter() - t0
+
+
+def _read_map(path: Path) -> "ReducedMap | None":
+    if not path.is_file():
+        return None
+    try:
+        z = np.load(path, allow_pickle=False)
+        rm = ReducedMap.__new__(ReducedMap)
+        rm.Q, rm.R = z["Q"], z["R"]
+        return rm
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def _drop_stale(path: Path, pattern: str) -> None:
+    """Remove the caches of other keys (a changed mesh or coil): never this key's file, which
+    another process may have just written, nor anyone's file still being written (atomic_open's
+    hidden temporaries do not match the pattern)."""
+    for old in path.parent.glob(pattern):
+        if old != path:
+            old.unlink(missing_ok=True)
 
 
 def sample_poses(skin: trimesh.Trimesh, targets_mm: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
@@ -318,6 +337,35 @@ def _cache_dir(subject) -> Path:
     return d
 
 
+def _read_head(path: Path, key: str) -> BemHead | None:
+    """The cached head, None when there is none (or a truncated or old file: rebuilt)."""
+    if not path.is_file():
+        return None
+    try:
+        z = np.load(path, allow_pickle=False)
+        k = int(z["n_surfaces"])
+        return BemHead([str(x) for x in z["names"]], [(z[f"v{i}"], z[f"f{i}"]) for i in range(k)],
+                       [float(x) for x in z["sigma_in"]], z["lu"], z["piv"], 0.0, key)
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+@contextlib.contextmanager
+def _build_lock(path: Path):
+    """One builder at a time for a cache file, across processes (where fcntl exists)."""
+    try:
+        import fcntl
+    except ImportError:  # no advisory locks here: two builders write the same file atomically
+        yield
+        return
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def subject_head(subject, faces: dict[str, int] | None = None) -> BemHead:
     """The subject's BEM head: from memory, the cache file, or built (and cached)."""
     faces = faces or FACES
@@ -329,25 +377,22 @@ def subject_head(subject, faces: dict[str, int] | None = None) -> BemHead:
         head.precompute_s = 0.0
         return head
     path = _cache_dir(subject) / f"bem-{key}.npz"
-    head = None
-    if path.is_file():
-        try:
-            z = np.load(path, allow_pickle=False)
-            k = int(z["n_surfaces"])
-            head = BemHead([str(x) for x in z["names"]], [(z[f"v{i}"], z[f"f{i}"]) for i in range(k)],
-                           [float(x) for x in z["sigma_in"]], z["lu"], z["piv"], 0.0, key)
-        except (OSError, KeyError, ValueError):
-            head = None  # a truncated or old file: rebuild it
+    head = _read_head(path, key)
     if head is None:
-        head = build_head(layers, faces)
-        head.key = key
-        for old in [*path.parent.glob("bem-*.npz"), *path.parent.glob("map-*.npz")]:  # a changed mesh makes the old cache stale
-            old.unlink(missing_ok=True)
-        tmp = path.with_name(path.stem + ".tmp.npz")
-        arrays = {f"v{i}": v for i, (v, _) in enumerate(head.surfaces)} | {f"f{i}": f for i, (_, f) in enumerate(head.surfaces)}
-        np.savez(tmp, n_surfaces=len(head.surfaces), names=np.array(head.names), sigma_in=np.array(head.sigma_in),
-                 lu=head.lu, piv=head.piv, **arrays)
-        tmp.replace(path)
+        with _build_lock(path):  # another process building the same head: wait, then read its file
+            head = _read_head(path, key)
+            if head is None:
+                head = build_head(layers, faces)
+                head.key = key
+                _drop_stale(path, "bem-*.npz")  # a changed mesh makes the old head stale, and its maps
+                for old in path.parent.glob("map-*.npz"):
+                    if not old.name.startswith(f"map-{key[:12]}-"):
+                        old.unlink(missing_ok=True)
+                arrays = {f"v{i}": v for i, (v, _) in enumerate(head.surfaces)} | \
+                    {f"f{i}": f for i, (_, f) in enumerate(head.surfaces)}
+                with atomic_open(path, "wb") as f:
+                    np.savez(f, n_surfaces=len(head.surfaces), names=np.array(head.names),
+                             sigma_in=np.array(head.sigma_in), lu=head.lu, piv=head.piv, **arrays)
     subject.derived["bem"] = (key, head)
     return head
 
