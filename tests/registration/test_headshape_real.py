@@ -158,6 +158,7 @@ def test_every_real_head_accepts_its_own_head_shape_and_unlike_heads_are_refused
                 refused += 1
         assert refused >= 5, (digitised.name, onto.name, refused)
 
+@pytest.mark.slow  # over a second: out of the quick loop
 def test_register_cli_returns_a_registration_for_a_real_session_and_refuses_a_cm_file(cli, colin, tmp_path):
     """The contract: `register --head-points P --subject S --json` registers a real digitisation of
     that head with default options; the same file written in cm is refused in one line naming the

@@ -61,6 +61,7 @@ def _python(code: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow  # over a second: out of the quick loop
 def test_without_dask_batch_says_how_to_install_it(tmp_path):
     t1 = tmp_path / "T1.nii.gz"
     t1.write_bytes(b"\0")
@@ -75,6 +76,7 @@ def test_without_dask_batch_says_how_to_install_it(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow  # over a second: out of the quick loop
 def test_the_product_loads_dask_only_in_batch():
     p = _python("import sys\n"
                 "import stimnav.app.cli as cli; cli.build_parser()\n"

@@ -104,6 +104,7 @@ def _subject_folder(folder, scalp_r=94.0, outer_r=88.0, open_scalp=False):
     return folder
 
 
+@pytest.mark.slow  # over a second: out of the quick loop
 def test_the_head_is_cached_in_the_subject_folder_and_rebuilt_when_a_mesh_changes(tmp_path):
     folder = _subject_folder(tmp_path / "s")
     first = subject_head(load_subject(folder))

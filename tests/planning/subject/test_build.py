@@ -273,6 +273,7 @@ def test_initial_affine_is_written_as_itk_reads_it(tmp_path):
     assert np.allclose(np.asarray(lps) * [-1, -1, 1], M[:3, :3] @ p + M[:3, 3], atol=1e-6)
 
 
+@pytest.mark.slow  # over a second: out of the quick loop
 def test_builtin_colin_has_brain_role_and_identity_mni():
     d = run_cli("subject", "info", "colin27", "--json").json()
     assert d["meshes"]["brain"]["file"] == d["meshes"]["cortex"]["file"]

@@ -81,6 +81,7 @@ def test_a_subject_without_an_mni_registration_is_refused_a_convention():
         with_convention(s, "spm")
 
 
+@pytest.mark.slow  # over a second: out of the quick loop
 def test_targets_and_register_take_the_convention(cli, tmp_path):
     """`targets --position T9` follows --landmark-convention; `register --subject` without --image
     registers on the subject's landmarks under it: landmarks touched where SPM's template puts
