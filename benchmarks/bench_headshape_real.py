@@ -40,9 +40,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._real_heads import random_pose  # noqa: E402
+from benchmarks._real_heads import trial, tre  # noqa: E402
 from stimnav.registration import frames  # noqa: E402
-from stimnav.registration.digitisation_model import REAL_SESSION, DigitisationModel, digitise  # noqa: E402
+from stimnav.registration.digitisation_model import REAL_SESSION, DigitisationModel  # noqa: E402
 from stimnav.registration.errors import SurfaceRefinementError  # noqa: E402
 from stimnav.registration.headshape import register_head_shape  # noqa: E402
 from stimnav.registration.points import fit_points  # noqa: E402
@@ -71,10 +71,8 @@ def heads(folder: Path) -> dict:
 
 
 def acquire(a, model, seed):
-    rng = np.random.default_rng(seed)
-    truth = random_pose(rng)
-    d = digitise(a.skin, a.landmarks, model, truth, rng)
-    return truth, d, {k: d.landmarks_tracker[k] for k in LM}
+    truth, d, _, touched = trial(a, model, seed)  # the fit is redone on the head registered to
+    return truth, d, touched
 
 
 def register(b, d_points, touched, **kw):
@@ -85,10 +83,6 @@ def register(b, d_points, touched, **kw):
             return fit, register_head_shape(fit, d_points, b.skin, b.landmarks, touched, **kw)
         except SurfaceRefinementError as e:
             return fit, e
-
-
-def tre(truth, estimate, brain):
-    return np.linalg.norm(frames.apply(estimate @ frames.invert(truth), brain) - brain, axis=1)
 
 
 def main() -> None:

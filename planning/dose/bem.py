@@ -134,22 +134,6 @@ def _kernel_vectors(points: np.ndarray, el: Elements, pi: np.ndarray, ej: np.nda
     return triangle_field(points[pi], el.corners_mm[ej]) / (4 * np.pi)
 
 
-@numba.njit(parallel=True, fastmath=True, cache=True)
-def _centroid_matrix(c, nrm, area, out):
-    """out[i, j] = (1/4 pi) A_j (c_i - c_j) . n_i / |c_i - c_j|^3, 0 on the diagonal."""
-    n = c.shape[0]
-    for i in numba.prange(n):
-        for j in range(n):
-            if i == j:
-                out[i, j] = 0.0
-                continue
-            rx = c[i, 0] - c[j, 0]
-            ry = c[i, 1] - c[j, 1]
-            rz = c[i, 2] - c[j, 2]
-            r2 = rx * rx + ry * ry + rz * rz
-            out[i, j] = area[j] * (rx * nrm[i, 0] + ry * nrm[i, 1] + rz * nrm[i, 2]) / (r2 * np.sqrt(r2)) * (0.25 / np.pi)
-
-
 # Dunavant's 6-point degree-4 rule on a triangle (barycentric weights of the corners, weights)
 TEST_BARY = np.array([[0.445948490915965, 0.445948490915965, 0.108103018168070],
                       [0.445948490915965, 0.108103018168070, 0.445948490915965],
@@ -189,8 +173,9 @@ def system_matrix(el: Elements, galerkin: bool = GALERKIN) -> np.ndarray:
     if galerkin:
         x = np.ascontiguousarray(np.einsum("qk,ikd->iqd", TEST_BARY, el.corners_mm))
         _tested_matrix(x, TEST_W, el.centroids_mm, el.normals, el.areas_mm2, K)
-    else:
-        _centroid_matrix(el.centroids_mm, el.normals, el.areas_mm2, K)
+    else:  # collocation: one test point, the centroid
+        _tested_matrix(np.ascontiguousarray(el.centroids_mm[:, None, :]), np.ones(1), el.centroids_mm, el.normals,
+                       el.areas_mm2, K)
     pi, ej = _near_pairs(el.centroids_mm, el, exclude_self=True)
     if galerkin:
         kn = np.zeros(len(pi))

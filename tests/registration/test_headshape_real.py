@@ -16,9 +16,9 @@ import warnings
 import numpy as np
 import pytest
 
-from benchmarks._real_heads import random_pose
+from benchmarks._real_heads import trial, tre
 from stimnav.registration import frames
-from stimnav.registration.digitisation_model import REAL_SESSION, DigitisationModel, digitise, smooth_field
+from stimnav.registration.digitisation_model import REAL_SESSION, DigitisationModel, smooth_field
 from stimnav.registration.errors import SurfaceRefinementError
 from stimnav.registration.headshape import register_head_shape
 from stimnav.registration.headshape_check import TAIL_FRACTION, coherent_misfit, median_limit_mm
@@ -35,10 +35,8 @@ def quiet(fn, *a, **k):
 
 
 def session(subject, model, seed):
-    rng = np.random.default_rng(seed)
-    truth = random_pose(rng)
-    d = digitise(subject.skin, subject.landmarks, model, truth, rng)
-    return truth, d, {k: d.landmarks_tracker[k] for k in LM}
+    truth, d, _, touched = trial(subject, model, seed)
+    return truth, d, touched
 
 
 def register(subject, points, touched, **kw):
@@ -47,8 +45,7 @@ def register(subject, points, touched, **kw):
 
 
 def brain_tre(truth, estimate, subject):
-    b = np.asarray(subject.cortex.vertices)[::200]
-    return np.linalg.norm(frames.apply(estimate @ frames.invert(truth), b) - b, axis=1)
+    return tre(truth, estimate, np.asarray(subject.cortex.vertices)[::200])
 
 
 @pytest.fixture(scope="module")
