@@ -44,9 +44,9 @@ from stimnav.registration.diagnosis import SHAPE_ERROR_MM, LandmarkDisagreement,
 from stimnav.registration.digitisation import head_frame
 from stimnav.registration.digitisation import hair_mask
 from stimnav.registration.errors import RegistrationWarning, SurfaceRefinementError
-from stimnav.registration.headshape_check import MAX_SCATTER_MM, check_belongs, check_size
+from stimnav.registration.headshape_check import MAX_SCATTER_MM, check_belongs, check_near_landmarks, check_size
 from stimnav.registration.skin_index import SkinIndex, skin_index
-from stimnav.registration.surface import MIN_POINTS, SurfaceRefinement, refine_on_surface
+from stimnav.registration.surface import SurfaceRefinement, refine_on_surface, require_points
 
 BARE, HAIR, CAP = 0, 1, 2
 HAIRLINE_MM = 60.0  # assumed forehead hairline above the nasion (adults: ~50-70 mm)
@@ -67,11 +67,6 @@ class HeadShapeRegistration:
     diagnosis: tuple[LandmarkDisagreement, ...]
     landmarks_used: tuple[str, ...]
     warnings: tuple[str, ...]
-
-
-# the shape-only fit this far (mm, deg) from the landmark fit, with at most one landmark agreeing,
-# cannot be a pointer's slip: 3-4 times the default bound on what the head shape may move
-FAR_FROM_LANDMARKS = (40.0, 30.0)
 
 
 def scalp_regions(points_image, image_landmarks) -> tuple[str, ...]:
@@ -130,8 +125,7 @@ def register_head_shape(image_from_tracker, points_tracker, skin, image_landmark
     allp = np.vstack([pts, elec])
     index = skin if isinstance(skin, SkinIndex) else skin_index(skin if isinstance(skin, trimesh.Trimesh) else _bad_skin(skin))
 
-    if len(allp) < MIN_POINTS:  # too few to say anything, their size included
-        raise SurfaceRefinementError(f"{len(allp)} scalp points; surface refinement needs at least {MIN_POINTS}, spread over the head")
+    require_points(allp)  # too few to say anything, their size included
     check_size(allp, index.points)
     p_image = frames.apply(start, allp)
     groups = np.concatenate([hair_groups(p_image[: len(pts)], image_landmarks, on_hair),
@@ -154,19 +148,11 @@ def register_head_shape(image_from_tracker, points_tracker, skin, image_landmark
     predicted = dict(zip(touched, np.atleast_1d(shape.predicted_tre(np.array([image_landmarks[k] for k in touched], float)))
                          if touched else []))
     diag = diagnose(shape.refined, image_landmarks, tracker_landmarks or {}, fle, shape_error_mm=predicted)
-    from stimnav.registration.surface import _change
+    if use_landmarks != "none":
+        from stimnav.registration.surface import _change
 
-    moved_mm, moved_deg = _change(shape.refined @ frames.invert(start), frames.apply(start, allp).mean(axis=0))
-    agree = [k for k in touched if k not in {d.name for d in diag}]
-    if use_landmarks != "none" and len(touched) >= 3 and len(agree) <= 1 and \
-            (moved_mm > FAR_FROM_LANDMARKS[0] or moved_deg > FAR_FROM_LANDMARKS[1]):
-        # a landmark touched wrong is named and left out; nearly all of them far from where the
-        # shape puts the head, and the shape fitting only a large turn away, is no slip of the
-        # pointer but a shape that fits this skin elsewhere (a sphere fits a scalp's top in any turn)
-        raise SurfaceRefinementError(
-            f"the head points fit no pose on this skin near the landmarks (only {moved_mm:.0f} mm / {moved_deg:.0f} deg "
-            f"away, where {len(touched) - len(agree)} of {len(touched)} landmarks are beyond their tolerance): wrong "
-            "subject or wrong head-point file; check --subject and the file, or --use-landmarks none to trust the shape")
+        moved = _change(shape.refined @ frames.invert(start), frames.apply(start, allp).mean(axis=0))
+        check_near_landmarks(moved, touched, {d.name for d in diag})
     used = _landmarks_used(use_landmarks, tracker_landmarks or {}, image_landmarks, diag)
     notes = list(d.message for d in diag)
     if used:

@@ -58,6 +58,9 @@ MIN_INLIER_FRACTION = 0.8
 
 
 SIZE_RATIO = (0.3, 3.0)
+# the shape-only fit this far (mm, deg) from the landmark fit, with at most one landmark agreeing,
+# cannot be a pointer's slip: 3-4 times the default bound on what the head shape may move
+FAR_FROM_LANDMARKS = (40.0, 30.0)
 
 
 def check_size(points: np.ndarray, skin_vertices: np.ndarray) -> None:
@@ -132,3 +135,19 @@ def check_belongs(shape, points_image: np.ndarray, max_scatter_mm: float = MAX_S
             f"the head points fit no pose on this skin ({why}): wrong subject, wrong unit (--head-points-unit) "
             "or wrong frame; check --subject and the file")
     return stats
+
+
+def check_near_landmarks(moved: tuple[float, float], touched, disagreeing: set[str]) -> None:
+    """Refuse a head shape that fits only far from where nearly all touched landmarks put the
+    head. moved: (mm, deg) from the landmark fit to the shape-only fit; disagreeing: the
+    landmarks beyond their tolerance of where the shape puts them."""
+    touched = list(touched)
+    agree = [k for k in touched if k not in disagreeing]
+    if len(touched) >= 3 and len(agree) <= 1 and (moved[0] > FAR_FROM_LANDMARKS[0] or moved[1] > FAR_FROM_LANDMARKS[1]):
+        # a landmark touched wrong is named and left out; nearly all of them far from where the
+        # shape puts the head, and the shape fitting only a large turn away, is no slip of the
+        # pointer but a shape that fits this skin elsewhere (a sphere fits a scalp's top in any turn)
+        raise SurfaceRefinementError(
+            f"the head points fit no pose on this skin near the landmarks (only {moved[0]:.0f} mm / {moved[1]:.0f} deg "
+            f"away, where {len(touched) - len(agree)} of {len(touched)} landmarks are beyond their tolerance): wrong "
+            "subject or wrong head-point file; check --subject and the file, or --use-landmarks none to trust the shape")

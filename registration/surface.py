@@ -103,6 +103,12 @@ class SurfaceRefinement:
         return float(np.degrees(np.sqrt(max(np.trace(self.covariance[:3, :3]), 0.0))))
 
 
+def require_points(points: np.ndarray) -> None:
+    """Refuse fewer scalp points than a surface fit needs."""
+    if len(points) < MIN_POINTS:
+        raise SurfaceRefinementError(f"{len(points)} scalp points; surface refinement needs at least {MIN_POINTS}, spread over the head")
+
+
 def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
                       max_translation_mm: float = 10.0, max_rotation_deg: float = 10.0,
                       on_exceed: str = "raise", max_iterations: int = 60,
@@ -124,8 +130,7 @@ def refine_on_surface(image_from_tracker: np.ndarray, points_tracker, skin, *,
         raise SurfaceRefinementError(f"scalp points must be an (N, 3) array of mm, got shape {p.shape}")
     if not np.all(np.isfinite(p)):
         raise SurfaceRefinementError("NaN or infinite scalp point coordinates: remove those rows")
-    if len(p) < MIN_POINTS:
-        raise SurfaceRefinementError(f"{len(p)} scalp points; surface refinement needs at least {MIN_POINTS}, spread over the head")
+    require_points(p)
     if on_exceed not in ("raise", "clip"):
         raise ValueError(f"on_exceed must be 'raise' or 'clip', got {on_exceed!r}")
     index = skin if isinstance(skin, SkinIndex) else skin_index(_as_mesh(skin))
