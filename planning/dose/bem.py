@@ -80,49 +80,80 @@ def triangle_field(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
     (minus its solid angle seen from p: van Oosterom & Strackee 1983, IEEE TBME 30:125) and the
     in-plane gradient, which the divergence theorem turns into edge integrals of 1/R
     (sum over edges of m_e log((R2 + s2) / (R1 + s1)), m_e the edge's outward in-plane normal)."""
-    a = corners[:, 0] - points
-    b = corners[:, 1] - points
-    c = corners[:, 2] - points
-    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
-    num = np.einsum("ij,ij->i", a, np.cross(b, c))
-    den = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb + np.einsum("ij,ij->i", b, c) * la
-    omega = 2.0 * np.arctan2(num, den)
-    nrm = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    out = -omega[:, None] * nrm
-    for (v1, l1), (v2, l2) in (((a, la), (b, lb)), ((b, lb), (c, lc)), ((c, lc), (a, la))):
-        e = v2 - v1
-        le = np.linalg.norm(e, axis=1)
-        t = e / le[:, None]
-        m = np.cross(t, nrm)  # outward in-plane normal for counter-clockwise corners
-        s1 = np.einsum("ij,ij->i", v1, t)
-        s2 = np.einsum("ij,ij->i", v2, t)
-        # log((R2 + s2) / (R1 + s1)), written as log((R1 - s1) / (R2 - s2)) where s < 0 so no
-        # term cancels (a point behind the edge on its line)
-        pos = s1 + s2 >= 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            f = np.where(pos, np.log((l2 + s2) / np.maximum(l1 + s1, 1e-300)), np.log((l1 - s1) / np.maximum(l2 - s2, 1e-300)))
-        f = np.where(np.isfinite(f), f, 0.0)  # p on the edge itself: its own edge's term drops
-        out += m * f[:, None]
+    out = np.empty((len(points), 3))
+    _triangle_field_kernel(np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(corners, dtype=float), out)
     return out
 
 
+@numba.njit(parallel=True, cache=True)
+def _triangle_field_kernel(p, c, out):
+    """`triangle_field` pair by pair (compiled: the near pairs number about a million a head)."""
+    for i in numba.prange(p.shape[0]):
+        v = np.empty((3, 3))
+        ln = np.empty(3)
+        for k in range(3):
+            for d in range(3):
+                v[k, d] = c[i, k, d] - p[i, d]
+            ln[k] = np.sqrt(v[k, 0] ** 2 + v[k, 1] ** 2 + v[k, 2] ** 2)
+        e1 = c[i, 1] - c[i, 0]
+        e2 = c[i, 2] - c[i, 0]
+        nx = e1[1] * e2[2] - e1[2] * e2[1]
+        ny = e1[2] * e2[0] - e1[0] * e2[2]
+        nz = e1[0] * e2[1] - e1[1] * e2[0]
+        nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+        nx, ny, nz = nx / nn, ny / nn, nz / nn
+        a, b, cc = v[0], v[1], v[2]
+        num = a[0] * (b[1] * cc[2] - b[2] * cc[1]) + a[1] * (b[2] * cc[0] - b[0] * cc[2]) + a[2] * (b[0] * cc[1] - b[1] * cc[0])
+        den = ln[0] * ln[1] * ln[2] + (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) * ln[2] \
+            + (a[0] * cc[0] + a[1] * cc[1] + a[2] * cc[2]) * ln[1] + (b[0] * cc[0] + b[1] * cc[1] + b[2] * cc[2]) * ln[0]
+        omega = 2.0 * np.arctan2(num, den)
+        ox, oy, oz = -omega * nx, -omega * ny, -omega * nz
+        for k in range(3):
+            k2 = (k + 1) % 3
+            ex, ey, ez = v[k2, 0] - v[k, 0], v[k2, 1] - v[k, 1], v[k2, 2] - v[k, 2]
+            le = np.sqrt(ex * ex + ey * ey + ez * ez)
+            tx, ty, tz = ex / le, ey / le, ez / le
+            mx, my, mz = ty * nz - tz * ny, tz * nx - tx * nz, tx * ny - ty * nx  # outward in-plane normal
+            s1 = v[k, 0] * tx + v[k, 1] * ty + v[k, 2] * tz
+            s2 = v[k2, 0] * tx + v[k2, 1] * ty + v[k2, 2] * tz
+            l1, l2 = ln[k], ln[k2]
+            # log((R2 + s2) / (R1 + s1)), written as log((R1 - s1) / (R2 - s2)) where s < 0 so no
+            # term cancels (a point behind the edge on its line)
+            if s1 + s2 >= 0:
+                f = np.log((l2 + s2) / max(l1 + s1, 1e-300))
+            else:
+                f = np.log((l1 - s1) / max(l2 - s2, 1e-300))
+            if not np.isfinite(f):  # p on the edge itself: its own edge's term drops
+                f = 0.0
+            ox += mx * f
+            oy += my * f
+            oz += mz * f
+        out[i, 0] = ox
+        out[i, 1] = oy
+        out[i, 2] = oz
+
+
 def _near_pairs(points: np.ndarray, el: Elements, exclude_self: bool = False):
-    """(point index, element index) pairs closer than NEAR_FACTOR element sizes (searched per
-    interface, each with its own largest triangle: a fine scalp does not pay for a coarse skull)."""
+    """(point index, element index) pairs closer than NEAR_FACTOR element sizes. Searched per
+    band of element sizes (a factor 1.5 wide), each with its own largest triangle: one large
+    triangle (a decimated skin's neck cap: 68 mm on IXI012) would otherwise make every pair a
+    candidate, and a fine scalp would pay for a coarse skull."""
     pis, ejs = [], []
-    for k in np.unique(el.surface):
-        idx = np.flatnonzero(el.surface == k)
-        tree = cKDTree(el.centroids_mm[idx])
-        lists = tree.query_ball_point(points, NEAR_FACTOR * float(el.size_mm[idx].max()))
-        pis.append(np.repeat(np.arange(len(points)), [len(x) for x in lists]))
-        ejs.append(idx[np.concatenate([np.asarray(x, int) for x in lists])] if len(pis[-1]) else np.zeros(0, int))
+    tree = cKDTree(points)
+    band = np.floor(np.log(el.size_mm) / np.log(1.5)).astype(int)
+    for b in np.unique(band):
+        idx = np.flatnonzero(band == b)
+        m = tree.sparse_distance_matrix(cKDTree(el.centroids_mm[idx]), NEAR_FACTOR * float(el.size_mm[idx].max()),
+                                        output_type="ndarray")
+        pis.append(m["i"].astype(np.int64))
+        ejs.append(idx[m["j"]])
     pi, ej = np.concatenate(pis), np.concatenate(ejs)
     d = np.linalg.norm(points[pi] - el.centroids_mm[ej], axis=1)
     keep = d < NEAR_FACTOR * el.size_mm[ej]
     if exclude_self:
         keep &= pi != ej
-    return pi[keep], ej[keep]
+    order = np.lexsort((ej[keep], pi[keep]))  # the order does not change a sum, but keeps runs reproducible
+    return pi[keep][order], ej[keep][order]
 
 
 def _kernel_vectors(points: np.ndarray, el: Elements, pi: np.ndarray, ej: np.ndarray, refined: bool) -> np.ndarray:
