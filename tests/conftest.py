@@ -124,8 +124,10 @@ class _Zygote:
         return CliResult(done["returncode"], out.read_text(), err.read_text())
 
     def close(self) -> None:
+        # killed, not asked to exit: it holds nothing to save (every run it forked has ended), and
+        # its interpreter took 1.5 s to wind down numba, scipy and friends at each worker's exit
         if self.proc is not None and self.proc.poll() is None:
-            self.proc.stdin.close()
+            self.proc.kill()
             self.proc.wait(timeout=10)
         shutil.rmtree(self.dir, ignore_errors=True)
 
@@ -299,6 +301,15 @@ QUICK_TIMEOUT_S = 180  # a test outside `slow`/`browser` runs in seconds; minute
 _MODULE_SECONDS = json.loads((Path(__file__).with_name("module_seconds.json")).read_text()) \
     if Path(__file__).with_name("module_seconds.json").exists() else {}
 _WEIGHT = {"browser": 6.0, "slow": 2.0}
+
+
+def pytest_configure(config):
+    """One garbage collection at the session's end to find unraisable exceptions, not pytest's
+    five: each is a full pass over a worker's heap of meshes and volumes (the five took ~3 s of
+    every test process's exit, in the quick loop too)."""
+    from _pytest.unraisableexception import gc_collect_iterations_key
+
+    config.stash[gc_collect_iterations_key] = 1
 
 
 def pytest_collection_modifyitems(config, items):

@@ -6,7 +6,11 @@ nasion-only registration one click away."""
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
+
+_HEAD_POINTS_LOCK = threading.Lock()
 
 
 class RegistrationPanel:
@@ -77,12 +81,17 @@ class RegistrationPanel:
     def _draw_points(self) -> None:
         drawn = self.ctl.head_points_image()
         scene = self.app.server.scene
-        if drawn is None:
-            scene.add_point_cloud("/registration/head_points", np.zeros((0, 3), np.float32), colors=(0, 0, 0), visible=False)
-            return
-        pts, col = drawn
-        scene.add_point_cloud("/registration/head_points", pts.astype(np.float32), colors=col, point_size=3.0,
-                              point_shape="circle")
+        # every browser's panel refreshes this one shared node, each from its own thread: viser's
+        # add removes a node of the same name, so unguarded, one page's add removed the handle
+        # another was still setting up ("Cannot assign to 'visible' on a removed PointCloudHandle")
+        with _HEAD_POINTS_LOCK:
+            if drawn is None:
+                scene.add_point_cloud("/registration/head_points", np.zeros((0, 3), np.float32), colors=(0, 0, 0),
+                                      visible=False)
+                return
+            pts, col = drawn
+            scene.add_point_cloud("/registration/head_points", pts.astype(np.float32), colors=col, point_size=3.0,
+                                  point_shape="circle")
 
     def _clear(self, event) -> None:
         self.ctl.clear()

@@ -81,6 +81,7 @@ def test_the_motivating_head_shape_registers_by_default(colin):
         assert np.sqrt(np.mean(e**2)) < 3.0 and e.max() < 6.0, (np.sqrt(np.mean(e**2)), e.max())
 
 
+@pytest.mark.slow  # over a second in the quick loop
 def test_the_right_head_is_accepted_at_the_noisiest_real_scatter(colin):
     model = dataclasses.replace(REAL_SESSION, scatter_mm=(5.0, 5.0), skin_error_mm=(1.0, 1.0))
     for seed in (21, 22, 23):

@@ -99,6 +99,7 @@ def test_export_every_format_from_a_session_and_import_back(fmt, session_with_pl
     assert np.abs(got - poses).max() < 1e-9
 
 
+@pytest.mark.slow  # over a second in the quick loop
 def test_wrong_kind_truncated_and_unknown_coordinates_are_one_line(tmp_path):
     assert_one_line_error(run_cli("import", reference(*LOC, "Session.xml")), "not a Localite")
     cut = tmp_path / "cut.xml"

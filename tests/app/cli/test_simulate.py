@@ -13,6 +13,7 @@ from stimnav.robots.io.record import read_record
 from tests.conftest import REPO, assert_one_line_error, run_cli
 
 
+@pytest.mark.slow  # over a second in the quick loop
 def test_force_experiment_json():
     r = run_cli("simulate", "--robot", "zorn2012", "--experiment", "zorn2012-force", "--json")
     assert r.returncode == 0, r.stderr

@@ -149,6 +149,7 @@ def test_efield_cli_reports_the_model_and_its_costs(tmp_path):
     assert np.linalg.norm(np.subtract(d["e_at_target"], sph["e_at_target"])) < 0.15 * sph["e_at_target_v_m"]
 
 
+@pytest.mark.slow  # over a second in the quick loop
 def test_efield_cli_refuses_a_head_whose_surfaces_intersect(tmp_path):
     folder = _subject_folder(tmp_path / "x", outer_r=96.0)
     r = run_cli("efield", "--subject", str(folder), "--target=10,5,70", "--coil", "fig8-70", "--model", "bem")

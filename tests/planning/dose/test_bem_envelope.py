@@ -50,6 +50,7 @@ def test_the_envelope_encloses_the_cortex_with_a_margin_inside_the_skull(small_h
     assert np.median(d[rc < 27.5]) > np.median(d[rc > 32.5]) + 2.0
 
 
+@pytest.mark.slow  # over a second in the quick loop
 def test_where_the_skull_comes_close_the_envelope_is_clipped_not_refused():
     """Gyri that reach within 1 mm of the inner skull: the envelope keeps inside the skull; the
     points closer than 2 MIN_MM are left in the CSF layer and counted, the others enclosed."""

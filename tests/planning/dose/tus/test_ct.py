@@ -111,6 +111,7 @@ def test_field_reads_its_bone_from_the_ct(ct_subject, monkeypatch, tmp_path):
     assert r.out["pressure_loss_percent"] != pytest.approx(template.out["pressure_loss_percent"], abs=1.0)
 
 
+@pytest.mark.slow  # over a second in the quick loop
 def test_a_ct_not_in_hounsfield_units_is_refused(tmp_path):
     from stimnav.planning.dose.tus.ct import CtError, register_ct
 
