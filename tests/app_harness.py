@@ -4,11 +4,12 @@ Waits are on events (server-side client-ready condition, page selectors, the cli
 tree in `window.__viserMutable`), never fixed sleeps. Screenshots go to test-artifacts/.
 Import the fixtures into a test module with `from tests.app_harness import *  # noqa`.
 
-Every page draws its 3D view at most every FRAME_MS, at half the pixel ratio. Software WebGL
-costs 0.3-0.5 CPU-s a frame here whatever the scene holds, and viser draws for 250 ms after
-each scene message: one open page kept 1.6 of the 2 cores busy, and slowed a subject build
-or an upload beside it 2-3 times. GUI messages are applied without a frame (viser drains
-them at once), scene messages at the next frame; `wait_frames` lifts the cap while it waits.
+Every page draws its 3D view at most every FRAME_MS, at a quarter of the pixel ratio. The live
+room streams the tracked tool to every page, so an open page keeps drawing at the cap; a frame
+of the app's scene costs SwiftShader ~146 ms of CPU at half the pixel ratio and ~75 ms at a
+quarter (an empty viser scene: 24 ms), and the cap cannot go longer: the GUI's updates also
+wait for an animation frame (at a 3 s cap a button's reply took 2.4 s to show). Scene messages
+are applied at the next frame; `wait_frames` lifts the cap while it waits.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ FRAME_CAP_JS = """
   window.__stimnavFrameMs = %d;
   const q = new URLSearchParams(location.search);
   if (location.protocol.startsWith('http') && !q.has('fixedDpr')) {
-    q.set('fixedDpr', '0.5');
+    q.set('fixedDpr', '0.25');
     history.replaceState(history.state, '', location.pathname + '?' + q.toString() + location.hash);
   }
   const raf = window.requestAnimationFrame.bind(window), caf = window.cancelAnimationFrame.bind(window);
