@@ -61,6 +61,30 @@ def test_triangle_integral_equals_fine_quadrature():
         assert np.allclose(bem.triangle_field(p[None], tri)[0], brute, rtol=3e-3, atol=3e-3 * np.abs(brute).max())
 
 
+def test_near_pairs_are_every_pair_within_reach_even_beside_one_large_triangle():
+    """The banded search finds exactly the (point, triangle) pairs closer than NEAR_FACTOR of the
+    triangle's size that a brute-force distance table finds, on two surfaces of different
+    sizes, one of them with a triangle ten times the others (a decimated neck cap)."""
+    fine = trimesh.creation.icosphere(3, radius=90.0)
+    v = np.asarray(fine.vertices).copy()
+    f = np.asarray(fine.faces)
+    v[f[0]] = v[f[0]].mean(0) + 10.0 * (v[f[0]] - v[f[0]].mean(0))  # one large triangle
+    coarse = trimesh.creation.icosphere(2, radius=80.0)
+    el = bem.elements_from_surfaces([(v, f), (coarse.vertices, coarse.faces)], [0.465, 0.275], [0.0, 0.465])
+    rng = np.random.default_rng(0)
+    pts = np.vstack([el.centroids_mm, rng.uniform(-100, 100, size=(300, 3))])
+    for points, exclude in ((el.centroids_mm, True), (pts, False)):
+        pi, ej = bem._near_pairs(points, el, exclude_self=exclude)
+        d = np.linalg.norm(points[:, None] - el.centroids_mm[None], axis=2)
+        want = d < bem.NEAR_FACTOR * el.size_mm[None]
+        if exclude:
+            np.fill_diagonal(want, False)
+        got = np.zeros_like(want)
+        got[pi, ej] = True
+        assert len(pi) == want.sum() and np.array_equal(got, want)
+        assert want[:, 0].sum() > 10 * np.median(want.sum(0))  # the large triangle reaches far
+
+
 def test_coarse_shells_follow_the_closed_form(coarse_head):
     """Even 560 triangles give the sphere's field within 8 % of the peak (a sign or jump error
     would be 100 %); the fine-mesh figure (<= 2 %) is the slow test below."""
