@@ -57,8 +57,9 @@ def build_colin27(out: Path = SUBJECTS_DIR / "colin27") -> Path:
 
 
 FSAVERAGE_DESCRIPTION = (
-    "fsaverage: FreeSurfer's average head (MNE's fsaverage-head, upsampled) and fsaverage5 pial "
-    "cortex (nilearn), mapped MNI305 -> MNI152, over the skull-stripped MNI152 2009a T1 (nilearn)."
+    "fsaverage: FreeSurfer's average head (MNE's fsaverage-head, upsampled), its inner skull (MNE) with an "
+    "outer skull grown 6 mm from it, and fsaverage5 pial cortex (nilearn), mapped MNI305 -> MNI152, over "
+    "the skull-stripped MNI152 2009a T1 (nilearn)."
 )
 
 
@@ -93,6 +94,16 @@ def build_fsaverage(out: Path = SUBJECTS_DIR / "fsaverage") -> Path:
     hemis = [nib.load(str(nl_dir / "fsaverage5" / f"pial_{h}.gii.gz")) for h in ("left", "right")]
     parts = [trimesh.Trimesh(to_mni152(g.agg_data("pointset")), g.agg_data("triangle"), process=False) for g in hemis]
     save_mesh(trimesh.util.concatenate(parts), out / "cortex.ply")
+    # the skull for the boundary-element E-field: MNE's fsaverage inner skull, an outer one grown from it
+    from stimnav.planning.subject.skin_from_t1 import decimate
+
+    ib = mne.read_bem_surfaces(str(mne_dir / "fsaverage-inner_skull-bem.fif"), verbose="error")[0]
+    inner = trimesh.Trimesh(to_mni152(ib["rr"] * 1000.0), ib["tris"], process=True)
+    if inner.volume < 0:
+        inner.invert()
+    inner = decimate(inner, 5120)  # Colin 27's inner skull's resolution; the BEM decimates further
+    save_mesh(inner, out / "inner_skull.ply")
+    save_mesh(fsaverage_skull(inner, skin), out / "outer_skull.ply")
     shutil.copyfile(nl_dir / "mni_icbm152_t1_tal_nlin_sym_09a_converted.nii.gz", out / "T1.nii.gz")
     shutil.copyfile(ASSETS_DIR / "NOTICE-fsaverage.txt", out / "NOTICE-fsaverage.txt")
 
@@ -106,7 +117,7 @@ def build_fsaverage(out: Path = SUBJECTS_DIR / "fsaverage") -> Path:
         name="fsaverage",
         description=FSAVERAGE_DESCRIPTION,
         volume="T1.nii.gz",
-        meshes={"skin": "skin.ply", "cortex": "cortex.ply"},
+        meshes={"skin": "skin.ply", "cortex": "cortex.ply", "outer_skull": "outer_skull.ply", "inner_skull": "inner_skull.ply"},
         landmarks={k: [round(float(x), 3) for x in np.asarray(p)] for k, p in lm.items()},
         landmark_method=(
             "nasion, lpa, rpa: MNE's fsaverage fiducials mapped MNI305 -> MNI152 and moved to the "
@@ -120,6 +131,44 @@ def build_fsaverage(out: Path = SUBJECTS_DIR / "fsaverage") -> Path:
     write_manifest(out, subject.manifest)
     load_subject(out)
     return out
+
+
+FSAVERAGE_SKULL_MM = 6.0  # outer skull this far outside the inner skull (a typical adult vault: 5-7 mm)
+FSAVERAGE_SCALP_MM = 3.0  # ... and at least this far under the skin
+
+
+def fsaverage_skull(inner: "trimesh.Trimesh", skin: "trimesh.Trimesh") -> "trimesh.Trimesh":
+    """fsaverage's outer skull, which MNE's wheel does not ship (it has the inner skull): the inner
+    skull grown FSAVERAGE_SKULL_MM, kept FSAVERAGE_SCALP_MM under the skin (exact distance
+    transforms on a 1 mm grid, marching cubes, smoothed, 5120 triangles). A uniform-thickness
+    model, not a segmented bone: docs/dose.md says so where its field is shown."""
+    import numpy as np
+    import trimesh
+    from scipy import ndimage
+    from skimage.measure import marching_cubes
+
+    from stimnav.planning.dose.bem_envelope import _filled
+    from stimnav.planning.subject.skin_from_t1 import decimate
+
+    h = 1.0
+    lo = np.asarray(skin.vertices).min(0) - 4.0
+    shape = tuple(int(x) for x in np.ceil((np.asarray(skin.vertices).max(0) + 4.0 - lo) / h) + 1)
+    grown = ndimage.distance_transform_edt(~_filled(inner, lo, shape, h), sampling=h) <= FSAVERAGE_SKULL_MM
+    under_skin = ndimage.distance_transform_edt(_filled(skin, lo, shape, h, strict=True), sampling=h) >= FSAVERAGE_SCALP_MM
+    solid = ndimage.binary_fill_holes(grown & under_skin)
+    lab, k = ndimage.label(solid)
+    if k > 1:
+        solid = lab == (1 + int(np.argmax(ndimage.sum(solid, lab, range(1, k + 1)))))
+    v, f, _, _ = marching_cubes(np.pad(ndimage.gaussian_filter(solid.astype(np.float32), 0.7), 1), 0.5, spacing=(h, h, h))
+    m = trimesh.Trimesh(v - h + lo, f, process=True)
+    trimesh.repair.fix_winding(m)
+    if m.volume < 0:
+        m.invert()
+    trimesh.smoothing.filter_taubin(m, iterations=10)
+    m = decimate(m, 5120)
+    if m.volume < 0:
+        m.invert()
+    return m
 
 
 def set_convention_landmarks(subject, name: str = "jurcak2007") -> None:

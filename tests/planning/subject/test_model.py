@@ -117,3 +117,21 @@ def test_fsaverage_second_subject():
     inside = s.skin.contains(s.cortex.vertices[::50])
     assert inside.mean() > 0.99
     assert s.volume.sample(s.cortex.vertices[::50]).mean() > 0.1 * s.volume.data.max()
+
+
+def test_fsaverage_has_a_skull_nested_between_skin_and_cortex():
+    """The skull the boundary-element field needs (MNE's inner skull, an outer one grown from it):
+    skin, outer skull, inner skull, cortex nested, with the bone and scalp thicknesses the
+    builder sets (stimnav.assets.build.fsaverage_skull)."""
+    from stimnav.assets.build import FSAVERAGE_SCALP_MM, FSAVERAGE_SKULL_MM
+    from stimnav.planning.dose.bem_head import _outward, _winding_number, check_nested
+
+    s = load_subject("fsaverage")
+    outer, inner = s.mesh("outer_skull"), s.mesh("inner_skull")
+    check_nested([("skin", _outward(s.skin)), ("outer_skull", outer), ("inner_skull", inner)])
+    cx = np.asarray(s.cortex.vertices)
+    assert np.all(_winding_number(cx, np.asarray(inner.vertices), np.asarray(inner.faces)) > 0.5)
+    bone = trimesh.proximity.closest_point(outer, inner.vertices)[1]
+    scalp = trimesh.proximity.closest_point(s.skin, outer.vertices)[1]
+    assert bone.min() > 1.0 and abs(np.median(bone) - FSAVERAGE_SKULL_MM) < 1.5
+    assert scalp.min() > FSAVERAGE_SCALP_MM - 0.5
