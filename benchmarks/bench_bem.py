@@ -221,5 +221,6 @@ if __name__ == "__main__":
         resolution_table()
     if not a.only_resolution:
         head_figures("colin27")
+        head_figures("fsaverage")
         if a.real_head:
             head_figures(a.real_head)
