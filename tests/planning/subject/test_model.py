@@ -119,6 +119,7 @@ def test_fsaverage_second_subject():
     assert s.volume.sample(s.cortex.vertices[::50]).mean() > 0.1 * s.volume.data.max()
 
 
+@pytest.mark.slow  # 3.4 s: the winding numbers of 20k cortex points
 def test_fsaverage_has_a_skull_nested_between_skin_and_cortex():
     """The skull the boundary-element field needs (MNE's inner skull, an outer one grown from it):
     skin, outer skull, inner skull, cortex nested, with the bone and scalp thicknesses the
