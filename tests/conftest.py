@@ -307,8 +307,10 @@ def pytest_configure(config):
     """One garbage collection at the session's end to find unraisable exceptions, not pytest's
     five: each is a full pass over a worker's heap of meshes and volumes (the five took ~3 s of
     every test process's exit, in the quick loop too)."""
-    from _pytest.unraisableexception import gc_collect_iterations_key
-
+    try:  # pytest's own knob (its pytester sets it), not public: without it, pytest's default stays
+        from _pytest.unraisableexception import gc_collect_iterations_key
+    except ImportError:
+        return
     config.stash[gc_collect_iterations_key] = 1
 
 

@@ -152,8 +152,7 @@ def _near_pairs(points: np.ndarray, el: Elements, exclude_self: bool = False):
     keep = d < NEAR_FACTOR * el.size_mm[ej]
     if exclude_self:
         keep &= pi != ej
-    order = np.lexsort((ej[keep], pi[keep]))  # the order does not change a sum, but keeps runs reproducible
-    return pi[keep][order], ej[keep][order]
+    return pi[keep], ej[keep]
 
 
 def _kernel_vectors(points: np.ndarray, el: Elements, pi: np.ndarray, ej: np.ndarray, refined: bool) -> np.ndarray:
