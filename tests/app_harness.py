@@ -4,12 +4,16 @@ Waits are on events (server-side client-ready condition, page selectors, the cli
 tree in `window.__viserMutable`), never fixed sleeps. Screenshots go to test-artifacts/.
 Import the fixtures into a test module with `from tests.app_harness import *  # noqa`.
 
-Every page draws its 3D view at most every FRAME_MS, at a quarter of the pixel ratio. The live
-room streams the tracked tool to every page, so an open page keeps drawing at the cap; a frame
-of the app's scene costs SwiftShader ~146 ms of CPU at half the pixel ratio and ~75 ms at a
-quarter (an empty viser scene: 24 ms), and the cap cannot go longer: the GUI's updates also
-wait for an animation frame (at a 3 s cap a button's reply took 2.4 s to show). Scene messages
-are applied at the next frame; `wait_frames` lifts the cap while it waits.
+Every page draws its 3D view at most every FRAME_MS, at a quarter of the pixel ratio, and
+applies the server's messages as they come. viser's client draws on demand (a frame for each
+batch of messages, and a 1 s heartbeat), and the live room sends a few batches a second, so an
+open page kept drawing: ~0.23 of a core of chromium an idle page, a frame of the app's scene
+~75 ms of SwiftShader CPU at a quarter of the pixel ratio. Only three.js's render loop is
+capped (other animation-frame callbacks, Playwright's polls and the GUI's, run as they would),
+and the page reads as hidden: viser's client then applies every batch at once instead of at
+the next frame, as it does for a background tab. Measured on one idle page: 0.08 of a core,
+a GUI or scene-tree update seen in 0.02-0.17 s (0.09-1.04 s with every frame capped at 0.5 s).
+Poses and the camera reach three.js's objects at the next frame: `wait_frames` draws one now.
 """
 
 from __future__ import annotations
@@ -36,34 +40,51 @@ CHROMIUM_ARGS = [
     "--disable-quic",
 ]
 VIEWPORT = {"width": 1400, "height": 900}
-FRAME_MS = 500
-# Runs before the page's scripts: frames at most every window.__stimnavFrameMs (rAF calls wait),
+FRAME_MS = 2000
+# Runs before the page's scripts: three.js's render loop (react-three-fiber's, the one callback
+# that reads `frameloop`) at most every window.__stimnavFrameMs, the page hidden while it is capped,
 # and viser's own fixedDpr setting, read from the address at start-up.
 FRAME_CAP_JS = """
 (() => {
   window.__stimnavFrameMs = %d;
+  window.__stimnavFrames = 0;
   const q = new URLSearchParams(location.search);
   if (location.protocol.startsWith('http') && !q.has('fixedDpr')) {
     q.set('fixedDpr', '0.25');
     history.replaceState(history.state, '', location.pathname + '?' + q.toString() + location.hash);
   }
+  const capped = () => window.__stimnavFrameMs > 0;
+  for (const [k, v] of [['hidden', true], ['visibilityState', 'hidden']]) {
+    const own = Object.getOwnPropertyDescriptor(Document.prototype, k);
+    Object.defineProperty(document, k, { get() { return capped() ? v : own.get.call(this); } });
+  }
   const raf = window.requestAnimationFrame.bind(window), caf = window.cancelAnimationFrame.bind(window);
+  const isLoop = new WeakMap();
+  const loop = cb => { let v = isLoop.get(cb); if (v === undefined) { v = String(cb).includes('frameloop'); isLoop.set(cb, v); } return v; };
   const pending = new Map();
   let next = 1, last = 0;
   window.requestAnimationFrame = cb => {
+    if (!loop(cb)) return -raf(cb);
     const id = next++, st = {};
-    const go = () => { st.raf = raf(t => { pending.delete(id); last = performance.now(); cb(t); }); };
+    st.go = () => { clearTimeout(st.timer); st.raf = raf(t => { pending.delete(id); last = performance.now(); window.__stimnavFrames++; cb(t); }); };
     const wait = last + window.__stimnavFrameMs - performance.now();
-    if (wait > 0) st.timer = setTimeout(go, wait); else go();
+    if (wait > 0) st.timer = setTimeout(st.go, wait); else st.go();
     pending.set(id, st);
     return id;
   };
   window.cancelAnimationFrame = id => {
+    if (id < 0) return caf(-id);
     const st = pending.get(id);
     if (!st) return;
     clearTimeout(st.timer);
     if (st.raf) caf(st.raf);
     pending.delete(id);
+  };
+  // a frame now: the waiting render loop goes at once, and viser is asked for one
+  window.__stimnavDraw = () => {
+    for (const st of pending.values()) if (!st.raf) st.go();
+    const m = window.__viserMutable;
+    if (m && m.requestRender) m.requestRender();
   };
 })();
 """ % FRAME_MS
@@ -154,11 +175,14 @@ def wait_scene_node(page, name: str, timeout_ms: float = 30000) -> None:
 
 
 def wait_frames(page, n: int = 2) -> None:
-    """Let the page draw n animation frames (an event, not a sleep), the frame cap lifted."""
+    """Let the page's 3D view draw n frames now (an event, not a sleep), the frame cap lifted:
+    the poses and camera it has received are then on three.js's objects and on screen."""
     page.evaluate(
-        """n => new Promise(r => { const cap = window.__stimnavFrameMs; window.__stimnavFrameMs = 0; let k = 0;
-             const f = () => { if (++k >= n) { window.__stimnavFrameMs = cap; r(); } else requestAnimationFrame(f); };
-             requestAnimationFrame(f); })""", n
+        """n => new Promise(r => { const cap = window.__stimnavFrameMs; window.__stimnavFrameMs = 0;
+             const f0 = window.__stimnavFrames;
+             const f = () => { if (window.__stimnavFrames >= f0 + n) { window.__stimnavFrameMs = cap; r(); }
+                               else { window.__stimnavDraw(); requestAnimationFrame(f); } };
+             f(); })""", n
     )
 
 

@@ -303,10 +303,28 @@ _MODULE_SECONDS = json.loads((Path(__file__).with_name("module_seconds.json")).r
 _WEIGHT = {"browser": 6.0, "slow": 2.0}
 
 
+def _exit_now() -> None:
+    """A worker's interpreter, once its results are sent and pytest's cleanups have run: the
+    atexit handlers as a normal exit runs them, then out without the interpreter's own
+    teardown, which spent 1.5-3 s freeing numba, pinocchio, BLAS pools and a heap of meshes
+    while the run waited for it."""
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(0)  # the run's result went to the controller with the worker's report, not by this code
+
+
+@pytest.hookimpl(tryfirst=True)
 def pytest_configure(config):
     """One garbage collection at the session's end to find unraisable exceptions, not pytest's
     five: each is a full pass over a worker's heap of meshes and volumes (the five took ~3 s of
-    every test process's exit, in the quick loop too)."""
+    every test process's exit, in the quick loop too). A worker (pytest-xdist) then leaves
+    without its interpreter's teardown: registered first, this cleanup runs last."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        config.add_cleanup(_exit_now)
     try:  # pytest's own knob (its pytester sets it), not public: without it, pytest's default stays
         from _pytest.unraisableexception import gc_collect_iterations_key
     except ImportError:

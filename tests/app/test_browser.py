@@ -43,6 +43,7 @@ def test_click_on_scalp_adds_target(app, browser):
     truth = visible_skin_point(app, ui.client, toward_mm=np.array([-45.0, 10.0, 80.0]))
     x, y = page_xy(page, ui.client, truth)
     n_before = len(app.session.state.targets)
+    wait_frames(page, 2)  # the view drawn from the camera the click was computed from
     page.mouse.click(x, y)
     page.get_by_text("T1", exact=True).first.wait_for()
     shot(page, "02_target_added")
@@ -249,6 +250,7 @@ def test_live_tool_pose_stream_reaches_the_browser(app, browser):
         got = frames[k0:]
         app.pose_source = None
         # Where the browser drew the tool is a pose from the stream (on the circle, z = 130).
+        wait_frames(page, 1)
         p = page.evaluate("() => window.__viserMutable.nodeRefFromName['/tool'].position.toArray()")
     finally:
         app.pose_source = None

@@ -12,7 +12,7 @@ import pytest
 
 pytestmark = pytest.mark.browser
 
-from tests.app_harness import ARTIFACTS, browser, page_xy, wait_camera  # noqa: F401  (the shared chromium fixture)
+from tests.app_harness import ARTIFACTS, browser, page_xy, wait_camera, wait_frames  # noqa: F401  (the shared chromium fixture)
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +40,7 @@ def teleop_page(browser):
 
 
 def _probe_tip_in_browser(page) -> np.ndarray:
+    wait_frames(page, 1)  # the probe's last pose drawn
     return np.array(page.evaluate("() => window.__viserMutable.nodeRefFromName['/teleop/probe'].position.toArray()"))
 
 
@@ -74,6 +75,7 @@ def test_dragging_the_handle_moves_the_wrist_and_the_gauge_feels_the_scalp(teleo
         grab = p0 + frac * 40.0 * axis
         u0, v0 = page_xy(page, client, grab)
         u1, v1 = page_xy(page, client, grab + 9.0 * axis)
+        wait_frames(page, 2)  # the handle drawn where it is now: the mouse picks what is drawn
         page.mouse.move(u0, v0)
         page.mouse.down()
         for s in np.linspace(0, 1, 12)[1:]:

@@ -14,7 +14,7 @@ from viser import GuiEvent
 from viser._scene_handles import TransformControlsEvent
 
 from stimnav.app.panels.teleop import TeleopPanel
-from tests.app_harness import browser, open_page, running_app, shot, wait_notification  # noqa: F401
+from tests.app_harness import browser, open_page, running_app, shot, wait_frames, wait_notification  # noqa: F401
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -86,6 +86,7 @@ def test_second_browser_can_neither_move_the_wrist_nor_reset_a_stop(app, browser
     assert all(c.disabled for c in t2.controls) and not any(c.disabled for c in t1.controls)
     assert not t2.handle.visible and t1.handle.visible
     p1.wait_for_function("() => { const h = window.__viserMutable.nodeRefFromName['/teleop/handle']; return h && h.visible; }")
+    wait_frames(p2, 1)
     assert p2.evaluate("() => { const h = window.__viserMutable.nodeRefFromName['/teleop/handle']; return !h || !h.visible; }")
 
     # A drag forced from the viewer is refused: the hand (what drives the wrist) stays put,
