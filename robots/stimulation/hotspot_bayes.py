@@ -43,9 +43,6 @@ import warnings
 from typing import Callable
 
 import numpy as np
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, DotProduct, WhiteKernel
 from threadpoolctl import threadpool_limits
 
 from stimnav.robots.stimulation.hotspot import HotspotResult
@@ -70,6 +67,12 @@ class _Model:
 
     def __init__(self, X: np.ndarray, y: np.ndarray, origin: np.ndarray, seed: int,
                  previous: "_Model | None" = None) -> None:
+        # scikit-learn on first use: importing it costs 0.5-0.7 s, which every `stimnav serve`
+        # (the stimulation panel imports this module) paid before any hotspot search
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import RBF, ConstantKernel, DotProduct, WhiteKernel
+
         self.origin = origin
         if previous is not None:  # one pulse more: start from the last fit's hyperparameters
             kernel, restarts = previous.gp.kernel_, 0
