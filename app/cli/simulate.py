@@ -329,7 +329,6 @@ def _simulate(args: argparse.Namespace) -> int:
     from stimnav.robots.io.record import SessionRecord
     from stimnav.robots.models.registry import get_robot
 
-    robot = get_robot(args.robot or _default_robot(args))
     for name in ("targets", "repetitions"):
         v = getattr(args, name)
         if v is not None and v < 1:
@@ -347,7 +346,6 @@ def _simulate(args: argparse.Namespace) -> int:
     if not follow and (args.predict is not None or args.head_peak_mm_s is not None):
         raise CliError("--predict and --head-peak-mm-s apply to following a head: give --head-motion still, free, "
                        "fast, sneeze or file:PATH")
-    tracker_cfg, control_hz = _timing(args, robot, follow)
     if exp != "tms-motor" and (args.hotspot_search is not None or args.interval_s is not None):
         raise CliError("--hotspot-search and --interval-s set the tms-motor session: give --experiment tms-motor")
     if args.interval_s is not None and args.interval_s <= 0:
@@ -360,6 +358,9 @@ def _simulate(args: argparse.Namespace) -> int:
         raise CliError(f"{' '.join(given(args)) or '--anterior-cm'} sets where the tms-motor hotspot search starts: "
                        "give --experiment tms-motor, or plan the target first (stimnav plan ... --out P; simulate --plan P)")
     check_one(args, required=False)
+    # the robot's model (Pinocchio, ~1 s) once the options that need none are checked: a typo is refused at once
+    robot = get_robot(args.robot or _default_robot(args))
+    tracker_cfg, control_hz = _timing(args, robot, follow)
     if exp == "tms-motor":
         return _tms_motor(args, robot)
     if args.subject is not None:
