@@ -80,6 +80,12 @@ FRAME_CAP_JS = """
     if (st.raf) caf(st.raf);
     pending.delete(id);
   };
+  // keyframe animations (the build's striped progress bar, spinners) stand still: each kept
+  // the page repainting in software, ~0.25 of a core a page through a whole subject build
+  const still = () => { const st = document.createElement('style');
+    st.textContent = '*, *::before, *::after { animation-play-state: paused !important; }';
+    document.head.appendChild(st); };
+  if (document.head) still(); else document.addEventListener('DOMContentLoaded', still);
   // a frame now: the waiting render loop goes at once, and viser is asked for one
   window.__stimnavDraw = () => {
     for (const st of pending.values()) if (!st.raf) st.go();
