@@ -52,6 +52,11 @@ class ClientUI(PanelHost):
             try:
                 s.refresh(topics)
             except Exception as e:  # a bug in a panel must not take the others down
+                if self.client.client_id not in self.app.server.get_clients():
+                    # the browser left mid-refresh: viser dropped it and removed its widgets
+                    # before our disconnect callback runs, so a refresh already under way
+                    # finds them gone; nothing of it is left to draw
+                    return
                 traceback.print_exc()
                 self.app.internal_errors.append(f"{type(s).__name__}.refresh: {type(e).__name__}: {e}")
 
