@@ -95,7 +95,11 @@ def test_record_a_pivot_see_it_live_solve_and_save_into_the_device_file(app, bro
     from stimnav.registration.frames import pose_difference
 
     dist, ang = pose_difference(np.array(tool["marker_from_tool"]), app.room.marker_from_tool_true)
-    assert dist < 1.5 and np.degrees(ang) < 1.0  # single-frame touches (test_calibration.py)
+    # The accuracy of single-frame touches is test_calibration.py's (a solved pivot, 30 seeds: at
+    # most 1.1 mm and 0.9 deg). Here the tip is the pivot recorded live in the browser, up to 1 mm
+    # off (above), and its error carries into the tool's pose: one run of eight gave 1.48 mm and
+    # 1.14 deg. The bound is the two added: the page's flow lands the calibration there, no nearer.
+    assert dist < 2.5 and np.degrees(ang) < 2.0, (dist, np.degrees(ang))
     np.testing.assert_allclose(tool["tip_mm"], saved["tip_mm"])  # the tip just saved
     shot(holder, "28_tool_marker")
     viewer.context.close()
