@@ -135,16 +135,18 @@ def register_ct(ct_path: Path, t1_path: Path) -> tuple[np.ndarray, object, dict]
                       "(air ~ -1000, bone > 300): give the CT in HU")
     fixed = ants.image_read(str(t1_path))
     moving = ants.image_read(str(ct_path))
-    # a soft-tissue window for the metric (bone dominates raw HU; the T1 sees the head's outline)
-    moving_w = moving.new_image_like(np.clip(moving.numpy(), -200.0, 1500.0))
+    # a soft-tissue window for the metric (bone dominates raw HU; the T1 sees the head's outline),
+    # shifted to start at 0: ANTs starts from the images' centres of mass, intensity-weighted, and
+    # a negative background (air at -200) puts the CT's far off the head (on the synthetic CT: 5 of
+    # 16 runs ended 70-170 mm away)
+    moving_w = moving.new_image_like(np.clip(moving.numpy(), -200.0, 1500.0) + 200.0)
+    shrink, sigma_mm = _levels(float(min(fixed.spacing)))
     head_t1 = _head_mask(fixed.numpy())
     best = None
-    # mutual information with random sampling can land in a wrong minimum (on the synthetic CT:
-    # one seed in two with 4 levels): the head outlines must agree, else another seed is tried
+    # the head outlines must agree, else the registration is tried again with another seed (the
+    # metric's sample jitter and the optimiser's scales come from it)
     for seed in (1, 2, 3):
-        reg = ants.registration(fixed=fixed, moving=moving_w, type_of_transform="Rigid", aff_metric="mattes",
-                                aff_sampling=64, aff_random_sampling_rate=0.5, aff_iterations=(200, 200, 100),
-                                aff_shrink_factors=(4, 2, 1), aff_smoothing_sigmas=(2, 1, 0), random_seed=seed)
+        reg = _rigid(ants, fixed, moving_w, shrink, sigma_mm, seed)
         warped = ants.apply_transforms(fixed=fixed, moving=moving, transformlist=reg["fwdtransforms"],
                                        interpolator="linear", defaultvalue=-1000.0)
         hu_t1 = warped.numpy().astype(np.float32)
@@ -162,6 +164,29 @@ def register_ct(ct_path: Path, t1_path: Path) -> tuple[np.ndarray, object, dict]
 
 
 DICE_OK = 0.9
+
+
+def _levels(voxel_mm: float) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """Two levels, 8 and 4 mm, whatever the T1's voxel: a rigid fit of two whole heads needs no
+    finer one (on the synthetic CT a third at 2 mm cost 4x the time and moved the result by
+    < 0.05 mm), and the cost stays that of a 4 mm grid on a 1 mm T1."""
+    shrink = tuple(max(1, round(level / voxel_mm)) for level in (8.0, 4.0))
+    return shrink, (4.0, 2.0)
+
+
+def _rigid(ants, fixed, moving, shrink, sigma_mm, seed: int) -> dict:
+    """Mattes mutual information over every voxel (a sampled half left 1-3 mm of run-to-run
+    scatter). ANTsPy 0.6 takes the seed from `ants.config`, not from a keyword (one is swallowed
+    by its **kwargs): set it for this call only."""
+    config = ants.config
+    saved = getattr(config, "_random_seed", None)
+    config._random_seed = seed
+    try:
+        return ants.registration(fixed=fixed, moving=moving, type_of_transform="Rigid", aff_metric="mattes",
+                                 aff_sampling=64, aff_random_sampling_rate=1.0, aff_iterations=(200, 200),
+                                 aff_shrink_factors=shrink, aff_smoothing_sigmas=sigma_mm, smoothing_in_mm=True)
+    finally:
+        config._random_seed = saved
 
 
 def _head_mask(t1: np.ndarray) -> np.ndarray:

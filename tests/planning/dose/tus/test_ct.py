@@ -57,13 +57,15 @@ def test_ants_recovers_the_known_transform(ct_subject):
     t1_from_ct = np.asarray(meta["t1_from_ct"])
     err = t1_from_ct @ ct_from_t1  # identity when recovered
     ang = np.degrees(np.arccos(np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1)))
-    # the 10 deg / 10 mm move undone to a degree or two and a millimetre or two: mutual information
-    # with random sampling on 2 mm voxels (over 7 runs here the mean residual over the head was
-    # 0.5-2.0 mm, its maximum 1-5.8 mm)
-    assert ang < 3.0 and np.linalg.norm(err[:3, 3]) < 3.0
+    # the 10 deg / 10 mm move undone to a fraction of a degree and of a millimetre: mutual
+    # information over every voxel, at 8 and 4 mm. Over 27 runs here, this move and two of 22 deg /
+    # 25-35 mm: mean residual over the head 0.49-0.58 mm, maximum 1.0-1.3 mm, 0.16-0.24 deg (the CT
+    # is drawn from the carried meshes, which sit ~0.5 mm off the T1's own edges). Before, a sampled
+    # half of the voxels and a CT start thrown off by its negative background gave 0.4-2.8 mm.
+    assert ang < 1.0 and np.linalg.norm(err[:3, 3]) < 1.5
     pts = np.random.default_rng(0).normal(size=(200, 3)) * 60.0
     d = np.linalg.norm(pts @ err[:3, :3].T + err[:3, 3] - pts, axis=1)
-    assert d.mean() < 2.5 and d.max() < 6.5
+    assert d.mean() < 1.0 and d.max() < 2.5
     # the heads' outlines agree (a registration in a wrong minimum is retried, then refused)
     assert meta["head_overlap_dice"] > 0.9
 
@@ -119,4 +121,19 @@ def test_a_ct_not_in_hounsfield_units_is_refused(tmp_path):
     p = tmp_path / "not_hu.nii.gz"
     nib.save(nib.Nifti1Image(np.random.default_rng(0).random((20, 20, 20)).astype(np.float32), np.eye(4)), str(p))
     with pytest.raises(CtError, match="Hounsfield"):
+        register_ct(p, src.folder / src.manifest.volume)
+
+
+@pytest.mark.slow
+def test_a_ct_of_something_else_is_refused(tmp_path):
+    # a 70 mm ball of bone in air is in Hounsfield units but no head: every seed's fit leaves the
+    # outlines apart, and the CT is refused with the reason
+    from stimnav.planning.dose.tus.ct import CtError, register_ct
+
+    src = load_subject("colin27")
+    ijk = np.indices((80, 80, 80)).reshape(3, -1).T
+    hu = np.where(np.linalg.norm(ijk * 2.0 - 80.0, axis=1) < 35.0, BONE_HU, -1000.0).astype(np.float32)
+    p = tmp_path / "ball.nii.gz"
+    nib.save(nib.Nifti1Image(hu.reshape(80, 80, 80), np.diag([2.0, 2.0, 2.0, 1.0])), str(p))
+    with pytest.raises(CtError, match="did not line up the heads"):
         register_ct(p, src.folder / src.manifest.volume)
