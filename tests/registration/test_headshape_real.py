@@ -69,6 +69,7 @@ def test_the_real_session_model_shows_what_real_sets_show(colin):
     assert below.sum() == round(REAL_SESSION.below_fov_fraction * 139)
 
 
+@pytest.mark.slow
 def test_the_motivating_head_shape_registers_by_default(colin):
     """A head shape like the MNE sample's is refused no more: the old rule (2.0 mm RMS of the
     inliers) refused it; the registration comes back and is good at the brain."""

@@ -61,6 +61,7 @@ def test_targets_depths_and_dose_on_a_built_subject(tmp_path):
     assert finished_record(p, tmp_path, DoseOptions()) is None  # another wanted field is other results
 
 
+@pytest.mark.slow
 def test_a_finished_participant_is_not_redone_and_changed_inputs_are(tmp_path):
     p = _colin_built(tmp_path, "Cz")
     first = run_participant(p, tmp_path)

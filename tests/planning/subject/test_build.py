@@ -59,15 +59,22 @@ def built(real_head_builds):
 
 
 @pytest.fixture(scope="module")
-def colin_new(tmp_path_factory):
-    root = tmp_path_factory.mktemp("colin_new")
+def colin_scanner_t1(tmp_path_factory) -> Path:
+    """Colin 27's T1 moved into "scanner space" by SCANNER_FROM_MNI (one file, so that the builds
+    of this module that start from it share its registration through the run's build cache)."""
     src = nib.load(str(COLIN_T1))
-    t1 = root / "colin_scanner.nii.gz"
+    t1 = tmp_path_factory.mktemp("colin_scanner") / "colin_scanner.nii.gz"
     nib.save(nib.Nifti1Image(np.asarray(src.dataobj), SCANNER_FROM_MNI @ src.affine), str(t1))
+    return t1
+
+
+@pytest.fixture(scope="module")
+def colin_new(tmp_path_factory, colin_scanner_t1):
+    root = tmp_path_factory.mktemp("colin_new")
     from stimnav.planning.subject.build import build_subject
 
     calls = []
-    report = build_subject(t1, root / "subject", progress=lambda *a: calls.append(a))
+    report = build_subject(colin_scanner_t1, root / "subject", progress=lambda *a: calls.append(a))
     return report, calls
 
 
@@ -341,9 +348,11 @@ def test_freesurfer_and_m2m_folders_give_their_surfaces(tmp_path):
 
 
 @pytest.mark.slow
-def test_build_with_freesurfer_folder_uses_its_pial(tmp_path):
-    # Colin's own SPM cortex (FreeSurfer) written as lh/rh.pial stands in for recon-all output.
+def test_build_with_freesurfer_folder_uses_its_pial(tmp_path, colin_scanner_t1):
+    # Colin's own SPM cortex (FreeSurfer) written as lh/rh.pial stands in for recon-all output, in
+    # the moved T1's space (the T1 colin_new builds: its registration comes from the build cache)
     src = load_mesh(SPM_CORTEX)
+    src.apply_transform(SCANNER_FROM_MNI)
     fs = tmp_path / "fs"
     (fs / "surf").mkdir(parents=True)
     half = len(src.vertices) // 2  # SPM's cortex stores the left hemisphere first
@@ -351,7 +360,7 @@ def test_build_with_freesurfer_folder_uses_its_pial(tmp_path):
         keep = np.all(np.isin(src.faces, sel), axis=1)
         faces = src.faces[keep] - sel[0]
         nib.freesurfer.write_geometry(str(fs / "surf" / f"{name}.pial"), src.vertices[sel], faces)
-    d = _build(COLIN_T1, tmp_path / "s", "--freesurfer", fs)
+    d = _build(colin_scanner_t1, tmp_path / "s", "--freesurfer", fs)
     s = load_subject(tmp_path / "s")
     assert d["meshes"]["brain"]["faces"] == len(src.faces)
     assert "brain_full" not in d["meshes"]

@@ -62,13 +62,14 @@ def test_any_orientation_the_affine_describes(flip):
 
 @pytest.mark.slow
 def test_build_with_cortex_and_landmarks(tmp_path):
-    ph = head_phantom((80, 96, 88), voxel_mm=2.0, radii_mm=(70, 88, 78))
+    # the head of test_build_recovers_known_surface: its registration comes from the run's build cache
+    ph = head_phantom((96, 112, 96), voxel_mm=2.0)
     t1 = _save(ph.data, ph.image_from_voxel, tmp_path / "head.nii")
     import trimesh
 
     cortex = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
     cortex.export(tmp_path / "brain.stl")
-    (tmp_path / "lm.csv").write_text("name,x,y,z\nnasion,0,88,0\nlpa,-70,0,0\nrpa,70,0,0\n")
+    (tmp_path / "lm.csv").write_text("name,x,y,z\nnasion,0,95,0\nlpa,-75,0,0\nrpa,75,0,0\n")
     r = run_cli(
         "subject", "build", t1, "--out", tmp_path / "s", "--cortex", tmp_path / "brain.stl",
         "--landmarks", tmp_path / "lm.csv", "--json",
@@ -76,7 +77,7 @@ def test_build_with_cortex_and_landmarks(tmp_path):
     assert r.returncode == 0, r.stderr
     d = r.json()
     assert d["meshes"]["cortex"]["vertices"] == len(cortex.vertices)
-    assert d["landmarks"]["lpa"] == [-70.0, 0.0, 0.0]
+    assert d["landmarks"]["lpa"] == [-75.0, 0.0, 0.0]
     info = run_cli("subject", "info", tmp_path / "s", "--json").json()
     assert info["landmarks"] == d["landmarks"]
     # An existing subject folder is never overwritten.

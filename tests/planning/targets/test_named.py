@@ -61,6 +61,7 @@ def _similarity(angle_deg=20.0, scale=1.08, t=(12.0, -30.0, 25.0)) -> np.ndarray
     return M
 
 
+@pytest.mark.slow
 def test_mni_round_trip_on_builtin_heads(colin, builtin):
     for s in (colin, builtin("fsaverage")):
         m = np.array([-38.0, 44.0, 26.0])

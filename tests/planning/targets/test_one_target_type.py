@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from stimnav.app.session import SESSION_FILE, Session, SessionState
 from stimnav.planning.plan.planner import build_plan
@@ -21,6 +22,7 @@ def test_the_session_and_the_plan_hold_the_planners_target():
     assert Plan.model_fields["targets"].annotation == list[Target]
 
 
+@pytest.mark.slow
 def test_a_session_target_plans_and_each_file_keeps_its_names(tmp_path):
     subject = load_subject("colin27")
     hand = preset_target(subject, "m1-hand")

@@ -67,6 +67,7 @@ def _zorn_scene(errors=None, seed=0):
     return X.Scene(r, poses, skins, errors=errors, seed=seed)
 
 
+@pytest.mark.slow
 def test_open_loop_error_comes_from_the_model_errors():
     # a perfect robot: open loop lands within servo/encoder/tracker-placement error
     scene = _zorn_scene(ErrorModel().scaled(0.0))

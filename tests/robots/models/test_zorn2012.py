@@ -164,6 +164,7 @@ def test_ik_round_trip_1000_random_reachable_poses_fixed_j3(robot):
     assert worst_p < 1e-9 and worst_r < 1e-10
 
 
+@pytest.mark.slow
 def test_ik_round_trip_300_random_reachable_poses_null_space(robot):
     rng = np.random.default_rng(RNG_SEED + 11)
     worst = 0.0

@@ -47,6 +47,7 @@ def test_step_steady_state_errors(wrist):
     assert m["max_force_n"] == 0.0  # the step stays clear of the scalp
 
 
+@pytest.mark.slow
 def test_reflected_force_tracks_the_contact_force(wrist):
     run = run_simulated("press", TeleopConfig(), wrist=wrist)
     hold = run.t > 3.5

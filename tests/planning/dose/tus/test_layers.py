@@ -18,7 +18,8 @@ from stimnav.planning.dose.tus.media import BRAIN, CORTICAL, SKIN, WATER, FlatLa
 from stimnav.planning.dose.tus.transducers import get_transducer
 
 
-@pytest.mark.parametrize("layer,thickness", [(CORTICAL, 6.5), (CORTICAL, 3.0), (SKIN, 4.0)])
+@pytest.mark.parametrize("layer,thickness", [(CORTICAL, 6.5), pytest.param(CORTICAL, 3.0, marks=pytest.mark.slow),
+                                             pytest.param(SKIN, 4.0, marks=pytest.mark.slow)])
 def test_plane_wave_through_a_layer_loses_the_single_pass_transmission(layer, thickness):
     # a wide Gaussian beam (waist 24 mm, Rayleigh range 600 mm in water: locally a plane wave)
     # through the layer, over the same beam through water: the ratio on the axis is the layer's
