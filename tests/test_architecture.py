@@ -299,9 +299,9 @@ def test_no_import_cycle_in_any_package():
 
 # Setting a private attribute of a library's module, where the library offers no other way:
 # ANTsPy reads its registration seed only from `ants.config._random_seed`, and its public
-# `set_ants_deterministic` also forces one thread and seeds numpy's global generator.
-PRIVATE_ALLOWED = {("planning/subject/mni.py", "ants.config._random_seed"),
-                   ("planning/dose/tus/ct.py", "config._random_seed")}
+# `set_ants_deterministic` also forces one thread and seeds numpy's global generator: set in one
+# place, `planning/subject/mni.py`'s `ants_seed`.
+PRIVATE_ALLOWED = {("planning/subject/mni.py", "ants.config._random_seed")}
 
 
 def _private_sets(path: Path) -> list[str]:

@@ -11,6 +11,7 @@ ANTs points are in ITK's LPS frame; image mm here are RAS, so x and y flip at th
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,9 +134,28 @@ def register_template(subject_volume, template_volume, folder: Path, options: Re
 
     o = options or RegistrationOptions()
     os.environ["ITK_GLOBAL_DEFAULT_NUMBER_OF_THREADS"] = str(o.threads)
-    if getattr(ants.config, "_random_seed", 1) is None:
-        # Mattes samples voxels at random: seeded, the same input gives the same subject.
-        ants.config._random_seed = 1
+    # Mattes samples voxels at random: seeded, the same input gives the same subject
+    with ants_seed(1):
+        return _register(ants, subject_volume, template_volume, folder, o, initial_mni_from_image, template_brain)
+
+
+@contextlib.contextmanager
+def ants_seed(seed: int):
+    """ANTs registrations inside the block seeded with `seed`. ANTsPy 0.6 reads the seed only
+    from `ants.config._random_seed` (a `random_seed=` keyword is swallowed by its **kwargs), and
+    its public `set_ants_deterministic` also forces one thread and seeds numpy's global generator."""
+    import ants
+
+    saved = ants.config._random_seed
+    ants.config._random_seed = seed
+    try:
+        yield
+    finally:
+        ants.config._random_seed = saved
+
+
+def _register(ants, subject_volume, template_volume, folder: Path, o: RegistrationOptions,
+              initial_mni_from_image: np.ndarray | None, template_brain) -> MniWarp:
     fixed = _to_ants(subject_volume, o.spacing_mm)
     moving = _to_ants(template_volume, o.spacing_mm)
     folder.mkdir(parents=True, exist_ok=True)

@@ -140,13 +140,13 @@ def register_ct(ct_path: Path, t1_path: Path) -> tuple[np.ndarray, object, dict]
     # a negative background (air at -200) puts the CT's far off the head (on the synthetic CT: 5 of
     # 16 runs ended 70-170 mm away)
     moving_w = moving.new_image_like(np.clip(moving.numpy(), -200.0, 1500.0) + 200.0)
-    shrink, sigma_mm = _levels(float(min(fixed.spacing)))
+    shrink = _shrink_factors(float(min(fixed.spacing)))
     head_t1 = _head_mask(fixed.numpy())
     best = None
     # the head outlines must agree, else the registration is tried again with another seed (the
     # metric's sample jitter and the optimiser's scales come from it)
     for seed in (1, 2, 3):
-        reg = _rigid(ants, fixed, moving_w, shrink, sigma_mm, seed)
+        reg = _rigid(ants, fixed, moving_w, shrink, seed)
         warped = ants.apply_transforms(fixed=fixed, moving=moving, transformlist=reg["fwdtransforms"],
                                        interpolator="linear", defaultvalue=-1000.0)
         hu_t1 = warped.numpy().astype(np.float32)
@@ -166,27 +166,25 @@ def register_ct(ct_path: Path, t1_path: Path) -> tuple[np.ndarray, object, dict]
 DICE_OK = 0.9
 
 
-def _levels(voxel_mm: float) -> tuple[tuple[int, ...], tuple[float, ...]]:
-    """Two levels, 8 and 4 mm, whatever the T1's voxel: a rigid fit of two whole heads needs no
-    finer one (on the synthetic CT a third at 2 mm cost 4x the time and moved the result by
-    < 0.05 mm), and the cost stays that of a 4 mm grid on a 1 mm T1."""
-    shrink = tuple(max(1, round(level / voxel_mm)) for level in (8.0, 4.0))
-    return shrink, (4.0, 2.0)
+LEVELS_MM = (8.0, 4.0)  # a rigid fit of two whole heads needs no finer level (a third at 2 mm on the
+# synthetic CT cost 4x the time and moved the result by < 0.05 mm)
+SMOOTHING_MM = (4.0, 2.0)
 
 
-def _rigid(ants, fixed, moving, shrink, sigma_mm, seed: int) -> dict:
+def _shrink_factors(voxel_mm: float) -> tuple[int, ...]:
+    """LEVELS_MM whatever the T1's voxel: the cost stays that of a 4 mm grid on a 1 mm T1."""
+    return tuple(max(1, round(level / voxel_mm)) for level in LEVELS_MM)
+
+
+def _rigid(ants, fixed, moving, shrink, seed: int) -> dict:
     """Mattes mutual information over every voxel (a sampled half left 1-3 mm of run-to-run
-    scatter). ANTsPy 0.6 takes the seed from `ants.config`, not from a keyword (one is swallowed
-    by its **kwargs): set it for this call only."""
-    config = ants.config
-    saved = getattr(config, "_random_seed", None)
-    config._random_seed = seed
-    try:
+    scatter)."""
+    from stimnav.planning.subject.mni import ants_seed
+
+    with ants_seed(seed):
         return ants.registration(fixed=fixed, moving=moving, type_of_transform="Rigid", aff_metric="mattes",
                                  aff_sampling=64, aff_random_sampling_rate=1.0, aff_iterations=(200, 200),
-                                 aff_shrink_factors=shrink, aff_smoothing_sigmas=sigma_mm, smoothing_in_mm=True)
-    finally:
-        config._random_seed = saved
+                                 aff_shrink_factors=shrink, aff_smoothing_sigmas=SMOOTHING_MM, smoothing_in_mm=True)
 
 
 def _head_mask(t1: np.ndarray) -> np.ndarray:
