@@ -358,9 +358,32 @@ def pytest_runtest_protocol(item, nextitem):
     test (setup to teardown) to PATH.WORKER: where a run's two processes wait, or end apart
     (tests/timeline.py reads it)."""
     path = os.environ.get("STIMNAV_TEST_TIMELINE")
-    t0 = time.time()
+    t0, c0 = time.time(), _tree_cpu_s() if path else 0.0
     yield
     if path:
         w = os.environ.get("PYTEST_XDIST_WORKER", "main")
         with open(f"{path}.{w}", "a") as f:
-            f.write(f"{w} {t0:.3f} {time.time():.3f} {item.nodeid}\n")
+            f.write(f"{w} {t0:.3f} {time.time():.3f} {_tree_cpu_s() - c0:.2f} {item.nodeid}\n")
+
+
+def _tree_cpu_s() -> float:
+    """CPU seconds of this process and its live descendants (chromium, the CLI's processes), each
+    with its reaped children's: the sum carries on unbroken when a descendant exits (Linux's
+    /proc; 0 elsewhere)."""
+    try:
+        stats = {}
+        for d in os.listdir("/proc"):
+            if d.isdigit():
+                try:
+                    f = open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()
+                except OSError:
+                    continue
+                stats[int(d)] = (int(f[1]), sum(int(x) for x in f[11:15]))  # ppid; utime stime cutime cstime
+    except OSError:
+        return 0.0
+    tree, todo = set(), [os.getpid()]
+    while todo:
+        p = todo.pop()
+        tree.add(p)
+        todo += [c for c, (pp, _) in stats.items() if pp == p and c not in tree]
+    return sum(stats[p][1] for p in tree if p in stats) / os.sysconf("SC_CLK_TCK")
