@@ -259,6 +259,7 @@ class ToolScene:
         self.server = server
         self.tool = tool
         self.live = server.scene.add_frame("/tool", axes_length=15.0, axes_radius=0.8, visible=False)
+        self._live_shown: np.ndarray | None = None  # the pose the live tool is shown at (None: hidden)
         self.planned = server.scene.add_frame("/plan_tool", show_axes=False, visible=False)
         if tool == "coil":
             m = coil_mesh()
@@ -273,12 +274,23 @@ class ToolScene:
             server.scene.add_mesh_simple("/tool/beam", beam.vertices.astype(np.float32), beam.faces.astype(np.uint32), color=(230, 40, 40), opacity=0.3, cast_shadow=False, receive_shadow=False)
             server.scene.add_mesh_simple("/tool/focus", focus.vertices.astype(np.float32), focus.faces.astype(np.uint32), color=(255, 90, 0), opacity=0.8, cast_shadow=False, receive_shadow=False)
 
-    def show_live(self, image_from_tool: np.ndarray | None) -> None:
+    def show_live(self, image_from_tool: np.ndarray | None) -> bool:
+        """Put the live tool at its pose; False when it is already shown there. The live loop
+        calls this 75 times a second, and a tool lying still was 0.05 of a core of the server's
+        time per app with a browser open, for nothing sent."""
         if image_from_tool is None:
+            if self._live_shown is None:
+                return False
+            self._live_shown = None
             self.live.visible = False
-            return
-        set_pose(self.live, image_from_tool)
+            return True
+        T = np.asarray(image_from_tool, float)
+        if self._live_shown is not None and np.array_equal(T, self._live_shown):
+            return False
+        set_pose(self.live, T)
         self.live.visible = True
+        self._live_shown = T.copy()
+        return True
 
     def show_planned(self, image_from_tool: np.ndarray | None) -> None:
         if image_from_tool is None:

@@ -271,10 +271,11 @@ class StimnavApp:
             T = src(t)
             self.live_tool = T
             with self.server.atomic():  # orientation and position in one websocket frame
-                self.tool_scene.show_live(T)
-            # Send now: viser otherwise windows messages at 60 Hz out of phase with this
-            # loop, which merges ticks and roughly halves the delivered pose rate.
-            self.server.flush()
+                moved = self.tool_scene.show_live(T)
+            if moved:
+                # Send now: viser otherwise windows messages at 60 Hz out of phase with this
+                # loop, which merges ticks and roughly halves the delivered pose rate.
+                self.server.flush()
 
     def _publish_run(self, t: float) -> None:
         st = self.run.state()

@@ -37,3 +37,27 @@ def test_tool_errors_beam_ignores_roll_pose_does_not():
     p = tool_errors("pose", U, T)
     assert abs(b.position_mm - 0.5) < 1e-12 and b.angle_deg < 1e-9
     assert abs(p.angle_deg - np.degrees(0.3)) < 1e-9
+
+
+def test_the_live_tool_is_sent_when_it_moves_and_not_while_it_lies_still():
+    import viser
+
+    from stimnav.app.scene import ToolScene
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene = ToolScene(server, "coil")
+        T = np.eye(4)
+        T[:3, :3] = vtf.SO3.from_x_radians(0.4).as_matrix()
+        T[:3, 3] = [10.0, -20.0, 70.0]
+        assert scene.show_live(T) and scene.live.visible
+        assert np.allclose(scene.live.position, T[:3, 3])
+        assert not scene.show_live(T.copy())  # the same pose again: nothing to send
+        U = T.copy()
+        U[2, 3] += 1e-6  # a micrometre is a move
+        assert scene.show_live(U) and np.allclose(scene.live.position, U[:3, 3])
+        assert scene.show_live(None) and not scene.live.visible
+        assert not scene.show_live(None)
+        assert scene.show_live(U) and scene.live.visible  # seen again where it was
+    finally:
+        server.stop()
