@@ -1,13 +1,18 @@
-"""A warm `python -m stimnav` for the tests: the third-party libraries imported once, each CLI run
-a fork of this process.
+"""A warm `python -m stimnav` for the tests: the libraries imported once, each CLI run a fork
+of this process.
 
 A fresh interpreter spends about 1.5 s importing numpy, scipy, trimesh, nibabel, numba and
-friends before the CLI does any work; the quick loop ran the CLI some 150 times. Here each
-request forks a child that starts with those libraries loaded but none of stimnav's own modules
-(so the checkout's code is imported afresh, as by a new process), with its own cwd,
-environment, stdin (/dev/null) and stdout/stderr files, runs `app/__main__.py` as `python -m stimnav`
-would, and exits as the interpreter does (SystemExit codes, an uncaught exception's traceback
-and exit 1, threads joined, atexit run). Its exit status is the run's return code.
+friends before the CLI does any work, and a command another 0.1-0.2 s importing stimnav's models
+(a bad `export` took 0.22 s, 0.05 of it the fork and the parser); the quick loop runs the CLI
+some 150 times. Here each request forks a child that starts with those libraries and stimnav's
+model rooms (planning, registration, robots) and its CLI imported, as a new process has them
+once it imported them: nothing of stimnav runs at import (the models read their settings and
+environment when called, and start no thread), and the zygote never runs a command, so each
+fork starts from the same untouched modules. The app's server, viser, ANTs and Dask stay out
+(a command imports them itself, as a new process does). The child takes its own cwd,
+environment, stdin (/dev/null) and stdout/stderr files, runs `app/__main__.py` as `python -m
+stimnav` would, and exits as the interpreter does (SystemExit codes, an uncaught exception's
+traceback and exit 1, threads joined, atexit run). Its exit status is the run's return code.
 `tests/app/cli/test_runner.py` checks that this gives the bytes and codes of a real subprocess.
 
 Protocol, one JSON object a line: request {argv, cwd, env, out, err} on stdin; replies
@@ -83,6 +88,29 @@ def _child(req: dict, private: tuple[int, ...]) -> None:
         os._exit(code)
 
 
+# What a command may import itself and the zygote must not: threads, servers, ITK's settings
+# read from the environment at first use, and the optional extras whose absence a test checks.
+NOT_PRELOADED = ("viser", "ants", "dask", "distributed", "sklearn")
+
+
+def _preload_models() -> None:
+    import importlib
+    import pkgutil
+
+    import stimnav.app.cli  # the parser, as every run builds it
+    import stimnav.planning
+    import stimnav.registration
+    import stimnav.robots
+
+    for pkg in (stimnav.planning, stimnav.registration, stimnav.robots, stimnav.app.cli):
+        for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+            importlib.import_module(m.name)
+    held = sorted(m for m in sys.modules if m.split(".")[0] in NOT_PRELOADED)
+    assert not held, f"the zygote must not hold {held}: a command imports them itself"
+    own = sorted(m for m in sys.modules if m.split(".")[0] in OWN and not m.startswith("stimnav"))
+    assert not own, f"the zygote holds modules by another name than stimnav's: {own}"
+
+
 def main() -> None:
     sys.path[0] = os.getcwd()
     for name in PRELOAD:
@@ -90,8 +118,7 @@ def main() -> None:
             __import__(name)
         except ImportError:
             pass
-    own = sorted(m for m in sys.modules if m.split(".")[0] in OWN)
-    assert not own, f"the zygote must not hold stimnav's modules: {own}"
+    _preload_models()
     # the protocol on private descriptors; the zygote's own fd 0/1 are /dev/null and stderr
     req_fd, resp_fd = os.dup(0), os.dup(1)
     null = os.open(os.devnull, os.O_RDONLY)

@@ -358,20 +358,19 @@ def pytest_runtest_protocol(item, nextitem):
     test (setup to teardown) to PATH.WORKER: where a run's two processes wait, or end apart
     (tests/timeline.py reads it)."""
     path = os.environ.get("STIMNAV_TEST_TIMELINE")
-    t0, c0 = time.time(), _tree_cpu_s() if path else 0.0
+    t0, c0 = time.time(), _tree_cpu_s() if path else {}
     yield
     if path:
         w = os.environ.get("PYTEST_XDIST_WORKER", "main")
         with open(f"{path}.{w}", "a") as f:
-            f.write(f"{w} {t0:.3f} {time.time():.3f} {_tree_cpu_s() - c0:.2f} {item.nodeid}\n")
+            f.write(f"{w} {t0:.3f} {time.time():.3f} {_cpu_since(c0):.2f} {item.nodeid}\n")
 
 
-def _tree_cpu_s() -> float:
-    """CPU seconds of this process and its live descendants (chromium, the CLI's processes), each
-    with its reaped children's: the sum carries on unbroken when a descendant exits (Linux's
-    /proc; 0 elsewhere)."""
+def _tree_cpu_s() -> dict[int, float]:
+    """CPU seconds of this process and each live descendant (chromium, the CLI's processes), each
+    with its reaped children's, by pid (Linux's /proc; empty elsewhere)."""
+    stats = {}
     try:
-        stats = {}
         for d in os.listdir("/proc"):
             if d.isdigit():
                 try:
@@ -380,10 +379,20 @@ def _tree_cpu_s() -> float:
                     continue
                 stats[int(d)] = (int(f[1]), sum(int(x) for x in f[11:15]))  # ppid; utime stime cutime cstime
     except OSError:
-        return 0.0
+        return {}
     tree, todo = set(), [os.getpid()]
     while todo:
         p = todo.pop()
         tree.add(p)
         todo += [c for c, (pp, _) in stats.items() if pp == p and c not in tree]
-    return sum(stats[p][1] for p in tree if p in stats) / os.sysconf("SC_CLK_TCK")
+    tick = os.sysconf("SC_CLK_TCK")
+    return {p: stats[p][1] / tick for p in tree if p in stats}
+
+
+def _cpu_since(before: dict[int, float]) -> float:
+    """What the process tree spent since `before`: each process alive now, less what it had
+    then. A process that ended meanwhile counts in its parent's reaped time, if that parent is
+    in the tree (chromium's, the CLI's); one handed to init (a browser's, at its module's end)
+    loses its last moments."""
+    now = _tree_cpu_s()
+    return sum(c - before.get(p, 0.0) for p, c in now.items())

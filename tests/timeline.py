@@ -14,7 +14,7 @@ def main(prefix: str) -> None:
     for p in glob.glob(prefix + ".*"):
         for line in open(p):
             w, a, b, rest = line.split(" ", 3)
-            cpu, node = rest.split(" ", 1) if rest[:1].isdigit() else ("nan", rest)  # CPU s: runs since stop 37
+            cpu, node = rest.split(" ", 1) if not rest.startswith("tests") else ("nan", rest)  # CPU s: runs since stop 37
             rows.append((w, float(a), float(b), node.strip(), float(cpu)))
     if not rows:
         sys.exit(f"no timeline files {prefix}.*")
