@@ -369,7 +369,8 @@ def pytest_runtest_protocol(item, nextitem):
 def _tree_cpu_s() -> dict[int, float]:
     """CPU seconds of this process and each live descendant (chromium, the CLI's processes), each
     with its reaped children's, by pid (Linux's /proc; empty elsewhere)."""
-    stats = {}
+    ticks: dict[int, int] = {}
+    children: dict[int, list[int]] = {}
     try:
         for d in os.listdir("/proc"):
             if d.isdigit():
@@ -377,22 +378,24 @@ def _tree_cpu_s() -> dict[int, float]:
                     f = open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()
                 except OSError:
                     continue
-                stats[int(d)] = (int(f[1]), sum(int(x) for x in f[11:15]))  # ppid; utime stime cutime cstime
+                ticks[int(d)] = sum(int(x) for x in f[11:15])  # utime stime cutime cstime
+                children.setdefault(int(f[1]), []).append(int(d))  # by ppid
     except OSError:
         return {}
-    tree, todo = set(), [os.getpid()]
+    tree, todo = [], [os.getpid()]
     while todo:
         p = todo.pop()
-        tree.add(p)
-        todo += [c for c, (pp, _) in stats.items() if pp == p and c not in tree]
+        tree.append(p)
+        todo += children.get(p, [])
     tick = os.sysconf("SC_CLK_TCK")
-    return {p: stats[p][1] / tick for p in tree if p in stats}
+    return {p: ticks[p] / tick for p in tree if p in ticks}
 
 
 def _cpu_since(before: dict[int, float]) -> float:
     """What the process tree spent since `before`: each process alive now, less what it had
     then. A process that ended meanwhile counts in its parent's reaped time, if that parent is
-    in the tree (chromium's, the CLI's); one handed to init (a browser's, at its module's end)
-    loses its last moments."""
+    in the tree (chromium's, the CLI's): in full, so one that was already running at `before`
+    counts its earlier part twice; one handed to init (a browser's, at its module's end) loses
+    its last moments."""
     now = _tree_cpu_s()
     return sum(c - before.get(p, 0.0) for p, c in now.items())

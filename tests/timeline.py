@@ -14,8 +14,12 @@ def main(prefix: str) -> None:
     for p in glob.glob(prefix + ".*"):
         for line in open(p):
             w, a, b, rest = line.split(" ", 3)
-            cpu, node = rest.split(" ", 1) if not rest.startswith("tests") else ("nan", rest)  # CPU s: runs since stop 37
-            rows.append((w, float(a), float(b), node.strip(), float(cpu)))
+            cpu, _, node = rest.partition(" ")
+            try:
+                c = float(cpu)
+            except ValueError:  # a timeline written before stop 37 has no CPU column
+                c, node = float("nan"), rest
+            rows.append((w, float(a), float(b), node.strip(), c))
     if not rows:
         sys.exit(f"no timeline files {prefix}.*")
     t0 = min(r[1] for r in rows)
