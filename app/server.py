@@ -286,10 +286,29 @@ class StimnavApp:
     # --- clients ------------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
         ui = ClientUI(self, client)
+        self._start_camera(client)
         with self.lock:
             self.clients[client.client_id] = ui
             self._ready.notify_all()
         self.session.record("client_connected", client_id=client.client_id)
+
+    def _start_camera(self, client: viser.ClientHandle) -> None:
+        """The initial view for this browser, once it reports its camera. viser's client drops the
+        initial camera's position when it loads fast (a reload, a second tab: its script compiled
+        already), and the view then starts 5 mm from the origin, inside the head."""
+        state = {"done": False}
+
+        async def first(cam: viser.CameraHandle) -> None:  # async: on viser's loop, before later reports
+            if state["done"]:
+                return
+            state["done"] = True
+            init = self.server.initial_camera
+            if np.linalg.norm(np.asarray(cam.position) - init.position) > 1.0:
+                with client.atomic():
+                    cam.position = tuple(init.position)
+                    cam.look_at = tuple(init.look_at)
+
+        client.camera.on_update(first)
 
     def wait_clients(self, n: int, timeout: float = 30.0) -> list[ClientUI]:
         """Block until at least n browsers have their panels built (for scripts and tests)."""

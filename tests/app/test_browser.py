@@ -35,6 +35,29 @@ def test_open_shows_head_slices_and_panels(app, browser):
     page.context.close()
 
 
+def test_a_page_loaded_again_starts_at_the_initial_view(app, browser):
+    """A page that loads the client again (a reload, the same tab on the app again: its script
+    compiled already) starts at the app's initial view, not where viser's client leaves a camera
+    whose initial position it dropped: 5 mm from the origin, inside the head. The drop is a race
+    (seen on a third plain page of one browser, still there 2 s on, and on tabs used again by
+    this harness); StimnavApp._start_camera sets the view when the first report is off it."""
+    init = app.server.initial_camera
+    for again in range(3):  # the harness's pages are tabs used again (tests/app_harness.py)
+        page, ui, _ = open_page(browser, app, 1)
+        if again == 2:
+            before = set(app.clients)
+            page.reload()
+            t0 = time.monotonic()
+            while not (new := [u for cid, u in app.clients.items() if cid not in before]):
+                assert time.monotonic() - t0 < 30.0, "the reloaded page never connected"
+                time.sleep(0.02)
+            ui = new[0]
+        wait_camera(ui.client)
+        assert np.linalg.norm(np.asarray(ui.client.camera.position) - init.position) < 1.0
+        assert np.linalg.norm(np.asarray(ui.client.camera.look_at) - init.look_at) < 1.0
+        page.context.close()
+
+
 def test_click_on_scalp_adds_target(app, browser):
     page, ui, _ = open_page(browser, app, 1)
     wait_camera(ui.client)
