@@ -14,10 +14,15 @@ and the page reads as hidden: viser's client then applies every batch at once in
 the next frame, as it does for a background tab. Measured on one idle page: 0.08 of a core,
 a GUI or scene-tree update seen in 0.02-0.17 s (0.09-1.04 s with every frame capped at 0.5 s).
 Poses and the camera reach three.js's objects at the next frame: `wait_frames` draws one now.
+
+A test process launches one chromium, and `open_page` reuses a tab another test handed back
+(its context's cookies and storage cleared, at about:blank): the client's script, compiled in
+that renderer already, loads for about half the CPU.
 """
 
 from __future__ import annotations
 
+import atexit
 import math
 import os
 import struct
@@ -107,28 +112,101 @@ def shot(page, name: str) -> Path:
     return p
 
 
+_CHROMIUM: dict = {}  # this test process's one chromium, its Playwright driver and its idle pages
+
+
+def _chromium():
+    """One chromium a test process, launched at its first browser module: a launch with its
+    Playwright driver costs ~1.6 CPU-s, and 23 modules each launched their own."""
+    if "browser" not in _CHROMIUM:
+        from playwright.sync_api import sync_playwright
+
+        pw = sync_playwright().start()
+        _CHROMIUM["playwright"] = pw
+        _CHROMIUM["browser"] = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        _CHROMIUM["idle"] = []
+        atexit.register(_close_chromium)
+    return _CHROMIUM["browser"]
+
+
+def _close_chromium() -> None:
+    b, pw = _CHROMIUM.pop("browser", None), _CHROMIUM.pop("playwright", None)
+    for close in (b and b.close, pw and pw.stop):
+        try:
+            if close:
+                close()
+        except Exception:  # the driver may be gone already at interpreter exit
+            pass
+
+
 @pytest.fixture(scope="module")
 def browser():
+    """The process's chromium for one module: every context the module opened is closed (or its
+    page handed back, `CappedBrowser.page`) at its end, so modules stay apart as they did with a
+    browser each: an open page draws and keeps its app's server busy."""
     if not Path(CHROMIUM).exists():
         pytest.skip(f"no chromium at {CHROMIUM} (apt install chromium, or set STIMNAV_CHROMIUM)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield CappedBrowser(b)
-        b.close()
+    b = CappedBrowser(_chromium(), _CHROMIUM["idle"])
+    yield b
+    b.close_contexts()
 
 
 class CappedBrowser:
     """The Playwright browser, whose every context runs FRAME_CAP_JS in its pages."""
 
-    def __init__(self, browser):
+    def __init__(self, browser, idle: list):
         self._browser = browser
+        self._idle = idle  # (context, page) at about:blank, for `page`
+        self._contexts: list = []
 
     def new_context(self, **kw):
+        """A context of the test's own (its options, scripts, listeners), closed at the module's end."""
         ctx = self._browser.new_context(**kw)
         ctx.add_init_script(FRAME_CAP_JS)
+        self._contexts.append(ctx)
         return ctx
+
+    def page(self):
+        """A page of a context of its own (VIEWPORT, downloads accepted), for `open_page`. An idle
+        one is reused: loading viser's client into a fresh context's page cost ~4.3 CPU-s of
+        chromium, into a page that had it before ~2.2 (its renderer compiled the bundle already).
+        The context's `close()` clears its cookies and the origin's storage and leaves the page
+        at about:blank for the next test (the app sees the browser go, as on a close)."""
+        while self._idle:
+            ctx, page = self._idle.pop()
+            if not page.is_closed():
+                break
+        else:
+            ctx = self._browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+            ctx.add_init_script(FRAME_CAP_JS)
+            page = ctx.new_page()
+            real_close = ctx.close
+            ctx.close = lambda **kw: ctx.stimnav_owner._hand_back(ctx, page, real_close)
+        ctx.stimnav_owner = self  # the module's browser that lent it out now
+        self._contexts.append(ctx)
+        return page
+
+    def _hand_back(self, ctx, page, real_close) -> None:
+        if ctx not in self._contexts:  # handed back already
+            return
+        self._contexts.remove(ctx)
+        try:
+            if page.is_closed() or len(ctx.pages) != 1:
+                raise RuntimeError("not one page")
+            page.evaluate("() => { try { localStorage.clear(); sessionStorage.clear(); } catch (e) {} }")
+            ctx.clear_cookies()
+            page.goto("about:blank")
+            self._idle.append((ctx, page))
+        except Exception:  # a page the test closed, crashed or left elsewhere: not reused
+            real_close()
+
+    def close_contexts(self) -> None:
+        for ctx in list(self._contexts):
+            try:
+                ctx.close()
+            except Exception:  # closed by its test already
+                pass
+        self._contexts.clear()
 
     def __getattr__(self, name):
         return getattr(self._browser, name)
@@ -156,17 +234,24 @@ def app(tmp_path_factory):
 
 
 def open_page(browser, app, n_expected: int, record_ws: bool = False):
-    """A new browser context on the app; returns (page, its ClientUI, websocket frames list).
-    `n_expected` is the number of browsers connected once this one is."""
-    ctx = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
-    page = ctx.new_page()
+    """A new browser on the app (a context of its own); returns (page, its ClientUI, websocket
+    frames list). `n_expected` is the number of browsers connected once this one is."""
+    if record_ws:  # a listener of its own: a context of its own, not a reused page
+        page = browser.new_context(viewport=VIEWPORT, accept_downloads=True).new_page()
+    else:
+        page = browser.page()
     frames: list[tuple[float, bytes]] = []
     if record_ws:
         page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append((time.perf_counter(), payload))))
     before = set(app.clients)
     page.goto(app.url)
-    app.wait_clients(n_expected)
-    new = [ui for cid, ui in app.clients.items() if cid not in before]
+    deadline = time.monotonic() + 30.0
+    while True:  # a browser that went just before may still be counted: wait for this one
+        app.wait_clients(n_expected)
+        new = [ui for cid, ui in app.clients.items() if cid not in before]
+        if new or time.monotonic() > deadline:
+            break
+        time.sleep(0.02)
     assert len(new) == 1, f"expected one new browser, got {len(new)}"
     ui = new[0]
     wait_scene_node(page, "/subject/skin")
@@ -193,10 +278,16 @@ def wait_frames(page, n: int = 2) -> None:
 
 
 def wait_camera(client, timeout: float = 20.0) -> None:
+    """The browser's camera reported, at its start view: a first report 5 mm from the origin is
+    viser's client having dropped the initial position (the app sets it then:
+    StimnavApp._start_camera), and the next report is the view."""
     t0 = time.monotonic()
-    while client.camera._state.update_timestamp == 0.0:  # first camera message from the browser
+    while True:
+        st = client.camera._state
+        if st.update_timestamp != 0.0 and np.linalg.norm(st.position) > 10.0:
+            return
         if time.monotonic() - t0 > timeout:
-            raise TimeoutError("the browser never reported its camera")
+            raise TimeoutError(f"the browser never reported its camera at a start view (it is at {st.position})")
         time.sleep(0.01)
 
 
@@ -263,7 +354,7 @@ def visible_skin_point(app, client, toward_mm) -> np.ndarray:
         hit = first_hit(skin, cam, ray)
         if hit is not None and np.linalg.norm(hit - v) < 0.1:
             return v.copy()
-    raise AssertionError(f"no unobstructed skin vertex near {toward_mm}")
+    raise AssertionError(f"no unobstructed skin vertex near {toward_mm} (camera at {cam}, looking at {client.camera.look_at}, {client.camera.image_width}x{client.camera.image_height})")
 
 
 def select_option(page, label: str, option: str) -> None:

@@ -395,7 +395,7 @@ def _cpu_since(before: dict[int, float]) -> float:
     """What the process tree spent since `before`: each process alive now, less what it had
     then. A process that ended meanwhile counts in its parent's reaped time, if that parent is
     in the tree (chromium's, the CLI's): in full, so one that was already running at `before`
-    counts its earlier part twice; one handed to init (a browser's, at its module's end) loses
+    counts its earlier part twice; one handed to init (chromium, at its test process's end) loses
     its last moments."""
     now = _tree_cpu_s()
     return sum(c - before.get(p, 0.0) for p, c in now.items())
