@@ -24,7 +24,9 @@ def _save(data, affine, path):
 def test_build_recovers_known_surface(tmp_path):
     ph = head_phantom((96, 112, 96), voxel_mm=2.0)
     t1 = _save(ph.data, ph.image_from_voxel, tmp_path / "head.nii.gz")
-    r = run_cli("subject", "build", t1, "--out", tmp_path / "subj", "--json")
+    # --skin-only: the skin is the same stage of a full build, and this phantom's registration
+    # and brain (~25 CPU-s) are asserted nowhere here (the real heads' builds check them)
+    r = run_cli("subject", "build", t1, "--out", tmp_path / "subj", "--json", "--skin-only")
     assert r.returncode == 0, r.stderr
     d = r.json()
     assert d["meshes"]["skin"]["watertight"] and d["meshes"]["skin"]["faces"] >= 20_000
