@@ -15,9 +15,7 @@ the next frame, as it does for a background tab. Measured on one idle page: 0.08
 a GUI or scene-tree update seen in 0.02-0.17 s (0.09-1.04 s with every frame capped at 0.5 s).
 Poses and the camera reach three.js's objects at the next frame: `wait_frames` draws one now.
 
-A test process launches one chromium, and `open_page` reuses a tab another test handed back
-(its context's cookies and storage cleared, at about:blank): the client's script, compiled in
-that renderer already, loads for about half the CPU.
+A test process launches one chromium; each module's contexts are closed at its end.
 """
 
 from __future__ import annotations
@@ -112,7 +110,7 @@ def shot(page, name: str) -> Path:
     return p
 
 
-_CHROMIUM: dict = {}  # this test process's one chromium, its Playwright driver and its idle pages
+_CHROMIUM: dict = {}  # this test process's one chromium and its Playwright driver
 
 
 def _chromium():
@@ -124,7 +122,6 @@ def _chromium():
         pw = sync_playwright().start()
         _CHROMIUM["playwright"] = pw
         _CHROMIUM["browser"] = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        _CHROMIUM["idle"] = []
         atexit.register(_close_chromium)
     return _CHROMIUM["browser"]
 
@@ -141,12 +138,12 @@ def _close_chromium() -> None:
 
 @pytest.fixture(scope="module")
 def browser():
-    """The process's chromium for one module: every context the module opened is closed (or its
-    page handed back, `CappedBrowser.page`) at its end, so modules stay apart as they did with a
-    browser each: an open page draws and keeps its app's server busy."""
+    """The process's chromium for one module: every context the module opened is closed at its
+    end, so modules stay apart as they did with a browser each (an open page draws and keeps its
+    app's server busy)."""
     if not Path(CHROMIUM).exists():
         pytest.skip(f"no chromium at {CHROMIUM} (apt install chromium, or set STIMNAV_CHROMIUM)")
-    b = CappedBrowser(_chromium(), _CHROMIUM["idle"])
+    b = CappedBrowser(_chromium())
     yield b
     b.close_contexts()
 
@@ -154,51 +151,16 @@ def browser():
 class CappedBrowser:
     """The Playwright browser, whose every context runs FRAME_CAP_JS in its pages."""
 
-    def __init__(self, browser, idle: list):
+    def __init__(self, browser):
         self._browser = browser
-        self._idle = idle  # (context, page) at about:blank, for `page`
         self._contexts: list = []
 
     def new_context(self, **kw):
-        """A context of the test's own (its options, scripts, listeners), closed at the module's end."""
+        """A new context, closed at the module's end if its test has not closed it."""
         ctx = self._browser.new_context(**kw)
         ctx.add_init_script(FRAME_CAP_JS)
         self._contexts.append(ctx)
         return ctx
-
-    def page(self):
-        """A page of a context of its own (VIEWPORT, downloads accepted), for `open_page`. An idle
-        one is reused: loading viser's client into a fresh context's page cost ~4.3 CPU-s of
-        chromium, into a page that had it before ~2.2 (its renderer compiled the bundle already).
-        The context's `close()` clears its cookies and the origin's storage and leaves the page
-        at about:blank for the next test (the app sees the browser go, as on a close)."""
-        while self._idle:
-            ctx, page = self._idle.pop()
-            if not page.is_closed():
-                break
-        else:
-            ctx = self._browser.new_context(viewport=VIEWPORT, accept_downloads=True)
-            ctx.add_init_script(FRAME_CAP_JS)
-            page = ctx.new_page()
-            real_close = ctx.close
-            ctx.close = lambda **kw: ctx.stimnav_owner._hand_back(ctx, page, real_close)
-        ctx.stimnav_owner = self  # the module's browser that lent it out now
-        self._contexts.append(ctx)
-        return page
-
-    def _hand_back(self, ctx, page, real_close) -> None:
-        if ctx not in self._contexts:  # handed back already
-            return
-        self._contexts.remove(ctx)
-        try:
-            if page.is_closed() or len(ctx.pages) != 1:
-                raise RuntimeError("not one page")
-            page.evaluate("() => { try { localStorage.clear(); sessionStorage.clear(); } catch (e) {} }")
-            ctx.clear_cookies()
-            page.goto("about:blank")
-            self._idle.append((ctx, page))
-        except Exception:  # a page the test closed, crashed or left elsewhere: not reused
-            real_close()
 
     def close_contexts(self) -> None:
         for ctx in list(self._contexts):
@@ -234,12 +196,9 @@ def app(tmp_path_factory):
 
 
 def open_page(browser, app, n_expected: int, record_ws: bool = False):
-    """A new browser on the app (a context of its own); returns (page, its ClientUI, websocket
-    frames list). `n_expected` is the number of browsers connected once this one is."""
-    if record_ws:  # a listener of its own: a context of its own, not a reused page
-        page = browser.new_context(viewport=VIEWPORT, accept_downloads=True).new_page()
-    else:
-        page = browser.page()
+    """A new browser context on the app; returns (page, its ClientUI, websocket frames list).
+    `n_expected` is the number of browsers connected once this one is."""
+    page = browser.new_context(viewport=VIEWPORT, accept_downloads=True).new_page()
     frames: list[tuple[float, bytes]] = []
     if record_ws:
         page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append((time.perf_counter(), payload))))

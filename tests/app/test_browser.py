@@ -36,13 +36,13 @@ def test_open_shows_head_slices_and_panels(app, browser):
 
 
 def test_a_page_loaded_again_starts_at_the_initial_view(app, browser):
-    """A page that loads the client again (a reload, the same tab on the app again: its script
-    compiled already) starts at the app's initial view, not where viser's client leaves a camera
-    whose initial position it dropped: 5 mm from the origin, inside the head. The drop is a race
-    (seen on a third plain page of one browser, still there 2 s on, and on tabs used again by
-    this harness); StimnavApp._start_camera sets the view when the first report is off it."""
+    """A page that loads the client again (a reload, another page of the same browser: its
+    script compiled already) starts at the app's initial view, not where viser's client leaves a
+    camera whose initial position it dropped: 5 mm from the origin, inside the head. The drop is a
+    race (seen on a third plain page of one browser, still there 2 s on, and on every tab this
+    harness once used again); StimnavApp._start_camera sets the view when the first report is off it."""
     init = app.server.initial_camera
-    for again in range(3):  # the harness's pages are tabs used again (tests/app_harness.py)
+    for again in range(3):  # pages of one chromium (tests/app_harness.py)
         page, ui, _ = open_page(browser, app, 1)
         if again == 2:
             before = set(app.clients)
