@@ -84,13 +84,13 @@ class StimulationController:
         self.live.app.refresh("stimulator")
         return ok
 
-    def disarm(self, reason: str = "operator") -> None:
+    def disarm(self, reason: str = "operator") -> threading.Thread | None:
         """Any browser may disarm (like STOP), at once: the session's supervisor stops first,
         so a search holding the line fires no further pulse, then the device is disarmed as
-        soon as the line is free."""
+        soon as the line is free (by the thread returned, when the line is busy now)."""
         st = self.state
         if st is None or self.device is None:
-            return
+            return None
         sess = st["session"]
         if sess.supervisor is not None:
             sess.supervisor.operator_stop(sess.t, reason)
@@ -98,14 +98,18 @@ class StimulationController:
         def disarm_when_free() -> None:
             with st["lock"]:
                 sess.stimulator.disarm(sess.t)
-                st["record"].append("stimulator_disarm_request", sess.t, {"reason": reason})
+                rec = st["record"]
+                if not rec.closed:  # closed only after a close() that gave up waiting for the line
+                    rec.append("stimulator_disarm_request", sess.t, {"reason": reason})
             self.live.app.refresh("stimulator")
 
         if st["lock"].acquire(blocking=False):
             st["lock"].release()
             disarm_when_free()
-        else:
-            threading.Thread(target=disarm_when_free, daemon=True, name="stimulator-disarm").start()
+            return None
+        t = threading.Thread(target=disarm_when_free, daemon=True, name="stimulator-disarm")
+        t.start()
+        return t
 
     def reset_fault(self, client_id: int | None, operator: str) -> None:
         self.live.app.control.require(client_id)
@@ -145,9 +149,14 @@ class StimulationController:
                 self._shown = shown
                 self.live.app.refresh("stimulator")
 
-    def close(self) -> None:
+    def close(self, wait_s: float = 10.0) -> None:
+        """Stop polling, disarm the device and close the record, the disarm in it: a search
+        holding the line is stopped by the supervisor and lets go within a pulse, so its disarm
+        is waited for (up to `wait_s`) instead of finding the record closed."""
         self._stop.set()
         if self.state is not None:
             if self.device is not None:
-                self.disarm("the subject was closed")
+                pending = self.disarm("the subject was closed")
+                if pending is not None:
+                    pending.join(wait_s)
             self.state["record"].close(None)
