@@ -99,8 +99,13 @@ class StimulationController:
             with st["lock"]:
                 sess.stimulator.disarm(sess.t)
                 rec = st["record"]
-                if not rec.closed:  # closed only after a close() that gave up waiting for the line
+                try:
                     rec.append("stimulator_disarm_request", sess.t, {"reason": reason})
+                except ValueError:
+                    # the session's record was closed meanwhile (a new session, or a close that gave
+                    # up waiting for the line): the device is disarmed all the same
+                    if not rec.closed:
+                        raise
             self.live.app.refresh("stimulator")
 
         if st["lock"].acquire(blocking=False):

@@ -78,3 +78,15 @@ def test_a_close_that_gave_up_waiting_leaves_the_disarm_unrecorded_but_done(tmp_
     for t in pending:
         t.join(10.0)
     assert sess.stimulator.disarmed_at == [12.5]  # disarmed all the same, no error in its thread
+
+
+def test_a_record_closed_while_the_device_disarms_is_no_error(tmp_path):
+    """A new session closes the old one's record without the line: a disarm waiting for the line
+    may find it closed as it writes (seen in a full run); the device is disarmed all the same."""
+    c, rec, sess, refreshed = _controller(tmp_path)
+    sess.stimulator.disarm = lambda t: (sess.stimulator.disarmed_at.append(t), rec.close(None))
+    c.state["lock"].acquire()
+    pending = c.disarm("operator")
+    c.state["lock"].release()
+    pending.join(10.0)
+    assert not pending.is_alive() and sess.stimulator.disarmed_at == [12.5] and refreshed == ["stimulator"]
