@@ -245,9 +245,7 @@ class StimnavApp:
         self.subjects.close()
         self.calibration.close()
         if self.stimulator_device is not None:
-            pending = self.current.stimulation.disarm("the server stopped")
-            if pending is not None:  # a search held the line: its supervisor stops it within a pulse
-                pending.join(10.0)
+            self.current.stimulation.disarm("the server stopped", wait_s=10.0)
         if self.teleop is not None:
             self.teleop.close()
         self.live.stop()

@@ -84,10 +84,11 @@ class StimulationController:
         self.live.app.refresh("stimulator")
         return ok
 
-    def disarm(self, reason: str = "operator") -> threading.Thread | None:
+    def disarm(self, reason: str = "operator", wait_s: float | None = None) -> threading.Thread | None:
         """Any browser may disarm (like STOP), at once: the session's supervisor stops first,
         so a search holding the line fires no further pulse, then the device is disarmed as
-        soon as the line is free (by the thread returned, when the line is busy now)."""
+        soon as the line is free (by the thread returned, when the line is busy now; with
+        `wait_s`, waited for that long: a close, so the disarm is in the record before it shuts)."""
         st = self.state
         if st is None or self.device is None:
             return None
@@ -114,6 +115,8 @@ class StimulationController:
             return None
         t = threading.Thread(target=disarm_when_free, daemon=True, name="stimulator-disarm")
         t.start()
+        if wait_s is not None:
+            t.join(wait_s)
         return t
 
     def reset_fault(self, client_id: int | None, operator: str) -> None:
@@ -161,7 +164,5 @@ class StimulationController:
         self._stop.set()
         if self.state is not None:
             if self.device is not None:
-                pending = self.disarm("the subject was closed")
-                if pending is not None:
-                    pending.join(wait_s)
+                self.disarm("the subject was closed", wait_s=wait_s)
             self.state["record"].close(None)
