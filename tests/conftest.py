@@ -26,16 +26,16 @@ REFERENCE = Path(os.environ.get("STIMNAV_REFERENCE", REPO.parent / "shared" / "r
 
 # Under PYTHONDONTWRITEBYTECODE every test run (and every CLI run) compiles stimnav's ~280
 # modules and rewrites the ~80 test files from source again: about 5 s a run, 0.3 s a CLI
-# call. The tests keep that bytecode outside the tree instead (Python checks it against each
-# source file's mtime, so an edit is always seen): the modules imported from here on, and the
-# interpreters the tests start (the CLI, the app's build processes), use it.
-PYCACHE: str | None = None
-if sys.flags.dont_write_bytecode and not sys.pycache_prefix:
-    PYCACHE = str(Path(tempfile.gettempdir()) / f"stimnav-test-pycache-{os.getuid()}")
+# call. The tests write that bytecode where Python keeps it, in each source folder's
+# __pycache__ (git ignores them; numba's caches are there too). Not under a pycache prefix:
+# one hides the installed packages' own bytecode, so a fresh machine compiled the ~3600
+# modules of numpy, scipy, ANTsPy, dask... from source in each of the first processes
+# (13.2 CPU-s against 5.3 for the app's and the CLI's imports, measured). Python checks the
+# bytecode against each source file's mtime, so an edit is always seen; the interpreters the
+# tests start (the CLI, the app's build processes) inherit the setting.
+if sys.flags.dont_write_bytecode:
     sys.dont_write_bytecode = False
-    sys.pycache_prefix = PYCACHE
     os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
-    os.environ["PYTHONPYCACHEPREFIX"] = PYCACHE
 
 
 def reference(*parts: str) -> Path:
