@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from stimnav.planning.dose.tus.transducers import Bowl
@@ -82,44 +83,59 @@ def inside_mask(grid: BeamGrid, vertices_beam: np.ndarray, faces: np.ndarray) ->
     nz, n = grid.n_planes, grid.n
     dx = grid.dx_mm
     c0 = (n - 1) / 2
-    tri = vertices_beam[faces]  # (F, 3, 3)
+    tri = np.asarray(vertices_beam, float)[faces]  # (F, 3, 3)
     # columns in index units, jittered: column i sits at x = (i - c0) dx + jitter
     tx = (tri[:, :, 0] - _JITTER_MM) / dx + c0
     ty = (tri[:, :, 1] - 2 * _JITTER_MM) / dx + c0
-    i0 = np.ceil(tx.min(1)).astype(int)
-    i1 = np.floor(tx.max(1)).astype(int)
-    j0 = np.ceil(ty.min(1)).astype(int)
-    j1 = np.floor(ty.max(1)).astype(int)
-    keep = (i1 >= max(0, 0)) & (i0 <= n - 1) & (j1 >= 0) & (j0 <= n - 1) & (i1 >= i0) & (j1 >= j0)
-    tx, ty, tw = tx[keep], ty[keep], tri[keep][:, :, 2]
-    i0, i1, j0, j1 = i0[keep], i1[keep], j0[keep], j1[keep]
+    i0 = np.ceil(tx.min(1)).astype(np.int64)
+    i1 = np.floor(tx.max(1)).astype(np.int64)
+    j0 = np.ceil(ty.min(1)).astype(np.int64)
+    j1 = np.floor(ty.max(1)).astype(np.int64)
+    keep = (i1 >= 0) & (i0 <= n - 1) & (j1 >= 0) & (j0 <= n - 1) & (i1 >= i0) & (j1 >= j0)
     counts = np.zeros((nz + 1, n, n), np.int16)
-    ax, ay = tx[:, 0], ty[:, 0]
-    e1x, e1y = tx[:, 1] - ax, ty[:, 1] - ay
-    e2x, e2y = tx[:, 2] - ax, ty[:, 2] - ay
-    det = e1x * e2y - e2x * e1y
-    good = np.abs(det) > 1e-12
-    span_i = (i1 - i0).max(initial=-1) + 1
-    span_j = (j1 - j0).max(initial=-1) + 1
-    for oj in range(span_j):
-        for oi in range(span_i):
-            ii = i0 + oi
-            jj = j0 + oj
-            m = good & (ii <= i1) & (jj <= j1) & (ii >= 0) & (ii < n) & (jj >= 0) & (jj < n)
-            if not m.any():
-                continue
-            px, py = ii[m] - ax[m], jj[m] - ay[m]
-            d = det[m]
-            u = (px * e2y[m] - e2x[m] * py) / d
-            v = (e1x[m] * py - px * e1y[m]) / d
-            hit = (u >= 0) & (v >= 0) & (u + v <= 1)
-            if not hit.any():
-                continue
-            t = tw[m][hit]
-            w_hit = t[:, 0] + u[hit] * (t[:, 1] - t[:, 0]) + v[hit] * (t[:, 2] - t[:, 0])
-            kk = np.clip(np.ceil((w_hit - grid.w0_mm) / dx), 0, nz).astype(int)
-            np.add.at(counts, (kk, jj[m][hit], ii[m][hit]), 1)
-    return (np.cumsum(counts[:nz], axis=0) % 2).astype(bool)
+    _count_crossings(np.ascontiguousarray(tx[keep]), np.ascontiguousarray(ty[keep]), np.ascontiguousarray(tri[keep][:, :, 2]),
+                     i0[keep], i1[keep], j0[keep], j1[keep], float(grid.w0_mm), float(dx), counts)
+    inside = np.empty((nz, n, n), np.bool_)
+    _parity_along_w(counts, inside)
+    return inside
+
+
+@numba.njit(cache=True)
+def _parity_along_w(counts, inside):
+    """inside[k] = an odd number of crossings in planes 0..k (the cumulative sum's parity)."""
+    odd = np.zeros(counts.shape[1:], np.bool_)
+    for k in range(inside.shape[0]):
+        for j in range(counts.shape[1]):
+            for i in range(counts.shape[2]):
+                if counts[k, j, i] & 1:
+                    odd[j, i] = not odd[j, i]
+                inside[k, j, i] = odd[j, i]
+
+
+@numba.njit(cache=True)
+def _count_crossings(tx, ty, tw, i0, i1, j0, j1, w0_mm, dx_mm, counts):
+    """Each triangle's crossing of every column its x-y projection covers (barycentric u, v in
+    index units; no fastmath, so the arithmetic is IEEE's, the same as numpy's), counted in the
+    first plane at or beyond it (clipped to the extra plane nz)."""
+    nz = counts.shape[0] - 1
+    n = counts.shape[1]
+    for f in range(tx.shape[0]):
+        ax, ay = tx[f, 0], ty[f, 0]
+        e1x, e1y = tx[f, 1] - ax, ty[f, 1] - ay
+        e2x, e2y = tx[f, 2] - ax, ty[f, 2] - ay
+        det = e1x * e2y - e2x * e1y
+        if not abs(det) > 1e-12:
+            continue
+        for jj in range(max(j0[f], 0), min(j1[f], n - 1) + 1):
+            py = jj - ay
+            for ii in range(max(i0[f], 0), min(i1[f], n - 1) + 1):
+                px = ii - ax
+                u = (px * e2y - e2x * py) / det
+                v = (e1x * py - px * e1y) / det
+                if u >= 0 and v >= 0 and u + v <= 1:
+                    w = tw[f, 0] + u * (tw[f, 1] - tw[f, 0]) + v * (tw[f, 2] - tw[f, 0])
+                    kk = min(max(np.ceil((w - w0_mm) / dx_mm), 0.0), float(nz))
+                    counts[int(kk), jj, ii] += 1
 
 
 def head_labels(grid: BeamGrid, beam_from_image: np.ndarray, skin, outer_skull, inner_skull) -> np.ndarray:

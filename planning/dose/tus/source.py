@@ -12,6 +12,7 @@ radial line (half the azimuths, counted twice) and interpolated onto the plane's
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import scipy.fft
 import scipy.interpolate
@@ -55,17 +56,53 @@ def rayleigh_radial(bowl: Bowl, w0_mm: float, rho_mm: np.ndarray, c_m_s: float =
     ds = ds_mm or min(lam / 10.0, 0.25 * (w0_mm - bowl.depth_mm))
     e, dS = bowl_elements(bowl, ds, half=True)
     dS = dS * bowl.ring_weights(np.hypot(e[:, 0], e[:, 1]))  # an annular array: its rings' drive, kerfs silent
-    rho = np.asarray(rho_mm, float)
+    rho = np.ascontiguousarray(rho_mm, float)
     out = np.empty(len(rho), complex)
-    dz2 = (w0_mm - e[:, 2]) ** 2
-    block = max(1, int(4e6 // len(e)))
-    for s in range(0, len(rho), block):
-        r = np.sqrt((rho[s:s + block, None] - e[None, :, 0]) ** 2 + e[None, :, 1] ** 2 + dz2[None, :])
-        out[s:s + block] = (np.exp(1j * k * r) / r) @ dS
+    dS = np.asarray(dS, complex)  # an annular array's rings may be driven with phases
+    _rayleigh_sum(rho, np.ascontiguousarray(e[:, 0]), np.ascontiguousarray(e[:, 1] ** 2 + (w0_mm - e[:, 2]) ** 2),
+                  np.ascontiguousarray(dS.real), np.ascontiguousarray(dS.imag), k, out)
     return -1j * k / (2 * np.pi) * out
 
 
+@numba.njit(cache=True)
+def _rayleigh_sum(rho, ex, rest2, dS_re, dS_im, k, out):
+    """out[i] = sum_e exp(i k r) / r dS_e, r = |(rho_i, 0, w0) - r_e| (rest2 = y_e^2 + (w0 - w_e)^2),
+    in float64 one point at a time: 2-3x faster than numpy's complex exponential over blocks."""
+    for i in range(rho.shape[0]):
+        re = 0.0
+        im = 0.0
+        for j in range(ex.shape[0]):
+            dx = rho[i] - ex[j]
+            r = np.sqrt(dx * dx + rest2[j])
+            c = np.cos(k * r) / r
+            s = np.sin(k * r) / r
+            re += c * dS_re[j] - s * dS_im[j]
+            im += c * dS_im[j] + s * dS_re[j]
+        out[i] = complex(re, im)
+
+
+_PLANES: dict = {}  # the last few source planes computed in this process, read-only
+_PLANES_KEPT = 8
+
+
 def source_plane(bowl: Bowl, w0_mm: float, x_mm: np.ndarray, c_m_s: float = 1500.0, oversample: int = 3) -> np.ndarray:
+    """p / p0 on the square grid x_mm x x_mm (read-only, complex64): `_source_plane`, kept. The
+    plane depends on the bowl and the grid alone, not on the pose or the medium, and its Rayleigh
+    integral was half of a head run's time (computed once for the head and again for water:
+    2.9 of 7.8 s for the ITRUSST bowl at M1, measured)."""
+    x = np.ascontiguousarray(x_mm, float)
+    key = (repr(bowl), float(w0_mm), x.tobytes(), float(c_m_s), int(oversample))
+    p = _PLANES.get(key)
+    if p is None:
+        p = _source_plane(bowl, w0_mm, x, c_m_s, oversample)
+        p.flags.writeable = False
+        while len(_PLANES) >= _PLANES_KEPT:
+            _PLANES.pop(next(iter(_PLANES)), None)
+        _PLANES[key] = p
+    return p
+
+
+def _source_plane(bowl: Bowl, w0_mm: float, x_mm: np.ndarray, c_m_s: float, oversample: int) -> np.ndarray:
     """p / p0 on the square grid x_mm x x_mm (rows y, columns x) of the plane w = w0_mm,
     band-limited to the propagating waves. Sampled straight onto the grid, the rim's evanescent
     near field (spatial frequencies above the grid's Nyquist) would alias into propagating waves
