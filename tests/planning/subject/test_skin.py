@@ -63,23 +63,32 @@ def test_any_orientation_the_affine_describes(flip):
 
 
 @pytest.mark.slow
-def test_build_with_cortex_and_landmarks(tmp_path):
-    # the head of test_build_recovers_known_surface: its registration comes from the run's build cache
-    ph = head_phantom((96, 112, 96), voxel_mm=2.0)
-    t1 = _save(ph.data, ph.image_from_voxel, tmp_path / "head.nii")
+def test_build_with_cortex_and_landmarks(tmp_path, real_head_builds):
+    # IXI012 with the user's own cortex and landmarks: a full build whose registration comes from
+    # the run's build cache (the run's IXI012 build made it), its segmentation left out for the
+    # given cortex, and the landmarks kept as given, not found
     import trimesh
 
+    from tests.conftest import reference
+
+    _, built = real_head_builds("IXI012-HH-1211")
+    centre = built.skin.bounding_box.centroid
     cortex = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
+    cortex.apply_translation(centre)
     cortex.export(tmp_path / "brain.stl")
-    (tmp_path / "lm.csv").write_text("name,x,y,z\nnasion,0,95,0\nlpa,-75,0,0\nrpa,75,0,0\n")
+    given = {k: np.round(built.landmarks[k] + [0.5, -0.5, 0.25], 3) for k in ("nasion", "lpa", "rpa")}
+    (tmp_path / "lm.csv").write_text("name,x,y,z\n" + "".join(f"{k},{x},{y},{z}\n" for k, (x, y, z) in given.items()))
+    t1 = reference("real_heads", "ixi", "IXI012-HH-1211_T1.nii.gz")
     r = run_cli(
         "subject", "build", t1, "--out", tmp_path / "s", "--cortex", tmp_path / "brain.stl",
-        "--landmarks", tmp_path / "lm.csv", "--json",
+        "--landmarks", tmp_path / "lm.csv", "--json", timeout=900,
     )
     assert r.returncode == 0, r.stderr
     d = r.json()
     assert d["meshes"]["cortex"]["vertices"] == len(cortex.vertices)
-    assert d["landmarks"]["lpa"] == [-75.0, 0.0, 0.0]
+    assert "brain_full" not in d["meshes"]  # no segmentation of its own
+    assert {k: d["landmarks"][k] for k in given} == pytest.approx({k: v.tolist() for k, v in given.items()}, abs=1e-9)
+    assert set(d["landmarks"]) == set(given)  # none found beside them
     info = run_cli("subject", "info", tmp_path / "s", "--json").json()
     assert info["landmarks"] == d["landmarks"]
     # An existing subject folder is never overwritten.
