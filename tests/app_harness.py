@@ -1,7 +1,8 @@
 """Browser test harness: the app in-process on 127.0.0.1:0, Debian's chromium via Playwright.
 
 Waits are on events (server-side client-ready condition, page selectors, the client's scene
-tree in `window.__viserMutable`), never fixed sleeps. Screenshots go to test-artifacts/.
+tree in `window.__viserMutable`), never fixed sleeps. Screenshots go to test-artifacts/ when
+STIMNAV_TEST_SHOTS=1.
 Import the fixtures into a test module with `from tests.app_harness import *  # noqa`.
 
 Every page draws its 3D view at most every FRAME_MS, at a quarter of the pixel ratio, and
@@ -101,7 +102,16 @@ FRAME_CAP_JS = """
 UNCAPPED_JS = "window.__stimnavFrameMs = 0;"
 
 
-def shot(page, name: str) -> Path:
+SHOTS = os.environ.get("STIMNAV_TEST_SHOTS", "") not in ("", "0")
+
+
+def shot(page, name: str) -> Path | None:
+    """test-artifacts/NAME.png of the page as it is now, with STIMNAV_TEST_SHOTS=1 (the README's
+    and docs/walkthrough.md's pictures come from these); else nothing: a shot cost ~0.6 CPU-s of
+    chromium (two frames drawn, the page captured and encoded), 41 of them a run, and no test
+    reads them."""
+    if not SHOTS:
+        return None
     ARTIFACTS.mkdir(exist_ok=True)
     p = ARTIFACTS / f"{name}.png"
     if page.evaluate("() => window.__viserMutable !== undefined"):

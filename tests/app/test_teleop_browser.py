@@ -12,7 +12,7 @@ import pytest
 
 pytestmark = pytest.mark.browser
 
-from tests.app_harness import ARTIFACTS, browser, page_xy, wait_camera, wait_frames  # noqa: F401  (the shared chromium fixture)
+from tests.app_harness import browser, page_xy, shot, wait_camera, wait_frames  # noqa: F401  (the shared chromium fixture)
 
 
 @pytest.fixture(scope="module")
@@ -91,8 +91,7 @@ def test_dragging_the_handle_moves_the_wrist_and_the_gauge_feels_the_scalp(teleo
             # the drag moved the handle along its slide axis only
             assert np.linalg.norm(moved - np.dot(moved, axis) * axis) < 0.5
             break
-    ARTIFACTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / "teleop_after_drag.png"))
+    shot(page, "teleop_after_drag")
     assert dragged >= 3.0, f"the mouse drag on the handle's slide arrow did not move it ({dragged:.1f} mm)"
     # the wrist follows (through the loop and the supervisor's 3.2 mm/s limit) into the
     # scalp; the client's probe moves down the same axis and the gauge rises
@@ -110,7 +109,7 @@ def test_dragging_the_handle_moves_the_wrist_and_the_gauge_feels_the_scalp(teleo
     page.wait_for_function(
         "() => { const m = document.body.innerText.match(/Contact force: ([0-9.]+) N/); return m && parseFloat(m[1]) > 0.2; }",
         timeout=10000)
-    page.screenshot(path=str(ARTIFACTS / "teleop_in_contact.png"))
+    shot(page, "teleop_in_contact")
     print(f"\nhandle dragged {dragged:.1f} mm by the mouse; "
           f"contact force {st.force_n:.2f} N, gauge {_gauge(page):.0f} %")
 
