@@ -8,12 +8,8 @@ some 150 times. Here each request forks a child that starts with those libraries
 model rooms (planning, registration, robots) and its CLI imported, as a new process has them
 once it imported them: nothing of stimnav runs at import (the models read their settings and
 environment when called, and start no thread), and the zygote never runs a command, so each
-fork starts from the same untouched modules. ANTsPy is imported too (2 CPU-s a command that
-registers or maps MNI points otherwise): it starts no thread, and ITK reads its thread count from
-the environment at its first registration, which runs in the child (a registration forked after
-the import, ITK_GLOBAL_DEFAULT_NUMBER_OF_THREADS=1 set in the child, ran on one thread and gave
-the transform a fresh process gives, to the digit). The app's server, viser and Dask stay out (a
-command imports them itself, as a new process does). The child takes its own cwd,
+fork starts from the same untouched modules. The app's server, viser, ANTs and Dask stay out
+(a command imports them itself, as a new process does). The child takes its own cwd,
 environment, stdin (/dev/null) and stdout/stderr files, runs `app/__main__.py` as `python -m
 stimnav` would, and exits as the interpreter does (SystemExit codes, an uncaught exception's
 traceback and exit 1, threads joined, atexit run). Its exit status is the run's return code.
@@ -37,7 +33,6 @@ PRELOAD = (
     "networkx", "shapely", "yaml", "charset_normalizer", "rtree", "PIL", "pydantic_core", "pydantic.main",
     "pydantic._internal._generate_schema", "pydantic._internal._validators", "annotated_types",
     "zoneinfo", "fractions", "zipfile", "tempfile", "shutil", "socket", "threading", "multiprocessing", "json",
-    "ants",
 )
 
 
@@ -93,9 +88,9 @@ def _child(req: dict, private: tuple[int, ...]) -> None:
         os._exit(code)
 
 
-# What a command may import itself and the zygote must not: threads, servers, and the optional
-# extras whose absence a test checks.
-NOT_PRELOADED = ("viser", "dask", "distributed")
+# What a command may import itself and the zygote must not: threads, servers, ITK's settings
+# read from the environment at first use, and the optional extras whose absence a test checks.
+NOT_PRELOADED = ("viser", "ants", "dask", "distributed", "sklearn")
 
 
 def _preload_models() -> None:
