@@ -199,8 +199,8 @@ def _tested_matrix(x, w, cx, cy, cz, nrm, scale, out):
 
 
 def _tested(x: np.ndarray, w: np.ndarray, el: "Elements", out: np.ndarray) -> None:
-    c = np.asarray(el.centroids_mm, float)
-    _tested_matrix(np.ascontiguousarray(x, float), np.ascontiguousarray(w, float), *(np.ascontiguousarray(c[:, k]) for k in range(3)),
+    cx, cy, cz = np.ascontiguousarray(np.asarray(el.centroids_mm, float).T)  # each row contiguous
+    _tested_matrix(np.ascontiguousarray(x, float), np.ascontiguousarray(w, float), cx, cy, cz,
                    np.ascontiguousarray(el.normals, float), np.asarray(el.areas_mm2, float) * (0.25 / np.pi), out)
 
 

@@ -91,10 +91,8 @@ def inside_mask(grid: BeamGrid, vertices_beam: np.ndarray, faces: np.ndarray) ->
     i1 = np.floor(tx.max(1)).astype(np.int64)
     j0 = np.ceil(ty.min(1)).astype(np.int64)
     j1 = np.floor(ty.max(1)).astype(np.int64)
-    keep = (i1 >= 0) & (i0 <= n - 1) & (j1 >= 0) & (j0 <= n - 1) & (i1 >= i0) & (j1 >= j0)
     counts = np.zeros((nz + 1, n, n), np.int16)
-    _count_crossings(np.ascontiguousarray(tx[keep]), np.ascontiguousarray(ty[keep]), np.ascontiguousarray(tri[keep][:, :, 2]),
-                     i0[keep], i1[keep], j0[keep], j1[keep], float(grid.w0_mm), float(dx), counts)
+    _count_crossings(tx, ty, np.ascontiguousarray(tri[:, :, 2]), i0, i1, j0, j1, float(grid.w0_mm), float(dx), counts)
     inside = np.empty((nz, n, n), np.bool_)
     _parity_along_w(counts, inside)
     return inside
@@ -114,9 +112,10 @@ def _parity_along_w(counts, inside):
 
 @numba.njit(cache=True)
 def _count_crossings(tx, ty, tw, i0, i1, j0, j1, w0_mm, dx_mm, counts):
-    """Each triangle's crossing of every column its x-y projection covers (barycentric u, v in
-    index units; no fastmath, so the arithmetic is IEEE's, the same as numpy's), counted in the
-    first plane at or beyond it (clipped to the extra plane nz)."""
+    """Each triangle's crossing of every column of the grid its x-y projection covers (columns
+    i0..i1, j0..j1, clipped to the grid; barycentric u, v in index units; no fastmath, so the
+    arithmetic is IEEE's, the same as numpy's), counted in the first plane at or beyond it
+    (clipped to the extra plane nz)."""
     nz = counts.shape[0] - 1
     n = counts.shape[1]
     for f in range(tx.shape[0]):

@@ -12,6 +12,8 @@ radial line (half the azimuths, counted twice) and interpolated onto the plane's
 
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 import scipy.fft
@@ -58,7 +60,7 @@ def rayleigh_radial(bowl: Bowl, w0_mm: float, rho_mm: np.ndarray, c_m_s: float =
     dS = dS * bowl.ring_weights(np.hypot(e[:, 0], e[:, 1]))  # an annular array: its rings' drive, kerfs silent
     rho = np.ascontiguousarray(rho_mm, float)
     out = np.empty(len(rho), complex)
-    dS = np.asarray(dS, complex)  # an annular array's rings may be driven with phases
+    # dS is complex: an annular array's rings may be driven with phases
     _rayleigh_sum(rho, np.ascontiguousarray(e[:, 0]), np.ascontiguousarray(e[:, 1] ** 2 + (w0_mm - e[:, 2]) ** 2),
                   np.ascontiguousarray(dS.real), np.ascontiguousarray(dS.imag), k, out)
     return -1j * k / (2 * np.pi) * out
@@ -81,24 +83,19 @@ def _rayleigh_sum(rho, ex, rest2, dS_re, dS_im, k, out):
         out[i] = complex(re, im)
 
 
-_PLANES: dict = {}  # the last few source planes computed in this process, read-only
-_PLANES_KEPT = 8
-
-
 def source_plane(bowl: Bowl, w0_mm: float, x_mm: np.ndarray, c_m_s: float = 1500.0, oversample: int = 3) -> np.ndarray:
     """p / p0 on the square grid x_mm x x_mm (read-only, complex64): `_source_plane`, kept. The
     plane depends on the bowl and the grid alone, not on the pose or the medium, and its Rayleigh
     integral was half of a head run's time (computed once for the head and again for water:
     2.9 of 7.8 s for the ITRUSST bowl at M1, measured)."""
-    x = np.ascontiguousarray(x_mm, float)
-    key = (repr(bowl), float(w0_mm), x.tobytes(), float(c_m_s), int(oversample))
-    p = _PLANES.get(key)
-    if p is None:
-        p = _source_plane(bowl, w0_mm, x, c_m_s, oversample)
-        p.flags.writeable = False
-        while len(_PLANES) >= _PLANES_KEPT:
-            _PLANES.pop(next(iter(_PLANES)), None)
-        _PLANES[key] = p
+    x = np.asarray(x_mm, float)
+    return _kept_plane(bowl, float(w0_mm), len(x), float(x[1] - x[0]), float(c_m_s), int(oversample))
+
+
+@functools.lru_cache(maxsize=8)
+def _kept_plane(bowl: Bowl, w0_mm: float, n: int, dx_mm: float, c_m_s: float, oversample: int) -> np.ndarray:
+    p = _source_plane(bowl, w0_mm, (np.arange(n) - (n - 1) / 2) * dx_mm, c_m_s, oversample)
+    p.flags.writeable = False
     return p
 
 

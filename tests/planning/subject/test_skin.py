@@ -12,7 +12,7 @@ from stimnav.planning.subject.phantom import head_phantom
 from stimnav.planning.subject.model import load_subject
 from stimnav.planning.subject.skin_from_t1 import extract_skin
 from stimnav.planning.subject.volume import Volume
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, reference, run_cli
 
 
 def _save(data, affine, path):
@@ -68,8 +68,6 @@ def test_build_with_cortex_and_landmarks(tmp_path, real_head_builds):
     # the run's build cache (the run's IXI012 build made it), its segmentation left out for the
     # given cortex, and the landmarks kept as given, not found
     import trimesh
-
-    from tests.conftest import reference
 
     _, built = real_head_builds("IXI012-HH-1211")
     centre = built.skin.bounding_box.centroid
