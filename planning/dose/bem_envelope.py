@@ -25,6 +25,8 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
+from stimnav.registration.mesh_distance import closest_point
+
 PITCH_MM = 1.0
 CLOSING_MM = 6.0  # fills sulci narrower than ~12 mm (the sulcal CSF becomes part of the brain compartment)
 MARGIN_MM = 2.0  # envelope beyond the cortex
@@ -139,7 +141,7 @@ def _surface_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """Unsigned distance (mm) of points to a surface (closest point on its triangles)."""
     if len(points) == 0:
         return np.zeros(0)
-    _, d, _ = trimesh.proximity.closest_point(mesh, np.asarray(points, float))
+    _, d, _ = closest_point(mesh, np.asarray(points, float))
     return d
 
 

@@ -14,6 +14,7 @@ from stimnav.planning.dose import bem_envelope
 from stimnav.planning.dose.bem_head import BemError, _winding_number, check_nested, subject_head, subject_layers
 from stimnav.planning.dose.bem_envelope import make_envelope
 from stimnav.planning.subject.model import SubjectManifest, load_subject, write_manifest
+from stimnav.registration.mesh_distance import closest_point
 from tests.conftest import assert_one_line_error, run_cli
 
 
@@ -46,7 +47,7 @@ def test_the_envelope_encloses_the_cortex_with_a_margin_inside_the_skull(small_h
     # sulci filled: the envelope is far smoother than the cortex (sulci narrower than the closing ball's 12 mm)
     # over the sulci: their fundi lie deeper under it than the crowns (by 3 of the 6 mm sulcal depth here)
     rc = np.linalg.norm(cortex.vertices, axis=1)
-    _, d, _ = trimesh.proximity.closest_point(m, np.asarray(cortex.vertices))
+    _, d, _ = closest_point(m, np.asarray(cortex.vertices))
     assert np.median(d[rc < 27.5]) > np.median(d[rc > 32.5]) + 2.0
 
 
@@ -61,7 +62,7 @@ def test_where_the_skull_comes_close_the_envelope_is_clipped_not_refused():
     w = _winding_number(np.asarray(cortex.vertices), np.asarray(env.mesh.vertices), np.asarray(env.mesh.faces))
     assert env.csf_points == int((w < 0.5).sum())
     assert 0 < env.csf_points < 0.25 * len(cortex.vertices)
-    _, d, _ = trimesh.proximity.closest_point(skull, np.asarray(cortex.vertices)[w < 0.5])
+    _, d, _ = closest_point(skull, np.asarray(cortex.vertices)[w < 0.5])
     assert d.max() < 2 * bem_envelope.MARGIN_MM + 1.0  # only points near the skull are left out
 
 

@@ -15,6 +15,7 @@ import trimesh
 
 from stimnav.planning.subject.meshio import load_mesh
 from stimnav.planning.subject.model import load_subject
+from stimnav.registration.mesh_distance import closest_point
 from tests.conftest import assert_one_line_error, reference, run_cli
 
 DICOM = reference("real_heads", "trio_mprage_dicom")
@@ -100,11 +101,11 @@ def test_real_head_brain_inside_skin_and_skull_landmarks_on_skin(built, name):
     assert inside.mean() > 0.995, inside.mean()
     # The full-resolution surface (for picking) is the same surface (the DICOM's display mesh is
     # marching cubes on every third 1.5 mm voxel: 0.53 mm median from the full one).
-    _, dd, _ = trimesh.proximity.closest_point(s.mesh("brain_full"), brain.vertices[::20])
+    _, dd, _ = closest_point(s.mesh("brain_full"), brain.vertices[::20])
     assert np.median(dd) < 0.6
     lm = s.landmarks
     assert set(lm) == set(LANDMARKS)
-    _, dist, _ = trimesh.proximity.closest_point(s.skin, np.array([lm[k] for k in LANDMARKS]))
+    _, dist, _ = closest_point(s.skin, np.array([lm[k] for k in LANDMARKS]))
     assert np.all(dist < 1.0), dict(zip(LANDMARKS, dist))
     # Through the warp the landmarks land near Colin 27's (MNI) landmarks: the registration
     # found the head, whatever its position in the scanner.
@@ -157,7 +158,7 @@ def test_dicom_temple_marker_comes_out_on_the_left(built):
     marker = left[0]
     assert marker[0] < -50, marker
     # It is part of the subject's skin surface.
-    _, dist, _ = trimesh.proximity.closest_point(s.skin, marker[None])
+    _, dist, _ = closest_point(s.skin, marker[None])
     assert dist[0] < 8.0
 
 
@@ -247,16 +248,19 @@ def brain_vs_cortex_envelope(ours: trimesh.Trimesh, cortex: trimesh.Trimesh, sca
     G = np.eye(4)
     G[:3, 3] = lo
     r = 6
-    ball = np.sum(np.mgrid[-r : r + 1, -r : r + 1, -r : r + 1] ** 2, 0) <= r * r
     solid = np.pad(mesh_mask(cortex, n, G), r + 1)
-    env = ndimage.binary_fill_holes(ndimage.binary_closing(solid, structure=ball))
+    # closing by the r-voxel ball through two Euclidean distance transforms: the same voxels as
+    # ndimage.binary_closing with that ball (checked on this cortex), in a third of its 4-7 s
+    grown = ndimage.distance_transform_edt(~solid) <= r
+    closed = (ndimage.distance_transform_edt(np.pad(grown, 1)) > r)[1:-1, 1:-1, 1:-1]  # outside counts as empty
+    env = ndimage.binary_fill_holes(closed)
     v, f, _, _ = marching_cubes(env.astype(np.float32), 0.5)
     envelope = trimesh.Trimesh(v - (r + 1) + lo, f)
-    _, de, _ = trimesh.proximity.closest_point(envelope, cortex.vertices)
+    _, de, _ = closest_point(envelope, cortex.vertices)
     crowns = cortex.vertices[de < 1.5]
-    _, d_env, _ = trimesh.proximity.closest_point(ours, crowns)
+    _, d_env, _ = closest_point(ours, crowns)
     mni = (np.asarray(ours.vertices) - scanner_from_mni[:3, 3]) @ scanner_from_mni[:3, :3]
-    _, d_ours, _ = trimesh.proximity.closest_point(cortex, ours.vertices[mni[:, 2] > -20])
+    _, d_ours, _ = closest_point(cortex, ours.vertices[mni[:, 2] > -20])
     return d_env, d_ours
 
 

@@ -7,10 +7,10 @@ import json
 import nibabel as nib
 import numpy as np
 import pytest
-import trimesh
 
 from stimnav.assets import ASSETS_DIR
 from stimnav.planning.subject.model import SubjectError, load_subject
+from stimnav.registration.mesh_distance import closest_point
 from tests.conftest import assert_one_line_error, run_cli
 
 SPM_SCALP = ASSETS_DIR / "source" / "colin27" / "scalp_2562.surf.gii"
@@ -48,7 +48,7 @@ def test_skin_matches_spm_scalp_above_z_minus_30(colin):
     # T1 alone, must lie within a median 3 mm of it where both exist (above the face cut).
     spm = nib.load(str(SPM_SCALP)).agg_data("pointset")
     pts = spm[spm[:, 2] > -30]
-    _, d, _ = trimesh.proximity.closest_point(colin.skin, pts)
+    _, d, _ = closest_point(colin.skin, pts)
     assert np.median(d) < 3.0, np.median(d)
     assert np.percentile(d, 90) < 6.0
 
@@ -63,7 +63,7 @@ def test_skin_normals_point_out(colin):
 
 def test_landmarks_on_skin_and_anatomically_placed(colin):
     lm = colin.landmarks
-    _, d, _ = trimesh.proximity.closest_point(colin.skin, np.array(list(lm.values())))
+    _, d, _ = closest_point(colin.skin, np.array(list(lm.values())))
     assert np.all(d < 2.0), dict(zip(lm, d))
     # Anatomy in RAS: nasion front, inion back, lpa left, rpa right, vertex on top.
     assert lm["nasion"][1] > 70 and abs(lm["nasion"][0]) < 3
@@ -111,7 +111,7 @@ def test_fsaverage_second_subject():
     s = load_subject("fsaverage")
     assert s.skin.is_watertight and s.skin.volume > 0
     lm = s.landmarks
-    _, d, _ = trimesh.proximity.closest_point(s.skin, np.array(list(lm.values())))
+    _, d, _ = closest_point(s.skin, np.array(list(lm.values())))
     assert np.all(d < 2.0)
     # The cortex sits inside the head, and the T1 (MNI152 2009a) overlaps it.
     inside = s.skin.contains(s.cortex.vertices[::50])
@@ -132,7 +132,7 @@ def test_fsaverage_has_a_skull_nested_between_skin_and_cortex():
     check_nested([("skin", _outward(s.skin)), ("outer_skull", outer), ("inner_skull", inner)])
     cx = np.asarray(s.cortex.vertices)
     assert np.all(_winding_number(cx, np.asarray(inner.vertices), np.asarray(inner.faces)) > 0.5)
-    bone = trimesh.proximity.closest_point(outer, inner.vertices)[1]
-    scalp = trimesh.proximity.closest_point(s.skin, outer.vertices)[1]
+    bone = closest_point(outer, inner.vertices)[1]
+    scalp = closest_point(s.skin, outer.vertices)[1]
     assert bone.min() > 1.0 and abs(np.median(bone) - FSAVERAGE_SKULL_MM) < 1.5
     assert scalp.min() > FSAVERAGE_SCALP_MM - 0.5
