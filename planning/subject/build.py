@@ -25,7 +25,7 @@ from stimnav.planning.subject.build_folder import new_build_folder, private_temp
 from stimnav.planning.subject.landmarks import read_landmarks
 from stimnav.planning.subject.meshio import MeshError, load_mesh, save_mesh
 from stimnav.planning.targets.named import landmark_warnings
-from stimnav.planning.subject.skin_from_t1 import SkinOptions, extract_skin
+from stimnav.planning.subject.skin_from_t1 import SkinOptions
 from stimnav.planning.subject.model import MANIFEST, Subject, SubjectError, SubjectManifest, load_subject, write_manifest
 from stimnav.planning.subject.volume import VolumeError
 
@@ -210,6 +210,30 @@ def _register(volume, skin, template, folder: Path):
         return warp
 
 
+def _extract_skin(volume, options, work: Path):
+    """planning.subject.skin_from_t1.extract_skin, kept in the build cache: the same T1 reached
+    through a zip, a folder, an upload or a study re-run has the same skin (and so the same keys
+    for the stages that start from it)."""
+    from importlib.metadata import version
+
+    from stimnav.planning.subject import build_cache, skin_from_t1
+
+    libs = " ".join(f"{m} {version(m)}" for m in ("fast-simplification", "scikit-image", "trimesh", "scipy"))
+    k = build_cache.key("skin", (skin_from_t1,), volume.data, volume.image_from_voxel,
+                        extra=f"{options or skin_from_t1.SkinOptions()!r} {libs}")
+    name = "skin.npz"
+    cached = work / "skin-cache"
+    with build_cache.computing("skin", k):
+        if build_cache.fetch("skin", k, cached, [name]):
+            return build_cache.load_meshes(cached / name, ["skin"])[0]["skin"]
+        skin = skin_from_t1.extract_skin(volume, options)
+        if build_cache.folder() is not None:
+            cached.mkdir(parents=True, exist_ok=True)
+            build_cache.save_meshes(cached / name, {"skin": skin})
+            build_cache.store("skin", k, cached, [name])
+        return skin
+
+
 def _segment_brain(volume, inner_skull, work: Path):
     """planning.subject.brain.segment_brain, kept in the build cache (planning.subject.build_cache)."""
     from stimnav.planning.subject import brain, build_cache
@@ -262,7 +286,7 @@ def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmark
         lm = {k: np.asarray(v, float) for k, v in (landmarks or {}).items()}
 
     try:
-        skin = st.run("skin", extract_skin, t1.volume, skin_options)
+        skin = st.run("skin", _extract_skin, t1.volume, skin_options, work)
     except VolumeError as e:
         raise SubjectError(f"{Path(input).name}: {e}") from None
 

@@ -1,9 +1,9 @@
-"""A build's two long stages kept for the next build of the same volume: the ANTs
-registration (`register`, ~30 s) and the Atropos brain (`brain`, ~15 s), reused when the same
+"""A build's long stages kept for the next build of the same volume: the ANTs registration
+(`register`, ~30 s), the Atropos brain (`brain`, ~15 s) and the skin (`skin`, ~3 s), reused when the same
 de-identified T1 is built again (a study re-run, a subject rebuilt with other landmarks or
 meshes, the same series reached through a zip, a folder or an upload).
 
-Off unless `STIMNAV_BUILD_CACHE` names a folder. Both stages are deterministic (ANTs seeded,
+Off unless `STIMNAV_BUILD_CACHE` names a folder. The stages are deterministic (ANTs seeded,
 one ITK thread: planning.subject.mni), so a result found here is the one the stage would
 compute: its key holds every input of the stage (the volume's voxels and affine, the skin or
 the inner skull it starts from) and the source of the code that computes it, so a changed

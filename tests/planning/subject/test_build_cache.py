@@ -1,6 +1,6 @@
 """The build cache (planning.subject.build_cache): a stage's key holds all its inputs and its
 code, an entry is whole or absent, and a rebuild of a real head from the cache gives the same
-subject as its first build, without running ANTs."""
+subject as its first build, without running ANTs or the skin's extraction."""
 
 import numpy as np
 import pytest
@@ -74,18 +74,19 @@ def test_a_second_build_of_the_same_input_waits_for_the_first(tmp_path, monkeypa
 
 @pytest.mark.slow
 def test_a_rebuild_from_the_cache_is_the_first_build_without_ants(real_head_builds, build_cache, tmp_path, monkeypatch):
-    from stimnav.planning.subject import brain, mni
+    from stimnav.planning.subject import brain, mni, skin_from_t1
     from stimnav.planning.subject.build import build_subject
     from tests.conftest import reference
 
     _, first = real_head_builds("IXI012-HH-1211")
-    assert any((build_cache / "register").iterdir()) and any((build_cache / "brain").iterdir())
+    assert all(any((build_cache / stage).iterdir()) for stage in ("register", "brain", "skin"))
 
     def no_ants(*a, **k):
         raise AssertionError("the cache should have answered")
 
     monkeypatch.setattr(mni, "register_template", no_ants)
     monkeypatch.setattr(brain, "segment_brain", no_ants)
+    monkeypatch.setattr(skin_from_t1, "extract_skin", no_ants)
     again = build_subject(reference("real_heads", "ixi", "IXI012-HH-1211_T1.nii.gz"), tmp_path / "again",
                           name=first.name).subject
     for f in first.manifest.mni_warp.values():
