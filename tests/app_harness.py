@@ -16,7 +16,10 @@ the next frame, as it does for a background tab. Measured on one idle page: 0.08
 a GUI or scene-tree update seen in 0.02-0.17 s (0.09-1.04 s with every frame capped at 0.5 s).
 Poses and the camera reach three.js's objects at the next frame: `wait_frames` draws one now.
 
-A test process launches one chromium; each module's contexts are closed at its end.
+A test process launches one chromium, and `open_page` opens its pages in one browser context
+of that process (its other contexts are each test's own): a page there shares the renderer
+process, and the script V8 has compiled, of the pages before it, so it loads for about half the
+CPU. Each page is still its own viser client. A module's pages and contexts are closed at its end.
 """
 
 from __future__ import annotations
@@ -42,6 +45,9 @@ CHROMIUM_ARGS = [
     "--disable-sync",
     "--no-first-run",
     "--disable-quic",
+    # pages of one site (127.0.0.1, whatever the port) share a renderer process: a page opened
+    # beside or after another of the shared context costs ~2.5 CPU-s of chromium, not ~5
+    "--process-per-site",
 ]
 VIEWPORT = {"width": 1400, "height": 900}
 FRAME_MS = 2000
@@ -136,6 +142,17 @@ def _chromium():
     return _CHROMIUM["browser"]
 
 
+def _shared_context():
+    """open_page's context, made at the process's first open_page and again if a test closed it."""
+    ctx = _CHROMIUM.get("context")
+    if ctx is None:
+        ctx = _chromium().new_context(viewport=VIEWPORT, accept_downloads=True)
+        ctx.add_init_script(FRAME_CAP_JS)
+        ctx.on("close", lambda _: _CHROMIUM.pop("context", None))
+        _CHROMIUM["context"] = ctx
+    return ctx
+
+
 def _close_chromium() -> None:
     b, pw = _CHROMIUM.pop("browser", None), _CHROMIUM.pop("playwright", None)
     for close in (b and b.close, pw and pw.stop):
@@ -148,9 +165,9 @@ def _close_chromium() -> None:
 
 @pytest.fixture(scope="module")
 def browser():
-    """The process's chromium for one module: every context the module opened is closed at its
-    end, so modules stay apart as they did with a browser each (an open page draws and keeps its
-    app's server busy)."""
+    """The process's chromium for one module: every page and context the module opened is closed
+    at its end, so modules stay apart as they did with a browser each (an open page draws and
+    keeps its app's server busy)."""
     if not Path(CHROMIUM).exists():
         pytest.skip(f"no chromium at {CHROMIUM} (apt install chromium, or set STIMNAV_CHROMIUM)")
     b = CappedBrowser(_chromium())
@@ -164,6 +181,13 @@ class CappedBrowser:
     def __init__(self, browser):
         self._browser = browser
         self._contexts: list = []
+        self._pages: list = []
+
+    def shared_page(self):
+        """A new page in the process's shared context (open_page's), closed at the module's end."""
+        page = _shared_context().new_page()
+        self._pages.append(page)
+        return page
 
     def new_context(self, **kw):
         """A new context, closed at the module's end if its test has not closed it."""
@@ -173,6 +197,12 @@ class CappedBrowser:
         return ctx
 
     def close_contexts(self) -> None:
+        for page in self._pages:
+            try:
+                page.close()
+            except Exception:  # closed by its test already
+                pass
+        self._pages.clear()
         for ctx in list(self._contexts):
             try:
                 ctx.close()
@@ -206,9 +236,10 @@ def app(tmp_path_factory):
 
 
 def open_page(browser, app, n_expected: int, record_ws: bool = False):
-    """A new browser context on the app; returns (page, its ClientUI, websocket frames list).
-    `n_expected` is the number of browsers connected once this one is."""
-    page = browser.new_context(viewport=VIEWPORT, accept_downloads=True).new_page()
+    """A new page on the app, in the process's shared context; returns (page, its ClientUI,
+    websocket frames list). `n_expected` is the number of browsers connected once this one is.
+    Close it with `page.close()`."""
+    page = browser.shared_page()
     frames: list[tuple[float, bytes]] = []
     if record_ws:
         page.on("websocket", lambda ws: ws.on("framereceived", lambda payload: frames.append((time.perf_counter(), payload))))

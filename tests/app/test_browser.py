@@ -32,7 +32,7 @@ def test_open_shows_head_slices_and_panels(app, browser):
     assert page.get_by_text("MRI slices", exact=True).count() >= 1
     assert page.get_by_role("img").count() >= 3  # the axial, coronal and sagittal 2D views
     assert page.get_by_text("Share").count() == 0
-    page.context.close()
+    page.close()
 
 
 def test_a_page_loaded_again_starts_at_the_initial_view(app, browser):
@@ -55,7 +55,7 @@ def test_a_page_loaded_again_starts_at_the_initial_view(app, browser):
         wait_camera(ui.client)
         assert np.linalg.norm(np.asarray(ui.client.camera.position) - init.position) < 1.0
         assert np.linalg.norm(np.asarray(ui.client.camera.look_at) - init.look_at) < 1.0
-        page.context.close()
+        page.close()
 
 
 def test_click_on_scalp_adds_target(app, browser):
@@ -83,7 +83,7 @@ def test_click_on_scalp_adds_target(app, browser):
     assert cortex.nearest.on_surface(np.asarray([t.point_mm]))[1][0] < 1e-6
     assert depth <= np.min(np.linalg.norm(cortex.vertices - truth, axis=1)) + 1e-6
     assert 5.0 < depth < 40.0
-    page.context.close()
+    page.close()
 
 
 def _session_files(app):
@@ -120,7 +120,7 @@ def test_bad_uploads_are_refused_and_leave_the_session_untouched(app, browser):
     assert [e["file_kind"] for e in rejected[-3:]] == ["unknown", "unknown", "unknown"]
     assert ["not a DICOM" in rejected[-3]["reason"], "gzip" in rejected[-2]["reason"], "limit" in rejected[-1]["reason"]] == [True] * 3
     assert not any(n in (app.session.folder / "record.jsonl").read_text() for n in ("notes.txt", "fake.nii.gz", "huge.nii"))  # no file names kept
-    page.context.close()
+    page.close()
 
 
 def test_second_browser_sees_targets_but_needs_control(app, browser):
@@ -161,8 +161,8 @@ def test_second_browser_sees_targets_but_needs_control(app, browser):
     p2.wait_for_function("() => { const b = [...document.querySelectorAll('button')].find(b => b.textContent.trim() === 'Move open loop'); return b && !b.disabled; }")
     p1.get_by_text(f"browser {ui2.client_id} holds control").first.wait_for()
     p2.get_by_role("button", name="Release control").click()
-    p1.context.close()
-    p2.context.close()
+    p1.close()
+    p2.close()
 
 
 def test_download_the_session_record(app, browser):
@@ -177,7 +177,7 @@ def test_download_the_session_record(app, browser):
     assert lines == on_disk[: len(lines)]
     assert lines[0]["kind"] == "session_started"
     assert any(e["kind"] == "target_added" for e in lines)
-    page.context.close()
+    page.close()
 
 
 def test_register_plan_download_and_reject_a_bad_plan(app, browser):
@@ -244,7 +244,7 @@ def test_register_plan_download_and_reject_a_bad_plan(app, browser):
     upload(page, "Upload a plan (JSON)", "good-plan.json", json.dumps(raw).encode())
     wait_notification(page, "Plan loaded")
     assert [t.name for t in app.session.state.targets] == [t.name for t in plan.targets]
-    page.context.close()
+    page.close()
 
 
 def test_live_tool_pose_stream_reaches_the_browser(app, browser):
@@ -347,7 +347,7 @@ def test_open_loop_then_closed_loop_brings_the_error_below_0p2_mm(app, browser):
     kinds = [e["kind"] for e in app.session.records()[n_records:]]
     assert "control_lost" in kinds and "stop" in kinds
     assert app.control.holder is None
-    page.context.close()
+    page.close()
 
 
 def _wait(pred, timeout: float = 10.0) -> bool:

@@ -102,5 +102,5 @@ def test_record_a_pivot_see_it_live_solve_and_save_into_the_device_file(app, bro
     assert dist < 2.5 and np.degrees(ang) < 2.0, (dist, np.degrees(ang))
     np.testing.assert_allclose(tool["tip_mm"], saved["tip_mm"])  # the tip just saved
     shot(holder, "28_tool_marker")
-    viewer.context.close()
-    holder.context.close()
+    viewer.close()
+    holder.close()

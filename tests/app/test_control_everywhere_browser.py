@@ -148,8 +148,8 @@ def test_a_viewer_is_refused_every_change_and_the_holder_makes_them(app, browser
     _wait(lambda: app.subject.name == "fsaverage", timeout=60)
     viewer.get_by_text("fsaverage").first.wait_for()
     assert app.internal_errors == []
-    holder.context.close()
-    viewer.context.close()
+    holder.close()
+    viewer.close()
 
 
 def _wait(cond, timeout: float = 30.0) -> None:
@@ -191,4 +191,4 @@ def test_an_upload_over_its_bound_is_refused_at_its_start_and_none_of_it_is_kept
             cb(ui.client_id, m)
     wait_notification(page, "sent more bytes than it announced")
     assert tid not in gui._current_file_upload_states and fired == [] and app.subjects.status is None
-    page.context.close()
+    page.close()

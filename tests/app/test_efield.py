@@ -120,4 +120,4 @@ def test_panel_shows_the_map_in_the_browser(browser, app):
         from stimnav.app.controllers.efield import EfieldView
 
         app.efield.configure(enabled=False)
-        page.context.close()
+        page.close()

@@ -34,4 +34,4 @@ def test_import_localite_and_download_brainsight(app, browser):
     want = np.array([p.image_from_tool for p in read_file(src).poses])
     got = np.array([p.image_from_tool for p in res.poses])
     assert np.abs(got[:, :3, 3] - want[:, :3, 3]).max() < 1e-9
-    page.context.close()
+    page.close()

@@ -78,7 +78,7 @@ def test_pick_spm_landmarks_in_the_browser_and_everything_follows(browser, tmp_p
         assert saved["convention"]["name"] == "spm"
         lpa = np.asarray(lm["lpa"])
         for p in (holder, viewer):
-            p.context.close()
+            p.close()
     finally:
         app.stop()
     assert app.internal_errors == [], app.internal_errors

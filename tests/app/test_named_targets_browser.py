@@ -49,4 +49,4 @@ def test_pick_f3_from_the_list_and_plan_it(app, browser):
         "n => Object.keys(window.__viserMutable.nodeRefFromName).filter(k => k.startsWith('/eeg/')).length >= n", arg=22
     )
     shot(page, "named_10_20_shown")
-    page.context.close()
+    page.close()

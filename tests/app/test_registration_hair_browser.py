@@ -50,4 +50,4 @@ def test_hair_marks_lift_and_diagnosis_in_the_panel(app, browser):
     assert st.landmarks_used == ["nasion"]
     assert app.registration.true_tre() == {} or max(app.registration.true_tre().values()) < 3.0
     shot(page, "19_nasion_only")
-    page.context.close()
+    page.close()

@@ -71,4 +71,4 @@ def test_threshold_hunt_samples_and_heat_map(app, browser):
     assert h.method == "bayes" and h.pulses <= 60
     page.get_by_text(f"Hotspot after {h.pulses} pulses ({h.pulses * 5.0 / 60:.1f} min at 5 s a pulse").first.wait_for()
     assert len(st["session"].stimulator.fired) == 70 + h.pulses
-    page.context.close()
+    page.close()

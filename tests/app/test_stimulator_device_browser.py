@@ -68,5 +68,5 @@ def test_the_panel_shows_the_device_and_only_the_holder_arms_and_fires(app, brow
     holder.get_by_role("button", name="Hunt motor threshold (ML-PEST)").click()
     wait_notification(holder, "pulse refused")
     assert fake.fire_commands() == 20
-    viewer.context.close()
-    holder.context.close()
+    viewer.close()
+    holder.close()

@@ -146,8 +146,8 @@ def test_dicom_zip_upload_builds_a_live_subject_for_two_browsers_and_a_clicked_l
     select_option(pb, "Subject", "colin27")
     pb.get_by_role("button", name="Open this subject").click()
     _until(lambda: app.subject.name == "colin27", 60, "switched back to colin27")
-    pa.context.close()
-    pb.context.close()
+    pa.close()
+    pb.close()
 
 
 def test_the_page_asks_for_the_token_and_opens_with_it(browser, tmp_path):

@@ -72,5 +72,5 @@ def test_a_typed_dicom_folder_builds_for_two_browsers_only_from_the_control_hold
     for f in app.subjects.home.rglob("*"):
         if f.is_file():
             assert folder.encode() not in f.read_bytes(), f
-    pa.context.close()
-    pb.context.close()
+    pa.close()
+    pb.close()

@@ -126,5 +126,5 @@ def test_second_browser_can_neither_move_the_wrist_nor_reset_a_stop(app, browser
     _wait(lambda: station.live.state().wrist[3] > slide0 + 2.0, what="the wrist did not follow the holder's hand")
     p1.get_by_text("following").first.wait_for()
     shot(p1, "teleop_holder_drives")
-    p1.context.close()
-    p2.context.close()
+    p1.close()
+    p2.close()

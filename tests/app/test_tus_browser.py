@@ -69,7 +69,7 @@ def test_simulate_the_selected_target(app, browser):
     assert th["duration_s"] == 20.0 and th["duty_cycle"] == 0.1 and th["label"].startswith("ESTIMATE")
     page.get_by_text("Heating (ESTIMATE, 20 s at 10 %)").first.wait_for()
     shot(page, "tus_panel")
-    page.context.close()
+    page.close()
 
 
 def test_the_field_is_recorded_in_the_plan_and_found_again_when_the_plan_is_loaded(app, browser):
@@ -95,7 +95,7 @@ def test_the_field_is_recorded_in_the_plan_and_found_again_when_the_plan_is_load
     assert app.tus.out["focus_mm"] == pytest.approx(r.focus_mm)
     page.get_by_text("From the plan: the cached field (not recomputed)").first.wait_for()
     assert app.tus.iso_handle is not None and not app.internal_errors
-    page.context.close()
+    page.close()
 
 
 def test_a_reopened_session_shows_its_plans_field(app, tmp_path):
