@@ -56,7 +56,7 @@ FRAME_MS = 2000
 # and viser's own fixedDpr setting, read from the address at start-up.
 FRAME_CAP_JS = """
 (() => {
-  window.__stimnavFrameMs = %d;
+  window.__stimnavFrameMs = window.__stimnavUncapped ? 0 : %d;  // UNCAPPED_JS may run before or after this
   window.__stimnavFrames = 0;
   const q = new URLSearchParams(location.search);
   if (location.protocol.startsWith('http') && !q.has('fixedDpr')) {
@@ -104,8 +104,9 @@ FRAME_CAP_JS = """
   };
 })();
 """ % FRAME_MS
-# For a context whose page is the live display under test (the aiming view): frames uncapped.
-UNCAPPED_JS = "window.__stimnavFrameMs = 0;"
+# For a page that is the live display under test (the aiming view): frames uncapped. A page's
+# init scripts and its context's run in no set order, so either way round the cap ends at 0.
+UNCAPPED_JS = "window.__stimnavUncapped = true; window.__stimnavFrameMs = 0;"
 
 
 SHOTS = os.environ.get("STIMNAV_TEST_SHOTS", "") not in ("", "0")

@@ -30,9 +30,9 @@ def aim_app(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def page_ui(aim_app, browser):
-    ctx = browser.new_context(viewport={"width": 1200, "height": 800})
-    ctx.add_init_script(UNCAPPED_JS)  # the live aiming view, drawn as an operator's browser draws it
-    page = ctx.new_page()
+    page = browser.shared_page()
+    page.set_viewport_size({"width": 1200, "height": 800})
+    page.add_init_script(UNCAPPED_JS)  # the live aiming view, drawn as an operator's browser draws it
     page.goto(aim_app.url)
     ui = aim_app.wait_clients(1)[0]
     page.get_by_role("tab", name="Aiming").click()  # next to the MRI slices, in the left panel
@@ -40,7 +40,7 @@ def page_ui(aim_app, browser):
     page.wait_for_function("n => !!(window.__viserMutable && window.__viserMutable.nodeRefFromName[n])", arg="/aiming/hand")
     wait_camera(ui.client)
     yield page, ui
-    ctx.close()
+    page.close()
 
 
 def _ctl(app):

@@ -11,7 +11,7 @@ import pytest
 
 from stimnav.app.server import POSE_STREAM_HZ
 from tests.app_harness import (  # noqa: F401
-    VIEWPORT, WS_CLOCK_JS, decode_viser_frame, wait_scene_node,
+    WS_CLOCK_JS, decode_viser_frame, wait_scene_node,
     app, browser, open_page, page_xy, select_option, shot, upload, visible_skin_point, wait_camera, wait_frames,
     wait_notification,
 )
@@ -250,9 +250,8 @@ def test_register_plan_download_and_reject_a_bad_plan(app, browser):
 def test_live_tool_pose_stream_reaches_the_browser(app, browser):
     """The app streams the tool pose at 75 Hz; the browser receives it (counted at the page)
     and draws the tool where the stream says."""
-    ctx = browser.new_context(viewport=VIEWPORT)
-    ctx.add_init_script(WS_CLOCK_JS)
-    page = ctx.new_page()
+    page = browser.shared_page()
+    page.add_init_script(WS_CLOCK_JS)
     frames: list[tuple[float, bytes]] = []
     page.on("websocket", lambda ws: ws.on("framereceived", lambda p: frames.append((time.perf_counter(), p))))
     page.goto(app.url)
@@ -283,7 +282,7 @@ def test_live_tool_pose_stream_reaches_the_browser(app, browser):
     rate = (len(times) - 1) / ((times[-1] - times[0]) / 1000.0)
     print(f"\npose stream: {rate:.1f} messages/s received by the page (streamed at {POSE_STREAM_HZ:g} Hz)")
     shot(page, "08_live_tool")
-    ctx.close()
+    page.close()
 
 
 def _ensure_registered_and_planned(app) -> str:

@@ -26,15 +26,14 @@ def teleop_page(browser):
     panel = add_teleop_panel(server, draw_scalp=True)
     connected = []
     server.on_client_connect(lambda c: (look_at_teleop(c, panel), connected.append(c)))
-    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-    page = ctx.new_page()
+    page = browser.shared_page()
     page.goto(f"http://127.0.0.1:{server.get_port()}")
     for node in ("/teleop/probe", "/teleop/handle", "/teleop/grip"):
         page.wait_for_function("n => !!(window.__viserMutable && window.__viserMutable.nodeRefFromName[n])",
                                arg=node, timeout=30000)
     page.get_by_text("Tele-operation", exact=True).first.wait_for()
     yield page, panel, connected[0]
-    ctx.close()
+    page.close()
     panel.close()
     server.stop()
 
