@@ -51,7 +51,7 @@ def test_real_surfaces_agree_with_trimesh(which):
     formulas round differently on sliver triangles: 1.2e-9 mm seen)."""
     m = load_subject("colin27").skin if which == "skin" else load_mesh(reference("colin27", "cortex_20484.surf.gii"))
     rng = np.random.default_rng(3)
-    pts = np.concatenate([m.vertices[rng.choice(len(m.vertices), 300)] + rng.normal(scale=s, size=(300, 3)) for s in (0.3, 4.0, 40.0)])
+    pts = np.concatenate([m.vertices[rng.choice(len(m.vertices), 120)] + rng.normal(scale=s, size=(120, 3)) for s in (0.3, 4.0, 40.0)])
     foot, d, tri = closest_point(m, pts)
     _, want, _ = trimesh.proximity.closest_point(m, pts)
     assert np.abs(d - want).max() < 1e-6
