@@ -295,7 +295,8 @@ class StimnavApp:
     def _start_camera(self, client: viser.ClientHandle) -> None:
         """The initial view for this browser, once it reports its camera. viser's client drops the
         initial camera's position when it loads fast (a reload, a second tab: its script compiled
-        already), and the view then starts 5 mm from the origin, inside the head."""
+        already), and the view then starts 5 mm from the origin, inside the head; or it keeps the
+        position and drops the point looked at (seen once: 542 mm off, the head out of view)."""
         state = {"done": False}
 
         async def first(cam: viser.CameraHandle) -> None:  # async: on viser's loop, before later reports
@@ -303,7 +304,9 @@ class StimnavApp:
                 return
             state["done"] = True
             init = self.server.initial_camera
-            if np.linalg.norm(np.asarray(cam.position) - init.position) > 1.0:
+            off = max(np.linalg.norm(np.asarray(cam.position) - init.position),
+                      np.linalg.norm(np.asarray(cam.look_at) - init.look_at))
+            if off > 1.0:
                 with client.atomic():
                     cam.position = tuple(init.position)
                     cam.look_at = tuple(init.look_at)

@@ -278,15 +278,21 @@ def wait_frames(page, n: int = 2) -> None:
     )
 
 
-def wait_camera(client, timeout: float = 20.0) -> None:
+def wait_camera(client, timeout: float = 20.0, view=None) -> None:
     """The browser's camera reported, at its start view: a first report 5 mm from the origin is
     viser's client having dropped the initial position (the app sets it then:
-    StimnavApp._start_camera), and the next report is the view."""
+    StimnavApp._start_camera), and the next report is the view. With `view` (a camera with
+    `position` and `look_at`), until the report is that view within 1 mm: a client can drop the
+    point looked at alone, and the app's correction comes a report later."""
     t0 = time.monotonic()
     while True:
         st = client.camera._state
         if st.update_timestamp != 0.0 and np.linalg.norm(st.position) > 10.0:
-            return
+            if view is None:
+                return
+            if max(np.linalg.norm(np.asarray(st.position) - view.position),
+                   np.linalg.norm(np.asarray(st.look_at) - view.look_at)) < 1.0:
+                return
         if time.monotonic() - t0 > timeout:
             raise TimeoutError(f"the browser never reported its camera at a start view (it is at {st.position})")
         time.sleep(0.01)

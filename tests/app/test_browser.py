@@ -52,7 +52,7 @@ def test_a_page_loaded_again_starts_at_the_initial_view(app, browser):
                 assert time.monotonic() - t0 < 30.0, "the reloaded page never connected"
                 time.sleep(0.02)
             ui = new[0]
-        wait_camera(ui.client)
+        wait_camera(ui.client, view=init)
         assert np.linalg.norm(np.asarray(ui.client.camera.position) - init.position) < 1.0
         assert np.linalg.norm(np.asarray(ui.client.camera.look_at) - init.look_at) < 1.0
         page.close()
