@@ -221,17 +221,8 @@ def _extract_skin(volume, options, work: Path):
     libs = " ".join(f"{m} {version(m)}" for m in ("fast-simplification", "scikit-image", "trimesh", "scipy"))
     k = build_cache.key("skin", (skin_from_t1,), volume.data, volume.image_from_voxel,
                         extra=f"{options or skin_from_t1.SkinOptions()!r} {libs}")
-    name = "skin.npz"
-    cached = work / "skin-cache"
-    with build_cache.computing("skin", k):
-        if build_cache.fetch("skin", k, cached, [name]):
-            return build_cache.load_meshes(cached / name, ["skin"])[0]["skin"]
-        skin = skin_from_t1.extract_skin(volume, options)
-        if build_cache.folder() is not None:
-            cached.mkdir(parents=True, exist_ok=True)
-            build_cache.save_meshes(cached / name, {"skin": skin})
-            build_cache.store("skin", k, cached, [name])
-        return skin
+    meshes, _ = build_cache.kept_meshes("skin", k, work, ["skin"], lambda: ({"skin": skin_from_t1.extract_skin(volume, options)}, {}))
+    return meshes["skin"]
 
 
 def _segment_brain(volume, inner_skull, work: Path):
@@ -240,22 +231,15 @@ def _segment_brain(volume, inner_skull, work: Path):
 
     k = build_cache.key("brain", (brain,), volume.data, volume.image_from_voxel, np.asarray(inner_skull.vertices),
                         np.asarray(inner_skull.faces), extra=repr(brain.BrainOptions()))
-    name = "brain.npz"
-    cached = work / "brain-cache"
-    with build_cache.computing("brain", k):
-        if build_cache.fetch("brain", k, cached, [name]):
-            meshes, meta = build_cache.load_meshes(cached / name, ["full", "display"])
-            return brain.BrainResult(full=meshes["full"], display=meshes["display"],
-                                     work_from_voxel=np.asarray(meta["work_from_voxel"]),
-                                     classes_mean=meta["classes_mean"])
+
+    def segment():
         res = brain.segment_brain(volume, inner_skull)
-        if build_cache.folder() is not None:
-            cached.mkdir(parents=True, exist_ok=True)
-            build_cache.save_meshes(cached / name, {"full": res.full, "display": res.display},
-                                    work_from_voxel=np.asarray(res.work_from_voxel).tolist(),
-                                    classes_mean=[float(x) for x in res.classes_mean])
-            build_cache.store("brain", k, cached, [name])
-        return res
+        return ({"full": res.full, "display": res.display},
+                {"work_from_voxel": np.asarray(res.work_from_voxel).tolist(), "classes_mean": [float(x) for x in res.classes_mean]})
+
+    meshes, meta = build_cache.kept_meshes("brain", k, work, ["full", "display"], segment)
+    return brain.BrainResult(full=meshes["full"], display=meshes["display"], work_from_voxel=np.asarray(meta["work_from_voxel"]),
+                             classes_mean=meta["classes_mean"])
 
 
 def _build(input, out, work, st, name, freesurfer, m2m, series, meshes, landmarks, landmark_method, description,

@@ -94,6 +94,22 @@ def store(stage: str, k: str, src: Path, names: list[str]) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def kept_meshes(stage: str, k: str, work: Path, names: list[str], compute) -> tuple[dict[str, trimesh.Trimesh], dict]:
+    """A stage that makes meshes (and JSON-able facts): the entry's if there is one, else
+    `compute()`'s ((meshes by name, meta)), kept for the next build when the cache is on."""
+    name = f"{stage}.npz"
+    cached = work / f"{stage}-cache"
+    with computing(stage, k):
+        if fetch(stage, k, cached, [name]):
+            return load_meshes(cached / name, names)
+        meshes, meta = compute()
+        if folder() is not None:
+            cached.mkdir(parents=True, exist_ok=True)
+            save_meshes(cached / name, meshes, **meta)
+            store(stage, k, cached, [name])
+        return meshes, meta
+
+
 def save_meshes(path: Path, meshes: dict[str, trimesh.Trimesh], **meta) -> None:
     """Meshes exactly (float64 vertices), with JSON-able `meta`."""
     arrays = {f"{n}_{p}": getattr(m, p) for n, m in meshes.items() for p in ("vertices", "faces")}
