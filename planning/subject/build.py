@@ -188,18 +188,20 @@ def _register(volume, skin, template, folder: Path):
     skin and first fitted inside the template's inner skull: heads lie up to ~30 deg pitched in the
     scanner, and from ANTs' centre-of-mass start the whole-head affine stopped 10-15 deg short on
     the IXI heads (the nasion on the nose)."""
+    from importlib.metadata import version
+
     from stimnav.planning.subject.mni import register_template
     from stimnav.planning.subject.skin_fit import fit_skin_similarity
-
-    import ants
 
     from stimnav.planning.subject import build_cache, mni, skin_fit
     from stimnav.planning.subject.mni import MniWarp
 
     names = list(MniWarp(folder).files().values())
+    # ANTs' version from its metadata: importing ANTsPy (~2 s, its matplotlib, scikit-learn and
+    # statsmodels) only when the registration is computed, not for a build the cache answers
     k = build_cache.key("register", (mni, skin_fit, sys.modules[__name__]), volume.data, volume.image_from_voxel,
                         np.asarray(skin.vertices), np.asarray(skin.faces),
-                        extra=f"{TEMPLATE} {ants.__version__} {mni.RegistrationOptions()}")
+                        extra=f"{TEMPLATE} {version('antspyx')} {mni.RegistrationOptions()}")
     with build_cache.computing("register", k):
         if build_cache.fetch("register", k, folder, names):
             return MniWarp(folder)
