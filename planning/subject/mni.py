@@ -12,6 +12,7 @@ ANTs points are in ITK's LPS frame; image mm here are RAS, so x and y flip at th
 from __future__ import annotations
 
 import contextlib
+import functools
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 LPS = np.diag([-1.0, -1.0, 1.0, 1.0])
+_FLIP = np.array([-1.0, -1.0, 1.0])  # RAS <-> LPS on points
 
 AFFINE_FILE = "mni_affine.mat"
 WARP_FILE = "mni_warp.nii.gz"
@@ -65,29 +67,77 @@ class MniWarp:
 
 
 def _map(points: np.ndarray, transforms: list[Path], invert: list[bool]) -> np.ndarray:
-    import ants
-    import pandas as pd
-
+    """Points (RAS mm) through ANTs' transform files as `ants.apply_transforms_to_points` maps
+    them (the transforms in the order listed; `invert` for affines only), computed here so that
+    mapping a point does not import ANTsPy (~2 s a process: its matplotlib, scikit-learn and
+    statsmodels). tests/planning/subject/test_mni_points.py checks it against ANTs on a real
+    head's warps, inside the field and out (within 1e-4 mm: the fields are float32)."""
     p = np.asarray(points, float)
-    flat = p.reshape(-1, 3)
-    if len(flat) == 0:
-        return p.copy()
-    lps = flat * np.array([-1.0, -1.0, 1.0])
-    df = pd.DataFrame(lps, columns=["x", "y", "z"])
-    out = ants.apply_transforms_to_points(3, df, [str(t) for t in transforms], whichtoinvert=invert)
-    res = out[["x", "y", "z"]].to_numpy(float) * np.array([-1.0, -1.0, 1.0])
-    return res.reshape(p.shape)
+    q = p.reshape(-1, 3) * _FLIP
+    for path, inv in zip(transforms, invert):
+        if Path(path).suffix == ".mat":
+            A, t, c = _read_itk_affine(Path(path))
+            q = (q - t - c) @ np.linalg.inv(A).T + c if inv else (q - c) @ A.T + t + c
+        else:
+            if inv:
+                raise ValueError(f"{path}: a displacement field is not inverted here; give its inverse field")
+            q = q + _displacement(q, *_read_field(Path(path)))
+    return (q * _FLIP).reshape(p.shape)
+
+
+def _read_itk_affine(mat_file: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ITK's MatrixOffsetTransform file (MATLAB v4, as ANTs writes it): the 3x3 matrix A, the
+    translation t and the centre c of y = A (x - c) + t + c, LPS mm."""
+    from scipy.io import loadmat
+
+    m = loadmat(str(mat_file))
+    key = next((k for k in m if k.startswith("AffineTransform_")), None)
+    if key is None or "fixed" not in m:
+        raise ValueError(f"{mat_file}: not an ITK affine transform file (no AffineTransform_* and fixed): rebuild the subject")
+    par = np.asarray(m[key], float).ravel()
+    return par[:9].reshape(3, 3), par[9:12], np.asarray(m["fixed"], float).ravel()
+
+
+@functools.lru_cache(maxsize=4)
+def _field_at(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray, np.ndarray]:
+    import nibabel as nib
+
+    im = nib.load(path)
+    d = np.asarray(im.dataobj, np.float64)
+    if d.ndim != 5 or d.shape[3:] != (1, 3):
+        raise ValueError(f"{path}: not a 3-D displacement field (shape {d.shape}): rebuild the subject")
+    field, affine = d.reshape(d.shape[:3] + (3,)), np.asarray(im.affine, float)
+    field.flags.writeable = affine.flags.writeable = False  # shared by every call on this file
+    return field, affine
+
+
+def _read_field(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    st = path.stat()
+    return _field_at(str(path), st.st_mtime_ns, st.st_size)
+
+
+def _displacement(q_lps: np.ndarray, field: np.ndarray, voxel_to_ras: np.ndarray) -> np.ndarray:
+    """ITK's DisplacementFieldTransform: the field's vectors (LPS) linearly interpolated at the
+    points, border voxels repeated within half a voxel of the grid's edge, and no displacement
+    outside that."""
+    ijk = (q_lps * _FLIP - voxel_to_ras[:3, 3]) @ np.linalg.inv(voxel_to_ras[:3, :3]).T
+    n = np.array(field.shape[:3])
+    inside = np.all((ijk >= -0.5) & (ijk < n - 0.5), axis=1)
+    f = np.floor(ijk)
+    w = ijk - f
+    f = f.astype(np.int64)
+    out = np.zeros_like(q_lps)
+    for corner in np.ndindex(2, 2, 2):
+        idx = np.clip(f + corner, 0, n - 1)
+        wt = np.prod(np.where(np.array(corner, bool), w, 1.0 - w), axis=1)
+        out += wt[:, None] * field[idx[:, 0], idx[:, 1], idx[:, 2]]
+    out[~inside] = 0.0
+    return out
 
 
 def mni_from_image_affine(mat_file: Path) -> np.ndarray:
     """ITK's MatrixOffsetTransform y = A (x - c) + t + c (LPS) as a 4x4 RAS matrix."""
-    import ants
-
-    tx = ants.read_transform(str(mat_file))
-    par = np.asarray(tx.parameters, float)
-    c = np.asarray(tx.fixed_parameters, float)
-    A = par[:9].reshape(3, 3)
-    t = par[9:12]
+    A, t, c = _read_itk_affine(mat_file)
     M = np.eye(4)
     M[:3, :3] = A
     M[:3, 3] = t + c - A @ c
