@@ -143,6 +143,13 @@ def _chromium():
     return _CHROMIUM["browser"]
 
 
+# An empty page of the site 127.0.0.1 that stays open in the shared context: with
+# --process-per-site it keeps that site's renderer process alive between a test's closed page
+# and the next one, so each page does not start a renderer and compile viser's client afresh.
+# Playwright answers its address itself (no server; port 9 is never listened on here).
+KEEPALIVE_URL = "http://127.0.0.1:9/stimnav-keepalive"
+
+
 def _shared_context():
     """open_page's context, made at the process's first open_page and again if a test closed it."""
     ctx = _CHROMIUM.get("context")
@@ -151,6 +158,9 @@ def _shared_context():
         ctx.add_init_script(FRAME_CAP_JS)
         ctx.on("close", lambda _: _CHROMIUM.pop("context", None))
         _CHROMIUM["context"] = ctx
+        keep = ctx.new_page()
+        keep.route(KEEPALIVE_URL, lambda route: route.fulfill(status=200, content_type="text/html", body="<!doctype html><title>keep</title>"))
+        keep.goto(KEEPALIVE_URL)
     return ctx
 
 

@@ -221,7 +221,8 @@ def trio_dicom_zip(tmp_path_factory) -> Path:
 
     def make() -> None:
         part = z.with_name(z.name + ".part")
-        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
+        # deflated as an export is, at zlib's fastest level (0.4 s against 1.9 s at its default)
+        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
             for f in sorted(reference("real_heads", "trio_mprage_dicom").iterdir()):
                 zf.write(f, f"export/{f.name}")
         part.rename(z)

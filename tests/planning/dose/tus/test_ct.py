@@ -5,6 +5,7 @@ sit on the T1's skull, and the field must read its bone from it (`skull_source: 
 
 from __future__ import annotations
 
+import functools
 import shutil
 
 import nibabel as nib
@@ -24,9 +25,12 @@ def _rotation(deg_xyz):
     return Rotation.from_euler("xyz", deg_xyz, degrees=True).as_matrix()
 
 
-def synthetic_ct(subject, ct_from_t1: np.ndarray) -> nib.Nifti1Image:
-    """HU on the T1's voxel grid (air -1000, soft tissue 40, bone BONE_HU, brain 30), its world
-    frame moved by ct_from_t1: a CT world point y = ct_from_t1 x is the T1 world point x."""
+@functools.lru_cache(maxsize=None)
+def _hu_on_t1_grid(name: str) -> np.ndarray:
+    """HU on a built-in subject's T1 voxels (air -1000, soft tissue 40, bone BONE_HU, brain 30):
+    made once a process (three inside tests over its ~900k voxels, ~15 s), as both the CT and
+    the truth it is checked against are this one grid."""
+    subject = load_subject(name)
     v = subject.volume
     ijk = np.indices(v.shape).reshape(3, -1).T
     pts = ijk @ v.image_from_voxel[:3, :3].T + v.image_from_voxel[:3, 3]
@@ -34,7 +38,15 @@ def synthetic_ct(subject, ct_from_t1: np.ndarray) -> nib.Nifti1Image:
     hu[subject.mesh("skin").contains(pts)] = 40.0
     hu[subject.mesh("outer_skull").contains(pts)] = BONE_HU
     hu[subject.mesh("inner_skull").contains(pts)] = 30.0
-    return nib.Nifti1Image(hu.reshape(v.shape), ct_from_t1 @ v.image_from_voxel)
+    hu = hu.reshape(v.shape)
+    hu.flags.writeable = False
+    return hu
+
+
+def synthetic_ct(name: str, ct_from_t1: np.ndarray) -> nib.Nifti1Image:
+    """The built-in subject's HU grid, its world frame moved by ct_from_t1: a CT world point
+    y = ct_from_t1 x is the T1 world point x."""
+    return nib.Nifti1Image(np.array(_hu_on_t1_grid(name)), ct_from_t1 @ load_subject(name).volume.image_from_voxel)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +58,7 @@ def ct_subject(tmp_path_factory):
     ct_from_t1[:3, :3] = _rotation([6.0, -4.0, 8.0])
     ct_from_t1[:3, 3] = [7.0, -5.0, 4.0]
     ct_path = folder.parent / "ct.nii.gz"
-    nib.save(synthetic_ct(src, ct_from_t1), str(ct_path))
+    nib.save(synthetic_ct("colin27", ct_from_t1), str(ct_path))
     meta = store_ct(folder, ct_path, folder / src.manifest.volume)
     return load_subject(folder), ct_from_t1, meta
 
@@ -76,7 +88,7 @@ def test_stored_ct_sits_on_the_t1_skull(ct_subject):
     ct = subject_ct(subject)
     assert ct is not None and ct.volume.shape == subject.volume.shape
     # the HU resampled onto the T1 is the synthetic CT's ground truth (made on the T1's grid)
-    truth = np.asarray(synthetic_ct(load_subject("colin27"), np.eye(4)).dataobj)
+    truth = np.asarray(synthetic_ct("colin27", np.eye(4)).dataobj)
     # (linear resampling blurs the edges: the bone, 2-4 voxels thick, is read where it was)
     bone = truth == BONE_HU
     assert (ct.volume.data[bone] > 0.5 * BONE_HU).mean() > 0.8
