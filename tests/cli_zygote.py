@@ -8,8 +8,7 @@ some 150 times. Here each request forks a child that starts with those libraries
 model rooms (planning, registration, robots) and its CLI imported, as a new process has them
 once it imported them: nothing of stimnav runs at import (the models read their settings and
 environment when called, and start no thread), and the zygote never runs a command, so each
-fork starts from the same untouched modules (but for two numba kernels loaded:
-`_warm_kernels`). The app's server, viser, ANTs and Dask stay out
+fork starts from the same untouched modules. The app's server, viser, ANTs and Dask stay out
 (a command imports them itself, as a new process does). The child takes its own cwd,
 environment, stdin (/dev/null) and stdout/stderr files, runs `app/__main__.py` as `python -m
 stimnav` would, and exits as the interpreter does (SystemExit codes, an uncaught exception's
@@ -112,22 +111,6 @@ def _preload_models() -> None:
     assert not own, f"the zygote holds modules by another name than stimnav's: {own}"
 
 
-def _warm_kernels() -> None:
-    """The numba kernels that most commands reach, loaded from numba's cache (or compiled, the
-    first time on a machine) once here instead of in every run: a run that computes a field, runs
-    the simulated robot or finds a named target spent 0.2-0.5 s loading each (about 18 CPU-s a
-    suite). A kernel holds no state: a fork that calls one runs the same machine code as a fresh
-    process would."""
-    import numpy as np
-
-    from stimnav.planning.dose.sphere import Sphere, efield_dipoles
-    from stimnav.robots.sim.hardware import _quantised
-
-    # (no kernel with parallel=True: its OpenMP threads would make every fork unsafe)
-    efield_dipoles(np.zeros((1, 3)), np.ones((1, 3)), np.ones((1, 3)), Sphere(np.zeros(3), 80.0))
-    _quantised(np.zeros(3), np.ones(3))
-
-
 def main() -> None:
     sys.path[0] = os.getcwd()
     for name in PRELOAD:
@@ -136,7 +119,6 @@ def main() -> None:
         except ImportError:
             pass
     _preload_models()
-    _warm_kernels()
     # the protocol on private descriptors; the zygote's own fd 0/1 are /dev/null and stderr
     req_fd, resp_fd = os.dup(0), os.dup(1)
     null = os.open(os.devnull, os.O_RDONLY)
