@@ -13,7 +13,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,18 +36,6 @@ REFERENCE = Path(os.environ.get("STIMNAV_REFERENCE", REPO.parent / "shared" / "r
 if sys.flags.dont_write_bytecode:
     sys.dont_write_bytecode = False
     os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
-
-# Idle BLAS and OpenMP threads sleep at once instead of spinning. OpenBLAS's threads spin 2^28
-# cycles (~0.1 s) after every call and GNU OpenMP's (numba's parallel kernels) some ms after
-# every region: on two cores that both test processes keep busy, the spinning takes CPU the
-# other process needs. Measured alone, the same work: 300x300 matmuls with short pauses 1.45 ->
-# 0.42 CPU-s, a numba parallel loop 1.1 -> 0.17 CPU-s; a float32 LU unchanged. Set before numpy,
-# scipy or numba start their threads here, and inherited by every process the tests start.
-if not {"numpy", "scipy", "numba"} & set(sys.modules):
-    os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "4")  # 2^4 cycles, OpenBLAS's least
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-else:  # a plugin imported them first: their threads started with the defaults
-    warnings.warn("numpy/scipy/numba imported before tests/conftest.py: their idle threads spin", stacklevel=1)
 
 
 def reference(*parts: str) -> Path:
