@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 LPS = np.diag([-1.0, -1.0, 1.0, 1.0])
-_FLIP = np.array([-1.0, -1.0, 1.0])  # RAS <-> LPS on points
+_FLIP = np.diag(LPS)[:3]  # RAS <-> LPS on points
 
 AFFINE_FILE = "mni_affine.mat"
 WARP_FILE = "mni_warp.nii.gz"
@@ -81,21 +81,39 @@ def _map(points: np.ndarray, transforms: list[Path], invert: list[bool]) -> np.n
         else:
             if inv:
                 raise ValueError(f"{path}: a displacement field is not inverted here; give its inverse field")
-            q = q + _displacement(q, *_read_field(Path(path)))
+            q = q + _displacement(q, *_by_stat(_field_at, Path(path)))
     return (q * _FLIP).reshape(p.shape)
 
 
 def _read_itk_affine(mat_file: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ITK's MatrixOffsetTransform file (MATLAB v4, as ANTs writes it): the 3x3 matrix A, the
     translation t and the centre c of y = A (x - c) + t + c, LPS mm."""
+    return _by_stat(_affine_at, Path(mat_file))
+
+
+def _by_stat(read, path: Path):
+    """`read(path, mtime, size)`, kept per file while it is unchanged: a subject's points are
+    mapped call after call (a named target, a click's MNI readout) through the same files."""
+    st = path.stat()
+    return read(str(path), st.st_mtime_ns, st.st_size)
+
+
+def _frozen(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    for a in arrays:
+        a.flags.writeable = False  # shared by every call on this file
+    return arrays
+
+
+@functools.lru_cache(maxsize=4)
+def _affine_at(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     from scipy.io import loadmat
 
-    m = loadmat(str(mat_file))
+    m = loadmat(path)
     key = next((k for k in m if k.startswith("AffineTransform_")), None)
     if key is None or "fixed" not in m:
-        raise ValueError(f"{mat_file}: not an ITK affine transform file (no AffineTransform_* and fixed): rebuild the subject")
+        raise ValueError(f"{path}: not an ITK affine transform file (no AffineTransform_* and fixed): rebuild the subject")
     par = np.asarray(m[key], float).ravel()
-    return par[:9].reshape(3, 3), par[9:12], np.asarray(m["fixed"], float).ravel()
+    return _frozen(par[:9].reshape(3, 3), par[9:12], np.asarray(m["fixed"], float).ravel())
 
 
 @functools.lru_cache(maxsize=4)
@@ -106,14 +124,7 @@ def _field_at(path: str, mtime_ns: int, size: int) -> tuple[np.ndarray, np.ndarr
     d = np.asarray(im.dataobj, np.float64)
     if d.ndim != 5 or d.shape[3:] != (1, 3):
         raise ValueError(f"{path}: not a 3-D displacement field (shape {d.shape}): rebuild the subject")
-    field, affine = d.reshape(d.shape[:3] + (3,)), np.asarray(im.affine, float)
-    field.flags.writeable = affine.flags.writeable = False  # shared by every call on this file
-    return field, affine
-
-
-def _read_field(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    st = path.stat()
-    return _field_at(str(path), st.st_mtime_ns, st.st_size)
+    return _frozen(d.reshape(d.shape[:3] + (3,)), np.asarray(im.affine, float))
 
 
 def _displacement(q_lps: np.ndarray, field: np.ndarray, voxel_to_ras: np.ndarray) -> np.ndarray:
