@@ -26,10 +26,10 @@ def _rotation(deg_xyz):
 
 
 @functools.lru_cache(maxsize=None)
-def _hu_on_t1_grid(name: str) -> np.ndarray:
+def _hu_on_t1_grid(name: str) -> tuple[np.ndarray, np.ndarray]:
     """HU on a built-in subject's T1 voxels (air -1000, soft tissue 40, bone BONE_HU, brain 30):
     made once a process (three inside tests over its ~900k voxels, ~15 s), as both the CT and
-    the truth it is checked against are this one grid."""
+    the truth it is checked against are this one grid. Returns (HU, the T1's image_from_voxel)."""
     subject = load_subject(name)
     v = subject.volume
     ijk = np.indices(v.shape).reshape(3, -1).T
@@ -40,13 +40,14 @@ def _hu_on_t1_grid(name: str) -> np.ndarray:
     hu[subject.mesh("inner_skull").contains(pts)] = 30.0
     hu = hu.reshape(v.shape)
     hu.flags.writeable = False
-    return hu
+    return hu, v.image_from_voxel.copy()
 
 
 def synthetic_ct(name: str, ct_from_t1: np.ndarray) -> nib.Nifti1Image:
     """The built-in subject's HU grid, its world frame moved by ct_from_t1: a CT world point
     y = ct_from_t1 x is the T1 world point x."""
-    return nib.Nifti1Image(np.array(_hu_on_t1_grid(name)), ct_from_t1 @ load_subject(name).volume.image_from_voxel)
+    hu, image_from_voxel = _hu_on_t1_grid(name)
+    return nib.Nifti1Image(np.array(hu), ct_from_t1 @ image_from_voxel)
 
 
 @pytest.fixture(scope="module")
